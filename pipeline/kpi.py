@@ -1,0 +1,331 @@
+"""Key performance indicators of a sideslip estimate (paper section 4.2), with bootstrap intervals.
+
+Per manoeuvre, in degrees:
+
+- ``rmse``: Eq. 7 over all samples of the manoeuvre,
+- ``rmse_nl``: the same over the samples with |ay| >= 4 m/s^2 (tyres in their non-linear range),
+- ``me``: the absolute maximum error, ``me_nl``: the same over the non-linear samples.
+
+Aggregates over a test set come in two forms: the mean over manoeuvres (the paper's "on
+average", the form of Tables 1 and 2) and the pooled value over all samples (every sample
+weighs the same, so long track laps count more). A manoeuvre without non-linear samples has no
+``rmse_nl`` / ``me_nl``: it is left out of the _nl means rather than counted as a zero error.
+
+Uncertainty: a percentile bootstrap over manoeuvres (the manoeuvre is the independent unit; the
+samples within one are strongly correlated). Every estimator is resampled with the same draws,
+so differences between estimators are paired.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+NL_AY_THRESHOLD = 4.0  # m/s^2, paper section 4.2
+KPIS = ("rmse", "rmse_nl", "me", "me_nl")
+AGGREGATES = ("mean", "pooled")
+
+# the numbers per manoeuvre that the aggregates need: sums of squares for the pooled RMSE
+PER_MANOEUVRE_COLUMNS = (
+    "n",
+    "n_nl",
+    "n_invalid",
+    *KPIS,
+    "sse",
+    "sse_nl",
+    "bias",
+)
+
+
+def manoeuvre_kpis(
+    beta: np.ndarray,
+    beta_hat: np.ndarray,
+    ay: np.ndarray,
+    ay_threshold: float = NL_AY_THRESHOLD,
+) -> dict[str, float]:
+    """The four KPIs of one manoeuvre, in degrees, from beta and its estimate in radians.
+
+    Samples where the reference or the estimate is NaN cannot be scored; they are counted in
+    ``n_invalid`` (and left out) so that a gap never passes silently as zero error.
+    """
+    beta = np.asarray(beta, dtype=float)
+    beta_hat = np.asarray(beta_hat, dtype=float)
+    ay = np.asarray(ay, dtype=float)
+    if not beta.shape == beta_hat.shape == ay.shape or beta.ndim != 1:
+        raise ValueError(
+            f"beta, beta_hat and ay must be 1-D of one length, got "
+            f"{beta.shape}, {beta_hat.shape}, {ay.shape}"
+        )
+    valid = np.isfinite(beta) & np.isfinite(beta_hat) & np.isfinite(ay)
+    error = np.degrees(beta_hat[valid] - beta[valid])
+    nonlinear = np.abs(ay[valid]) >= ay_threshold
+    error_nl = error[nonlinear]
+    sse = float(np.sum(error**2))
+    sse_nl = float(np.sum(error_nl**2))
+    n, n_nl = int(error.size), int(error_nl.size)
+    nan = float("nan")
+    return {
+        "n": n,
+        "n_nl": n_nl,
+        "n_invalid": int(valid.size - n),
+        "rmse": float(np.sqrt(sse / n)) if n else nan,
+        "rmse_nl": float(np.sqrt(sse_nl / n_nl)) if n_nl else nan,
+        "me": float(np.max(np.abs(error))) if n else nan,
+        "me_nl": float(np.max(np.abs(error_nl))) if n_nl else nan,
+        "sse": sse,
+        "sse_nl": sse_nl,
+        "bias": float(np.mean(error)) if n else nan,
+    }
+
+
+@dataclass(frozen=True)
+class KpiArrays:
+    """Per-manoeuvre numbers as (estimator, manoeuvre) arrays over one common manoeuvre set."""
+
+    estimators: tuple[str, ...]
+    manoeuvres: tuple[str, ...]
+    values: Mapping[str, np.ndarray]  # column of PER_MANOEUVRE_COLUMNS -> (E, M)
+
+    @classmethod
+    def from_table(cls, per_manoeuvre: pd.DataFrame) -> KpiArrays:
+        """From a table with one row per (estimator, manoeuvre_id); every estimator must have
+        been scored on the same manoeuvres, or the paired comparisons would mean nothing."""
+        estimators = tuple(dict.fromkeys(per_manoeuvre["estimator"]))
+        manoeuvres = tuple(dict.fromkeys(per_manoeuvre["manoeuvre_id"]))
+        for name in estimators:
+            own = set(per_manoeuvre.loc[per_manoeuvre["estimator"] == name, "manoeuvre_id"])
+            if own != set(manoeuvres):
+                missing = sorted(set(manoeuvres) - own)
+                raise ValueError(f"estimator '{name}' was not scored on manoeuvres {missing[:5]}")
+        if per_manoeuvre.duplicated(["estimator", "manoeuvre_id"]).any():
+            raise ValueError("per-manoeuvre table has duplicate (estimator, manoeuvre_id) rows")
+        indexed = per_manoeuvre.set_index(["estimator", "manoeuvre_id"])
+        values = {}
+        for column in PER_MANOEUVRE_COLUMNS:
+            wide = indexed[column].unstack("manoeuvre_id")
+            values[column] = wide.loc[list(estimators), list(manoeuvres)].to_numpy(dtype=float)
+        return cls(estimators, manoeuvres, values)
+
+
+def _aggregate(values: Mapping[str, np.ndarray], counts: np.ndarray) -> dict[str, np.ndarray]:
+    """Aggregates for weighted manoeuvre sets.
+
+    ``counts`` is (B, M): how often each manoeuvre is drawn in each of B resamples (a row of
+    ones is the set itself). Returns {"mean.rmse": (B, E), "pooled.rmse": (B, E), ...}.
+    """
+    drawn = counts > 0
+    out: dict[str, np.ndarray] = {}
+    with np.errstate(invalid="ignore", divide="ignore"):
+        for kpi in KPIS:
+            v = values[kpi]  # (E, M), NaN where the manoeuvre has no such samples
+            present = np.isfinite(v)
+            total = counts @ np.where(present, v, 0.0).T
+            weight = counts @ present.T.astype(float)
+            out[f"mean.{kpi}"] = np.where(weight > 0, total / weight, np.nan)
+        for kpi, sse, n in (("rmse", "sse", "n"), ("rmse_nl", "sse_nl", "n_nl")):
+            total_n = counts @ values[n].T
+            out[f"pooled.{kpi}"] = np.where(
+                total_n > 0, np.sqrt((counts @ values[sse].T) / total_n), np.nan
+            )
+        for kpi in ("me", "me_nl"):
+            v = values[kpi]
+            masked = np.where(drawn[:, None, :] & np.isfinite(v)[None], v[None], -np.inf)
+            worst = masked.max(axis=-1)
+            out[f"pooled.{kpi}"] = np.where(np.isfinite(worst), worst, np.nan)
+    return out
+
+
+def bootstrap_counts(n_manoeuvres: int, n_resamples: int, seed: int) -> np.ndarray:
+    """(B, M) draw counts of a bootstrap over manoeuvres; the same seed gives the same draws."""
+    rng = np.random.default_rng(seed)
+    draws = rng.integers(0, n_manoeuvres, size=(n_resamples, n_manoeuvres))
+    counts = np.zeros((n_resamples, n_manoeuvres))
+    np.add.at(counts, (np.arange(n_resamples)[:, None], draws), 1.0)
+    return counts
+
+
+@dataclass(frozen=True)
+class Interval:
+    value: float
+    lo: float
+    hi: float
+
+    def as_dict(self) -> dict[str, float]:
+        return {"value": self.value, "lo": self.lo, "hi": self.hi}
+
+
+def _interval(point: float, replicates: np.ndarray, confidence: float) -> Interval:
+    tail = 100.0 * (1.0 - confidence) / 2.0
+    finite = replicates[np.isfinite(replicates)]
+    if not np.isfinite(point) or finite.size == 0:
+        return Interval(float(point), float("nan"), float("nan"))
+    lo, hi = np.percentile(finite, [tail, 100.0 - tail])
+    return Interval(float(point), float(lo), float(hi))
+
+
+@dataclass(frozen=True)
+class Contrast:
+    """A comparison the paper discusses: ``candidate`` against ``baseline``.
+
+    Either side is one estimator, or a group whose best (lowest) value is taken per KPI and per
+    bootstrap resample, so that choosing the best of a group is part of what the interval covers.
+    """
+
+    name: str
+    candidate: tuple[str, ...]
+    baseline: tuple[str, ...]
+
+
+def paper_contrasts(available: Iterable[str]) -> list[Contrast]:
+    """The comparisons of section 4.3 whose estimators are all available."""
+    have = set(available)
+    pairs = [
+        ("ukf vs ekf", ("ukf",), ("ekf",)),
+        ("ukf_tyre vs ekf_tyre", ("ukf_tyre",), ("ekf_tyre",)),
+        ("rnn vs ffnn", ("rnn",), ("ffnn",)),
+        ("rnn_tyre vs ffnn_tyre", ("rnn_tyre",), ("ffnn_tyre",)),
+    ]
+    for base in ("ekf", "ukf", "ffnn", "rnn", "hybrid"):
+        pairs.append((f"{base}_tyre vs {base}", (f"{base}_tyre",), (base,)))
+    pairs += [
+        ("data-driven vs model-based (IMU)", ("ffnn", "rnn"), ("ekf", "ukf")),
+        ("data-driven vs model-based (tyre)", ("ffnn_tyre", "rnn_tyre"), ("ekf_tyre", "ukf_tyre")),
+    ]
+    out = []
+    for name, candidate, baseline in pairs:
+        candidate = tuple(c for c in candidate if c in have)
+        baseline = tuple(b for b in baseline if b in have)
+        if candidate and baseline:
+            out.append(Contrast(name, candidate, baseline))
+    return out
+
+
+@dataclass(frozen=True)
+class KpiSummary:
+    """Aggregates with intervals per estimator, and the paired contrasts."""
+
+    estimators: tuple[str, ...]
+    manoeuvres: tuple[str, ...]
+    # aggregates[estimator]["mean"]["rmse"] -> Interval
+    aggregates: Mapping[str, Mapping[str, Mapping[str, Interval]]]
+    # contrasts[name] = {"candidate": best name per kpi, "baseline": ..., "mean": {kpi: {...}}}
+    contrasts: Mapping[str, Mapping[str, object]]
+    n_resamples: int
+    confidence: float
+    seed: int
+
+    def metrics(self) -> dict[str, dict[str, float]]:
+        """The flat DVC metrics: {estimator: {kpi: mean over manoeuvres}}."""
+        return {
+            name: {kpi: self.aggregates[name]["mean"][kpi].value for kpi in KPIS}
+            for name in self.estimators
+        }
+
+    def as_dict(self) -> dict[str, object]:
+        return {
+            "manoeuvres": list(self.manoeuvres),
+            "bootstrap": {
+                "n_resamples": self.n_resamples,
+                "confidence": self.confidence,
+                "seed": self.seed,
+                "unit": "manoeuvre",
+            },
+            "estimators": {
+                name: {
+                    agg: {kpi: iv.as_dict() for kpi, iv in by_kpi.items()}
+                    for agg, by_kpi in by_agg.items()
+                }
+                for name, by_agg in self.aggregates.items()
+            },
+            "contrasts": dict(self.contrasts),
+        }
+
+
+def _group_best(agg: np.ndarray, rows: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
+    """Lowest value over the group's rows per resample, and which row gave it (on agg (B, E))."""
+    sub = agg[:, list(rows)]
+    filled = np.where(np.isfinite(sub), sub, np.inf)
+    which = np.argmin(filled, axis=1)
+    best = np.take_along_axis(sub, which[:, None], axis=1)[:, 0]
+    return best, which
+
+
+def summarise(
+    per_manoeuvre: pd.DataFrame,
+    contrasts: Sequence[Contrast] | None = None,
+    n_resamples: int = 2000,
+    confidence: float = 0.95,
+    seed: int = 0,
+) -> KpiSummary:
+    """Aggregates, bootstrap intervals and paired contrasts from the per-manoeuvre table.
+
+    Contrast numbers are ``diff`` = candidate - baseline in degrees (negative: the candidate
+    is better) and ``improvement_pct`` = (baseline - candidate) / baseline * 100, the form of
+    the percentages in the paper's section 4.3.
+    """
+    arrays = KpiArrays.from_table(per_manoeuvre)
+    if contrasts is None:
+        contrasts = paper_contrasts(arrays.estimators)
+    point = _aggregate(arrays.values, np.ones((1, len(arrays.manoeuvres))))
+    counts = bootstrap_counts(len(arrays.manoeuvres), n_resamples, seed)
+    reps = _aggregate(arrays.values, counts)
+
+    aggregates: dict[str, dict[str, dict[str, Interval]]] = {}
+    for e, name in enumerate(arrays.estimators):
+        aggregates[name] = {
+            agg: {
+                kpi: _interval(point[f"{agg}.{kpi}"][0, e], reps[f"{agg}.{kpi}"][:, e], confidence)
+                for kpi in KPIS
+            }
+            for agg in AGGREGATES
+        }
+
+    row = {name: i for i, name in enumerate(arrays.estimators)}
+    contrast_out: dict[str, dict[str, object]] = {}
+    for contrast in contrasts:
+        unknown = [n for n in (*contrast.candidate, *contrast.baseline) if n not in row]
+        if unknown:
+            raise ValueError(f"contrast '{contrast.name}': estimators not scored: {unknown}")
+        cand_rows = [row[n] for n in contrast.candidate]
+        base_rows = [row[n] for n in contrast.baseline]
+        entry: dict[str, object] = {
+            "candidate_group": list(contrast.candidate),
+            "baseline_group": list(contrast.baseline),
+        }
+        for agg in AGGREGATES:
+            by_kpi = {}
+            for kpi in KPIS:
+                key = f"{agg}.{kpi}"
+                cand_pt, cand_which = _group_best(point[key], cand_rows)
+                base_pt, base_which = _group_best(point[key], base_rows)
+                cand_rep, _ = _group_best(reps[key], cand_rows)
+                base_rep, _ = _group_best(reps[key], base_rows)
+                with np.errstate(invalid="ignore", divide="ignore"):
+                    diff = _interval(cand_pt[0] - base_pt[0], cand_rep - base_rep, confidence)
+                    pct = _interval(
+                        100.0 * (base_pt[0] - cand_pt[0]) / base_pt[0],
+                        100.0 * (base_rep - cand_rep) / base_rep,
+                        confidence,
+                    )
+                by_kpi[kpi] = {
+                    "candidate": contrast.candidate[int(cand_which[0])],
+                    "baseline": contrast.baseline[int(base_which[0])],
+                    "candidate_value": float(cand_pt[0]),
+                    "baseline_value": float(base_pt[0]),
+                    "diff": diff.as_dict(),
+                    "improvement_pct": pct.as_dict(),
+                }
+            entry[agg] = by_kpi
+        contrast_out[contrast.name] = entry
+    return KpiSummary(
+        arrays.estimators,
+        arrays.manoeuvres,
+        aggregates,
+        contrast_out,
+        n_resamples,
+        confidence,
+        seed,
+    )
