@@ -184,6 +184,8 @@ def paper_contrasts(available: Iterable[str]) -> list[Contrast]:
     have = set(available)
     pairs = [
         ("ukf vs ekf", ("ukf",), ("ekf",)),
+        ("ekf_tyre vs ukf", ("ekf_tyre",), ("ukf",)),
+        ("ukf_tyre vs other model-based", ("ukf_tyre",), ("ekf", "ekf_tyre", "ukf")),
         ("ukf_tyre vs ekf_tyre", ("ukf_tyre",), ("ekf_tyre",)),
         ("rnn vs ffnn", ("rnn",), ("ffnn",)),
         ("rnn_tyre vs ffnn_tyre", ("rnn_tyre",), ("ffnn_tyre",)),
@@ -204,6 +206,25 @@ def paper_contrasts(available: Iterable[str]) -> list[Contrast]:
 
 
 @dataclass(frozen=True)
+class Interaction:
+    """``first`` contrast's improvement_pct minus ``second``'s (percentage points)."""
+
+    name: str
+    first: str
+    second: str
+
+
+def paper_interactions() -> list[Interaction]:
+    """The paper: tyre forces help the EKF more than the UKF (the UKF copes better with
+    non-linearity), and help the networks more than the filters."""
+    return [
+        Interaction("tyre benefit: ekf minus ukf", "ekf_tyre vs ekf", "ukf_tyre vs ukf"),
+        Interaction("tyre benefit: ffnn minus ekf", "ffnn_tyre vs ffnn", "ekf_tyre vs ekf"),
+        Interaction("tyre benefit: rnn minus ukf", "rnn_tyre vs rnn", "ukf_tyre vs ukf"),
+    ]
+
+
+@dataclass(frozen=True)
 class KpiSummary:
     """Aggregates with intervals per estimator, and the paired contrasts."""
 
@@ -213,6 +234,8 @@ class KpiSummary:
     aggregates: Mapping[str, Mapping[str, Mapping[str, Interval]]]
     # contrasts[name] = {"candidate": best name per kpi, "baseline": ..., "mean": {kpi: {...}}}
     contrasts: Mapping[str, Mapping[str, object]]
+    # interactions[name][agg][kpi] -> {"value", "lo", "hi"} in percentage points
+    interactions: Mapping[str, Mapping[str, object]]
     n_resamples: int
     confidence: float
     seed: int
@@ -241,6 +264,7 @@ class KpiSummary:
                 for name, by_agg in self.aggregates.items()
             },
             "contrasts": dict(self.contrasts),
+            "interactions": dict(self.interactions),
         }
 
 
@@ -256,6 +280,7 @@ def _group_best(agg: np.ndarray, rows: Sequence[int]) -> tuple[np.ndarray, np.nd
 def summarise(
     per_manoeuvre: pd.DataFrame,
     contrasts: Sequence[Contrast] | None = None,
+    interactions: Sequence[Interaction] | None = None,
     n_resamples: int = 2000,
     confidence: float = 0.95,
     seed: int = 0,
@@ -264,7 +289,9 @@ def summarise(
 
     Contrast numbers are ``diff`` = candidate - baseline in degrees (negative: the candidate
     is better) and ``improvement_pct`` = (baseline - candidate) / baseline * 100, the form of
-    the percentages in the paper's section 4.3.
+    the percentages in the paper's section 4.3. Interactions are differences of two contrasts'
+    improvement_pct, in percentage points, e.g. how much more tyre forces help the EKF than
+    the UKF.
     """
     arrays = KpiArrays.from_table(per_manoeuvre)
     if contrasts is None:
@@ -284,6 +311,8 @@ def summarise(
         }
 
     row = {name: i for i, name in enumerate(arrays.estimators)}
+    # (contrast, aggregate, kpi) -> replicate improvement_pct, kept for the interactions
+    pct_replicates: dict[tuple[str, str, str], tuple[float, np.ndarray]] = {}
     contrast_out: dict[str, dict[str, object]] = {}
     for contrast in contrasts:
         unknown = [n for n in (*contrast.candidate, *contrast.baseline) if n not in row]
@@ -304,27 +333,45 @@ def summarise(
                 cand_rep, _ = _group_best(reps[key], cand_rows)
                 base_rep, _ = _group_best(reps[key], base_rows)
                 with np.errstate(invalid="ignore", divide="ignore"):
-                    diff = _interval(cand_pt[0] - base_pt[0], cand_rep - base_rep, confidence)
-                    pct = _interval(
-                        100.0 * (base_pt[0] - cand_pt[0]) / base_pt[0],
-                        100.0 * (base_rep - cand_rep) / base_rep,
-                        confidence,
-                    )
+                    pct_pt = 100.0 * (base_pt[0] - cand_pt[0]) / base_pt[0]
+                    pct_rep = 100.0 * (base_rep - cand_rep) / base_rep
+                diff = _interval(cand_pt[0] - base_pt[0], cand_rep - base_rep, confidence)
+                pct_replicates[(contrast.name, agg, kpi)] = (float(pct_pt), pct_rep)
                 by_kpi[kpi] = {
                     "candidate": contrast.candidate[int(cand_which[0])],
                     "baseline": contrast.baseline[int(base_which[0])],
                     "candidate_value": float(cand_pt[0]),
                     "baseline_value": float(base_pt[0]),
                     "diff": diff.as_dict(),
-                    "improvement_pct": pct.as_dict(),
+                    "improvement_pct": _interval(pct_pt, pct_rep, confidence).as_dict(),
                 }
             entry[agg] = by_kpi
         contrast_out[contrast.name] = entry
+
+    interaction_out: dict[str, dict[str, object]] = {}
+    for interaction in interactions if interactions is not None else paper_interactions():
+        if not all(
+            (c, "mean", "rmse") in pct_replicates for c in (interaction.first, interaction.second)
+        ):
+            continue
+        entry = {"first": interaction.first, "second": interaction.second}
+        for agg in AGGREGATES:
+            by_kpi = {}
+            for kpi in KPIS:
+                first_pt, first_rep = pct_replicates[(interaction.first, agg, kpi)]
+                second_pt, second_rep = pct_replicates[(interaction.second, agg, kpi)]
+                by_kpi[kpi] = _interval(
+                    first_pt - second_pt, first_rep - second_rep, confidence
+                ).as_dict()
+            entry[agg] = by_kpi
+        interaction_out[interaction.name] = entry
+
     return KpiSummary(
         arrays.estimators,
         arrays.manoeuvres,
         aggregates,
         contrast_out,
+        interaction_out,
         n_resamples,
         confidence,
         seed,

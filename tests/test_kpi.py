@@ -154,3 +154,18 @@ def test_estimators_scored_on_different_manoeuvres_are_refused():
     table = _table({"ekf": [(1.0, 1.0, False), (1.0, 1.0, False)], "ukf": [(1.0, 1.0, False)]})
     with pytest.raises(ValueError, match="ukf"):
         kpi.summarise(table)
+
+
+def test_interaction_is_the_difference_of_two_improvements():
+    rng = np.random.default_rng(9)
+    amplitudes = rng.uniform(0.5, 3.0, size=10)
+    scaled = {"ekf": 1.0, "ekf_tyre": 0.5, "ukf": 0.8, "ukf_tyre": 0.6}
+    table = _table({n: [(a * f, a * f, False) for a in amplitudes] for n, f in scaled.items()})
+    summary = kpi.summarise(table, n_resamples=300, seed=2)
+    benefit = summary.interactions["tyre benefit: ekf minus ukf"]["mean"]["rmse"]
+    # ekf gains 50 %, ukf gains 25 %: tyre forces help the EKF by 25 points more
+    assert benefit["value"] == pytest.approx(25.0)
+    assert benefit["lo"] == pytest.approx(25.0) and benefit["hi"] == pytest.approx(25.0)
+    best = summary.contrasts["ukf_tyre vs other model-based"]["mean"]["rmse"]
+    assert best["baseline"] == "ekf_tyre"
+    assert best["improvement_pct"]["value"] == pytest.approx(100 * (0.5 - 0.6) / 0.5)
