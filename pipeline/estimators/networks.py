@@ -1,0 +1,409 @@
+"""Data-driven sideslip estimators (paper section 3): a feed-forward network and an LSTM.
+
+Four estimators differ only by configuration: ``ffnn`` and ``rnn`` read input set I1 (vx, ax,
+ay, yaw_rate, delta), ``ffnn_tyre`` and ``rnn_tyre`` read I2 (I1 plus the 12 wheel forces).
+Inputs are min-max normalised to [0, 1] with the training set's range; the target beta is
+standardised with the training set's mean and standard deviation (beta in radians is ~0.05,
+and an MSE on that scale makes Xavier-initialised outputs start orders of magnitude off).
+
+A trained network is a folder ``models/networks/<name>/`` with ``spec.json`` (architecture,
+input set, normalisation, the LowPass spec, the window) and ``weights.pt`` (the state dict).
+``predict`` takes a cleaned, unfiltered canonical frame and applies the stored low-pass itself,
+so a new log is seen exactly as the training data was.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import torch
+from torch import nn
+
+from pipeline.schema import IMU, REFERENCE, SAMPLE_RATE_HZ, WHEEL_FORCES, DataError
+from pipeline.signal import LowPass, lowpass_frame
+
+SPEC_FILE = "spec.json"
+WEIGHTS_FILE = "weights.pt"
+SPEC_FORMAT = 1
+
+INPUT_SETS: dict[str, tuple[str, ...]] = {"I1": IMU, "I2": (*IMU, *WHEEL_FORCES)}
+KINDS = ("ffnn", "lstm")
+LSTM_ACTIVATIONS = ("tanh", "sigmoid")
+
+
+@dataclass(frozen=True)
+class Variant:
+    """What distinguishes the four estimators: network kind and input set."""
+
+    kind: str
+    input_set: str
+
+    @property
+    def inputs(self) -> tuple[str, ...]:
+        return INPUT_SETS[self.input_set]
+
+    @property
+    def needs_tyre_forces(self) -> bool:
+        return self.input_set == "I2"
+
+
+VARIANTS: dict[str, Variant] = {
+    "ffnn": Variant("ffnn", "I1"),
+    "ffnn_tyre": Variant("ffnn", "I2"),
+    "rnn": Variant("lstm", "I1"),
+    "rnn_tyre": Variant("lstm", "I2"),
+}
+
+# Paper section 3. The window is 0.20 s at 100 Hz.
+PAPER_HIDDEN: dict[str, tuple[int, ...]] = {
+    "ffnn": (250, 100),
+    "ffnn_tyre": (150, 50),
+    "rnn": (100, 80),
+    "rnn_tyre": (100, 50),
+}
+PAPER_WINDOW = int(round(0.20 * SAMPLE_RATE_HZ))
+PAPER_DROPOUT = 0.2
+
+
+def variant(name: str) -> Variant:
+    if name not in VARIANTS:
+        raise ValueError(f"unknown network '{name}'; known: {tuple(VARIANTS)}")
+    return VARIANTS[name]
+
+
+# --------------------------------------------------------------------------------------------
+# modules
+
+
+def _xavier(module: nn.Module) -> None:
+    """Xavier (Glorot) uniform weights and zero biases, as Keras' default the paper used; the
+    LSTM forget-gate bias starts at 1 (Keras' unit_forget_bias) so early gradients flow."""
+    for name, param in module.named_parameters():
+        if param.dim() >= 2:
+            nn.init.xavier_uniform_(param)
+        else:
+            nn.init.zeros_(param)
+            if name.endswith("bias_ih_l0"):
+                hidden = param.numel() // 4
+                with torch.no_grad():
+                    param[hidden : 2 * hidden] = 1.0
+
+
+class FFNN(nn.Module):
+    """Dense ReLU layers with dropout, one linear output (standardised beta)."""
+
+    def __init__(self, n_inputs: int, hidden: Sequence[int], dropout: float) -> None:
+        super().__init__()
+        layers: list[nn.Module] = []
+        width = n_inputs
+        for units in hidden:
+            layers += [nn.Linear(width, units), nn.ReLU(), nn.Dropout(dropout)]
+            width = units
+        layers.append(nn.Linear(width, 1))
+        self.net = nn.Sequential(*layers)
+        _xavier(self)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x).squeeze(-1)
+
+
+class ActivationLSTM(nn.Module):
+    """An LSTM layer whose cell and output activation is chosen (Keras' ``activation=``).
+
+    PyTorch's fused nn.LSTM hard-codes tanh; the paper's second layer uses a sigmoid. The input
+    projection of all steps is one matrix product; only the recurrence loops over the window.
+    Same parameter names and gate order (i, f, g, o) as nn.LSTM.
+    """
+
+    def __init__(self, input_size: int, hidden_size: int, activation: str = "sigmoid") -> None:
+        super().__init__()
+        if activation not in LSTM_ACTIVATIONS:
+            raise ValueError(f"LSTM activation '{activation}' is not one of {LSTM_ACTIVATIONS}")
+        self.hidden_size = hidden_size
+        self.activation = activation
+        self.weight_ih_l0 = nn.Parameter(torch.empty(4 * hidden_size, input_size))
+        self.weight_hh_l0 = nn.Parameter(torch.empty(4 * hidden_size, hidden_size))
+        self.bias_ih_l0 = nn.Parameter(torch.empty(4 * hidden_size))
+        self.bias_hh_l0 = nn.Parameter(torch.empty(4 * hidden_size))
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, None]:
+        act = torch.sigmoid if self.activation == "sigmoid" else torch.tanh
+        batch, steps, _ = x.shape
+        projected = torch.nn.functional.linear(
+            x, self.weight_ih_l0, self.bias_ih_l0 + self.bias_hh_l0
+        )
+        h = x.new_zeros(batch, self.hidden_size)
+        c = x.new_zeros(batch, self.hidden_size)
+        outputs = []
+        for step in range(steps):
+            gates = projected[:, step] + h @ self.weight_hh_l0.t()
+            i, f, g, o = gates.chunk(4, dim=1)
+            c = torch.sigmoid(f) * c + torch.sigmoid(i) * act(g)
+            h = torch.sigmoid(o) * act(c)
+            outputs.append(h)
+        return torch.stack(outputs, dim=1), None
+
+
+class LSTMNet(nn.Module):
+    """Stacked LSTM layers of the given widths; the last step's state feeds a linear output.
+
+    ``last_activation`` is the activation of the last LSTM layer: "tanh" uses the fused
+    nn.LSTM, "sigmoid" the paper's (Keras) choice in a hand-written cell (docs/networks.md).
+    """
+
+    def __init__(
+        self,
+        n_inputs: int,
+        hidden: Sequence[int],
+        dropout: float,
+        last_activation: str = "tanh",
+    ) -> None:
+        super().__init__()
+        if last_activation not in LSTM_ACTIVATIONS:
+            raise ValueError(f"LSTM activation '{last_activation}' not in {LSTM_ACTIVATIONS}")
+        self.layers = nn.ModuleList()
+        width = n_inputs
+        for index, units in enumerate(hidden):
+            last = index == len(hidden) - 1
+            if last and last_activation == "sigmoid":
+                self.layers.append(ActivationLSTM(width, units, "sigmoid"))
+            else:
+                self.layers.append(nn.LSTM(width, units, batch_first=True))
+            width = units
+        self.dropout = nn.Dropout(dropout)
+        self.head = nn.Linear(width, 1)
+        _xavier(self)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        for layer in self.layers:
+            x, _ = layer(x)
+            x = self.dropout(x)
+        return self.head(x[:, -1]).squeeze(-1)
+
+
+# --------------------------------------------------------------------------------------------
+# specification, normalisation
+
+
+@dataclass
+class NetworkSpec:
+    """Everything needed to rebuild a trained network and feed it a new log."""
+
+    name: str
+    kind: str
+    input_set: str
+    hidden: list[int]
+    dropout: float = PAPER_DROPOUT
+    window: int = 1
+    lstm_activation: str = "tanh"
+    x_min: list[float] = field(default_factory=list)
+    x_max: list[float] = field(default_factory=list)
+    y_mean: float = 0.0
+    y_std: float = 1.0
+    lowpass: dict[str, Any] = field(default_factory=lambda: LowPass().to_dict())
+    training: dict[str, Any] = field(default_factory=dict)
+    format: int = SPEC_FORMAT
+
+    def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            raise ValueError(f"network kind '{self.kind}' is not one of {KINDS}")
+        if self.input_set not in INPUT_SETS:
+            raise ValueError(f"input set '{self.input_set}' is not one of {tuple(INPUT_SETS)}")
+        if self.kind == "ffnn" and self.window != 1:
+            raise ValueError("a feed-forward network sees one sample: window must be 1")
+        if self.window < 1 or not self.hidden:
+            raise ValueError("window must be >= 1 and at least one hidden layer is needed")
+
+    @property
+    def inputs(self) -> tuple[str, ...]:
+        return INPUT_SETS[self.input_set]
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> NetworkSpec:
+        if data.get("format") != SPEC_FORMAT:
+            raise ValueError(f"network spec format {data.get('format')} != {SPEC_FORMAT}")
+        return cls(**data)
+
+
+def build_module(spec: NetworkSpec) -> nn.Module:
+    n_inputs = len(spec.inputs)
+    if spec.kind == "ffnn":
+        return FFNN(n_inputs, spec.hidden, spec.dropout)
+    return LSTMNet(n_inputs, spec.hidden, spec.dropout, spec.lstm_activation)
+
+
+def fit_normalisation(
+    frames: Sequence[pd.DataFrame], inputs: Sequence[str]
+) -> tuple[list[float], list[float], float, float]:
+    """Min-max ranges of the inputs and mean/std of beta over the training frames."""
+    x = np.concatenate([frame_inputs(f, inputs) for f in frames])
+    y = np.concatenate([f[REFERENCE].to_numpy(dtype=float) for f in frames])
+    x_min, x_max = x.min(axis=0), x.max(axis=0)
+    y_std = float(y.std())
+    return x_min.tolist(), x_max.tolist(), float(y.mean()), y_std if y_std > 0 else 1.0
+
+
+def frame_inputs(frame: pd.DataFrame, inputs: Sequence[str], source: str = "frame") -> np.ndarray:
+    """The input channels as an (n, F) float array; fails naming the channel that is missing."""
+    for column in inputs:
+        if column not in frame.columns:
+            raise DataError(source, column, "input channel missing for this network")
+        if frame[column].isna().any():
+            raise DataError(source, column, f"{int(frame[column].isna().sum())} NaN samples")
+    return frame.loc[:, list(inputs)].to_numpy(dtype=np.float64)
+
+
+def normalise(x: np.ndarray, spec: NetworkSpec) -> np.ndarray:
+    """Min-max to [0, 1] with the training range; a constant channel maps to 0."""
+    x_min = np.asarray(spec.x_min)
+    span = np.asarray(spec.x_max) - x_min
+    span = np.where(span > 0, span, 1.0)
+    return ((x - x_min) / span).astype(np.float32)
+
+
+def padded_windows(x: torch.Tensor, window: int) -> torch.Tensor:
+    """(n, F) -> (n, window, F) windows ending at each sample, a strided view of one manoeuvre
+    padded at its start by repeating the first sample."""
+    if window == 1:
+        return x.unsqueeze(1)
+    pad = x[:1].expand(window - 1, -1)
+    return torch.cat([pad, x]).unfold(0, window, 1).transpose(1, 2)
+
+
+# --------------------------------------------------------------------------------------------
+# the trained estimator
+
+
+PREDICT_CHUNK = 8192
+
+
+class TrainedNetwork:
+    """A trained network behind the Estimator protocol of pipeline.estimators.registry."""
+
+    def __init__(self, spec: NetworkSpec, module: nn.Module) -> None:
+        self.spec = spec
+        self.module = module.eval()
+        self.name = spec.name
+        self.needs_tyre_forces = spec.input_set == "I2"
+        self.lowpass = LowPass(**spec.lowpass)
+
+    @property
+    def device(self) -> torch.device:
+        return next(self.module.parameters()).device
+
+    def predict(self, frame: pd.DataFrame, source: str = "frame") -> pd.DataFrame:
+        """beta_hat (rad) and beta_std (NaN: no uncertainty yet) for a cleaned, unfiltered
+        canonical frame; the stored low-pass is applied to the inputs first."""
+        filtered = lowpass_frame(frame, self.lowpass, columns=self.spec.inputs)
+        return self.predict_filtered(filtered, source)
+
+    def predict_filtered(self, frame: pd.DataFrame, source: str = "frame") -> pd.DataFrame:
+        """The same on a frame whose inputs are already low-passed (the filter stage output)."""
+        x = normalise(frame_inputs(frame, self.spec.inputs, source), self.spec)
+        beta_hat = self.predict_normalised(torch.from_numpy(x)) * self.spec.y_std + self.spec.y_mean
+        return pd.DataFrame(
+            {"beta_hat": beta_hat, "beta_std": np.full(len(frame), np.nan)}, index=frame.index
+        )
+
+    @torch.no_grad()
+    def predict_normalised(self, x: torch.Tensor) -> np.ndarray:
+        """Standardised beta for one manoeuvre's normalised (n, F) inputs."""
+        windows = padded_windows(x.to(self.device), self.spec.window)
+        if self.spec.kind == "ffnn":
+            windows = windows[:, 0]
+        # fixed chunks: the same rows always meet the same kernels, so predictions repeat
+        # exactly across processes
+        out = [self.module(windows[s : s + PREDICT_CHUNK]) for s in range(0, len(x), PREDICT_CHUNK)]
+        return torch.cat(out).double().cpu().numpy() if out else np.empty(0)
+
+
+def save_network(network: TrainedNetwork, path: str | Path) -> Path:
+    path = Path(path)
+    path.mkdir(parents=True, exist_ok=True)
+    state = {k: v.detach().cpu() for k, v in network.module.state_dict().items()}
+    torch.save(state, path / WEIGHTS_FILE)
+    with (path / SPEC_FILE).open("w") as handle:
+        json.dump(network.spec.to_dict(), handle, indent=2)
+    return path
+
+
+def load_network(path: str | Path, device: str | torch.device = "cpu") -> TrainedNetwork:
+    """A trained network from its folder (spec.json + weights.pt)."""
+    path = Path(path)
+    spec_path = path / SPEC_FILE
+    if not spec_path.exists():
+        raise FileNotFoundError(f"{spec_path}: not a trained network folder")
+    with spec_path.open() as handle:
+        spec = NetworkSpec.from_dict(json.load(handle))
+    module = build_module(spec)
+    module.load_state_dict(torch.load(path / WEIGHTS_FILE, map_location="cpu", weights_only=True))
+    return TrainedNetwork(spec, module.to(device))
+
+
+def configure_torch(threads: int | None = None, deterministic: bool = True) -> int:
+    """Torch threads matched to the cores (or `threads`), deterministic kernels; returns the
+    thread count. Call once per process before training."""
+    if threads is None:
+        threads = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
+    n = int(threads or os.cpu_count() or 1)
+    torch.set_num_threads(n)
+    torch.use_deterministic_algorithms(deterministic, warn_only=True)
+    if torch.cuda.is_available():
+        torch.backends.cudnn.benchmark = False
+        # cuBLAS needs a fixed workspace for deterministic GEMMs
+        os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
+    return n
+
+
+def default_device() -> torch.device:
+    return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+
+
+def n_parameters(module: nn.Module) -> int:
+    return int(sum(p.numel() for p in module.parameters()))
+
+
+def paper_spec(name: str, lowpass: LowPass | None = None) -> NetworkSpec:
+    """The paper's architecture for an estimator (normalisation still to be fitted)."""
+    v = variant(name)
+    return NetworkSpec(
+        name=name,
+        kind=v.kind,
+        input_set=v.input_set,
+        hidden=list(PAPER_HIDDEN[name]),
+        dropout=PAPER_DROPOUT,
+        window=PAPER_WINDOW if v.kind == "lstm" else 1,
+        lowpass=(lowpass or LowPass()).to_dict(),
+    )
+
+
+__all__ = [
+    "FFNN",
+    "INPUT_SETS",
+    "LSTMNet",
+    "ActivationLSTM",
+    "NetworkSpec",
+    "TrainedNetwork",
+    "VARIANTS",
+    "build_module",
+    "configure_torch",
+    "default_device",
+    "fit_normalisation",
+    "frame_inputs",
+    "load_network",
+    "normalise",
+    "padded_windows",
+    "paper_spec",
+    "save_network",
+    "variant",
+]

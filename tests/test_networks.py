@@ -1,0 +1,226 @@
+"""The sideslip networks: modules, windows, normalisation, training, save/load, predict."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+from pipeline.estimators import networks as nets
+from pipeline.estimators import training
+from pipeline.estimators.registry import load_estimator
+from pipeline.schema import WHEEL_FORCES, DataError
+from pipeline.signal import LowPass, lowpass_frame
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _torch() -> None:
+    nets.configure_torch()
+
+
+@pytest.fixture(scope="module")
+def frames() -> list[pd.DataFrame]:
+    return training.toy_manoeuvres(10, 400, seed=3)
+
+
+def _quick(name: str, frames: list[pd.DataFrame], epochs: int = 3, seed: int = 0):
+    spec = training.fit_spec(nets.paper_spec(name), frames[:7])
+    train = training.build_samples(frames[:7], spec)
+    val = training.build_samples(frames[7:], spec)
+    base = training.PAPER_FFNN if spec.kind == "ffnn" else training.PAPER_LSTM
+    config = dataclasses.replace(base, max_epochs=epochs, seed=seed)
+    return training.train_network(spec, train, val, config, progress=False)
+
+
+def test_activation_lstm_with_tanh_equals_the_fused_lstm() -> None:
+    torch.manual_seed(0)
+    fused = torch.nn.LSTM(5, 12, batch_first=True)
+    cell = nets.ActivationLSTM(5, 12, "tanh")
+    cell.load_state_dict(fused.state_dict())
+    x = torch.rand(7, 20, 5)
+    np.testing.assert_allclose(cell(x)[0].detach(), fused(x)[0].detach(), atol=1e-6)
+    # the sigmoid cell is a different function, not a renamed tanh one
+    sig = nets.ActivationLSTM(5, 12, "sigmoid")
+    sig.load_state_dict(fused.state_dict())
+    assert (sig(x)[0] - fused(x)[0]).abs().max() > 1e-2
+
+
+def test_paper_architectures() -> None:
+    for name, hidden in nets.PAPER_HIDDEN.items():
+        spec = nets.paper_spec(name)
+        module = nets.build_module(spec)
+        assert spec.hidden == list(hidden)
+        n_in = 17 if name.endswith("_tyre") else 5
+        if spec.kind == "ffnn":
+            linears = [m for m in module.modules() if isinstance(m, torch.nn.Linear)]
+            assert [(m.in_features, m.out_features) for m in linears] == [
+                (n_in, hidden[0]),
+                (hidden[0], hidden[1]),
+                (hidden[1], 1),
+            ]
+            assert spec.window == 1
+        else:
+            assert spec.window == 20
+            assert [layer.hidden_size for layer in module.layers] == list(hidden)
+        dropouts = [m.p for m in module.modules() if isinstance(m, torch.nn.Dropout)]
+        assert dropouts and all(p == 0.2 for p in dropouts)
+
+
+def test_xavier_initialisation_bounds() -> None:
+    torch.manual_seed(0)
+    module = nets.FFNN(5, [250, 100], 0.2)
+    first = module.net[0]
+    bound = np.sqrt(6.0 / (5 + 250))
+    assert first.weight.abs().max() <= bound
+    assert first.weight.abs().max() > 0.9 * bound  # uniform over the whole Xavier range
+    assert torch.all(first.bias == 0)
+
+
+def test_windows_repeat_the_first_sample_and_never_cross_manoeuvres(
+    frames: list[pd.DataFrame],
+) -> None:
+    spec = training.fit_spec(nets.paper_spec("rnn"), frames[:3])
+    samples = training.build_samples(frames[:3], spec, max_window=30)
+    window = 20
+    samples = samples.with_window(window)
+    # oracle: windows built sample by sample from each manoeuvre on its own
+    expected = []
+    for frame in frames[:3]:
+        x = nets.normalise(nets.frame_inputs(frame, spec.inputs), spec)
+        for k in range(len(x)):
+            rows = [max(j, 0) for j in range(k - window + 1, k + 1)]
+            expected.append(x[rows])
+    got = samples.inputs(torch.arange(len(samples))).numpy()
+    np.testing.assert_array_equal(got, np.stack(expected))
+    # and predict's own windows agree with training's for one manoeuvre
+    x1 = torch.from_numpy(nets.normalise(nets.frame_inputs(frames[1], spec.inputs), spec))
+    n0 = len(frames[0])
+    np.testing.assert_array_equal(
+        nets.padded_windows(x1, window).numpy(), got[n0 : n0 + len(frames[1])]
+    )
+
+
+def test_normalisation_uses_the_training_set_only(frames: list[pd.DataFrame]) -> None:
+    spec = training.fit_spec(nets.paper_spec("ffnn_tyre"), frames[:4])
+    x_train = np.concatenate([f[list(spec.inputs)].to_numpy() for f in frames[:4]])
+    np.testing.assert_allclose(spec.x_min, x_train.min(axis=0))
+    np.testing.assert_allclose(spec.x_max, x_train.max(axis=0))
+    x_all = np.concatenate([f[list(spec.inputs)].to_numpy() for f in frames])
+    assert not np.allclose(spec.x_min, x_all.min(axis=0))  # the others were not used
+    scaled = nets.normalise(x_train, spec)
+    assert scaled.min() == pytest.approx(0.0) and scaled.max() == pytest.approx(1.0, abs=1e-6)
+    beta = np.concatenate([f["beta"].to_numpy() for f in frames[:4]])
+    assert spec.y_mean == pytest.approx(beta.mean()) and spec.y_std == pytest.approx(beta.std())
+
+
+def test_training_learns_and_early_stopping_keeps_the_best_epoch(
+    frames: list[pd.DataFrame],
+) -> None:
+    result = _quick("ffnn", frames, epochs=6)
+    # standardised target: a constant predictor scores about 1
+    assert result.best_val_loss < 0.6
+    assert result.best_val_loss == min(result.val_loss)
+    assert result.best_epoch == int(np.argmin(result.val_loss))
+    # the restored weights are the best epoch's: re-evaluating gives the best loss
+    spec = result.network.spec
+    val = training.build_samples(frames[7:], spec)
+    assert training.evaluate_loss(result.network.module, val) == pytest.approx(
+        result.best_val_loss, rel=1e-5
+    )
+
+
+def test_early_stopping_stops_after_patience(frames: list[pd.DataFrame]) -> None:
+    spec = training.fit_spec(nets.paper_spec("ffnn"), frames[:7])
+    train = training.build_samples(frames[:7], spec)
+    val = training.build_samples(frames[7:], spec)
+    # a learning rate this large diverges or stalls: patience 1 must stop well before 30
+    config = training.TrainConfig(lr=0.5, batch_size=64, patience=1, max_epochs=30)
+    result = training.train_network(spec, train, val, config, progress=False)
+    assert result.stopped_early and result.epochs < 30
+    assert result.epochs == result.best_epoch + 2
+
+
+def test_training_is_deterministic(frames: list[pd.DataFrame]) -> None:
+    a = _quick("rnn", frames, epochs=2, seed=5)
+    b = _quick("rnn", frames, epochs=2, seed=5)
+    c = _quick("rnn", frames, epochs=2, seed=6)
+    assert a.val_loss == b.val_loss
+    for (ka, va), (_, vb) in zip(
+        a.network.module.state_dict().items(), b.network.module.state_dict().items(), strict=True
+    ):
+        assert torch.equal(va, vb), ka
+    assert a.val_loss != c.val_loss
+
+
+def test_predict_applies_the_stored_lowpass(frames: list[pd.DataFrame]) -> None:
+    result = _quick("rnn_tyre", frames, epochs=1)
+    network = result.network
+    clean = frames[8].copy()
+    clean.index = pd.RangeIndex(100, 100 + len(clean))
+    out = network.predict(clean)
+    assert list(out.columns) == ["beta_hat", "beta_std"]
+    assert out.index.equals(clean.index)
+    assert out["beta_std"].isna().all() and np.isfinite(out["beta_hat"]).all()
+    filtered = lowpass_frame(clean, LowPass(**network.spec.lowpass), columns=network.spec.inputs)
+    np.testing.assert_array_equal(out["beta_hat"], network.predict_filtered(filtered)["beta_hat"])
+    # and the filter made a difference, so the test could have failed
+    assert not np.array_equal(out["beta_hat"], network.predict_filtered(clean)["beta_hat"])
+    assert network.needs_tyre_forces and network.name == "rnn_tyre"
+
+
+def test_predict_names_a_missing_channel(frames: list[pd.DataFrame]) -> None:
+    network = _quick("ffnn_tyre", frames, epochs=1).network
+    with pytest.raises(DataError, match="fy_rl"):
+        network.predict(frames[8].drop(columns=["fy_rl"]), source="log.mf4")
+    no_forces = frames[8].drop(columns=list(WHEEL_FORCES))
+    imu_only = _quick("ffnn", frames, epochs=1).network
+    assert not imu_only.needs_tyre_forces
+    assert len(imu_only.predict(no_forces)) == len(no_forces)
+
+
+def test_saved_network_reproduces_predictions_in_a_fresh_process(
+    frames: list[pd.DataFrame], tmp_path: Path
+) -> None:
+    for name in ("ffnn", "rnn"):
+        network = _quick(name, frames, epochs=1).network
+        folder = nets.save_network(network, tmp_path / "models" / "networks" / name)
+        spec = json.loads((folder / nets.SPEC_FILE).read_text())
+        assert spec["lowpass"] == LowPass().to_dict() and spec["input_set"] == "I1"
+        log = tmp_path / f"{name}_log.parquet"
+        frames[9].to_parquet(log)
+        expected = network.predict(frames[9])["beta_hat"].to_numpy()
+        script = (
+            "import sys, numpy as np, pandas as pd\n"
+            "from pipeline.estimators.registry import load_estimator\n"
+            "est = load_estimator(sys.argv[1], sys.argv[2])\n"
+            "out = est.predict(pd.read_parquet(sys.argv[3]))\n"
+            "np.save(sys.argv[4], out['beta_hat'].to_numpy())\n"
+        )
+        target = tmp_path / f"{name}.npy"
+        subprocess.run(
+            [sys.executable, "-c", script, name, str(tmp_path / "models"), str(log), str(target)],
+            check=True,
+            cwd=REPO,
+            timeout=120,
+        )
+        np.testing.assert_array_equal(np.load(target), expected)
+    # the registry in this process finds the same folder layout
+    assert load_estimator("rnn", tmp_path / "models").name == "rnn"
+
+
+def test_spec_rejects_inconsistent_configurations() -> None:
+    with pytest.raises(ValueError, match="window must be 1"):
+        nets.NetworkSpec(name="x", kind="ffnn", input_set="I1", hidden=[8], window=5)
+    with pytest.raises(ValueError, match="input set"):
+        nets.NetworkSpec(name="x", kind="lstm", input_set="I3", hidden=[8], window=5)
+    with pytest.raises(ValueError, match="unknown network"):
+        nets.variant("cnn")
