@@ -1,0 +1,1 @@
+"""Benchmark scripts: each bench_<topic>.py has run() -> dict of named figures."""

@@ -1,0 +1,1 @@
+"""Sideslip estimators: model-based filters and data-driven networks behind one protocol."""

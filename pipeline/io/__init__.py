@@ -1,0 +1,1 @@
+"""Readers and writers: vendor log formats in, canonical Parquet out."""

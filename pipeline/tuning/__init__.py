@@ -1,0 +1,1 @@
+"""Bayesian tuning of the filters (TSBO) and hyper-parameter search of the networks."""

@@ -1,0 +1,107 @@
+"""ingest: vendor logs + catalogue + channel map -> data/canonical (Parquet + manifest)."""
+
+from __future__ import annotations
+
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import pandas as pd
+from tqdm import tqdm
+
+from pipeline import tracking
+from pipeline.ingest import (
+    IngestReport,
+    ingest_file,
+    list_logs,
+    manifest_row,
+    match_catalogue,
+    read_catalogue,
+)
+from pipeline.io.canonical import write_dataset
+from pipeline.io.channel_map import load_channel_map
+from pipeline.schema import DataError
+from stages.common import load_params, run_stage, setup_logging, write_json
+
+OUT_DIR = Path("data/canonical")
+REPORT = Path("reports/ingest.json")
+
+
+def _ingest_one(args: tuple) -> tuple[str, pd.DataFrame | None, dict]:
+    path, channel_map, rate_hz = args
+    try:
+        frame, entry = ingest_file(path, channel_map, rate_hz)
+        return path.name, frame, entry
+    except DataError as err:
+        return path.name, None, {"error": str(err)}
+
+
+def main() -> None:
+    log = setup_logging("ingest")
+    params = load_params()
+    cfg = params["ingest"]
+    log_dir = Path(cfg["log_dir"])
+    channel_map = load_channel_map(cfg["channel_map"])
+    catalogue_path = log_dir / cfg["catalogue"]
+    catalogue = read_catalogue(catalogue_path)
+    logs = list_logs(log_dir, cfg["catalogue"])
+    report = IngestReport()
+    rows = match_catalogue(logs, catalogue, str(catalogue_path), report)
+    rate_hz = float(cfg["sample_rate_hz"])
+    on_error = cfg.get("on_error", "fail")
+    log.info("ingesting %d logs from %s with %s", len(rows), log_dir, cfg["channel_map"])
+
+    jobs = [(log_dir / f, channel_map, rate_hz) for f in rows["file"]]
+    frames: dict[str, pd.DataFrame] = {}
+    manifest = []
+    with ProcessPoolExecutor(max_workers=int(cfg.get("workers", 2))) as pool:
+        results = list(
+            tqdm(pool.map(_ingest_one, jobs, chunksize=4), total=len(jobs), desc="ingest")
+        )
+    for (_, row), (name, frame, entry) in zip(rows.iterrows(), results, strict=True):
+        report.files[name] = entry
+        if frame is None:
+            if on_error == "fail":
+                raise DataError(str(log_dir / name), None, entry["error"].split(": ", 1)[-1])
+            report.warn(f"skipped: {entry['error']}")
+            continue
+        for column, count in entry["nan_samples"].items():
+            report.warn(
+                f"{log_dir / name}, channel '{column}': {count} NaN samples (cleaned later)"
+            )
+        frames[row["manoeuvre_id"]] = frame
+        manifest.append(manifest_row(row, frame, rate_hz))
+    manifest_df = pd.DataFrame(manifest)
+    write_dataset(OUT_DIR, manifest_df, frames)
+    n_skipped = len(rows) - len(frames)
+    write_json(
+        REPORT,
+        {
+            "n_logs": len(rows),
+            "n_ingested": len(frames),
+            "n_skipped": n_skipped,
+            "warnings": report.warnings,
+            "files": report.files,
+        },
+    )
+    log.info(
+        "wrote %d manoeuvres (%.1f min) to %s; %d skipped",
+        len(frames),
+        manifest_df["duration_s"].sum() / 60,
+        OUT_DIR,
+        n_skipped,
+    )
+    with tracking.stage_run("ingest", params=cfg, inputs=[log_dir, Path(cfg["channel_map"])]):
+        tracking.log_dataset(manifest_df, "canonical", str(OUT_DIR), "ingest")
+        tracking.log_metrics(
+            {
+                "n_manoeuvres": len(frames),
+                "n_skipped": n_skipped,
+                "duration_min": float(manifest_df["duration_s"].sum() / 60),
+                "n_warnings": len(report.warnings),
+            }
+        )
+        tracking.log_artifact(REPORT)
+
+
+if __name__ == "__main__":
+    run_stage(main)

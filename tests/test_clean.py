@@ -1,0 +1,97 @@
+"""Cleaning removes sensor spikes and slow samples, keeps real limit dynamics, counts everything."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from pipeline.clean import CleanConfig, clean_manoeuvre, find_spikes
+from tests import logfactory
+
+
+NOISE = {"ay": 0.05, "yaw_rate": 0.002, "beta": 0.002, "delta": 0.0005, "ax": 0.05, "vx": 0.02}
+
+
+def _limit_peak_manoeuvre(n: int = 1200, noisy: bool = False) -> pd.DataFrame:
+    """A j-turn-like transient: ay, yaw rate, beta and lateral forces rise together, fast."""
+    frame = logfactory.canonical_manoeuvre(n=n)
+    if noisy:  # sensor-like white noise on every channel
+        rng = np.random.default_rng(1)
+        for column in frame.columns.drop("t"):
+            frame[column] += rng.normal(0.0, NOISE.get(column, 30.0), n)
+    t = frame["t"].to_numpy()
+    bump = np.exp(-(((t - 6.0) / 0.12) ** 2))  # a 0.25 s wide peak at the limit
+    frame["ay"] += 4.0 * bump
+    frame["yaw_rate"] += 0.25 * bump
+    frame["beta"] += np.radians(7.0) * bump
+    for wheel in ("fl", "fr", "rl", "rr"):
+        frame[f"fy_{wheel}"] += 2500.0 * bump
+    frame["delta"] += 0.05 * bump
+    return frame
+
+
+@pytest.mark.parametrize("noisy", [False, True])
+def test_spike_in_one_channel_is_interpolated_and_counted(noisy):
+    frame = _limit_peak_manoeuvre(noisy=noisy)
+    clean_ay = frame["ay"].copy()
+    frame.loc[300, "ay"] += 25.0  # an IMU spike no other channel sees
+    frame.loc[700:701, "fz_fl"] += 20000.0
+    out, report = clean_manoeuvre(frame, CleanConfig())
+    assert report.removed["ay"]["spike_interpolated"] == 1
+    assert report.removed["fz_fl"]["spike_interpolated"] == 2
+    assert abs(out.loc[300, "ay"] - clean_ay[300]) < 0.2
+
+
+@pytest.mark.parametrize("noisy", [False, True])
+def test_limit_peak_that_channels_agree_on_is_kept(noisy):
+    frame = _limit_peak_manoeuvre(noisy=noisy)
+    spikes = find_spikes(frame, CleanConfig())
+    peak = slice(590, 610)
+    for channel in ("ay", "yaw_rate", "beta", "fy_fl"):
+        assert channel not in spikes or not spikes[channel][peak].any(), channel
+    out, _ = clean_manoeuvre(frame, CleanConfig())
+    assert np.degrees(out["beta"].max()) > 6.5
+
+
+def test_slow_samples_removed_and_counted():
+    frame = logfactory.canonical_manoeuvre(n=1000)
+    frame.loc[900:, "vx"] = np.linspace(2.4, 0.0, 100)  # the car stops at the end
+    out, report = clean_manoeuvre(frame, CleanConfig())
+    assert len(out) == 900
+    assert report.removed["vx"]["below_vx_min"] == 100
+    assert out["t"].iloc[0] == 0.0
+
+
+def test_manoeuvre_entirely_below_threshold_is_reported_not_dropped_silently():
+    frame = logfactory.canonical_manoeuvre(n=500)
+    frame["vx"] = 1.5
+    out, report = clean_manoeuvre(frame, CleanConfig())
+    assert out is None
+    assert report.excluded and "no sample left" in report.excluded
+    assert report.removed["vx"]["below_vx_min"] == 500
+
+
+def test_nan_bursts_short_bridged_long_cut():
+    frame = logfactory.canonical_manoeuvre(n=1000)
+    frame.loc[200:202, "yaw_rate"] = np.nan  # 3 samples: bridged
+    frame.loc[800:849, "ay"] = np.nan  # 0.5 s: the series ends before it
+    out, report = clean_manoeuvre(frame, CleanConfig())
+    assert report.removed["yaw_rate"]["nan_interpolated"] == 3
+    assert report.removed["ay"]["nan_burst_removed"] == 50
+    assert report.removed["all"]["outside_longest_valid_stretch"] == 150
+    assert len(out) == 800 and out.notna().all().all()
+
+
+def test_too_short_after_cleaning_is_excluded():
+    frame = logfactory.canonical_manoeuvre(n=1000)
+    frame.loc[30:, "vx"] = 1.0
+    out, report = clean_manoeuvre(frame, CleanConfig(min_samples=50))
+    assert out is None and "fewer than min_samples" in report.excluded
+
+
+def test_clean_data_passes_unchanged():
+    frame = logfactory.canonical_manoeuvre(n=800)
+    out, report = clean_manoeuvre(frame, CleanConfig())
+    assert report.removed == {}
+    pd.testing.assert_frame_equal(out, frame)
