@@ -195,6 +195,8 @@ def paper_contrasts(available: Iterable[str]) -> list[Contrast]:
     pairs += [
         ("data-driven vs model-based (IMU)", ("ffnn", "rnn"), ("ekf", "ukf")),
         ("data-driven vs model-based (tyre)", ("ffnn_tyre", "rnn_tyre"), ("ekf_tyre", "ukf_tyre")),
+        ("data-driven tyre vs IMU", ("ffnn_tyre", "rnn_tyre"), ("ffnn", "rnn")),
+        ("model-based tyre vs IMU", ("ekf_tyre", "ukf_tyre"), ("ekf", "ukf")),
     ]
     out = []
     for name, candidate, baseline in pairs:
@@ -219,8 +221,11 @@ def paper_interactions() -> list[Interaction]:
     non-linearity), and help the networks more than the filters."""
     return [
         Interaction("tyre benefit: ekf minus ukf", "ekf_tyre vs ekf", "ukf_tyre vs ukf"),
-        Interaction("tyre benefit: ffnn minus ekf", "ffnn_tyre vs ffnn", "ekf_tyre vs ekf"),
-        Interaction("tyre benefit: rnn minus ukf", "rnn_tyre vs rnn", "ukf_tyre vs ukf"),
+        Interaction(
+            "tyre benefit: data-driven minus model-based",
+            "data-driven tyre vs IMU",
+            "model-based tyre vs IMU",
+        ),
     ]
 
 

@@ -1,0 +1,173 @@
+import numpy as np
+import pandas as pd
+import pytest
+
+from pipeline import evaluate, kpi, report
+from pipeline.schema import DT, WHEEL_FORCES, Manoeuvre
+
+# per-estimator error scale: the paper's ordering within each table (ukf_tyre, ffnn_tyre best)
+SCALE = {
+    "ekf": 1.0,
+    "ekf_tyre": 0.9,
+    "ukf": 0.92,
+    "ukf_tyre": 0.8,
+    "ffnn": 0.85,
+    "ffnn_tyre": 0.4,
+    "rnn": 0.88,
+    "rnn_tyre": 0.45,
+}
+
+
+class ScaledErrorEstimator:
+    """Test double: error = scale * a fixed per-manoeuvre error pattern (deg)."""
+
+    def __init__(self, name: str, scale: float) -> None:
+        self.name = name
+        self.scale = scale
+        self.needs_tyre_forces = name.endswith("_tyre")
+
+    def predict(self, frame: pd.DataFrame) -> pd.DataFrame:
+        n = len(frame)
+        pattern = 0.5 * np.sin(np.arange(n) / 7.0) + 0.3 * frame["ay"].to_numpy() / 6.0
+        out = pd.DataFrame(
+            {
+                "beta_hat": frame["beta"].to_numpy() + np.radians(self.scale * pattern),
+                "beta_std": np.full(n, np.nan),
+            }
+        )
+        if self.name.startswith(("ekf", "ukf")):
+            fy_front = frame["fy_fl"].to_numpy() + frame["fy_fr"].to_numpy()
+            out["fy_front_hat"] = fy_front * (1 - 0.1 * self.scale)
+            out["adapt_front"] = (np.abs(frame["ay"].to_numpy()) > 5.0).astype(float)
+        return out
+
+
+def manoeuvre(manoeuvre_id: str, type_: str, beta_peak: float, n: int = 250) -> Manoeuvre:
+    shape = np.sin(np.pi * np.arange(n) / (n - 1))
+    data = {
+        "t": np.arange(n) * DT,
+        "vx": np.full(n, 20.0),
+        "ax": np.zeros(n),
+        "ay": 7.0 * shape,
+        "yaw_rate": 0.3 * shape,
+        "delta": 0.05 * shape,
+        **{c: 1500.0 * shape for c in WHEEL_FORCES},
+        "beta": np.radians(beta_peak) * shape,
+    }
+    return Manoeuvre(manoeuvre_id, type_, True, pd.DataFrame(data))
+
+
+@pytest.fixture(scope="module")
+def evaluated():
+    manoeuvres = [
+        manoeuvre("jt_small", "j_turn", 2.0),
+        manoeuvre("jt_limit", "j_turn", 6.0),
+        manoeuvre("sl", "slalom", 3.0, n=300),
+        manoeuvre("sk", "skidpad", 1.0),
+        manoeuvre("lap", "track_lap", 4.0, n=400),
+    ]
+    estimators = {n: ScaledErrorEstimator(n, s) for n, s in SCALE.items()}
+    result = evaluate.evaluate(estimators, manoeuvres, progress=False)
+    summary = kpi.summarise(result.per_manoeuvre, n_resamples=200, seed=0)
+    return manoeuvres, result, summary
+
+
+def test_tables_bold_the_best_of_each_row_and_show_intervals(evaluated):
+    _, _, summary = evaluated
+    text = report.kpi_tables_markdown(summary, skipped={})
+    table1 = text.split("## Table 1")[1].split("## Table 2")[0]
+    rmse_row = next(line for line in table1.splitlines() if line.startswith("| RMSE |"))
+    cells = [c.strip() for c in rmse_row.strip("|").split("|")][1:]
+    assert len(cells) == 4
+    # ukf_tyre (4th column) has the smallest errors of the model-based estimators
+    assert cells[3].startswith("**") and not any(c.startswith("**") for c in cells[:3])
+    value = summary.aggregates["ukf_tyre"]["mean"]["rmse"]
+    assert f"**{value.value:.3f}** [{value.lo:.3f}, {value.hi:.3f}]" == cells[3]
+    table2 = text.split("## Table 2")[1].split("## Pooled")[0]
+    rmse_row = next(line for line in table2.splitlines() if line.startswith("| RMSE |"))
+    assert rmse_row.split("|")[3].strip().startswith("**")  # FFNN Tyre
+
+
+def test_a_skipped_estimator_shows_as_not_available(evaluated):
+    _, result, _ = evaluated
+    table = result.per_manoeuvre[~result.per_manoeuvre["estimator"].str.endswith("_tyre")]
+    summary = kpi.summarise(table, n_resamples=50, seed=0)
+    skipped = {n: "the test data has no tyre forces" for n in SCALE if n.endswith("_tyre")}
+    text = report.kpi_tables_markdown(summary, skipped=skipped)
+    assert "n/a*" in text and "EKF Tyre: the test data has no tyre forces" in text
+    findings = report.findings_markdown(summary, skipped)
+    assert "Tyre forces improve the EKF: **not evaluated**" in findings
+
+
+def test_findings_verdicts_follow_the_sign_and_the_interval(evaluated):
+    _, _, summary = evaluated
+    results = {(r["claim"], r["source"]): r for r in report.check_claims(summary)}
+    ukf = results[("UKF outperforms EKF on all four KPIs", "ukf vs ekf")]
+    # ukf's error is exactly 0.92 x ekf's on every sample: an 8 % gain in every resample
+    assert ukf["overall"] == "holds"
+    for row in ukf["kpis"]:
+        assert row["pct"]["value"] == pytest.approx(8.0)
+    rnn = results[
+        ("IMU only: the RNN is better than the FFNN in the non-linear range", "rnn vs ffnn")
+    ]
+    assert rnn["overall"] == "does not hold"  # rnn's errors are larger here
+    assert all(r["verdict"] == "reversed" for r in rnn["kpis"])
+    # the paper's own figures, recomputed from its Tables: UKF vs EKF RMSE_nl is 12.1 %
+    nl = next(r for r in ukf["kpis"] if r["kpi"] == "rmse_nl")
+    assert nl["paper_pct"] == pytest.approx(100 * (0.563 - 0.490) / 0.563)
+    text = report.findings_markdown(summary)
+    assert "## 1. UKF outperforms EKF on all four KPIs: **holds**" in text
+
+
+def test_verdict_close_and_not_significant():
+    close = report.Claim("c", "x", ("rmse",), "close")
+    assert report.verdict(close, {"value": 1.0, "lo": -2.0, "hi": 3.0}) == "holds"
+    assert report.verdict(close, {"value": 1.0, "lo": -9.0, "hi": 9.0}).startswith("consistent")
+    assert report.verdict(close, {"value": 9.0, "lo": 6.0, "hi": 12.0}) == "does not hold"
+    better = report.Claim("b", "x", ("rmse",), "better")
+    assert report.verdict(better, {"value": 2.0, "lo": -1.0, "hi": 4.0}) == "holds, not significant"
+    worse = report.Claim("w", "x", ("rmse",), "worse")
+    assert report.verdict(worse, {"value": -2.0, "lo": -4.0, "hi": -1.0}) == "holds"
+
+
+def test_error_histogram_has_quarter_degree_bins_with_an_edge_at_zero():
+    p = pd.DataFrame({"beta": np.zeros(5), "beta_hat": np.radians([-0.3, -0.1, 0.1, 0.2, 0.6])})
+    hist = report.error_histogram({"ekf": {"m": p}}, bin_width=0.25)
+    assert np.allclose(hist["bin_hi"] - hist["bin_lo"], 0.25)
+    assert hist["bin_lo"].iloc[0] == pytest.approx(-0.5)
+    assert 0.0 in set(np.round(hist["bin_lo"], 12))
+    counts = dict(zip(np.round(hist["bin_lo"], 3), hist["ekf"], strict=True))
+    assert counts == {-0.5: 1, -0.25: 1, 0.0: 2, 0.25: 0, 0.5: 1}
+
+
+def test_write_plots_picks_the_limit_j_turn_and_writes_every_figure(evaluated, tmp_path):
+    manoeuvres, result, _ = evaluated
+    written = report.write_plots(result.predictions, manoeuvres, tmp_path)
+    assert written["manoeuvres"] == {
+        "jturn": "jt_limit",
+        "slalom": "sl",
+        "track_lap": "lap",
+        "skidpad": "sk",
+    }
+    for name in ("fig4", "fig5", "fig6", "fig7", "fig8", "fig9", "fig10"):
+        assert (tmp_path / f"{name}.png").stat().st_size > 1000
+    jturn = pd.read_csv(tmp_path / "jturn_limit.csv")
+    assert list(jturn.columns) == ["t", "beta", *SCALE]
+    assert jturn["beta"].max() == pytest.approx(6.0, rel=1e-3)
+    hist = pd.read_csv(tmp_path / "error_hist.csv")
+    assert hist["ekf"].sum() == sum(len(m.data) for m in manoeuvres)
+    force = pd.read_csv(tmp_path / "skidpad_front_force.csv")
+    assert {"fy_front", "fy_front_ekf", "adapt_front_ekf_tyre", "ay"} <= set(force.columns)
+    # the estimate is (1 - 0.1 scale) x measured: its RMS mismatch is 0.1 scale x RMS force
+    rms = np.sqrt(np.mean(force["fy_front"] ** 2))
+    assert written["front_force_rms_n"]["ekf"] == pytest.approx(0.1 * rms)
+
+
+def test_write_plots_without_such_manoeuvres_reports_what_is_missing(evaluated, tmp_path):
+    manoeuvres, result, _ = evaluated
+    only = [m for m in manoeuvres if m.type == "slalom"]
+    predictions = {n: {"sl": by_id["sl"]} for n, by_id in result.predictions.items()}
+    written = report.write_plots(predictions, only, tmp_path)
+    assert set(written["missing"]) == {"jturn", "track_lap", "skidpad"}
+    assert not (tmp_path / "fig5.png").exists()
+    assert (tmp_path / "fig10.png").exists()
