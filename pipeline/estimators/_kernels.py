@@ -1,0 +1,556 @@
+"""Compiled EKF / UKF kernels for the single-track model (numba).
+
+The four estimators share one step function: `is_ukf` picks the EKF or UKF propagation, `nz`
+picks the measurement set (2: Y1 = ay, r; 4: Y2 adds the axle lateral forces with the Eq. 6
+adaptation and its hysteresis). The step follows filterpy's ExtendedKalmanFilter (Joseph-form
+update) and UnscentedKalmanFilter with MerweScaledSigmaPoints operation for operation, so that
+filterpy is a bit-for-bit-close oracle (tests/test_filters.py):
+
+  EKF  predict: A = df/dx(x), x = f(x), P = A P A' + Q
+       update:  S = H P H' + R, K = P H' S^-1, x += K (z - h(x)),
+                P = (I - K H) P (I - K H)' + K R K'
+  UKF  predict: sigma points of (x, P), propagated; x, P = UT(.) + Q; sigma points redrawn
+                from the prior (filterpy does this at the end of predict)
+       update:  sigmas through h; zp, S = UT(.) + R; K = Pxz S^-1; x += K (z - zp);
+                P -= K S K'
+
+Step k = 0 is an update of the initial state only; step k >= 1 predicts with the previous
+sample's inputs (explicit Euler) and updates with the current sample.
+
+The tyre-force adaptation (Eq. 6) compares the measured axle forces with the model forces at
+the prior mean; a flag per axle switches on when |dF| > Tr and off when |dF| < Tr_low (the
+hysteresis loop); while on, sigma = sigma_nom - r_max (1 - exp(-0.05 ((|dF| - Tr) / slope)^2)),
+floored at SIGMA_FLOOR * sigma_nom so that R stays positive definite.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+from pipeline.vehicle import (
+    measurement,
+    measurement_jacobian,
+    transition,
+    transition_jacobian,
+)
+
+# indices into theta, the per-candidate filter parameter vector
+(
+    T_SIGMA_VY,
+    T_SIGMA_R,
+    T_SIGMA_AY,
+    T_SIGMA_YAW,
+    T_SIGMA_FY_FRONT,
+    T_SIGMA_FY_REAR,
+    T_ADAPT,
+    T_TR,
+    T_TR_LOW,
+    T_R_MAX,
+    T_SLOPE,
+    T_P0_VY,
+    T_P0_R,
+    T_UKF_ALPHA,
+    T_UKF_BETA,
+    T_UKF_KAPPA,
+) = range(16)
+N_THETA = 16
+
+# aux state: hysteresis flags, step counter, previous inputs
+A_FLAG_FRONT, A_FLAG_REAR, A_STEP, A_DELTA_PREV, A_VX_PREV = range(5)
+N_AUX = 5
+
+# diagnostics columns written by run_manoeuvre
+D_BETA_STD, D_VY, D_YAW_RATE, D_FY_FRONT, D_FY_REAR, D_ADAPT_FRONT, D_ADAPT_REAR = range(7)
+N_DIAG = 7
+
+# per-(candidate, manoeuvre) error statistics written by batch_errors
+E_SSE, E_N, E_SSE_NL, E_N_NL, E_MAX, E_MAX_NL = range(6)
+N_ERR = 6
+
+SIGMA_FLOOR = 1e-3
+WORK_ROWS = 40
+WORK_COLS = 8
+
+
+@nb.njit(cache=True)
+def _invert_spd(a: np.ndarray, out: np.ndarray, n: int, m: np.ndarray) -> bool:
+    """Gauss-Jordan inverse without pivoting; False when a pivot is not positive, which for a
+    symmetric matrix means it is not positive definite (the divergence test for S). `m` is
+    an n x 2n scratch block."""
+    for i in range(n):
+        for j in range(n):
+            m[i, j] = a[i, j]
+            m[i, n + j] = 1.0 if i == j else 0.0
+    for c in range(n):
+        piv = m[c, c]
+        if not piv > 0.0 or not math.isfinite(piv):
+            return False
+        inv_piv = 1.0 / piv
+        for j in range(2 * n):
+            m[c, j] *= inv_piv
+        for i in range(n):
+            if i != c:
+                f = m[i, c]
+                if f != 0.0:
+                    for j in range(2 * n):
+                        m[i, j] -= f * m[c, j]
+    for i in range(n):
+        for j in range(n):
+            out[i, j] = m[i, n + j]
+    return True
+
+
+@nb.njit(cache=True)
+def _sigma_points(x: np.ndarray, P: np.ndarray, lam: float, sig: np.ndarray) -> bool:
+    """Merwe scaled sigma points of a 2-state Gaussian, rows as filterpy orders them: the
+    upper Cholesky factor U of (n + lambda) P (reading P's upper triangle, as
+    scipy.linalg.cholesky does), sigma_{1+k} = x + U[k], sigma_{3+k} = x - U[k]."""
+    s = 2.0 + lam
+    a = s * P[0, 0]
+    b = s * P[0, 1]
+    d = s * P[1, 1]
+    if not a > 0.0:
+        return False
+    u00 = math.sqrt(a)
+    u01 = b / u00
+    rem = d - u01 * u01
+    if not rem > 0.0:
+        return False
+    u11 = math.sqrt(rem)
+    sig[0, 0] = x[0]
+    sig[0, 1] = x[1]
+    sig[1, 0] = x[0] + u00
+    sig[1, 1] = x[1] + u01
+    sig[2, 0] = x[0]
+    sig[2, 1] = x[1] + u11
+    sig[3, 0] = x[0] - u00
+    sig[3, 1] = x[1] - u01
+    sig[4, 0] = x[0]
+    sig[4, 1] = x[1] - u11
+    return True
+
+
+@nb.njit(cache=True)
+def adapted_sigma(
+    sigma_nom: float,
+    dforce: float,
+    flag: float,
+    tr: float,
+    tr_low: float,
+    r_max: float,
+    slope: float,
+):
+    """Eq. 6 with the hysteresis loop: returns (sigma, new flag)."""
+    if flag > 0.5:
+        if dforce < tr_low:
+            flag = 0.0
+    elif dforce > tr:
+        flag = 1.0
+    if flag < 0.5:
+        return sigma_nom, flag
+    q = (dforce - tr) / slope
+    sigma = sigma_nom - r_max * (1.0 - math.exp(-0.05 * q * q))
+    return max(sigma, SIGMA_FLOOR * sigma_nom), flag
+
+
+@nb.njit(cache=True)
+def init_state(
+    theta: np.ndarray, yaw_rate0: float, x: np.ndarray, P: np.ndarray, aux: np.ndarray
+) -> None:
+    """Initial state: no lateral velocity, the measured yaw rate; diagonal P0."""
+    x[0] = 0.0
+    x[1] = yaw_rate0
+    P[0, 0] = theta[T_P0_VY] ** 2
+    P[0, 1] = 0.0
+    P[1, 0] = 0.0
+    P[1, 1] = theta[T_P0_R] ** 2
+    for i in range(aux.shape[0]):
+        aux[i] = 0.0
+
+
+@nb.njit(cache=True)
+def step(
+    is_ukf: bool,
+    nz: int,
+    p: np.ndarray,
+    theta: np.ndarray,
+    dt: float,
+    x: np.ndarray,
+    P: np.ndarray,
+    aux: np.ndarray,
+    work: np.ndarray,
+    delta: float,
+    vx: float,
+    ay: float,
+    yaw_rate: float,
+    fy_front: float,
+    fy_rear: float,
+) -> bool:
+    """One filter step in place on (x, P, aux); False when the filter diverged."""
+    sig = work[0:5, 0:2]
+    sh = work[5:10, 0:4]
+    S = work[10:14, 0:4]
+    SI = work[14:18, 0:4]
+    K = work[18:20, 0:4]
+    Pxz = work[20:22, 0:4]
+    H = work[22:26, 0:2]
+    z = work[26]
+    h = work[27]
+    rdiag = work[28]
+    zp = work[29]
+    A = work[30:32, 0:2]
+    T = work[32:34, 0:2]
+    IKH = work[34:36, 0:2]
+    GJ = work[36:40, 0:8]
+
+    alpha = theta[T_UKF_ALPHA]
+    lam = alpha * alpha * (2.0 + theta[T_UKF_KAPPA]) - 2.0
+    wc_i = 0.5 / (2.0 + lam)
+    wm0 = lam / (2.0 + lam)
+    wc0 = wm0 + (1.0 - alpha * alpha + theta[T_UKF_BETA])
+
+    q_vy = theta[T_SIGMA_VY] ** 2
+    q_r = theta[T_SIGMA_R] ** 2
+
+    first = aux[A_STEP] == 0.0
+    # ---- predict
+    if not first:
+        d_prev = aux[A_DELTA_PREV]
+        vx_prev = aux[A_VX_PREV]
+        if is_ukf:
+            if not _sigma_points(x, P, lam, sig):
+                return False
+            m0 = 0.0
+            m1 = 0.0
+            for i in range(5):
+                a0, a1 = transition(sig[i, 0], sig[i, 1], d_prev, vx_prev, p, dt)
+                sig[i, 0] = a0
+                sig[i, 1] = a1
+                w = wm0 if i == 0 else wc_i
+                m0 += w * a0
+                m1 += w * a1
+            p00 = 0.0
+            p01 = 0.0
+            p11 = 0.0
+            for i in range(5):
+                w = wc0 if i == 0 else wc_i
+                e0 = sig[i, 0] - m0
+                e1 = sig[i, 1] - m1
+                p00 += w * e0 * e0
+                p01 += w * e0 * e1
+                p11 += w * e1 * e1
+            x[0] = m0
+            x[1] = m1
+            P[0, 0] = p00 + q_vy
+            P[0, 1] = p01
+            P[1, 0] = p01
+            P[1, 1] = p11 + q_r
+        else:
+            transition_jacobian(x[0], x[1], d_prev, vx_prev, p, dt, A)
+            a0, a1 = transition(x[0], x[1], d_prev, vx_prev, p, dt)
+            x[0] = a0
+            x[1] = a1
+            # T = A P, P = T A'
+            for i in range(2):
+                for j in range(2):
+                    T[i, j] = A[i, 0] * P[0, j] + A[i, 1] * P[1, j]
+            for i in range(2):
+                for j in range(2):
+                    P[i, j] = T[i, 0] * A[j, 0] + T[i, 1] * A[j, 1]
+            P[0, 0] += q_vy
+            P[1, 1] += q_r
+
+    # ---- measurement noise, with the tyre-force adaptation
+    measurement(x[0], x[1], delta, vx, p, h, nz)
+    z[0] = ay
+    z[1] = yaw_rate
+    rdiag[0] = theta[T_SIGMA_AY] ** 2
+    rdiag[1] = theta[T_SIGMA_YAW] ** 2
+    if nz == 4:
+        z[2] = fy_front
+        z[3] = fy_rear
+        s_f = theta[T_SIGMA_FY_FRONT]
+        s_r = theta[T_SIGMA_FY_REAR]
+        if theta[T_ADAPT] > 0.5:
+            tr = theta[T_TR]
+            tr_low = theta[T_TR_LOW]
+            r_max = theta[T_R_MAX]
+            slope = theta[T_SLOPE]
+            s_f, aux[A_FLAG_FRONT] = adapted_sigma(
+                s_f, abs(fy_front - h[2]), aux[A_FLAG_FRONT], tr, tr_low, r_max, slope
+            )
+            s_r, aux[A_FLAG_REAR] = adapted_sigma(
+                s_r, abs(fy_rear - h[3]), aux[A_FLAG_REAR], tr, tr_low, r_max, slope
+            )
+        rdiag[2] = s_f * s_f
+        rdiag[3] = s_r * s_r
+
+    # ---- update
+    if is_ukf:
+        if not _sigma_points(x, P, lam, sig):
+            return False
+        for i in range(5):
+            measurement(sig[i, 0], sig[i, 1], delta, vx, p, sh[i], nz)
+        for j in range(nz):
+            acc = wm0 * sh[0, j]
+            for i in range(1, 5):
+                acc += wc_i * sh[i, j]
+            zp[j] = acc
+        for a in range(nz):
+            for b in range(nz):
+                acc = 0.0
+                for i in range(5):
+                    w = wc0 if i == 0 else wc_i
+                    acc += w * (sh[i, a] - zp[a]) * (sh[i, b] - zp[b])
+                S[a, b] = acc
+            S[a, a] += rdiag[a]
+        for a in range(2):
+            for b in range(nz):
+                acc = 0.0
+                for i in range(5):
+                    w = wc0 if i == 0 else wc_i
+                    acc += w * (sig[i, a] - x[a]) * (sh[i, b] - zp[b])
+                Pxz[a, b] = acc
+        if not _invert_spd(S, SI, nz, GJ):
+            return False
+        for a in range(2):
+            for b in range(nz):
+                acc = 0.0
+                for c in range(nz):
+                    acc += Pxz[a, c] * SI[c, b]
+                K[a, b] = acc
+        for a in range(2):
+            acc = 0.0
+            for b in range(nz):
+                acc += K[a, b] * (z[b] - zp[b])
+            x[a] += acc
+        # P -= K S K'
+        for a in range(2):
+            for b in range(2):
+                acc = 0.0
+                for c in range(nz):
+                    kc = 0.0
+                    for d in range(nz):
+                        kc += S[c, d] * K[b, d]
+                    acc += K[a, c] * kc
+                T[a, b] = acc
+        for a in range(2):
+            for b in range(2):
+                P[a, b] -= T[a, b]
+    else:
+        measurement_jacobian(x[0], x[1], delta, vx, p, H, nz)
+        # Pxz holds P H' (2 x nz)
+        for a in range(2):
+            for b in range(nz):
+                Pxz[a, b] = P[a, 0] * H[b, 0] + P[a, 1] * H[b, 1]
+        for a in range(nz):
+            for b in range(nz):
+                S[a, b] = H[a, 0] * Pxz[0, b] + H[a, 1] * Pxz[1, b]
+            S[a, a] += rdiag[a]
+        if not _invert_spd(S, SI, nz, GJ):
+            return False
+        for a in range(2):
+            for b in range(nz):
+                acc = 0.0
+                for c in range(nz):
+                    acc += Pxz[a, c] * SI[c, b]
+                K[a, b] = acc
+        for a in range(2):
+            acc = 0.0
+            for b in range(nz):
+                acc += K[a, b] * (z[b] - h[b])
+            x[a] += acc
+        # Joseph form: P = (I - K H) P (I - K H)' + K R K'
+        for a in range(2):
+            for b in range(2):
+                acc = 1.0 if a == b else 0.0
+                for c in range(nz):
+                    acc -= K[a, c] * H[c, b]
+                IKH[a, b] = acc
+        for a in range(2):
+            for b in range(2):
+                T[a, b] = IKH[a, 0] * P[0, b] + IKH[a, 1] * P[1, b]
+        for a in range(2):
+            for b in range(2):
+                acc = T[a, 0] * IKH[b, 0] + T[a, 1] * IKH[b, 1]
+                for c in range(nz):
+                    acc += K[a, c] * rdiag[c] * K[b, c]
+                A[a, b] = acc
+        for a in range(2):
+            for b in range(2):
+                P[a, b] = A[a, b]
+
+    aux[A_STEP] += 1.0
+    aux[A_DELTA_PREV] = delta
+    aux[A_VX_PREV] = vx
+    det = P[0, 0] * P[1, 1] - P[0, 1] * P[1, 0]
+    ok = P[0, 0] > 0.0 and P[1, 1] > 0.0 and det > 0.0
+    ok = ok and math.isfinite(x[0]) and math.isfinite(x[1]) and math.isfinite(det)
+    return ok
+
+
+@nb.njit(cache=True)
+def beta_and_std(x: np.ndarray, P: np.ndarray, vx: float):
+    """beta = atan(vy / vx) and its standard deviation by first-order propagation of P
+    (beta depends on vy only: d beta / d vy = vx / (vx^2 + vy^2))."""
+    vy = x[0]
+    g = vx / (vx * vx + vy * vy)
+    return math.atan2(vy, vx), abs(g) * math.sqrt(max(P[0, 0], 0.0))
+
+
+@nb.njit(cache=True)
+def run_manoeuvre(
+    is_ukf: bool,
+    nz: int,
+    p: np.ndarray,
+    theta: np.ndarray,
+    dt: float,
+    delta: np.ndarray,
+    vx: np.ndarray,
+    ay: np.ndarray,
+    yaw_rate: np.ndarray,
+    fy_front: np.ndarray,
+    fy_rear: np.ndarray,
+    beta_out: np.ndarray,
+    diag: np.ndarray,
+) -> int:
+    """Filter one manoeuvre; beta_hat into beta_out, diagnostics into diag when it has rows.
+    Returns -1, or the first sample at which the filter diverged (outputs NaN from there)."""
+    n = delta.shape[0]
+    x = np.empty(2)
+    P = np.empty((2, 2))
+    aux = np.empty(N_AUX)
+    work = np.zeros((WORK_ROWS, WORK_COLS))
+    h = np.empty(4)
+    want_diag = diag.shape[0] > 0
+    init_state(theta, yaw_rate[0], x, P, aux)
+    for k in range(n):
+        fyf = fy_front[k] if nz == 4 else 0.0
+        fyr = fy_rear[k] if nz == 4 else 0.0
+        ok = step(
+            is_ukf, nz, p, theta, dt, x, P, aux, work, delta[k], vx[k], ay[k], yaw_rate[k], fyf, fyr
+        )
+        if not ok:
+            for j in range(k, n):
+                beta_out[j] = np.nan
+                if want_diag:
+                    for c in range(diag.shape[1]):
+                        diag[j, c] = np.nan
+            return k
+        beta, std = beta_and_std(x, P, vx[k])
+        beta_out[k] = beta
+        if want_diag:
+            measurement(x[0], x[1], delta[k], vx[k], p, h, 4)
+            diag[k, D_BETA_STD] = std
+            diag[k, D_VY] = x[0]
+            diag[k, D_YAW_RATE] = x[1]
+            diag[k, D_FY_FRONT] = h[2]
+            diag[k, D_FY_REAR] = h[3]
+            diag[k, D_ADAPT_FRONT] = aux[A_FLAG_FRONT]
+            diag[k, D_ADAPT_REAR] = aux[A_FLAG_REAR]
+    return -1
+
+
+@nb.njit(cache=True, parallel=True)
+def batch_errors(
+    is_ukf: bool,
+    nz: int,
+    p: np.ndarray,
+    thetas: np.ndarray,
+    dt: float,
+    offsets: np.ndarray,
+    order: np.ndarray,
+    delta: np.ndarray,
+    vx: np.ndarray,
+    ay: np.ndarray,
+    yaw_rate: np.ndarray,
+    fy_front: np.ndarray,
+    fy_rear: np.ndarray,
+    beta_ref: np.ndarray,
+    nonlinear: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """Every candidate theta on every manoeuvre (concatenated, manoeuvre m spans
+    offsets[m]:offsets[m+1]), in parallel over (candidate, manoeuvre) pairs, taken in the order
+    `order` (longest first balances the cores). out[s, m] holds error statistics E_*, NaN
+    for a diverged run."""
+    n_sets = thetas.shape[0]
+    n_man = offsets.shape[0] - 1
+    no_diag = np.empty((0, N_DIAG))
+    for task in nb.prange(n_sets * n_man):
+        t = order[task]
+        s = t // n_man
+        m = t % n_man
+        a = offsets[m]
+        b = offsets[m + 1]
+        beta_hat = np.empty(b - a)
+        status = run_manoeuvre(
+            is_ukf,
+            nz,
+            p,
+            thetas[s],
+            dt,
+            delta[a:b],
+            vx[a:b],
+            ay[a:b],
+            yaw_rate[a:b],
+            fy_front[a:b],
+            fy_rear[a:b],
+            beta_hat,
+            no_diag,
+        )
+        if status >= 0:
+            for c in range(N_ERR):
+                out[s, m, c] = np.nan
+            continue
+        sse = 0.0
+        sse_nl = 0.0
+        n_nl = 0.0
+        e_max = 0.0
+        e_max_nl = 0.0
+        for k in range(b - a):
+            e = beta_hat[k] - beta_ref[a + k]
+            e2 = e * e
+            sse += e2
+            if abs(e) > e_max:
+                e_max = abs(e)
+            if nonlinear[a + k]:
+                sse_nl += e2
+                n_nl += 1.0
+                if abs(e) > e_max_nl:
+                    e_max_nl = abs(e)
+        out[s, m, E_SSE] = sse
+        out[s, m, E_N] = b - a
+        out[s, m, E_SSE_NL] = sse_nl
+        out[s, m, E_N_NL] = n_nl
+        out[s, m, E_MAX] = e_max
+        out[s, m, E_MAX_NL] = e_max_nl
+
+
+@nb.njit(cache=True)
+def causal_step(
+    is_ukf: bool,
+    nz: int,
+    p: np.ndarray,
+    theta: np.ndarray,
+    dt: float,
+    x: np.ndarray,
+    P: np.ndarray,
+    aux: np.ndarray,
+    work: np.ndarray,
+    delta: float,
+    vx: float,
+    ay: float,
+    yaw_rate: float,
+    fy_front: float,
+    fy_rear: float,
+):
+    """One deployed-filter step (initialising on the first call): (ok, beta_hat, beta_std)."""
+    if aux[A_STEP] == 0.0:
+        init_state(theta, yaw_rate, x, P, aux)
+    ok = step(is_ukf, nz, p, theta, dt, x, P, aux, work, delta, vx, ay, yaw_rate, fy_front, fy_rear)
+    beta, std = beta_and_std(x, P, vx)
+    return ok, beta, std

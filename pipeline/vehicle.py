@@ -1,0 +1,283 @@
+"""Single-track vehicle model with Dugoff axle tyres (paper Eq. 4 and 5).
+
+One implementation serves the EKF, the UKF, identification and the tests. Every function here
+is a numba ``njit`` kernel taking plain floats and a packed parameter vector, so the compiled
+filters can call it per sigma point without Python overhead; the same functions run from
+Python (numba dispatches them) for the filterpy oracle.
+
+States x = (vy, r) [m/s, rad/s], inputs u = (delta, vx) [rad, m/s], ISO 8855 axes.
+Slip angles (positive delta -> positive alpha_f -> positive Fy -> left turn):
+
+    alpha_f = delta - atan((vy + lf r) / vx)
+    alpha_r =       - atan((vy - lr r) / vx)
+
+Dugoff axle force, pure lateral slip, t = tan(alpha), lambda = mu Fz / (2 C |t|):
+
+    Fy = C t                                  if lambda >= 1   (linear region)
+    Fy = sign(t) mu Fz - (mu Fz)^2 / (4 C t)  if lambda <  1   (= C t (2 - lambda) lambda)
+
+which is continuous with a continuous first derivative at lambda = 1, so the EKF Jacobian has
+no jump there. The axle loads Fz are the static ones (m g lr / L, m g lf / L): the filters'
+measurement set Y1 has no load information, and identification uses the same loads so that the
+identified (C, mu) are consistent with the model that uses them.
+
+Discretisation: explicit Euler at the sample time, x_k = x_{k-1} + dt f(x_{k-1}, u_{k-1}).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass
+
+import numba as nb
+import numpy as np
+import pandas as pd
+
+GRAVITY = 9.80665
+VX_MIN = 1.0  # m/s; the data are cleaned to vx >= 2.5 m/s, this only guards the division
+
+# indices into the packed vehicle parameter vector
+P_MASS, P_IZZ, P_LF, P_LR, P_C_FRONT, P_C_REAR, P_MU, P_FZ_FRONT, P_FZ_REAR = range(9)
+N_VEHICLE_PARAMS = 9
+
+
+@dataclass(frozen=True)
+class Vehicle:
+    """Chassis (from params.yaml `vehicle:`) and axle tyre parameters (from `identify`)."""
+
+    mass: float = 1970.0
+    izz: float = 3498.0
+    lf: float = 1.47
+    lr: float = 1.41
+    c_front: float = 1.2e5  # N/rad, axle cornering stiffness
+    c_rear: float = 1.6e5
+    mu: float = 1.0
+
+    @property
+    def wheelbase(self) -> float:
+        return self.lf + self.lr
+
+    @property
+    def fz_front(self) -> float:
+        return self.mass * GRAVITY * self.lr / self.wheelbase
+
+    @property
+    def fz_rear(self) -> float:
+        return self.mass * GRAVITY * self.lf / self.wheelbase
+
+    def packed(self) -> np.ndarray:
+        """The float64 vector the compiled kernels take (indices P_*)."""
+        return np.array(
+            [
+                self.mass,
+                self.izz,
+                self.lf,
+                self.lr,
+                self.c_front,
+                self.c_rear,
+                self.mu,
+                self.fz_front,
+                self.fz_rear,
+            ],
+            dtype=np.float64,
+        )
+
+    def to_dict(self) -> dict[str, float]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, float]) -> Vehicle:
+        known = {k: float(values[k]) for k in cls.__dataclass_fields__ if k in values}
+        return cls(**known)
+
+
+@nb.njit(cache=True, inline="always")
+def dugoff(alpha: float, c: float, mu_fz: float) -> float:
+    """Axle lateral force [N] of the Dugoff tyre at slip angle alpha [rad]."""
+    t = math.tan(alpha)
+    if 2.0 * c * abs(t) <= mu_fz:
+        return c * t
+    return math.copysign(mu_fz, t) - mu_fz * mu_fz / (4.0 * c * t)
+
+
+@nb.njit(cache=True, inline="always")
+def dugoff_dalpha(alpha: float, c: float, mu_fz: float) -> float:
+    """d Fy / d alpha of `dugoff` [N/rad]."""
+    t = math.tan(alpha)
+    sec2 = 1.0 + t * t
+    if 2.0 * c * abs(t) <= mu_fz:
+        return c * sec2
+    return mu_fz * mu_fz / (4.0 * c * t * t) * sec2
+
+
+@nb.njit(cache=True, inline="always")
+def slip_angles(vy: float, r: float, delta: float, vx: float, lf: float, lr: float):
+    vx = max(vx, VX_MIN)
+    return delta - math.atan((vy + lf * r) / vx), -math.atan((vy - lr * r) / vx)
+
+
+@nb.njit(cache=True)
+def axle_forces(vy: float, r: float, delta: float, vx: float, p: np.ndarray):
+    """Front and rear axle lateral forces [N] (wheel frame) at state (vy, r)."""
+    alpha_f, alpha_r = slip_angles(vy, r, delta, vx, p[P_LF], p[P_LR])
+    fy_front = dugoff(alpha_f, p[P_C_FRONT], p[P_MU] * p[P_FZ_FRONT])
+    fy_rear = dugoff(alpha_r, p[P_C_REAR], p[P_MU] * p[P_FZ_REAR])
+    return fy_front, fy_rear
+
+
+@nb.njit(cache=True)
+def state_derivative(vy: float, r: float, delta: float, vx: float, p: np.ndarray):
+    """Eq. 4: (d vy / dt, d r / dt)."""
+    fy_front, fy_rear = axle_forces(vy, r, delta, vx, p)
+    cos_d = math.cos(delta)
+    dvy = (fy_front * cos_d + fy_rear) / p[P_MASS] - vx * r
+    dr = (p[P_LF] * fy_front * cos_d - p[P_LR] * fy_rear) / p[P_IZZ]
+    return dvy, dr
+
+
+@nb.njit(cache=True)
+def transition(vy: float, r: float, delta: float, vx: float, p: np.ndarray, dt: float):
+    """One explicit Euler step of Eq. 4."""
+    dvy, dr = state_derivative(vy, r, delta, vx, p)
+    return vy + dt * dvy, r + dt * dr
+
+
+@nb.njit(cache=True)
+def _force_jacobian(vy: float, r: float, delta: float, vx: float, p: np.ndarray):
+    """Partial derivatives of (Fy_front, Fy_rear) with respect to (vy, r)."""
+    lf = p[P_LF]
+    lr = p[P_LR]
+    vxs = max(vx, VX_MIN)
+    qf = (vy + lf * r) / vxs
+    qr = (vy - lr * r) / vxs
+    alpha_f = delta - math.atan(qf)
+    alpha_r = -math.atan(qr)
+    kf = dugoff_dalpha(alpha_f, p[P_C_FRONT], p[P_MU] * p[P_FZ_FRONT])
+    kr = dugoff_dalpha(alpha_r, p[P_C_REAR], p[P_MU] * p[P_FZ_REAR])
+    # d alpha_f / d vy = -1 / (vx (1 + qf^2)), d alpha_f / d r = lf * that
+    af = -1.0 / (vxs * (1.0 + qf * qf))
+    ar = -1.0 / (vxs * (1.0 + qr * qr))
+    return kf * af, kf * af * lf, kr * ar, -kr * ar * lr
+
+
+@nb.njit(cache=True)
+def transition_jacobian(
+    vy: float, r: float, delta: float, vx: float, p: np.ndarray, dt: float, out: np.ndarray
+) -> None:
+    """Eq. 1: A = d transition / d x (2 x 2) written into `out`, analytically."""
+    dff_dvy, dff_dr, dfr_dvy, dfr_dr = _force_jacobian(vy, r, delta, vx, p)
+    cos_d = math.cos(delta)
+    m = p[P_MASS]
+    izz = p[P_IZZ]
+    lf = p[P_LF]
+    lr = p[P_LR]
+    out[0, 0] = 1.0 + dt * (dff_dvy * cos_d + dfr_dvy) / m
+    out[0, 1] = dt * ((dff_dr * cos_d + dfr_dr) / m - vx)
+    out[1, 0] = dt * (lf * dff_dvy * cos_d - lr * dfr_dvy) / izz
+    out[1, 1] = 1.0 + dt * (lf * dff_dr * cos_d - lr * dfr_dr) / izz
+
+
+@nb.njit(cache=True)
+def measurement(
+    vy: float, r: float, delta: float, vx: float, p: np.ndarray, out: np.ndarray, nz: int
+) -> None:
+    """Eq. 5: (ay, r) for Y1 (nz = 2), plus (Fy_front, Fy_rear) for Y2 (nz = 4)."""
+    fy_front, fy_rear = axle_forces(vy, r, delta, vx, p)
+    out[0] = (fy_front * math.cos(delta) + fy_rear) / p[P_MASS]
+    out[1] = r
+    if nz == 4:
+        out[2] = fy_front
+        out[3] = fy_rear
+
+
+@nb.njit(cache=True)
+def measurement_jacobian(
+    vy: float, r: float, delta: float, vx: float, p: np.ndarray, out: np.ndarray, nz: int
+) -> None:
+    """H = d measurement / d x (nz x 2) written into `out`, analytically."""
+    dff_dvy, dff_dr, dfr_dvy, dfr_dr = _force_jacobian(vy, r, delta, vx, p)
+    cos_d = math.cos(delta)
+    m = p[P_MASS]
+    out[0, 0] = (dff_dvy * cos_d + dfr_dvy) / m
+    out[0, 1] = (dff_dr * cos_d + dfr_dr) / m
+    out[1, 0] = 0.0
+    out[1, 1] = 1.0
+    if nz == 4:
+        out[2, 0] = dff_dvy
+        out[2, 1] = dff_dr
+        out[3, 0] = dfr_dvy
+        out[3, 1] = dfr_dr
+
+
+@nb.njit(cache=True)
+def simulate(
+    p: np.ndarray, delta: np.ndarray, vx: np.ndarray, dt: float, vy0: float, r0: float
+) -> np.ndarray:
+    """Integrate the model over an input history: rows (vy, r, ay, Fy_front, Fy_rear).
+
+    Used to build test data and as the open-loop reference; it steps with the filters' own
+    Euler discretisation (sub-stepping would be a different model)."""
+    n = delta.shape[0]
+    out = np.empty((n, 5))
+    vy = vy0
+    r = r0
+    for k in range(n):
+        if k > 0:
+            vy, r = transition(vy, r, delta[k - 1], vx[k - 1], p, dt)
+        fy_front, fy_rear = axle_forces(vy, r, delta[k], vx[k], p)
+        out[k, 0] = vy
+        out[k, 1] = r
+        out[k, 2] = (fy_front * math.cos(delta[k]) + fy_rear) / p[P_MASS]
+        out[k, 3] = fy_front
+        out[k, 4] = fy_rear
+    return out
+
+
+def synthetic_frame(
+    truth: Vehicle,
+    seed: int,
+    duration_s: float = 20.0,
+    vx_mean: float = 20.0,
+    delta_amplitude: float = 0.04,
+    noise: Mapping[str, float] | None = None,
+    dt: float = 0.01,
+) -> pd.DataFrame:
+    """A canonical manoeuvre made by the model itself: random multi-sine steering at a slowly
+    varying speed, noisy sensors, axle forces split evenly onto the wheels. For unit tests,
+    oracle comparisons and benchmarks where the real data producers are not needed; a filter
+    run on it with other tyre parameters than `truth` sees a genuine model mismatch."""
+    rng = np.random.default_rng(seed)
+    noise = {"ay": 0.1, "yaw_rate": 0.003, "fy": 80.0, **(noise or {})}
+    n = int(round(duration_s / dt))
+    t = np.arange(n) * dt
+    delta = np.zeros(n)
+    for _ in range(4):
+        freq = rng.uniform(0.1, 1.2)
+        delta += rng.uniform(0.3, 1.0) * np.sin(2 * np.pi * freq * t + rng.uniform(0, 2 * np.pi))
+    delta *= delta_amplitude / max(np.abs(delta).max(), 1e-9)
+    delta *= np.clip(t / 1.0, 0.0, 1.0)  # start from straight running
+    vx = vx_mean + 2.0 * np.sin(2 * np.pi * t / max(duration_s, 1.0) + rng.uniform(0, 6.28))
+    states = simulate(truth.packed(), delta, vx, dt, 0.0, 0.0)
+    vy, r, ay, fy_front, fy_rear = states.T
+    frame = pd.DataFrame(
+        {
+            "t": t,
+            "vx": vx,
+            "ax": np.gradient(vx, dt),
+            "ay": ay + rng.normal(0, noise["ay"], n),
+            "yaw_rate": r + rng.normal(0, noise["yaw_rate"], n),
+            "delta": delta,
+        }
+    )
+    for wheel, axle_force, fz in (
+        ("fl", fy_front, truth.fz_front),
+        ("fr", fy_front, truth.fz_front),
+        ("rl", fy_rear, truth.fz_rear),
+        ("rr", fy_rear, truth.fz_rear),
+    ):
+        frame[f"fx_{wheel}"] = 0.0
+        frame[f"fy_{wheel}"] = axle_force / 2 + rng.normal(0, noise["fy"] / math.sqrt(2), n)
+        frame[f"fz_{wheel}"] = fz / 2
+    frame["beta"] = np.arctan2(vy, vx)
+    return frame

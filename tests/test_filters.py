@@ -1,0 +1,260 @@
+"""The compiled filters against filterpy (the oracle users trust), and their API."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+from filterpy.kalman import ExtendedKalmanFilter, MerweScaledSigmaPoints, UnscentedKalmanFilter
+
+from pipeline.estimators.filters import (
+    KINDS,
+    FilterConfig,
+    SideslipFilter,
+    evaluate,
+    kpis,
+    load_filter,
+    pack,
+    save_filter,
+    sensor_noise,
+)
+from pipeline.schema import axle_lateral_forces
+from pipeline.vehicle import (
+    Vehicle,
+    measurement,
+    measurement_jacobian,
+    synthetic_frame,
+    transition,
+    transition_jacobian,
+)
+
+MODEL = Vehicle(c_front=1.2e5, c_rear=1.6e5, mu=1.0)
+# the data come from a lower-grip car, so the tyre model is wrong in the non-linear region
+# and the Eq. 6 adaptation has something to react to
+TRUTH = Vehicle(c_front=1.05e5, c_rear=1.45e5, mu=0.8)
+
+
+@pytest.fixture(scope="module")
+def harsh() -> pd.DataFrame:
+    return synthetic_frame(TRUTH, seed=3, duration_s=25.0, delta_amplitude=0.07)
+
+
+def _config(name: str) -> FilterConfig:
+    return FilterConfig(
+        name,
+        vehicle=MODEL,
+        sigma_vy=0.03,
+        sigma_r=0.004,
+        sigma_ay=0.2,
+        sigma_yaw_rate=0.005,
+        sigma_fy_front=200.0,
+        sigma_fy_rear=220.0,
+        tr=300.0,
+        tr_low=150.0,
+        r_max=150.0,
+        slope=400.0,
+    )
+
+
+def _oracle_sigma(nom, dforce, flag, c: FilterConfig):
+    """Eq. 6 with hysteresis, written independently of the kernel."""
+    if flag and dforce < c.tr_low:
+        flag = False
+    elif not flag and dforce > c.tr:
+        flag = True
+    if not flag:
+        return nom, flag
+    sigma = nom - c.r_max * (1 - math.exp(-0.05 * ((dforce - c.tr) / c.slope) ** 2))
+    return max(sigma, 1e-3 * nom), flag
+
+
+def _filterpy_run(c: FilterConfig, frame: pd.DataFrame):
+    """The same model, noise, inputs and adaptation run through filterpy."""
+    kind = c.kind
+    nz = kind.nz
+    p = c.vehicle.packed()
+    dt = c.dt
+    delta = frame["delta"].to_numpy()
+    vx = frame["vx"].to_numpy()
+    fyf, fyr = axle_lateral_forces(frame)
+    zs = np.column_stack([frame["ay"], frame["yaw_rate"], fyf, fyr])[:, :nz]
+
+    def fx(x, dt_, d, v):
+        return np.array(transition(x[0], x[1], d, v, p, dt_))
+
+    def hx(x, d, v):
+        out = np.empty(4)
+        measurement(x[0], x[1], d, v, p, out, nz)
+        return out[:nz]
+
+    def hjac(x, d, v):
+        out = np.empty((4, 2))
+        measurement_jacobian(x[0], x[1], d, v, p, out, nz)
+        return out[:nz]
+
+    x0 = np.array([0.0, zs[0, 1]])
+    P0 = np.diag([c.p0_vy**2, c.p0_r**2])
+    Q = np.diag([c.sigma_vy**2, c.sigma_r**2])
+    r_nom = np.array([c.sigma_ay, c.sigma_yaw_rate, c.sigma_fy_front, c.sigma_fy_rear])[:nz]
+    if kind.is_ukf:
+        points = MerweScaledSigmaPoints(2, alpha=c.ukf_alpha, beta=c.ukf_beta, kappa=c.ukf_kappa)
+        kf = UnscentedKalmanFilter(2, nz, dt, hx=hx, fx=fx, points=points)
+    else:
+        kf = ExtendedKalmanFilter(2, nz)
+    kf.x = x0.copy()
+    kf.P = P0.copy()
+    kf.Q = Q
+    flags = [False, False]
+    beta = np.empty(len(frame))
+    out_flags = np.zeros((len(frame), 2))
+    for k in range(len(frame)):
+        if k == 0:
+            if kind.is_ukf:
+                kf.sigmas_f = points.sigma_points(kf.x, kf.P)
+        elif kind.is_ukf:
+            kf.predict(d=delta[k - 1], v=vx[k - 1])
+        else:
+            A = np.empty((2, 2))
+            transition_jacobian(kf.x[0], kf.x[1], delta[k - 1], vx[k - 1], p, dt, A)
+            kf.F = A
+            x_next = fx(kf.x, dt, delta[k - 1], vx[k - 1])
+            kf.predict_x = lambda u=0, _x=x_next: setattr(kf, "x", _x)
+            kf.predict()
+        sig = r_nom.copy()
+        if kind.tyre:
+            h_prior = hx(kf.x, delta[k], vx[k])
+            for j in range(2):
+                sig[2 + j], flags[j] = _oracle_sigma(
+                    r_nom[2 + j], abs(zs[k, 2 + j] - h_prior[2 + j]), flags[j], c
+                )
+        R = np.diag(sig**2)
+        if kind.is_ukf:
+            kf.update(zs[k], R=R, d=delta[k], v=vx[k])
+        else:
+            kf.update(zs[k], hjac, hx, R=R, args=(delta[k], vx[k]), hx_args=(delta[k], vx[k]))
+        beta[k] = math.atan2(kf.x[0], vx[k])
+        out_flags[k] = flags
+    return beta, out_flags
+
+
+@pytest.mark.parametrize("name", list(KINDS))
+def test_matches_filterpy_over_a_whole_manoeuvre(name: str, harsh: pd.DataFrame) -> None:
+    c = _config(name)
+    ours = SideslipFilter(c).predict(harsh)
+    beta_ref, flags_ref = _filterpy_run(c, harsh)
+    assert np.isfinite(ours["beta_hat"]).all()
+    assert np.max(np.abs(ours["beta_hat"].to_numpy() - beta_ref)) <= 1e-8
+    np.testing.assert_array_equal(ours[["adapt_front", "adapt_rear"]].to_numpy(), flags_ref)
+    if c.kind.tyre:
+        # the comparison covers the adaptation: it switches on and off during the manoeuvre
+        switches = np.abs(np.diff(flags_ref, axis=0)).sum()
+        assert switches >= 4, switches
+        assert flags_ref.mean() > 0.02
+    else:
+        assert not ours[["adapt_front", "adapt_rear"]].to_numpy().any()
+
+
+def test_estimates_track_the_reference(harsh: pd.DataFrame) -> None:
+    """Sanity beyond the oracle: every filter beats the trivial estimate beta = 0."""
+    zero_rmse = np.sqrt(np.mean(harsh["beta"] ** 2))
+    for name in KINDS:
+        est = SideslipFilter(_config(name)).predict(harsh)
+        rmse = np.sqrt(np.mean((est["beta_hat"] - harsh["beta"]) ** 2))
+        assert rmse < 0.5 * zero_rmse, (name, rmse, zero_rmse)
+        assert (est["beta_std"] > 0).all()
+
+
+def test_causal_step_equals_batch(harsh: pd.DataFrame) -> None:
+    c = _config("ukf_tyre")
+    batch = SideslipFilter(c).predict(harsh)
+    stepper = SideslipFilter(c).stepper()
+    fyf, fyr = axle_lateral_forces(harsh)
+    beta = [
+        stepper.step(d, v, a, r, f, g)[0]
+        for d, v, a, r, f, g in zip(
+            harsh["delta"], harsh["vx"], harsh["ay"], harsh["yaw_rate"], fyf, fyr, strict=True
+        )
+    ]
+    np.testing.assert_allclose(beta, batch["beta_hat"], rtol=0, atol=1e-14)
+
+
+def test_beta_std_is_the_propagated_covariance(harsh: pd.DataFrame) -> None:
+    c = _config("ekf")
+    stepper = SideslipFilter(c).stepper()
+    row = harsh.iloc[0]
+    _, std = stepper.step(row.delta, row.vx, row.ay, row.yaw_rate)
+    vy, vx = stepper.x[0], row.vx
+    expected = vx / (vx**2 + vy**2) * math.sqrt(stepper.P[0, 0])
+    assert std == pytest.approx(expected, rel=1e-12)
+
+
+def test_json_round_trip(tmp_path, harsh: pd.DataFrame) -> None:
+    c = _config("ekf_tyre")
+    path = tmp_path / "filters" / "ekf_tyre.json"
+    save_filter(c, path, {"tuned_on": "unit test"})
+    loaded = load_filter(path)
+    assert loaded.name == "ekf_tyre" and loaded.needs_tyre_forces
+    assert loaded.config == c
+    np.testing.assert_array_equal(
+        loaded.predict(harsh)["beta_hat"], SideslipFilter(c).predict(harsh)["beta_hat"]
+    )
+    assert not load_filter_for("ukf", tmp_path).needs_tyre_forces
+
+
+def load_filter_for(name: str, tmp_path):
+    path = tmp_path / f"{name}.json"
+    save_filter(_config(name), path)
+    return load_filter(path)
+
+
+def test_batch_evaluation_equals_one_by_one() -> None:
+    frames = {
+        f"m{i}": synthetic_frame(TRUTH, seed=10 + i, duration_s=5.0 + 3 * i, delta_amplitude=0.05)
+        for i in range(4)
+    }
+    data = pack(frames)
+    base = _config("ukf_tyre")
+    thetas = np.stack([base.theta(), base.with_tuned({"sigma_vy": 0.2}).theta()])
+    errors = evaluate("ukf_tyre", MODEL, thetas, data)
+    for s, theta_cfg in enumerate([base, base.with_tuned({"sigma_vy": 0.2})]):
+        flt = SideslipFilter(theta_cfg)
+        for m, frame in enumerate(frames.values()):
+            e = flt.predict(frame)["beta_hat"] - frame["beta"]
+            assert errors[s, m, 0] == pytest.approx(float((e**2).sum()), rel=1e-12)
+            assert errors[s, m, 4] == pytest.approx(float(np.abs(e).max()), rel=1e-12)
+    k = kpis(errors)
+    assert k["rmse"][0] != k["rmse"][1]
+    assert np.all(k["me"] >= k["rmse"])
+
+
+def test_divergence_is_reported_as_nan() -> None:
+    frame = synthetic_frame(TRUTH, seed=1, duration_s=5.0)
+    data = pack({"a": frame})
+    bad = _config("ekf").theta()
+    bad[0] = np.nan  # a NaN process noise makes the covariance non-finite at the first predict
+    errors = evaluate("ekf", MODEL, np.stack([_config("ekf").theta(), bad]), data)
+    assert np.isfinite(errors[0]).all() and np.isnan(errors[1]).all()
+    assert np.isnan(kpis(errors)["rmse"][1])
+
+
+def test_tyre_filter_refuses_data_without_forces() -> None:
+    frame = synthetic_frame(TRUTH, seed=1, duration_s=2.0).drop(columns=["fy_fl"])
+    with pytest.raises(ValueError, match="tyre forces"):
+        SideslipFilter(_config("ukf_tyre")).predict(frame)
+    assert np.isfinite(SideslipFilter(_config("ukf")).predict(frame)["beta_hat"]).all()
+
+
+def test_sensor_noise_recovers_the_simulated_noise() -> None:
+    frames = [
+        synthetic_frame(
+            TRUTH, seed=s, duration_s=30.0, noise={"ay": 0.15, "yaw_rate": 0.004, "fy": 100.0}
+        )
+        for s in range(3)
+    ]
+    sig = sensor_noise(frames)
+    # a 5 Hz low-pass of white noise at 100 Hz keeps ~10 % of its power: the residual holds ~95 %
+    assert sig["sigma_ay"] == pytest.approx(0.15, rel=0.1)
+    assert sig["sigma_yaw_rate"] == pytest.approx(0.004, rel=0.1)
+    assert sig["sigma_fy_front"] == pytest.approx(100.0, rel=0.1)
