@@ -50,3 +50,7 @@ split:
   train: 0.75
   val: 0.15
   test: 0.10
+
+gate:                 # the regression gate (python -m stages.gate): a KPI regresses when
+  relative: 0.05      # new > old * (1 + relative) + absolute
+  absolute: 0.01      # deg
