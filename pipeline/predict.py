@@ -1,0 +1,139 @@
+"""Run a trained estimator on one new log: read (any supported format, via a channel map),
+clean as the training data was, check the inputs the estimator needs, estimate, write.
+
+The output has one row per cleaned sample: ``t`` (s from the start of the log, so samples cut
+by cleaning leave a visible offset), ``beta_hat`` and
+``beta_std`` (rad; NaN for the networks, which have no uncertainty), and ``beta`` where the log
+carries a reference.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from pipeline.clean import CleanConfig, CleanReport, clean_manoeuvre
+from pipeline.estimators.registry import Estimator, load_estimator
+from pipeline.io.channel_map import ChannelMap, load_channel_map
+from pipeline.io.logs import read_log
+from pipeline.schema import IMU, REFERENCE, TIME, WHEEL_FORCES, DataError
+
+log = logging.getLogger(__name__)
+
+OUTPUT_FORMATS = (".parquet", ".csv")
+_LOG_TIME = "t_log"  # log time, carried through cleaning (which restarts t at zero)
+
+
+@dataclass
+class Prediction:
+    frame: pd.DataFrame
+    clean: CleanReport
+    estimator: str
+
+
+def required_inputs(estimator: Estimator) -> tuple[str, ...]:
+    """Canonical channels the estimator reads: a network's stored input set; for a filter the
+    IMU channels, plus for the *_tyre variants the wheel forces (the filters use the lateral
+    ones, measurement Y2, but accept a frame only when all twelve are present:
+    schema.has_tyre_forces)."""
+    spec = getattr(estimator, "spec", None)
+    if spec is not None and getattr(spec, "inputs", None):
+        return tuple(spec.inputs)
+    if estimator.needs_tyre_forces:
+        return (*IMU, *WHEEL_FORCES)
+    return IMU
+
+
+def check_inputs(
+    frame: pd.DataFrame, needed: tuple[str, ...], channel_map: ChannelMap, source: str, name: str
+) -> None:
+    """Fail naming the log, the channel and what is wrong when a needed input is unusable."""
+    for column in needed:
+        spec = channel_map.channels.get(column)
+        if spec is None:
+            raise DataError(
+                source,
+                column,
+                f"'{name}' needs '{column}' but the channel map {channel_map.source} does not "
+                f"map it",
+            )
+        if column not in frame.columns:
+            raise DataError(
+                source, spec.channel, f"'{name}' needs '{column}': channel missing or empty"
+            )
+        n_nan = int(frame[column].isna().sum())
+        if n_nan:
+            raise DataError(
+                source,
+                spec.channel,
+                f"'{name}' needs '{column}': {n_nan} NaN samples after cleaning",
+            )
+
+
+def predict_log(
+    estimator_name: str,
+    log_path: str | Path,
+    channel_map_path: str | Path,
+    models_dir: str | Path = "models",
+    clean: CleanConfig | None = None,
+) -> Prediction:
+    """The estimate for one log, cleaned with ``clean`` (default: the paper's thresholds)."""
+    source = str(log_path)
+    if not Path(log_path).exists():
+        raise DataError(source, None, "log file not found")
+    estimator = load_estimator(estimator_name, models_dir)
+    channel_map = load_channel_map(channel_map_path)
+    raw = read_log(log_path, channel_map)
+    raw[_LOG_TIME] = raw[TIME]
+    frame, report = clean_manoeuvre(raw, clean or CleanConfig())
+    if frame is None:
+        raise DataError(source, None, f"nothing left after cleaning: {report.excluded}")
+    removed = report.n_in - report.n_out
+    if removed:
+        log.info(
+            "%s: %d of %d samples removed by cleaning %s",
+            source,
+            removed,
+            report.n_in,
+            report.removed,
+        )
+    check_inputs(frame, required_inputs(estimator), channel_map, source, estimator_name)
+    t_log = frame.pop(_LOG_TIME).to_numpy()
+    out = estimator.predict(frame)
+    result = pd.DataFrame(
+        {
+            TIME: t_log,
+            "beta_hat": out["beta_hat"].to_numpy(dtype=float),
+            "beta_std": out["beta_std"].to_numpy(dtype=float),
+        }
+    )
+    if REFERENCE in frame.columns and frame[REFERENCE].notna().any():
+        result[REFERENCE] = frame[REFERENCE].to_numpy(dtype=float)
+    n_bad = int((~np.isfinite(result["beta_hat"])).sum())
+    if n_bad:
+        log.warning("%s: %s gave no estimate on %d samples", source, estimator_name, n_bad)
+    return Prediction(result, report, estimator_name)
+
+
+def output_format(out_path: str | Path) -> str:
+    """The output's suffix; checked before any work is done."""
+    suffix = Path(out_path).suffix.lower()
+    if suffix not in OUTPUT_FORMATS:
+        raise DataError(str(out_path), None, f"output must end in one of {OUTPUT_FORMATS}")
+    return suffix
+
+
+def write_prediction(frame: pd.DataFrame, out_path: str | Path) -> Path:
+    """Parquet or CSV by the file's suffix."""
+    out_path = Path(out_path)
+    suffix = output_format(out_path)
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    if suffix == ".parquet":
+        frame.to_parquet(out_path, index=False)
+    else:
+        frame.to_csv(out_path, index=False, float_format="%.9g")
+    return out_path

@@ -1,0 +1,133 @@
+"""evaluate: every available trained estimator on the test set -> KPIs, tables, findings, plots.
+
+Inputs: data/clean (the unfiltered reference beta), data/split.json (test ids), models/.
+Outputs: reports/metrics.json (DVC metrics), reports/kpi_details.json, reports/kpi_tables.md,
+reports/findings.md, reports/per_manoeuvre.csv, reports/plots/. One MLflow run per estimator.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+from pipeline import kpi, report, tracking
+from pipeline.estimators.registry import ESTIMATORS, model_path
+from pipeline.evaluate import all_have_tyre_forces, evaluate, load_available
+from pipeline.io.canonical import read_dataset, read_split
+from stages.common import load_params, run_stage, setup_logging, write_json
+
+DATA_DIR = Path("data/clean")
+SPLIT = Path("data/split.json")
+MODELS_DIR = Path("models")
+REPORTS = Path("reports")
+PLOTS = REPORTS / "plots"
+
+# used only where params.yaml has no evaluate section yet; the section is the source of truth
+DEFAULTS: dict[str, Any] = {
+    "estimators": list(ESTIMATORS),
+    "ay_nl": kpi.NL_AY_THRESHOLD,
+    "bootstrap_resamples": 2000,
+    "confidence": 0.95,
+    "hist_bin_deg": 0.25,
+}
+
+
+def _finite(metrics: dict[str, float]) -> dict[str, float]:
+    # MLflow's compare view and SQLite store cope badly with NaN (a test set without
+    # non-linear samples has no _nl KPIs)
+    return {k: v for k, v in metrics.items() if v is not None and math.isfinite(v)}
+
+
+def run(params: dict[str, Any], log) -> dict[str, Any]:
+    """The stage's work; returns timing for the benchmark."""
+    start = time.perf_counter()
+    if "evaluate" not in params:
+        log.warning("params.yaml has no 'evaluate' section: using defaults %s", DEFAULTS)
+    cfg = {**DEFAULTS, **params.get("evaluate", {})}
+    seed = int(params.get("seed", 0))
+
+    test_ids = read_split(SPLIT)["test"]
+    manoeuvres = read_dataset(DATA_DIR, test_ids)
+    tyre = all_have_tyre_forces(manoeuvres)
+    log.info(
+        "test set: %d manoeuvres, tyre forces %s", len(manoeuvres), "present" if tyre else "absent"
+    )
+    estimators, skipped = load_available(cfg["estimators"], MODELS_DIR, tyre)
+    for name, why in skipped.items():
+        log.info("skipping %s: %s", name, why)
+    if not estimators:
+        raise SystemExit("evaluate: no trained estimator available (run the tune/search stages)")
+
+    result = evaluate(estimators, manoeuvres, ay_threshold=float(cfg["ay_nl"]))
+    log.info("bootstrap: %d resamples over manoeuvres", cfg["bootstrap_resamples"])
+    summary = kpi.summarise(
+        result.per_manoeuvre,
+        n_resamples=int(cfg["bootstrap_resamples"]),
+        confidence=float(cfg["confidence"]),
+        seed=seed,
+    )
+    n_nl = int((result.per_manoeuvre.groupby("manoeuvre_id")["n_nl"].max() > 0).sum())
+
+    REPORTS.mkdir(parents=True, exist_ok=True)
+    write_json(REPORTS / "metrics.json", summary.metrics())
+    plots = report.write_plots(result.predictions, manoeuvres, PLOTS, float(cfg["hist_bin_deg"]))
+    extra = []
+    if "front_force_rms_n" in plots:
+        rms = ", ".join(
+            f"{report.LABELS[k]} {v:.0f} N" for k, v in plots["front_force_rms_n"].items()
+        )
+        extra.append(
+            f"Fig. 4 skidpad {plots['manoeuvres']['skidpad']}: RMS front axle force mismatch "
+            f"(estimated - measured) {rms}; the paper: EKF Tyre below EKF."
+        )
+    details = {
+        **summary.as_dict(),
+        "findings": report.check_claims(summary),
+        "skipped": skipped,
+        "plots": plots,
+        "ay_nl": float(cfg["ay_nl"]),
+        "n_manoeuvres_nl": n_nl,
+        "predict_seconds": result.seconds,
+    }
+    write_json(REPORTS / "kpi_details.json", details)
+    (REPORTS / "kpi_tables.md").write_text(report.kpi_tables_markdown(summary, skipped, n_nl))
+    (REPORTS / "findings.md").write_text(report.findings_markdown(summary, skipped, extra))
+    result.per_manoeuvre.to_csv(REPORTS / "per_manoeuvre.csv", index=False, float_format="%.6g")
+    evaluate_s = time.perf_counter() - start
+
+    inputs = [DATA_DIR, SPLIT]
+    for name in summary.estimators:
+        metrics: dict[str, float] = {}
+        for kpi_name in kpi.KPIS:
+            for agg, prefix in (("mean", ""), ("pooled", "pooled_")):
+                iv = summary.aggregates[name][agg][kpi_name]
+                metrics[f"{prefix}{kpi_name}"] = iv.value
+                metrics[f"{prefix}{kpi_name}_lo"] = iv.lo
+                metrics[f"{prefix}{kpi_name}_hi"] = iv.hi
+        with tracking.stage_run(
+            "evaluate",
+            {**cfg, "seed": seed, "estimators": ",".join(cfg["estimators"])},
+            inputs=[*inputs, model_path(name, MODELS_DIR)],
+            estimator=name,
+        ):
+            tracking.log_metrics(_finite(metrics))
+            tracking.log_metrics({"n_manoeuvres": len(manoeuvres), "n_manoeuvres_nl": n_nl})
+    with tracking.stage_run(
+        "evaluate", {**cfg, "seed": seed, "estimators": ",".join(cfg["estimators"])}, inputs
+    ):
+        tracking.log_metrics({"evaluate_s": evaluate_s})
+        for path in ("kpi_tables.md", "findings.md", "per_manoeuvre.csv", "kpi_details.json"):
+            tracking.log_artifact(REPORTS / path)
+    log.info("wrote reports/ in %.1f s (%s)", evaluate_s, ", ".join(summary.estimators))
+    return {"evaluate_s": evaluate_s}
+
+
+def main() -> None:
+    log = setup_logging("evaluate")
+    run(load_params(), log)
+
+
+if __name__ == "__main__":
+    run_stage(main)
