@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test bench lint ui clean-outputs
+.PHONY: install run test bench lint ui retrain
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -12,6 +12,8 @@ $(STAMP): pyproject.toml constraints.txt
 	# every install goes through constraints.txt: it pins torch to the CPU build (see there)
 	$(BIN)/python -m pip install --quiet -c constraints.txt -e '.[dev]'
 	touch $(STAMP)
+
+install: $(STAMP)
 
 ## make run: the whole pipeline on the built-in synthetic proving ground
 run: $(STAMP)
@@ -28,6 +30,11 @@ bench: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
+
+## make retrain: pull, repro, regression gate, push, commit on a branch (see ops/retrain.sh);
+## DVC_REMOTE=/some/dir uses a local directory as the remote
+retrain: $(STAMP)
+	DVC=$(BIN)/dvc bash ops/retrain.sh
 
 ## make ui: the MLflow UI on the embedded SQLite store
 ui: $(STAMP)

@@ -1,7 +1,8 @@
-"""One end-to-end run of the whole DAG on the tiny profile, in a fresh copy of the project.
+"""One end-to-end run of the whole DAG on the tiny profile, in a fresh git copy of the project.
 
-It runs `dvc repro` as a user does, then again to show that nothing reruns, and checks the
-outputs each stage promises.
+The run goes through ops/retrain.sh (what `make retrain` and the scheduled workflow run) with a
+local directory as the DVC remote: pull, `dvc repro`, gate, push, commit on a branch. Then
+`dvc repro` again shows that nothing reruns, and the outputs each stage promises are checked.
 """
 
 from __future__ import annotations
@@ -18,7 +19,16 @@ import pytest
 from stages.profile import apply_profile
 
 REPO = Path(__file__).resolve().parents[1]
-COPY = ("pipeline", "stages", "config", "profiles", "dvc.yaml", "params.yaml", "pyproject.toml")
+COPY = (
+    "pipeline",
+    "stages",
+    "config",
+    "profiles",
+    "ops",
+    "dvc.yaml",
+    "params.yaml",
+    "pyproject.toml",
+)
 DVC = (
     str(Path(REPO / ".venv/bin/dvc")) if (REPO / ".venv/bin/dvc").exists() else shutil.which("dvc")
 )
@@ -46,9 +56,18 @@ def project(tmp_path_factory) -> Path:
         else:
             shutil.copy(src, root / name)
     apply_profile(str(root / "profiles/tiny.yaml"), root / "params.yaml")
-    _run(["git", "init", "-q"], root)
+    _run(["git", "init", "-q", "-b", "main"], root)
     _run([DVC, "init", "-q"], root)
-    _run([DVC, "repro"], root, timeout=540)
+    (root / ".gitignore").write_text("mlflow.db\n__pycache__/\n/studies/\n")
+    _run(["git", "add", "-A"], root)
+    _run(["git", "-c", "user.name=t", "-c", "user.email=t@t", "commit", "-q", "-m", "init"], root)
+    env = {
+        "DVC_REMOTE": str(root.parent / "remote"),
+        "DVC": DVC,
+        "RETRAIN_BRANCH": "retrain/test",
+        "PYTHON": str(Path(DVC).parent / "python"),
+    }
+    _run(["bash", "ops/retrain.sh"], root, timeout=560, extra_env=env)
     return root
 
 
@@ -73,3 +92,18 @@ def test_second_repro_reruns_nothing(project):
     assert "Running stage" not in proc.stdout, proc.stdout
     status = _run([DVC, "status"], project)
     assert "changed" not in status.stdout, status.stdout
+
+
+@pytest.mark.slow
+def test_retrain_pushed_to_the_remote_and_committed_on_a_branch(project):
+    remote = project.parent / "remote"
+    assert sum(1 for p in remote.rglob("*") if p.is_file()) > 10
+    branch = _run(["git", "branch", "--show-current"], project).stdout.strip()
+    assert branch == "retrain/test"
+    changed = _run(["git", "show", "--name-only", "--format=", "HEAD"], project).stdout.split()
+    assert "dvc.lock" in changed
+    assert (project / "reports/metrics_diff.md").exists()
+    # a fresh workspace restores the outputs from the remote instead of recomputing them
+    shutil.rmtree(project / "data/clean")
+    _run([DVC, "pull", "data/clean"], project)
+    assert (project / "data/clean/manifest.parquet").exists()
