@@ -341,6 +341,10 @@ def load_network(path: str | Path, device: str | torch.device = "cpu") -> Traine
     """A trained network from its folder (spec.json + weights.pt)."""
     path = Path(path)
     spec_path = path / SPEC_FILE
+    skipped = path / "skipped.json"
+    if skipped.exists() and not spec_path.exists():
+        reason = json.loads(skipped.read_text()).get("skipped", "skipped")
+        raise FileNotFoundError(f"{path}: this network was not trained: {reason}")
     if not spec_path.exists():
         raise FileNotFoundError(f"{spec_path}: not a trained network folder")
     with spec_path.open() as handle:

@@ -1,0 +1,305 @@
+"""search@<estimator>: Bayesian hyper-parameter search of one network (ffnn, ffnn_tyre, rnn,
+rnn_tyre), trained on the train ids of data/filtered, selected on the val ids; test is never
+read. Writes models/networks/<name>/ (the best network) and reports/search/<name>.json, and
+logs an MLflow parent run with one nested run per trial and the best model.
+
+    python -m stages.search ffnn [--params params.yaml]
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import shutil
+import time
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from pipeline import tracking
+from pipeline.estimators.networks import (
+    VARIANTS,
+    configure_torch,
+    default_device,
+    load_network,
+    n_parameters,
+    padded_windows,
+    variant,
+)
+from pipeline.io.canonical import read_dataset, read_split
+from pipeline.schema import has_tyre_forces
+from pipeline.signal import LowPass
+from pipeline.tuning.search import SearchBudget, network_kpis, run_search
+from stages.common import load_params, setup_logging
+
+SKIPPED_FILE = "skipped.json"
+
+# Until params.yaml has a `search:` section these are the defaults; a section there is
+# merged over them key by key.
+DEFAULTS: dict[str, Any] = {
+    "data_dir": "data/filtered",
+    "split": "data/split.json",
+    "models_dir": "models/networks",
+    "reports_dir": "reports/search",
+    "studies_dir": "studies/search",
+    "storage": None,  # None: a journal file per estimator under studies_dir; or an RDB URL
+    "sampler": "tpe",
+    "device": "auto",  # auto: CUDA when present, else CPU
+    "threads": None,  # None: all cores this process may use
+    "profile": "default",
+    "profiles": {
+        # <= 12 min for the four searches on a 2-core CPU with the 216-manoeuvre dataset
+        # (~540k training samples): random windows per epoch instead of all of them
+        "default": {
+            "ffnn": {
+                "n_trials": 6,
+                "max_epochs": 12,
+                "epoch_samples": 100000,
+                "val_stride": 4,
+                "n_startup_trials": 3,
+                "pruner_startup_trials": 2,
+                "pruner_warmup_epochs": 3,
+            },
+            "lstm": {
+                "n_trials": 4,
+                "max_epochs": 6,
+                "epoch_samples": 20000,
+                "val_stride": 20,
+                "n_startup_trials": 2,
+                "pruner_startup_trials": 2,
+                "pruner_warmup_epochs": 2,
+            },
+        },
+        # the paper's training (every window, every epoch, patience-driven stop) with a real
+        # search: hours on a CPU, minutes per trial on a GPU
+        "paper": {
+            "ffnn": {
+                "n_trials": 60,
+                "max_epochs": 400,
+                "epoch_samples": None,
+                "val_stride": 1,
+                "n_startup_trials": 10,
+                "pruner_startup_trials": 5,
+                "pruner_warmup_epochs": 20,
+            },
+            "lstm": {
+                "n_trials": 40,
+                "max_epochs": 100,
+                "epoch_samples": None,
+                "val_stride": 1,
+                "n_startup_trials": 10,
+                "pruner_startup_trials": 5,
+                "pruner_warmup_epochs": 5,
+            },
+        },
+    },
+}
+
+
+def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = copy.deepcopy(base)
+    for key, value in (over or {}).items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def settings(params: dict[str, Any]) -> dict[str, Any]:
+    return _merge(DEFAULTS, params.get("search") or {})
+
+
+def budget_for(name: str, cfg: dict[str, Any]) -> SearchBudget:
+    profile = cfg["profile"]
+    if profile not in cfg["profiles"]:
+        raise ValueError(f"search profile '{profile}' not in {sorted(cfg['profiles'])}")
+    return SearchBudget(**cfg["profiles"][profile][variant(name).kind])
+
+
+class MlflowTracker:
+    """One nested MLflow run per trial, with the per-epoch losses as stepped metrics."""
+
+    def __init__(self, name: str) -> None:
+        import mlflow
+
+        self.mlflow = mlflow
+        self.name = name
+
+    def trial(self, number: int, params: dict[str, Any]):
+        return tracking.child_run(f"{self.name}-trial-{number:03d}", params)
+
+    def epoch(self, epoch: int, train_loss: float, val_loss: float) -> None:
+        self.mlflow.log_metrics({"train_loss": train_loss, "val_loss": val_loss}, step=epoch)
+
+    def end(self, state: str, value: float | None, attrs: dict[str, Any]) -> None:
+        self.mlflow.set_tag("trial_state", state)
+        metrics = {k: float(v) for k, v in attrs.items() if isinstance(v, int | float)}
+        if value is not None:
+            metrics["best_val_loss"] = float(value)
+        self.mlflow.log_metrics(metrics)
+
+
+def _log_best_model(name: str, model_dir: Path, example_frame) -> None:
+    """The best network on the parent run: as an MLflow PyTorch model (normalised inputs in,
+    standardised beta out, with an input example and signature) and as the pipeline's own
+    folder, which applies the low-pass and normalisation itself."""
+    import mlflow
+    from mlflow.models import infer_signature
+
+    network = load_network(model_dir)
+    from pipeline.estimators.networks import frame_inputs, normalise
+
+    x = normalise(frame_inputs(example_frame.iloc[:64], network.spec.inputs), network.spec)
+    example = padded_windows(torch.from_numpy(x), network.spec.window).numpy()
+    if network.spec.kind == "ffnn":
+        example = example[:, 0]
+    with torch.no_grad():
+        output = network.module(torch.from_numpy(example)).numpy()
+    with warnings.catch_warnings():
+        # torch.export's notice about nn.LSTM's flat weights; the pickled model is unaffected
+        warnings.simplefilter("ignore", UserWarning)
+        mlflow.pytorch.log_model(
+            network.module,
+            name=name,
+            input_example=example,
+            signature=infer_signature(example, output),
+            # pinned rather than inferred: inference re-imports the model in a subprocess
+            pip_requirements=[f"torch=={torch.__version__.split('+')[0]}", "numpy"],
+        )
+    mlflow.log_artifacts(str(model_dir), artifact_path=f"{name}_network")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("estimator", choices=sorted(VARIANTS))
+    parser.add_argument("--params", type=Path, default=Path("params.yaml"))
+    args = parser.parse_args(argv)
+    name = args.estimator
+    log = setup_logging(f"search@{name}")
+    params = load_params(args.params)
+    cfg = settings(params)
+    seed = int(params.get("seed", 0))
+    lowpass = LowPass(**(params.get("filter") or {}))
+    budget = budget_for(name, cfg)
+    model_dir = Path(cfg["models_dir"]) / name
+    report_path = Path(cfg["reports_dir"]) / f"{name}.json"
+    report_path.parent.mkdir(parents=True, exist_ok=True)
+
+    split = read_split(cfg["split"])
+    data_dir = Path(cfg["data_dir"])
+    train = read_dataset(data_dir, split["train"])
+    val = read_dataset(data_dir, split["val"])
+    if variant(name).needs_tyre_forces and not all(has_tyre_forces(m.data) for m in (*train, *val)):
+        reason = "the dataset has no (complete) wheel-force channels: tyre variant skipped"
+        log.warning("%s: %s", name, reason)
+        if model_dir.exists():
+            shutil.rmtree(model_dir)
+        model_dir.mkdir(parents=True)
+        (model_dir / SKIPPED_FILE).write_text(json.dumps({"skipped": reason}))
+        report_path.write_text(json.dumps({"estimator": name, "skipped": reason}, indent=2))
+        return 0
+
+    threads = configure_torch(cfg["threads"])
+    device = default_device() if cfg["device"] == "auto" else torch.device(cfg["device"])
+    inputs = [data_dir / f"{m.manoeuvre_id}.parquet" for m in (*train, *val)]
+    run_params = {
+        "estimator": name,
+        "seed": seed,
+        "filter": lowpass.to_dict(),
+        "budget": vars(budget),
+        **{k: v for k, v in cfg.items() if k != "profiles"},
+    }
+    # the study is identified by what its trials depend on: settings and training data
+    fingerprint = tracking.params_digest(
+        {"run": run_params, "data": tracking.files_digest(inputs), "device": device.type}
+    )
+    storage = cfg["storage"] or str(Path(cfg["studies_dir"]) / name / "study.journal")
+    log.info(
+        "%s: profile %s, %d trials, %d threads on %s, storage %s",
+        name,
+        cfg["profile"],
+        budget.n_trials,
+        threads,
+        device,
+        storage,
+    )
+
+    start = time.perf_counter()
+    with tracking.stage_run("search", run_params, inputs=[cfg["split"]], estimator=name):
+        import mlflow
+
+        result = run_search(
+            name,
+            [m.data for m in train],
+            [m.data for m in val],
+            lowpass,
+            budget,
+            storage_url=storage,
+            trials_dir=Path(cfg["studies_dir"]) / name / "trials",
+            fingerprint=fingerprint,
+            seed=seed,
+            sampler=cfg["sampler"],
+            tracker=MlflowTracker(name),
+            device=device,
+        )
+        if model_dir.exists():
+            shutil.rmtree(model_dir)
+        shutil.copytree(result.best_model_dir, model_dir)
+        network = load_network(model_dir)
+        kpis = network_kpis(network, [m.data for m in val])
+        seconds = time.perf_counter() - start
+        states = [t["state"] for t in result.trials]
+        mlflow.log_metrics(
+            {
+                **{f"val_{k}": v for k, v in kpis.items() if np.isfinite(v)},
+                "best_val_loss": result.best_value,
+                "best_trial": result.best_number,
+                "n_complete": states.count("COMPLETE"),
+                "n_pruned": states.count("PRUNED"),
+                "search_seconds": seconds,
+            }
+        )
+        mlflow.log_params({f"best.{k}": v for k, v in result.best_params.items()})
+        _log_best_model(name, model_dir, val[0].data)
+
+    report = {
+        "estimator": name,
+        "profile": cfg["profile"],
+        "study": result.study_name,
+        "storage": storage,
+        "device": str(device),
+        "threads": threads,
+        "budget": vars(budget),
+        "best": {
+            "trial": result.best_number,
+            "val_loss": result.best_value,
+            "params": result.best_params,
+            "n_parameters": n_parameters(network.module),
+        },
+        "val_kpis_deg": kpis,
+        "n_train_manoeuvres": len(train),
+        "n_val_manoeuvres": len(val),
+        "resumed_trials": result.resumed_trials,
+        "seconds": seconds,
+        "trials": result.trials,
+    }
+    report_path.write_text(json.dumps(report, indent=2, default=float))
+    log.info(
+        "%s: best trial %d (val loss %.4f), val rmse %.3f deg, rmse_nl %.3f deg, %.0f s",
+        name,
+        result.best_number,
+        result.best_value,
+        kpis["rmse"],
+        kpis["rmse_nl"],
+        seconds,
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,263 @@
+"""The networks' hyper-parameter search: paper trial first, pruning, persistence and resume
+after kill -9, determinism, and the search stage with its MLflow runs and outputs."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import optuna
+import pandas as pd
+import pytest
+import yaml
+
+from pipeline.estimators import networks as nets
+from pipeline.estimators import training
+from pipeline.io.canonical import content_hash, write_dataset
+from pipeline.schema import WHEEL_FORCES
+from pipeline.signal import LowPass
+from pipeline.tuning import search
+
+REPO = Path(__file__).resolve().parents[1]
+TINY = search.SearchBudget(
+    n_trials=3,
+    max_epochs=3,
+    epoch_samples=800,
+    val_stride=2,
+    n_startup_trials=2,
+    pruner_startup_trials=1,
+    pruner_warmup_epochs=0,
+)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _torch() -> None:
+    nets.configure_torch()
+
+
+@pytest.fixture(scope="module")
+def frames() -> list[pd.DataFrame]:
+    return training.toy_manoeuvres(8, 300, seed=11)
+
+
+def _run(frames, tmp_path: Path, name: str = "ffnn", budget=TINY, seed: int = 0, **kw):
+    return search.run_search(
+        name,
+        frames[:6],
+        frames[6:],
+        LowPass(),
+        budget,
+        storage_url=str(tmp_path / "studies" / f"{name}.journal"),
+        trials_dir=tmp_path / "studies" / "trials",
+        fingerprint="fp0123456789ab",
+        seed=seed,
+        progress=False,
+        **kw,
+    )
+
+
+def test_the_paper_configuration_is_the_first_trial(frames, tmp_path: Path) -> None:
+    for name in ("ffnn_tyre", "rnn"):
+        budget = search.SearchBudget(n_trials=1, max_epochs=1, epoch_samples=300, val_stride=3)
+        result = _run(frames, tmp_path, name, budget)
+        first = result.trials[0]
+        assert first["paper"] and first["state"] == "COMPLETE"
+        assert first["params"] == search.paper_params(name)
+        spec = nets.load_network(result.best_model_dir).spec
+        assert spec.hidden == list(nets.PAPER_HIDDEN[name])
+        assert spec.training["lr"] == (8e-4 if name.startswith("ffnn") else 5e-4)
+        assert spec.training["optimiser"] == ("adam" if name.startswith("ffnn") else "nadam")
+    assert search.paper_params("rnn")["window"] == 20
+
+
+def test_a_space_without_the_paper_configuration_is_refused() -> None:
+    with pytest.raises(ValueError, match="excludes the paper"):
+        search.check_space("ffnn", search.SearchSpace(units=(16, 200)))
+
+
+def test_more_trials_resume_the_study_without_redoing_finished_ones(frames, tmp_path) -> None:
+    first = _run(frames, tmp_path, budget=TINY)
+    again = _run(frames, tmp_path, budget=TINY)  # nothing left to do
+    assert [t["value"] for t in again.trials] == [t["value"] for t in first.trials]
+    more = _run(frames, tmp_path, budget=search.SearchBudget(**{**vars(TINY), "n_trials": 4}))
+    assert len(more.trials) == 4
+    assert [t["value"] for t in more.trials[:3]] == [t["value"] for t in first.trials]
+    # a different fingerprint (other data or settings) is a different study
+    other = search.run_search(
+        "ffnn",
+        frames[:6],
+        frames[6:],
+        LowPass(),
+        TINY,
+        storage_url=str(tmp_path / "studies" / "ffnn.journal"),
+        trials_dir=tmp_path / "studies" / "trials",
+        fingerprint="another-fingerprint",
+        progress=False,
+    )
+    assert other.study_name != first.study_name and len(other.trials) == 3
+
+
+def test_a_killed_search_resumes_and_retries_the_interrupted_trial(frames, tmp_path) -> None:
+    data = tmp_path / "frames.pkl"
+    pd.to_pickle(frames, data)
+    script = textwrap.dedent(
+        f"""
+        import os, signal, contextlib
+        import pandas as pd
+        from pipeline.signal import LowPass
+        from pipeline.tuning import search
+        from tests.test_search import TINY
+
+        class Killer(search.NullTracker):
+            number = None
+            @contextlib.contextmanager
+            def trial(self, number, params):
+                self.number = number
+                yield
+            def epoch(self, epoch, train_loss, val_loss):
+                if self.number == 1 and epoch == 0:
+                    os.kill(os.getpid(), signal.SIGKILL)
+
+        frames = pd.read_pickle({str(data)!r})
+        search.run_search("ffnn", frames[:6], frames[6:], LowPass(), TINY,
+            storage_url={str(tmp_path / "studies" / "ffnn.journal")!r},
+            trials_dir={str(tmp_path / "studies" / "trials")!r},
+            fingerprint="fp0123456789ab", progress=False, tracker=Killer())
+        """
+    )
+    proc = subprocess.run([sys.executable, "-c", script], cwd=REPO, timeout=120)
+    assert proc.returncode == -9
+    storage = search.open_storage(str(tmp_path / "studies" / "ffnn.journal"))
+    before = optuna.load_study(study_name="ffnn-fp0123456789", storage=storage).get_trials()
+    assert [t.state.name for t in before] == ["COMPLETE", "RUNNING"]
+
+    result = _run(frames, tmp_path)
+    assert result.resumed_trials == 1
+    states = [t["state"] for t in result.trials]
+    assert states[0] == "COMPLETE" and states[1] == "FAIL"
+    assert result.trials[0]["value"] == before[0].value  # the finished trial was not redone
+    retry = result.trials[2]
+    assert retry["params"] == before[1].params and retry["state"] in ("COMPLETE", "PRUNED")
+    assert sum(s in ("COMPLETE", "PRUNED") for s in states) == TINY.n_trials
+
+
+def test_the_median_pruner_stops_trials_that_fall_behind(frames, tmp_path) -> None:
+    budget = search.SearchBudget(
+        n_trials=6,
+        max_epochs=4,
+        epoch_samples=600,
+        val_stride=2,
+        n_startup_trials=6,
+        pruner_startup_trials=1,
+        pruner_warmup_epochs=0,
+    )
+    result = _run(frames, tmp_path, budget=budget, seed=3)
+    pruned = [t for t in result.trials if t["state"] == "PRUNED"]
+    assert pruned, [t["state"] for t in result.trials]
+    assert all(t["epochs"] < budget.max_epochs for t in pruned)
+    best = min(t["value"] for t in result.trials if t["state"] == "COMPLETE")
+    assert result.best_value == best
+
+
+def test_the_search_is_deterministic(frames, tmp_path) -> None:
+    a = _run(frames, tmp_path / "a", seed=4)
+    b = _run(frames, tmp_path / "b", seed=4)
+    assert [(t["params"], t["value"]) for t in a.trials] == [
+        (t["params"], t["value"]) for t in b.trials
+    ]
+
+
+# --- the stage ------------------------------------------------------------------------------
+
+
+def _dataset(root: Path, tyre_forces: bool) -> None:
+    frames = training.toy_manoeuvres(8, 300, seed=5, tyre_forces=True)
+    if not tyre_forces:
+        frames = [f.drop(columns=list(WHEEL_FORCES)) for f in frames]
+    ids = [f"m{i:02d}" for i in range(len(frames))]
+    manifest = pd.DataFrame(
+        {
+            "manoeuvre_id": ids,
+            "type": "slalom",
+            "esc": True,
+            "source_file": ids,
+            "n_samples": [len(f) for f in frames],
+            "duration_s": [len(f) / 100 for f in frames],
+            "content_hash": [content_hash(f) for f in frames],
+        }
+    )
+    write_dataset(root / "data" / "filtered", manifest, dict(zip(ids, frames, strict=True)))
+    split = {"train": ids[:5], "val": ids[5:7], "test": ids[7:]}
+    (root / "data" / "split.json").write_text(json.dumps(split))
+    params = {
+        "seed": 1,
+        "filter": {"mode": "zero_phase", "cutoff_hz": 5.0, "numtaps": 51, "window": "hamming"},
+        "search": {
+            "profiles": {
+                "default": {
+                    "ffnn": {"n_trials": 2, "max_epochs": 2, "epoch_samples": 500},
+                    "lstm": {"n_trials": 1, "max_epochs": 1, "epoch_samples": 200},
+                }
+            }
+        },
+    }
+    (root / "params.yaml").write_text(yaml.safe_dump(params))
+
+
+def test_the_search_stage_writes_the_model_report_and_mlflow_runs(tmp_path, monkeypatch):
+    import mlflow
+
+    from stages import search as stage
+
+    _dataset(tmp_path, tyre_forces=True)
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{tmp_path / 'mlflow.db'}")
+    assert stage.main(["ffnn_tyre"]) == 0
+
+    report = json.loads((tmp_path / "reports" / "search" / "ffnn_tyre.json").read_text())
+    assert report["trials"][0]["paper"] and len(report["trials"]) == 2
+    assert set(report["val_kpis_deg"]) == {"rmse", "rmse_nl", "me", "me_nl"}
+    network = nets.load_network(tmp_path / "models" / "networks" / "ffnn_tyre")
+    assert network.needs_tyre_forces
+    assert report["best"]["params"] == report["trials"][report["best"]["trial"]]["params"]
+    # the KPIs in the report are the saved model's on the validation manoeuvres
+    val = [pd.read_parquet(tmp_path / "data" / "filtered" / f"m0{i}.parquet") for i in (5, 6)]
+    kpis = search.network_kpis(network, val)
+    assert kpis == pytest.approx(report["val_kpis_deg"])
+
+    mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    runs = mlflow.search_runs(experiment_names=["sideslip-pipeline"])
+    parent = runs[runs["tags.mlflow.parentRunId"].isna()]
+    children = runs[runs["tags.mlflow.parentRunId"].notna()]
+    assert len(parent) == 1 and len(children) == 2
+    assert parent.iloc[0]["tags.estimator"] == "ffnn_tyre"
+    assert parent.iloc[0]["metrics.val_rmse"] == pytest.approx(kpis["rmse"])
+    history = mlflow.MlflowClient().get_metric_history(children.iloc[0]["run_id"], "val_loss")
+    assert [m.step for m in history] == [0, 1]
+    models = mlflow.search_logged_models(experiment_ids=[parent.iloc[0]["experiment_id"]])
+    assert list(models["name"]) == ["ffnn_tyre"]
+    assert models.iloc[0]["source_run_id"] == parent.iloc[0]["run_id"]
+    logged = mlflow.pytorch.load_model(f"models:/{models.iloc[0]['model_id']}")
+    x = np.random.default_rng(0).random((4, 17), dtype=np.float32)
+    import torch
+
+    with torch.no_grad():
+        np.testing.assert_allclose(logged(torch.from_numpy(x)), network.module(torch.from_numpy(x)))
+
+
+def test_the_stage_skips_tyre_variants_without_forces(tmp_path, monkeypatch) -> None:
+    from stages import search as stage
+
+    _dataset(tmp_path, tyre_forces=False)
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{tmp_path / 'mlflow.db'}")
+    assert stage.main(["rnn_tyre"]) == 0
+    report = json.loads((tmp_path / "reports" / "search" / "rnn_tyre.json").read_text())
+    assert "wheel-force" in report["skipped"]
+    with pytest.raises(FileNotFoundError, match="not trained"):
+        nets.load_network(tmp_path / "models" / "networks" / "rnn_tyre")
+    assert not (tmp_path / "mlflow.db").exists()  # nothing was run, so nothing was logged
