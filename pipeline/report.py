@@ -520,7 +520,11 @@ def _present(names: Sequence[str], available: Sequence[str]) -> list[str]:
 def plot_error_histograms(
     hist: pd.DataFrame, panels: Mapping[str, Sequence[str]], path: str | Path
 ) -> Path:
-    """Side-by-side step histograms on a log count axis (Fig. 6 one panel, Fig. 8 two)."""
+    """Side-by-side step histograms on a log count axis (Fig. 6 one panel, Fig. 8 two); a
+    panel none of whose estimators ran is left out."""
+    panels = {k: v for k, v in panels.items() if _present(v, list(hist.columns))}
+    if not panels:
+        raise ValueError("no estimator of any panel is in the histogram")
     fig, axes = plt.subplots(1, len(panels), figsize=(6 * len(panels), 4), squeeze=False)
     for ax, (title, names) in zip(axes[0], panels.items(), strict=True):
         for name in _present(names, list(hist.columns)):
@@ -671,12 +675,14 @@ def write_plots(
         ):
             if _present(names, have):
                 keep(plot_time_series({f"{title}: {label}": (jt, names)}, out_dir / f"{fig}.png"))
+    # Fig. 10 shows the tyre-force estimators; without them, the IMU ones are shown instead
+    fig10_names = WITH_TYRE if _present(WITH_TYRE, have) else IMU_ONLY
     panels = {
-        f"{key.replace('_', ' ')} {chosen[key].manoeuvre_id}": (series[key], WITH_TYRE)
+        f"{key.replace('_', ' ')} {chosen[key].manoeuvre_id}": (series[key], fig10_names)
         for key in ("track_lap", "slalom")
         if key in series
     }
-    if panels and _present(WITH_TYRE, have):
+    if panels and _present(fig10_names, have):
         keep(plot_time_series(panels, out_dir / "fig10.png"))
     if "skidpad" in series and any(c.startswith("fy_front_") for c in series["skidpad"]):
         sp = chosen["skidpad"].manoeuvre_id

@@ -90,3 +90,90 @@ def test_all_have_tyre_forces():
     assert evaluate.all_have_tyre_forces([with_forces])
     assert not evaluate.all_have_tyre_forces([with_forces, without])
     assert not evaluate.all_have_tyre_forces([])
+
+
+def test_stage_writes_every_report_and_one_mlflow_run_per_estimator(tmp_path, monkeypatch):
+    """The evaluate stage end to end on a tiny dataset without tyre forces: real (untuned)
+    filters and an untrained network, a tyre variant skipped with its reason."""
+    from pipeline.estimators.filters import FilterConfig, save_filter
+    from pipeline.estimators.networks import (
+        TrainedNetwork,
+        build_module,
+        fit_normalisation,
+        paper_spec,
+        save_network,
+    )
+    from pipeline.estimators.registry import model_path
+    from pipeline.io.canonical import content_hash, write_dataset
+    from stages import evaluate as stage
+    from stages.common import setup_logging
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{tmp_path / 'mlflow.db'}")
+    types = ["j_turn", "j_turn", "slalom", "track_lap", "skidpad", "lane_change"]
+    manoeuvres = [
+        manoeuvre(f"m{i}", t, n=200 + 20 * i, ay_peak=2.0 + i) for i, t in enumerate(types)
+    ]
+    frames = {m.manoeuvre_id: m.data.drop(columns=list(WHEEL_FORCES)) for m in manoeuvres}
+    manifest = pd.DataFrame(
+        {
+            "manoeuvre_id": list(frames),
+            "type": types,
+            "esc": [True, False, None, True, False, True],
+            "source_file": [f"{i}.csv" for i in frames],
+            "n_samples": [len(f) for f in frames.values()],
+            "duration_s": [len(f) * DT for f in frames.values()],
+            "content_hash": [content_hash(f) for f in frames.values()],
+        }
+    )
+    write_dataset("data/clean", manifest, frames)
+    (tmp_path / "data" / "split.json").write_text(
+        json.dumps({"train": [], "val": [], "test": list(frames)})
+    )
+    for name in ("ekf", "ukf", "ekf_tyre"):
+        save_filter(FilterConfig(name=name), model_path(name, "models"))
+    spec = paper_spec("ffnn")
+    spec.x_min, spec.x_max, spec.y_mean, spec.y_std = fit_normalisation(
+        list(frames.values()), spec.inputs
+    )
+    save_network(TrainedNetwork(spec, build_module(spec)), model_path("ffnn", "models"))
+
+    params = {
+        "seed": 3,
+        "evaluate": {
+            "estimators": ["ekf", "ekf_tyre", "ukf", "ffnn", "rnn"],
+            "ay_nl": 4.0,
+            "bootstrap_resamples": 100,
+            "confidence": 0.95,
+            "hist_bin_deg": 0.25,
+        },
+    }
+    stage.run(params, setup_logging("evaluate"))
+
+    metrics = json.loads((tmp_path / "reports" / "metrics.json").read_text())
+    assert set(metrics) == {"ekf", "ukf", "ffnn"}
+    assert all(set(v) == set(kpi.KPIS) for v in metrics.values())
+    table = pd.read_csv(tmp_path / "reports" / "per_manoeuvre.csv")
+    assert len(table) == 3 * len(frames)
+    ekf = table[table["estimator"] == "ekf"]
+    assert metrics["ekf"]["rmse"] == pytest.approx(ekf["rmse"].mean(), rel=1e-5)
+    # m0 (ay peak 2) and m1 (ay peak 3) never reach 4 m/s^2: left out of the _nl mean
+    assert metrics["ekf"]["rmse_nl"] == pytest.approx(ekf["rmse_nl"].iloc[2:].mean(), rel=1e-5)
+    details = json.loads((tmp_path / "reports" / "kpi_details.json").read_text())
+    assert details["skipped"]["ekf_tyre"] == "the test data has no tyre forces"
+    assert "no trained model" in details["skipped"]["rnn"]
+    assert details["plots"]["manoeuvres"]["jturn"] in ("m0", "m1")
+    tables = (tmp_path / "reports" / "kpi_tables.md").read_text()
+    assert "## Table 1" in tables and "## Table 2" in tables
+    assert "UKF outperforms EKF" in (tmp_path / "reports" / "findings.md").read_text()
+    for name in ("error_hist.csv", "jturn_limit.csv", "fig5.png", "fig8.png", "fig10.png"):
+        assert (tmp_path / "reports" / "plots" / name).exists()
+
+    import mlflow
+
+    runs = mlflow.search_runs(experiment_names=["sideslip-pipeline"])
+    per_estimator = runs[runs["tags.estimator"].notna()]
+    assert sorted(per_estimator["tags.estimator"]) == ["ekf", "ffnn", "ukf"]
+    ukf = per_estimator[per_estimator["tags.estimator"] == "ukf"].iloc[0]
+    assert ukf["metrics.rmse"] == pytest.approx(metrics["ukf"]["rmse"])
+    assert ukf["metrics.rmse_lo"] <= ukf["metrics.rmse"] <= ukf["metrics.rmse_hi"]
