@@ -93,37 +93,137 @@ class Vehicle:
 
 
 @nb.njit(cache=True, inline="always")
-def dugoff(alpha: float, c: float, mu_fz: float) -> float:
-    """Axle lateral force [N] of the Dugoff tyre at slip angle alpha [rad]."""
-    t = math.tan(alpha)
+def dugoff_t(t: float, c: float, mu_fz: float) -> float:
+    """Axle lateral force [N] of the Dugoff tyre at t = tan(alpha)."""
     if 2.0 * c * abs(t) <= mu_fz:
         return c * t
     return math.copysign(mu_fz, t) - mu_fz * mu_fz / (4.0 * c * t)
 
 
 @nb.njit(cache=True, inline="always")
+def dugoff_dt(t: float, c: float, mu_fz: float) -> float:
+    """d Fy / d tan(alpha) of `dugoff_t`."""
+    if 2.0 * c * abs(t) <= mu_fz:
+        return c
+    return mu_fz * mu_fz / (4.0 * c * t * t)
+
+
+@nb.njit(cache=True)
+def dugoff(alpha: float, c: float, mu_fz: float) -> float:
+    """Axle lateral force [N] of the Dugoff tyre at slip angle alpha [rad]."""
+    return dugoff_t(math.tan(alpha), c, mu_fz)
+
+
+@nb.njit(cache=True)
 def dugoff_dalpha(alpha: float, c: float, mu_fz: float) -> float:
     """d Fy / d alpha of `dugoff` [N/rad]."""
     t = math.tan(alpha)
-    sec2 = 1.0 + t * t
-    if 2.0 * c * abs(t) <= mu_fz:
-        return c * sec2
-    return mu_fz * mu_fz / (4.0 * c * t * t) * sec2
+    return dugoff_dt(t, c, mu_fz) * (1.0 + t * t)
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def slip_angles(vy: float, r: float, delta: float, vx: float, lf: float, lr: float):
     vx = max(vx, VX_MIN)
     return delta - math.atan((vy + lf * r) / vx), -math.atan((vy - lr * r) / vx)
 
 
+# The kernels below work on tan(alpha) directly: with q = (vy + lf r) / vx,
+# tan(delta - atan q) = (tan delta - q) / (1 + q tan delta) and tan(alpha_r) = -(vy - lr r) / vx,
+# so a force evaluation needs no transcendental function once tan(delta) and cos(delta) are
+# known (computed once per filter step, not once per sigma point). Mathematically identical to
+# the slip-angle form above (tested).
+
+
+@nb.njit(cache=True, inline="always")
+def _tan_slips(vy: float, r: float, tan_d: float, vx: float, lf: float, lr: float):
+    vxs = max(vx, VX_MIN)
+    qf = (vy + lf * r) / vxs
+    qr = (vy - lr * r) / vxs
+    return (tan_d - qf) / (1.0 + qf * tan_d), -qr, qf, vxs
+
+
+@nb.njit(cache=True, inline="always")
+def forces_trig(vy: float, r: float, tan_d: float, vx: float, p: np.ndarray):
+    tf, tr, _, _ = _tan_slips(vy, r, tan_d, vx, p[P_LF], p[P_LR])
+    return (
+        dugoff_t(tf, p[P_C_FRONT], p[P_MU] * p[P_FZ_FRONT]),
+        dugoff_t(tr, p[P_C_REAR], p[P_MU] * p[P_FZ_REAR]),
+    )
+
+
+@nb.njit(cache=True, inline="always")
+def force_jacobian_trig(vy: float, r: float, tan_d: float, vx: float, p: np.ndarray):
+    """Partial derivatives (dFf/dvy, dFf/dr, dFr/dvy, dFr/dr)."""
+    lf = p[P_LF]
+    lr = p[P_LR]
+    tf, tr, qf, vxs = _tan_slips(vy, r, tan_d, vx, lf, lr)
+    kf = dugoff_dt(tf, p[P_C_FRONT], p[P_MU] * p[P_FZ_FRONT])
+    kr = dugoff_dt(tr, p[P_C_REAR], p[P_MU] * p[P_FZ_REAR])
+    # d tf / d qf = -(1 + tan_d^2) / (1 + qf tan_d)^2, d qf / d vy = 1 / vx, d qf / d r = lf / vx
+    den = 1.0 + qf * tan_d
+    dtf_dq = -(1.0 + tan_d * tan_d) / (den * den)
+    gf = kf * dtf_dq / vxs
+    gr = -kr / vxs
+    return gf, gf * lf, gr, -gr * lr
+
+
+@nb.njit(cache=True, inline="always")
+def transition_trig(
+    vy: float, r: float, tan_d: float, cos_d: float, vx: float, p: np.ndarray, dt: float
+):
+    fy_front, fy_rear = forces_trig(vy, r, tan_d, vx, p)
+    dvy = (fy_front * cos_d + fy_rear) / p[P_MASS] - vx * r
+    dr = (p[P_LF] * fy_front * cos_d - p[P_LR] * fy_rear) / p[P_IZZ]
+    return vy + dt * dvy, r + dt * dr
+
+
+@nb.njit(cache=True, inline="always")
+def transition_jacobian_trig(
+    vy: float, r: float, tan_d: float, cos_d: float, vx: float, p: np.ndarray, dt: float
+):
+    """(A00, A01, A10, A11) of the Euler step; tuples, not arrays, keep the kernels free of
+    reference-counted temporaries."""
+    dff_dvy, dff_dr, dfr_dvy, dfr_dr = force_jacobian_trig(vy, r, tan_d, vx, p)
+    m = p[P_MASS]
+    izz = p[P_IZZ]
+    lf = p[P_LF]
+    lr = p[P_LR]
+    return (
+        1.0 + dt * (dff_dvy * cos_d + dfr_dvy) / m,
+        dt * ((dff_dr * cos_d + dfr_dr) / m - vx),
+        dt * (lf * dff_dvy * cos_d - lr * dfr_dvy) / izz,
+        1.0 + dt * (lf * dff_dr * cos_d - lr * dfr_dr) / izz,
+    )
+
+
+@nb.njit(cache=True, inline="always")
+def measurement_trig(vy: float, r: float, tan_d: float, cos_d: float, vx: float, p: np.ndarray):
+    """(ay, r, Fy_front, Fy_rear) of Eq. 5."""
+    fy_front, fy_rear = forces_trig(vy, r, tan_d, vx, p)
+    return (fy_front * cos_d + fy_rear) / p[P_MASS], r, fy_front, fy_rear
+
+
+@nb.njit(cache=True, inline="always")
+def measurement_jacobian_trig(
+    vy: float, r: float, tan_d: float, cos_d: float, vx: float, p: np.ndarray
+):
+    """Rows 0, 2, 3 of H = d (ay, r, Ff, Fr) / d (vy, r) (row 1 is (0, 1))."""
+    dff_dvy, dff_dr, dfr_dvy, dfr_dr = force_jacobian_trig(vy, r, tan_d, vx, p)
+    m = p[P_MASS]
+    return (
+        (dff_dvy * cos_d + dfr_dvy) / m,
+        (dff_dr * cos_d + dfr_dr) / m,
+        dff_dvy,
+        dff_dr,
+        dfr_dvy,
+        dfr_dr,
+    )
+
+
 @nb.njit(cache=True)
 def axle_forces(vy: float, r: float, delta: float, vx: float, p: np.ndarray):
     """Front and rear axle lateral forces [N] (wheel frame) at state (vy, r)."""
-    alpha_f, alpha_r = slip_angles(vy, r, delta, vx, p[P_LF], p[P_LR])
-    fy_front = dugoff(alpha_f, p[P_C_FRONT], p[P_MU] * p[P_FZ_FRONT])
-    fy_rear = dugoff(alpha_r, p[P_C_REAR], p[P_MU] * p[P_FZ_REAR])
-    return fy_front, fy_rear
+    return forces_trig(vy, r, math.tan(delta), vx, p)
 
 
 @nb.njit(cache=True)
@@ -139,26 +239,7 @@ def state_derivative(vy: float, r: float, delta: float, vx: float, p: np.ndarray
 @nb.njit(cache=True)
 def transition(vy: float, r: float, delta: float, vx: float, p: np.ndarray, dt: float):
     """One explicit Euler step of Eq. 4."""
-    dvy, dr = state_derivative(vy, r, delta, vx, p)
-    return vy + dt * dvy, r + dt * dr
-
-
-@nb.njit(cache=True)
-def _force_jacobian(vy: float, r: float, delta: float, vx: float, p: np.ndarray):
-    """Partial derivatives of (Fy_front, Fy_rear) with respect to (vy, r)."""
-    lf = p[P_LF]
-    lr = p[P_LR]
-    vxs = max(vx, VX_MIN)
-    qf = (vy + lf * r) / vxs
-    qr = (vy - lr * r) / vxs
-    alpha_f = delta - math.atan(qf)
-    alpha_r = -math.atan(qr)
-    kf = dugoff_dalpha(alpha_f, p[P_C_FRONT], p[P_MU] * p[P_FZ_FRONT])
-    kr = dugoff_dalpha(alpha_r, p[P_C_REAR], p[P_MU] * p[P_FZ_REAR])
-    # d alpha_f / d vy = -1 / (vx (1 + qf^2)), d alpha_f / d r = lf * that
-    af = -1.0 / (vxs * (1.0 + qf * qf))
-    ar = -1.0 / (vxs * (1.0 + qr * qr))
-    return kf * af, kf * af * lf, kr * ar, -kr * ar * lr
+    return transition_trig(vy, r, math.tan(delta), math.cos(delta), vx, p, dt)
 
 
 @nb.njit(cache=True)
@@ -166,16 +247,11 @@ def transition_jacobian(
     vy: float, r: float, delta: float, vx: float, p: np.ndarray, dt: float, out: np.ndarray
 ) -> None:
     """Eq. 1: A = d transition / d x (2 x 2) written into `out`, analytically."""
-    dff_dvy, dff_dr, dfr_dvy, dfr_dr = _force_jacobian(vy, r, delta, vx, p)
-    cos_d = math.cos(delta)
-    m = p[P_MASS]
-    izz = p[P_IZZ]
-    lf = p[P_LF]
-    lr = p[P_LR]
-    out[0, 0] = 1.0 + dt * (dff_dvy * cos_d + dfr_dvy) / m
-    out[0, 1] = dt * ((dff_dr * cos_d + dfr_dr) / m - vx)
-    out[1, 0] = dt * (lf * dff_dvy * cos_d - lr * dfr_dvy) / izz
-    out[1, 1] = 1.0 + dt * (lf * dff_dr * cos_d - lr * dfr_dr) / izz
+    a = transition_jacobian_trig(vy, r, math.tan(delta), math.cos(delta), vx, p, dt)
+    out[0, 0] = a[0]
+    out[0, 1] = a[1]
+    out[1, 0] = a[2]
+    out[1, 1] = a[3]
 
 
 @nb.njit(cache=True)
@@ -183,12 +259,9 @@ def measurement(
     vy: float, r: float, delta: float, vx: float, p: np.ndarray, out: np.ndarray, nz: int
 ) -> None:
     """Eq. 5: (ay, r) for Y1 (nz = 2), plus (Fy_front, Fy_rear) for Y2 (nz = 4)."""
-    fy_front, fy_rear = axle_forces(vy, r, delta, vx, p)
-    out[0] = (fy_front * math.cos(delta) + fy_rear) / p[P_MASS]
-    out[1] = r
-    if nz == 4:
-        out[2] = fy_front
-        out[3] = fy_rear
+    h = measurement_trig(vy, r, math.tan(delta), math.cos(delta), vx, p)
+    for i in range(nz):
+        out[i] = h[i]
 
 
 @nb.njit(cache=True)
@@ -196,18 +269,16 @@ def measurement_jacobian(
     vy: float, r: float, delta: float, vx: float, p: np.ndarray, out: np.ndarray, nz: int
 ) -> None:
     """H = d measurement / d x (nz x 2) written into `out`, analytically."""
-    dff_dvy, dff_dr, dfr_dvy, dfr_dr = _force_jacobian(vy, r, delta, vx, p)
-    cos_d = math.cos(delta)
-    m = p[P_MASS]
-    out[0, 0] = (dff_dvy * cos_d + dfr_dvy) / m
-    out[0, 1] = (dff_dr * cos_d + dfr_dr) / m
+    h = measurement_jacobian_trig(vy, r, math.tan(delta), math.cos(delta), vx, p)
+    out[0, 0] = h[0]
+    out[0, 1] = h[1]
     out[1, 0] = 0.0
     out[1, 1] = 1.0
     if nz == 4:
-        out[2, 0] = dff_dvy
-        out[2, 1] = dff_dr
-        out[3, 0] = dfr_dvy
-        out[3, 1] = dfr_dr
+        out[2, 0] = h[2]
+        out[2, 1] = h[3]
+        out[3, 0] = h[4]
+        out[3, 1] = h[5]
 
 
 @nb.njit(cache=True)

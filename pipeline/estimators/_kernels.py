@@ -31,10 +31,10 @@ import numba as nb
 import numpy as np
 
 from pipeline.vehicle import (
-    measurement,
-    measurement_jacobian,
-    transition,
-    transition_jacobian,
+    measurement_jacobian_trig,
+    measurement_trig,
+    transition_jacobian_trig,
+    transition_trig,
 )
 
 # indices into theta, the per-candidate filter parameter vector
@@ -58,9 +58,9 @@ from pipeline.vehicle import (
 ) = range(16)
 N_THETA = 16
 
-# aux state: hysteresis flags, step counter, previous inputs
-A_FLAG_FRONT, A_FLAG_REAR, A_STEP, A_DELTA_PREV, A_VX_PREV = range(5)
-N_AUX = 5
+# aux state: hysteresis flags, step counter, previous inputs (steering as tan and cos)
+A_FLAG_FRONT, A_FLAG_REAR, A_STEP, A_TAN_PREV, A_COS_PREV, A_VX_PREV = range(6)
+N_AUX = 6
 
 # diagnostics columns written by run_manoeuvre
 D_BETA_STD, D_VY, D_YAW_RATE, D_FY_FRONT, D_FY_REAR, D_ADAPT_FRONT, D_ADAPT_REAR = range(7)
@@ -71,42 +71,58 @@ E_SSE, E_N, E_SSE_NL, E_N_NL, E_MAX, E_MAX_NL = range(6)
 N_ERR = 6
 
 SIGMA_FLOOR = 1e-3
-WORK_ROWS = 40
+# row offsets of the blocks in the work array: sigma points (5 x 2), sigmas through h (5 x 4),
+# S, S^-1, Gauss-Jordan scratch (4 x 8), gain K and cross-covariance (2 x 4). Indexing one
+# array (no slices) keeps numba from creating reference-counted views in the hot loop.
+W_SIG, W_SH, W_S, W_SI, W_GJ, W_K, W_PXZ, W_Z, W_H, W_R, W_ZP = (
+    0,
+    5,
+    10,
+    14,
+    18,
+    22,
+    24,
+    26,
+    27,
+    28,
+    29,
+)
+WORK_ROWS = 30
 WORK_COLS = 8
 
 
-@nb.njit(cache=True)
-def _invert_spd(a: np.ndarray, out: np.ndarray, n: int, m: np.ndarray) -> bool:
-    """Gauss-Jordan inverse without pivoting; False when a pivot is not positive, which for a
-    symmetric matrix means it is not positive definite (the divergence test for S). `m` is
-    an n x 2n scratch block."""
+@nb.njit(cache=True, inline="always")
+def _invert_spd(w: np.ndarray, n: int) -> bool:
+    """Invert S (rows W_S..) into SI (rows W_SI..) by Gauss-Jordan without pivoting, using
+    rows W_GJ.. as the n x 2n scratch block. False when a pivot is not positive, which for a
+    symmetric matrix means it is not positive definite (the divergence test for S)."""
     for i in range(n):
         for j in range(n):
-            m[i, j] = a[i, j]
-            m[i, n + j] = 1.0 if i == j else 0.0
+            w[W_GJ + i, j] = w[W_S + i, j]
+            w[W_GJ + i, n + j] = 1.0 if i == j else 0.0
     for c in range(n):
-        piv = m[c, c]
+        piv = w[W_GJ + c, c]
         if not piv > 0.0 or not math.isfinite(piv):
             return False
         inv_piv = 1.0 / piv
         for j in range(2 * n):
-            m[c, j] *= inv_piv
+            w[W_GJ + c, j] *= inv_piv
         for i in range(n):
             if i != c:
-                f = m[i, c]
+                f = w[W_GJ + i, c]
                 if f != 0.0:
                     for j in range(2 * n):
-                        m[i, j] -= f * m[c, j]
+                        w[W_GJ + i, j] -= f * w[W_GJ + c, j]
     for i in range(n):
         for j in range(n):
-            out[i, j] = m[i, n + j]
+            w[W_SI + i, j] = w[W_GJ + i, n + j]
     return True
 
 
-@nb.njit(cache=True)
-def _sigma_points(x: np.ndarray, P: np.ndarray, lam: float, sig: np.ndarray) -> bool:
-    """Merwe scaled sigma points of a 2-state Gaussian, rows as filterpy orders them: the
-    upper Cholesky factor U of (n + lambda) P (reading P's upper triangle, as
+@nb.njit(cache=True, inline="always")
+def _sigma_points(x: np.ndarray, P: np.ndarray, lam: float, w: np.ndarray) -> bool:
+    """Merwe scaled sigma points of a 2-state Gaussian into rows W_SIG.., ordered as filterpy
+    orders them: the upper Cholesky factor U of (n + lambda) P (reading P's upper triangle, as
     scipy.linalg.cholesky does), sigma_{1+k} = x + U[k], sigma_{3+k} = x - U[k]."""
     s = 2.0 + lam
     a = s * P[0, 0]
@@ -120,16 +136,16 @@ def _sigma_points(x: np.ndarray, P: np.ndarray, lam: float, sig: np.ndarray) -> 
     if not rem > 0.0:
         return False
     u11 = math.sqrt(rem)
-    sig[0, 0] = x[0]
-    sig[0, 1] = x[1]
-    sig[1, 0] = x[0] + u00
-    sig[1, 1] = x[1] + u01
-    sig[2, 0] = x[0]
-    sig[2, 1] = x[1] + u11
-    sig[3, 0] = x[0] - u00
-    sig[3, 1] = x[1] - u01
-    sig[4, 0] = x[0]
-    sig[4, 1] = x[1] - u11
+    w[W_SIG, 0] = x[0]
+    w[W_SIG, 1] = x[1]
+    w[W_SIG + 1, 0] = x[0] + u00
+    w[W_SIG + 1, 1] = x[1] + u01
+    w[W_SIG + 2, 0] = x[0]
+    w[W_SIG + 2, 1] = x[1] + u11
+    w[W_SIG + 3, 0] = x[0] - u00
+    w[W_SIG + 3, 1] = x[1] - u01
+    w[W_SIG + 4, 0] = x[0]
+    w[W_SIG + 4, 1] = x[1] - u11
     return True
 
 
@@ -181,7 +197,7 @@ def step(
     x: np.ndarray,
     P: np.ndarray,
     aux: np.ndarray,
-    work: np.ndarray,
+    w: np.ndarray,
     delta: float,
     vx: float,
     ay: float,
@@ -189,59 +205,44 @@ def step(
     fy_front: float,
     fy_rear: float,
 ) -> bool:
-    """One filter step in place on (x, P, aux); False when the filter diverged."""
-    sig = work[0:5, 0:2]
-    sh = work[5:10, 0:4]
-    S = work[10:14, 0:4]
-    SI = work[14:18, 0:4]
-    K = work[18:20, 0:4]
-    Pxz = work[20:22, 0:4]
-    H = work[22:26, 0:2]
-    z = work[26]
-    h = work[27]
-    rdiag = work[28]
-    zp = work[29]
-    A = work[30:32, 0:2]
-    T = work[32:34, 0:2]
-    IKH = work[34:36, 0:2]
-    GJ = work[36:40, 0:8]
-
+    """One filter step in place on (x, P, aux), `w` the work array; False on divergence."""
     alpha = theta[T_UKF_ALPHA]
     lam = alpha * alpha * (2.0 + theta[T_UKF_KAPPA]) - 2.0
     wc_i = 0.5 / (2.0 + lam)
     wm0 = lam / (2.0 + lam)
     wc0 = wm0 + (1.0 - alpha * alpha + theta[T_UKF_BETA])
-
     q_vy = theta[T_SIGMA_VY] ** 2
     q_r = theta[T_SIGMA_R] ** 2
 
-    first = aux[A_STEP] == 0.0
-    # ---- predict
-    if not first:
-        d_prev = aux[A_DELTA_PREV]
-        vx_prev = aux[A_VX_PREV]
+    # ---- predict (not at the first sample: that is an update of the initial state)
+    if aux[A_STEP] != 0.0:
+        tan_p = aux[A_TAN_PREV]
+        cos_p = aux[A_COS_PREV]
+        vx_p = aux[A_VX_PREV]
         if is_ukf:
-            if not _sigma_points(x, P, lam, sig):
+            if not _sigma_points(x, P, lam, w):
                 return False
             m0 = 0.0
             m1 = 0.0
             for i in range(5):
-                a0, a1 = transition(sig[i, 0], sig[i, 1], d_prev, vx_prev, p, dt)
-                sig[i, 0] = a0
-                sig[i, 1] = a1
-                w = wm0 if i == 0 else wc_i
-                m0 += w * a0
-                m1 += w * a1
+                a0, a1 = transition_trig(
+                    w[W_SIG + i, 0], w[W_SIG + i, 1], tan_p, cos_p, vx_p, p, dt
+                )
+                w[W_SIG + i, 0] = a0
+                w[W_SIG + i, 1] = a1
+                wi = wm0 if i == 0 else wc_i
+                m0 += wi * a0
+                m1 += wi * a1
             p00 = 0.0
             p01 = 0.0
             p11 = 0.0
             for i in range(5):
-                w = wc0 if i == 0 else wc_i
-                e0 = sig[i, 0] - m0
-                e1 = sig[i, 1] - m1
-                p00 += w * e0 * e0
-                p01 += w * e0 * e1
-                p11 += w * e1 * e1
+                wi = wc0 if i == 0 else wc_i
+                e0 = w[W_SIG + i, 0] - m0
+                e1 = w[W_SIG + i, 1] - m1
+                p00 += wi * e0 * e0
+                p01 += wi * e0 * e1
+                p11 += wi * e1 * e1
             x[0] = m0
             x[1] = m1
             P[0, 0] = p00 + q_vy
@@ -249,29 +250,29 @@ def step(
             P[1, 0] = p01
             P[1, 1] = p11 + q_r
         else:
-            transition_jacobian(x[0], x[1], d_prev, vx_prev, p, dt, A)
-            a0, a1 = transition(x[0], x[1], d_prev, vx_prev, p, dt)
-            x[0] = a0
-            x[1] = a1
-            # T = A P, P = T A'
-            for i in range(2):
-                for j in range(2):
-                    T[i, j] = A[i, 0] * P[0, j] + A[i, 1] * P[1, j]
-            for i in range(2):
-                for j in range(2):
-                    P[i, j] = T[i, 0] * A[j, 0] + T[i, 1] * A[j, 1]
-            P[0, 0] += q_vy
-            P[1, 1] += q_r
+            a00, a01, a10, a11 = transition_jacobian_trig(x[0], x[1], tan_p, cos_p, vx_p, p, dt)
+            x[0], x[1] = transition_trig(x[0], x[1], tan_p, cos_p, vx_p, p, dt)
+            # P = A P A' + Q, as filterpy: (A P) A'
+            t00 = a00 * P[0, 0] + a01 * P[1, 0]
+            t01 = a00 * P[0, 1] + a01 * P[1, 1]
+            t10 = a10 * P[0, 0] + a11 * P[1, 0]
+            t11 = a10 * P[0, 1] + a11 * P[1, 1]
+            P[0, 0] = t00 * a00 + t01 * a01 + q_vy
+            P[0, 1] = t00 * a10 + t01 * a11
+            P[1, 0] = t10 * a00 + t11 * a01
+            P[1, 1] = t10 * a10 + t11 * a11 + q_r
 
-    # ---- measurement noise, with the tyre-force adaptation
-    measurement(x[0], x[1], delta, vx, p, h, nz)
-    z[0] = ay
-    z[1] = yaw_rate
-    rdiag[0] = theta[T_SIGMA_AY] ** 2
-    rdiag[1] = theta[T_SIGMA_YAW] ** 2
+    # ---- measurement noise, with the tyre-force adaptation at the prior mean
+    tan_d = math.tan(delta)
+    cos_d = math.cos(delta)
+    h_ay, h_r, h_ff, h_fr = measurement_trig(x[0], x[1], tan_d, cos_d, vx, p)
+    w[W_Z, 0] = ay
+    w[W_Z, 1] = yaw_rate
+    w[W_R, 0] = theta[T_SIGMA_AY] ** 2
+    w[W_R, 1] = theta[T_SIGMA_YAW] ** 2
     if nz == 4:
-        z[2] = fy_front
-        z[3] = fy_rear
+        w[W_Z, 2] = fy_front
+        w[W_Z, 3] = fy_rear
         s_f = theta[T_SIGMA_FY_FRONT]
         s_r = theta[T_SIGMA_FY_REAR]
         if theta[T_ADAPT] > 0.5:
@@ -280,116 +281,146 @@ def step(
             r_max = theta[T_R_MAX]
             slope = theta[T_SLOPE]
             s_f, aux[A_FLAG_FRONT] = adapted_sigma(
-                s_f, abs(fy_front - h[2]), aux[A_FLAG_FRONT], tr, tr_low, r_max, slope
+                s_f, abs(fy_front - h_ff), aux[A_FLAG_FRONT], tr, tr_low, r_max, slope
             )
             s_r, aux[A_FLAG_REAR] = adapted_sigma(
-                s_r, abs(fy_rear - h[3]), aux[A_FLAG_REAR], tr, tr_low, r_max, slope
+                s_r, abs(fy_rear - h_fr), aux[A_FLAG_REAR], tr, tr_low, r_max, slope
             )
-        rdiag[2] = s_f * s_f
-        rdiag[3] = s_r * s_r
+        w[W_R, 2] = s_f * s_f
+        w[W_R, 3] = s_r * s_r
 
     # ---- update
     if is_ukf:
-        if not _sigma_points(x, P, lam, sig):
+        if not _sigma_points(x, P, lam, w):
             return False
         for i in range(5):
-            measurement(sig[i, 0], sig[i, 1], delta, vx, p, sh[i], nz)
+            m_ay, m_r, m_ff, m_fr = measurement_trig(
+                w[W_SIG + i, 0], w[W_SIG + i, 1], tan_d, cos_d, vx, p
+            )
+            w[W_SH + i, 0] = m_ay
+            w[W_SH + i, 1] = m_r
+            w[W_SH + i, 2] = m_ff
+            w[W_SH + i, 3] = m_fr
         for j in range(nz):
-            acc = wm0 * sh[0, j]
+            acc = wm0 * w[W_SH, j]
             for i in range(1, 5):
-                acc += wc_i * sh[i, j]
-            zp[j] = acc
+                acc += wc_i * w[W_SH + i, j]
+            w[W_ZP, j] = acc
         for a in range(nz):
             for b in range(nz):
                 acc = 0.0
                 for i in range(5):
-                    w = wc0 if i == 0 else wc_i
-                    acc += w * (sh[i, a] - zp[a]) * (sh[i, b] - zp[b])
-                S[a, b] = acc
-            S[a, a] += rdiag[a]
+                    wi = wc0 if i == 0 else wc_i
+                    acc += wi * (w[W_SH + i, a] - w[W_ZP, a]) * (w[W_SH + i, b] - w[W_ZP, b])
+                w[W_S + a, b] = acc
+            w[W_S + a, a] += w[W_R, a]
         for a in range(2):
             for b in range(nz):
                 acc = 0.0
                 for i in range(5):
-                    w = wc0 if i == 0 else wc_i
-                    acc += w * (sig[i, a] - x[a]) * (sh[i, b] - zp[b])
-                Pxz[a, b] = acc
-        if not _invert_spd(S, SI, nz, GJ):
+                    wi = wc0 if i == 0 else wc_i
+                    acc += wi * (w[W_SIG + i, a] - x[a]) * (w[W_SH + i, b] - w[W_ZP, b])
+                w[W_PXZ + a, b] = acc
+        if not _invert_spd(w, nz):
             return False
         for a in range(2):
             for b in range(nz):
                 acc = 0.0
                 for c in range(nz):
-                    acc += Pxz[a, c] * SI[c, b]
-                K[a, b] = acc
+                    acc += w[W_PXZ + a, c] * w[W_SI + c, b]
+                w[W_K + a, b] = acc
         for a in range(2):
             acc = 0.0
             for b in range(nz):
-                acc += K[a, b] * (z[b] - zp[b])
+                acc += w[W_K + a, b] * (w[W_Z, b] - w[W_ZP, b])
             x[a] += acc
         # P -= K S K'
         for a in range(2):
             for b in range(2):
                 acc = 0.0
                 for c in range(nz):
-                    kc = 0.0
+                    ks = 0.0
                     for d in range(nz):
-                        kc += S[c, d] * K[b, d]
-                    acc += K[a, c] * kc
-                T[a, b] = acc
-        for a in range(2):
-            for b in range(2):
-                P[a, b] -= T[a, b]
+                        ks += w[W_S + c, d] * w[W_K + b, d]
+                    acc += w[W_K + a, c] * ks
+                w[W_GJ + a, b] = acc
+        P[0, 0] -= w[W_GJ, 0]
+        P[0, 1] -= w[W_GJ, 1]
+        P[1, 0] -= w[W_GJ + 1, 0]
+        P[1, 1] -= w[W_GJ + 1, 1]
     else:
-        measurement_jacobian(x[0], x[1], delta, vx, p, H, nz)
-        # Pxz holds P H' (2 x nz)
-        for a in range(2):
-            for b in range(nz):
-                Pxz[a, b] = P[a, 0] * H[b, 0] + P[a, 1] * H[b, 1]
+        j00, j01, j20, j21, j30, j31 = measurement_jacobian_trig(x[0], x[1], tan_d, cos_d, vx, p)
+        # H rows as (hv, hr) per measurement
+        w[W_H, 0] = h_ay
+        w[W_H, 1] = h_r
+        w[W_H, 2] = h_ff
+        w[W_H, 3] = h_fr
+        for b in range(nz):
+            if b == 0:
+                hv, hr = j00, j01
+            elif b == 1:
+                hv, hr = 0.0, 1.0
+            elif b == 2:
+                hv, hr = j20, j21
+            else:
+                hv, hr = j30, j31
+            # H stored transposed in the sigma rows: w[W_SIG + 0/1, b] = (dh_b/dvy, dh_b/dr)
+            w[W_SIG, b] = hv
+            w[W_SIG + 1, b] = hr
+            # P H' (2 x nz)
+            w[W_PXZ, b] = P[0, 0] * hv + P[0, 1] * hr
+            w[W_PXZ + 1, b] = P[1, 0] * hv + P[1, 1] * hr
         for a in range(nz):
             for b in range(nz):
-                S[a, b] = H[a, 0] * Pxz[0, b] + H[a, 1] * Pxz[1, b]
-            S[a, a] += rdiag[a]
-        if not _invert_spd(S, SI, nz, GJ):
+                w[W_S + a, b] = w[W_SIG, a] * w[W_PXZ, b] + w[W_SIG + 1, a] * w[W_PXZ + 1, b]
+            w[W_S + a, a] += w[W_R, a]
+        if not _invert_spd(w, nz):
             return False
         for a in range(2):
             for b in range(nz):
                 acc = 0.0
                 for c in range(nz):
-                    acc += Pxz[a, c] * SI[c, b]
-                K[a, b] = acc
+                    acc += w[W_PXZ + a, c] * w[W_SI + c, b]
+                w[W_K + a, b] = acc
         for a in range(2):
             acc = 0.0
             for b in range(nz):
-                acc += K[a, b] * (z[b] - h[b])
+                acc += w[W_K + a, b] * (w[W_Z, b] - w[W_H, b])
             x[a] += acc
         # Joseph form: P = (I - K H) P (I - K H)' + K R K'
-        for a in range(2):
-            for b in range(2):
-                acc = 1.0 if a == b else 0.0
-                for c in range(nz):
-                    acc -= K[a, c] * H[c, b]
-                IKH[a, b] = acc
-        for a in range(2):
-            for b in range(2):
-                T[a, b] = IKH[a, 0] * P[0, b] + IKH[a, 1] * P[1, b]
-        for a in range(2):
-            for b in range(2):
-                acc = T[a, 0] * IKH[b, 0] + T[a, 1] * IKH[b, 1]
-                for c in range(nz):
-                    acc += K[a, c] * rdiag[c] * K[b, c]
-                A[a, b] = acc
-        for a in range(2):
-            for b in range(2):
-                P[a, b] = A[a, b]
+        i00 = 1.0
+        i01 = 0.0
+        i10 = 0.0
+        i11 = 1.0
+        for c in range(nz):
+            i00 -= w[W_K, c] * w[W_SIG, c]
+            i01 -= w[W_K, c] * w[W_SIG + 1, c]
+            i10 -= w[W_K + 1, c] * w[W_SIG, c]
+            i11 -= w[W_K + 1, c] * w[W_SIG + 1, c]
+        t00 = i00 * P[0, 0] + i01 * P[1, 0]
+        t01 = i00 * P[0, 1] + i01 * P[1, 1]
+        t10 = i10 * P[0, 0] + i11 * P[1, 0]
+        t11 = i10 * P[0, 1] + i11 * P[1, 1]
+        k00 = 0.0
+        k01 = 0.0
+        k11 = 0.0
+        for c in range(nz):
+            rc = w[W_R, c]
+            k00 += w[W_K, c] * rc * w[W_K, c]
+            k01 += w[W_K, c] * rc * w[W_K + 1, c]
+            k11 += w[W_K + 1, c] * rc * w[W_K + 1, c]
+        P[0, 0] = t00 * i00 + t01 * i01 + k00
+        P[0, 1] = t00 * i10 + t01 * i11 + k01
+        P[1, 0] = t10 * i00 + t11 * i01 + k01
+        P[1, 1] = t10 * i10 + t11 * i11 + k11
 
     aux[A_STEP] += 1.0
-    aux[A_DELTA_PREV] = delta
+    aux[A_TAN_PREV] = tan_d
+    aux[A_COS_PREV] = cos_d
     aux[A_VX_PREV] = vx
     det = P[0, 0] * P[1, 1] - P[0, 1] * P[1, 0]
     ok = P[0, 0] > 0.0 and P[1, 1] > 0.0 and det > 0.0
-    ok = ok and math.isfinite(x[0]) and math.isfinite(x[1]) and math.isfinite(det)
-    return ok
+    return ok and math.isfinite(x[0]) and math.isfinite(x[1]) and math.isfinite(det)
 
 
 @nb.njit(cache=True)
@@ -424,7 +455,6 @@ def run_manoeuvre(
     P = np.empty((2, 2))
     aux = np.empty(N_AUX)
     work = np.zeros((WORK_ROWS, WORK_COLS))
-    h = np.empty(4)
     want_diag = diag.shape[0] > 0
     init_state(theta, yaw_rate[0], x, P, aux)
     for k in range(n):
@@ -443,12 +473,14 @@ def run_manoeuvre(
         beta, std = beta_and_std(x, P, vx[k])
         beta_out[k] = beta
         if want_diag:
-            measurement(x[0], x[1], delta[k], vx[k], p, h, 4)
+            _, _, fyf_hat, fyr_hat = measurement_trig(
+                x[0], x[1], math.tan(delta[k]), math.cos(delta[k]), vx[k], p
+            )
             diag[k, D_BETA_STD] = std
             diag[k, D_VY] = x[0]
             diag[k, D_YAW_RATE] = x[1]
-            diag[k, D_FY_FRONT] = h[2]
-            diag[k, D_FY_REAR] = h[3]
+            diag[k, D_FY_FRONT] = fyf_hat
+            diag[k, D_FY_REAR] = fyr_hat
             diag[k, D_ADAPT_FRONT] = aux[A_FLAG_FRONT]
             diag[k, D_ADAPT_REAR] = aux[A_FLAG_REAR]
     return -1
