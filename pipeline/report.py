@@ -494,7 +494,8 @@ def axle_force_series(
             continue
         if "fy_front_hat" in p:
             out[f"fy_front_{name}"] = p["fy_front_hat"].to_numpy()
-        if "adapt_front" in p:
+        # only the *_tyre filters adapt their force noise (Eq. 6); the others' flag is always 0
+        if "adapt_front" in p and name.endswith("_tyre"):
             out[f"adapt_front_{name}"] = p["adapt_front"].to_numpy(dtype=float)
     return out
 

@@ -1,0 +1,245 @@
+"""Real-time figures of the estimators, and the evaluate stage's work on the test set.
+
+``<estimator>_step_us``: median wall time of one causal step, one 100 Hz sample at a time, as a
+deployed estimator runs: the filters through their step API; a network through a step that
+keeps the causal low-pass FIR state and a rolling window of the last ``window`` normalised
+inputs, and runs the module on that window alone (one thread, no batching). Also
+``<estimator>_step_p99_us`` and ``<estimator>_budget_fraction`` = p99 step / the 10 ms a 100 Hz
+sample allows (the named baseline: below 1 is real-time capable on this machine), and
+``<estimator>_step_vs_batch`` = step time / per-sample time of the batch ``predict`` over the
+same samples (what one-at-a-time costs against evaluating a whole manoeuvre at once).
+
+``evaluate_s``: the stage's work on the test set (read, run every available estimator, KPIs
+with the bootstrap, tables, findings, figures) without MLflow, median of repeats.
+
+An estimator without a trained model is skipped with a note (``<estimator>_note``); with
+``--stand-ins`` an untrained model of the same architecture (paper sizes, default filter
+noise) stands in, which times the same arithmetic.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import tempfile
+import time
+from collections import deque
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from pipeline.estimators.registry import ESTIMATORS, FILTERS, load_estimator, model_path
+from pipeline.schema import DT, WHEEL_FORCES, axle_lateral_forces
+
+BUDGET_US = 1e6 * DT  # one 100 Hz sample
+
+
+class NetworkStep:
+    """The causal, sample-at-a-time form of a trained network (pipeline.estimators.networks)."""
+
+    def __init__(self, network: Any) -> None:
+        import torch
+
+        from pipeline.signal import fir_taps
+
+        self.torch = torch
+        self.network = network
+        self.spec = network.spec
+        self.taps = fir_taps(network.lowpass)[::-1].copy()  # newest sample last
+        self.x_min = np.asarray(self.spec.x_min)
+        span = np.asarray(self.spec.x_max) - self.x_min
+        self.span = np.where(span > 0, span, 1.0)
+        self.raw: deque[np.ndarray] | None = None
+        self.window: deque[np.ndarray] | None = None
+
+    def step(self, x: np.ndarray) -> float:
+        """One sample of the inputs in spec order -> beta_hat [rad]."""
+        torch = self.torch
+        if self.raw is None:
+            # start from the first sample, as signal.lowpass and padded_windows do
+            self.raw = deque([x] * len(self.taps), maxlen=len(self.taps))
+        self.raw.append(x)
+        filtered = self.taps @ np.asarray(self.raw)
+        z = ((filtered - self.x_min) / self.span).astype(np.float32)
+        if self.window is None:
+            self.window = deque([z] * self.spec.window, maxlen=self.spec.window)
+        self.window.append(z)
+        with torch.no_grad():
+            if self.spec.kind == "ffnn":
+                out = self.network.module(torch.from_numpy(z)[None])
+            else:
+                out = self.network.module(torch.from_numpy(np.stack(self.window))[None])
+        return float(out.reshape(-1)[0]) * self.spec.y_std + self.spec.y_mean
+
+
+def _synthetic_manoeuvre(n: int = 3000) -> pd.DataFrame:
+    """A sine-steer at 20 m/s with consistent forces, for timing when no test data exists."""
+    t = np.arange(n) * DT
+    delta = 0.04 * np.sin(2 * np.pi * 0.5 * t)
+    yaw_rate = 0.25 * np.sin(2 * np.pi * 0.5 * t - 0.2)
+    frame = {
+        "t": t,
+        "vx": np.full(n, 20.0),
+        "ax": np.zeros(n),
+        "ay": 20.0 * yaw_rate,
+        "yaw_rate": yaw_rate,
+        "delta": delta,
+        "beta": -0.01 * np.sin(2 * np.pi * 0.5 * t - 0.4),
+    }
+    for c in WHEEL_FORCES:
+        frame[c] = (1970 * 20.0 * yaw_rate / 4) if c.startswith("fy") else np.full(n, 4800.0)
+    return pd.DataFrame(frame)
+
+
+def _stand_in(name: str, models_dir: Path, frame: pd.DataFrame) -> None:
+    if name in FILTERS:
+        from pipeline.estimators.filters import FilterConfig, save_filter
+
+        save_filter(FilterConfig(name=name), model_path(name, models_dir))
+        return
+    import torch
+
+    from pipeline.estimators.networks import (
+        TrainedNetwork,
+        build_module,
+        fit_normalisation,
+        paper_spec,
+        save_network,
+    )
+
+    torch.manual_seed(0)
+    spec = paper_spec(name)
+    spec.x_min, spec.x_max, spec.y_mean, spec.y_std = fit_normalisation([frame], spec.inputs)
+    save_network(TrainedNetwork(spec, build_module(spec)), model_path(name, models_dir))
+
+
+def _time_steps(step, rows: list[tuple], repeats: int) -> tuple[float, float]:
+    """Median and p99 of per-step wall times (us), pooled over repeats."""
+    times = []
+    for _ in range(repeats):
+        state = step()
+        for row in rows:
+            start = time.perf_counter_ns()
+            state(*row)
+            times.append(time.perf_counter_ns() - start)
+    us = np.asarray(times) / 1e3
+    return float(np.median(us)), float(np.percentile(us, 99))
+
+
+def step_latency(estimator: Any, frame: pd.DataFrame, repeats: int = 3) -> dict[str, float]:
+    n = len(frame)
+    if hasattr(estimator, "stepper"):
+        fy_front, fy_rear = (
+            axle_lateral_forces(frame) if estimator.needs_tyre_forces else (np.zeros(n),) * 2
+        )
+        cols = [frame[c].to_numpy() for c in ("delta", "vx", "ay", "yaw_rate")]
+        rows = list(zip(*cols, fy_front, fy_rear, strict=True))
+
+        def make():
+            stepper = estimator.stepper()
+            return stepper.step
+    else:
+        x = frame.loc[:, list(estimator.spec.inputs)].to_numpy(dtype=float)
+        rows = [(row,) for row in x]
+
+        def make():
+            return NetworkStep(estimator).step
+
+    warm = make()  # compile (numba) and allocate once, outside the timing
+    for row in rows[:50]:
+        warm(*row)
+    median, p99 = _time_steps(make, rows, repeats)
+    batch = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        estimator.predict(frame)
+        batch.append((time.perf_counter() - start) / n * 1e6)
+    batch_us = statistics.median(batch)
+    return {
+        "step_us": median,
+        "step_p99_us": p99,
+        "budget_fraction": p99 / BUDGET_US,
+        "step_vs_batch": median / batch_us,
+    }
+
+
+def evaluate_seconds(
+    data_dir: Path, split: Path, models_dir: Path, repeats: int, n_resamples: int = 2000
+) -> float:
+    from pipeline import kpi, report
+    from pipeline.evaluate import all_have_tyre_forces, evaluate, load_available
+    from pipeline.io.canonical import read_dataset, read_split
+
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        manoeuvres = read_dataset(data_dir, read_split(split)["test"])
+        estimators, skipped = load_available(
+            ESTIMATORS, models_dir, all_have_tyre_forces(manoeuvres)
+        )
+        result = evaluate(estimators, manoeuvres, progress=False)
+        summary = kpi.summarise(result.per_manoeuvre, n_resamples=n_resamples, seed=0)
+        report.kpi_tables_markdown(summary, skipped)
+        report.findings_markdown(summary, skipped)
+        with tempfile.TemporaryDirectory() as tmp:
+            report.write_plots(result.predictions, manoeuvres, tmp)
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def run(
+    models_dir: str | Path = "models",
+    data_dir: str | Path = "data/clean",
+    split: str | Path = "data/split.json",
+    stand_ins: bool = False,
+    repeats: int = 3,
+) -> dict[str, Any]:
+    import torch
+
+    torch.set_num_threads(1)  # one sample at a time: threads only add hand-over latency
+    models_dir, data_dir, split = Path(models_dir), Path(data_dir), Path(split)
+    out: dict[str, Any] = {}
+    frame = None
+    if split.exists() and (data_dir / "manifest.parquet").exists():
+        from pipeline.io.canonical import read_dataset, read_split
+
+        tests = read_dataset(data_dir, read_split(split)["test"])
+        if tests:
+            # the longest test manoeuvre, cut to 30 s: a realistic input stream
+            frame = max((m.data for m in tests), key=len).iloc[:3000].reset_index(drop=True)
+    if frame is None:
+        frame = _synthetic_manoeuvre()
+        out["step_input_note"] = "no test data: a synthetic sine-steer stream"
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in ESTIMATORS:
+            source = models_dir
+            if not model_path(name, models_dir).exists():
+                if not stand_ins:
+                    out[f"{name}_note"] = (
+                        f"skipped: no trained model at {model_path(name, models_dir)}"
+                    )
+                    continue
+                _stand_in(name, Path(tmp), frame)
+                source = Path(tmp)
+                out[f"{name}_note"] = "untrained stand-in of the same architecture"
+            if name.endswith("_tyre") and not all(c in frame for c in WHEEL_FORCES):
+                out[f"{name}_note"] = "skipped: the input stream has no tyre forces"
+                continue
+            figures = step_latency(load_estimator(name, source), frame, repeats)
+            out.update({f"{name}_{k}": v for k, v in figures.items()})
+    if split.exists() and (data_dir / "manifest.parquet").exists():
+        out["evaluate_s"] = evaluate_seconds(data_dir, split, models_dir, repeats)
+    else:
+        out["evaluate_note"] = "skipped: no data/clean and data/split.json"
+    return out
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--stand-ins", action="store_true", help="time untrained stand-ins")
+    parser.add_argument("--repeats", type=int, default=3)
+    args = parser.parse_args()
+    print(json.dumps(run(stand_ins=args.stand_ins, repeats=args.repeats), indent=2))
