@@ -4,7 +4,15 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install run test bench lint ui retrain
+.PHONY: install run test bench lint ui mlflow-server retrain
+
+# the MLflow tracking server (make mlflow-server); a team server overrides these, e.g.
+# make mlflow-server MLFLOW_BACKEND=postgresql://mlflow@db/mlflow MLFLOW_ARTIFACTS=s3://bucket/mlflow
+MLFLOW_HOST ?= 127.0.0.1
+MLFLOW_PORT ?= 5000
+MLFLOW_BACKEND ?= sqlite:///mlflow.db
+MLFLOW_ARTIFACTS ?= ./mlartifacts
+MLFLOW_WORKERS ?= 2
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -36,6 +44,13 @@ lint: $(STAMP)
 retrain: $(STAMP)
 	DVC=$(BIN)/dvc bash ops/retrain.sh
 
-## make ui: the MLflow UI on the embedded SQLite store
-ui: $(STAMP)
-	$(BIN)/mlflow ui --backend-store-uri sqlite:///mlflow.db --port 5000
+## make ui: the MLflow UI on the embedded SQLite store the pipeline writes by default
+ui: | $(STAMP)
+	$(BIN)/mlflow ui --backend-store-uri sqlite:///mlflow.db --host $(MLFLOW_HOST) --port $(MLFLOW_PORT)
+
+## make mlflow-server: a tracking server that parallel workers log through
+## (MLFLOW_TRACKING_URI=http://$(MLFLOW_HOST):$(MLFLOW_PORT) on the workers)
+mlflow-server: | $(STAMP)
+	$(BIN)/mlflow server --backend-store-uri $(MLFLOW_BACKEND) \
+		--artifacts-destination $(MLFLOW_ARTIFACTS) --serve-artifacts \
+		--host $(MLFLOW_HOST) --port $(MLFLOW_PORT) --workers $(MLFLOW_WORKERS)

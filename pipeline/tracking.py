@@ -12,6 +12,7 @@ import hashlib
 import json
 import os
 import subprocess
+import time
 from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
@@ -72,8 +73,25 @@ def _mlflow():
     import mlflow
 
     mlflow.set_tracking_uri(tracking_uri())
-    mlflow.set_experiment(EXPERIMENT)
     return mlflow
+
+
+def experiment_id() -> str:
+    """The pipeline's experiment, created on first use. Workers that start together against a
+    new server race to create it; the loser reads the winner's, rather than falling back to
+    the Default experiment."""
+    mlflow = _mlflow()
+    for _ in range(5):
+        experiment = mlflow.get_experiment_by_name(EXPERIMENT)
+        if experiment is not None:
+            return experiment.experiment_id
+        try:
+            return mlflow.create_experiment(EXPERIMENT)
+        except Exception:  # RESOURCE_ALREADY_EXISTS from the race, or a transient error
+            time.sleep(0.2)
+    raise RuntimeError(
+        f"cannot create or find the MLflow experiment '{EXPERIMENT}' at {tracking_uri()}"
+    )
 
 
 @contextlib.contextmanager
@@ -97,7 +115,7 @@ def stage_run(
     if estimator:
         tags["estimator"] = estimator
     name = run_name or (f"{stage}@{estimator}" if estimator else stage)
-    with mlflow.start_run(run_name=name, tags=tags) as run:
+    with mlflow.start_run(run_name=name, tags=tags, experiment_id=experiment_id()) as run:
         flat = {k: str(v)[:500] for k, v in flatten(params).items()}
         items = list(flat.items())
         for start in range(0, len(items), 100):  # MLflow caps a batch at 100 params
@@ -109,7 +127,9 @@ def stage_run(
 def child_run(name: str, params: Mapping[str, Any] | None = None) -> Iterator[Any]:
     """A nested run under the active one (one per tuning trial or search trial)."""
     mlflow = _mlflow()
-    with mlflow.start_run(run_name=name, nested=True) as run:
+    parent = mlflow.active_run()
+    experiment = parent.info.experiment_id if parent else experiment_id()
+    with mlflow.start_run(run_name=name, nested=True, experiment_id=experiment) as run:
         if params:
             mlflow.log_params({k: str(v)[:500] for k, v in flatten(params).items()})
         yield run
