@@ -40,6 +40,17 @@ def _finite(metrics: dict[str, float]) -> dict[str, float]:
     return {k: v for k, v in metrics.items() if v is not None and math.isfinite(v)}
 
 
+def _json_safe(value: Any) -> Any:
+    # NaN (e.g. no non-linear samples) is not JSON: null is, and DVC reads it as missing
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_safe(v) for v in value]
+    return value
+
+
 def run(params: dict[str, Any], log) -> dict[str, Any]:
     """The stage's work; returns timing for the benchmark."""
     start = time.perf_counter()
@@ -71,7 +82,7 @@ def run(params: dict[str, Any], log) -> dict[str, Any]:
     n_nl = int((result.per_manoeuvre.groupby("manoeuvre_id")["n_nl"].max() > 0).sum())
 
     REPORTS.mkdir(parents=True, exist_ok=True)
-    write_json(REPORTS / "metrics.json", summary.metrics())
+    write_json(REPORTS / "metrics.json", _json_safe(summary.metrics()))
     plots = report.write_plots(result.predictions, manoeuvres, PLOTS, float(cfg["hist_bin_deg"]))
     extra = []
     if "front_force_rms_n" in plots:
@@ -91,7 +102,7 @@ def run(params: dict[str, Any], log) -> dict[str, Any]:
         "n_manoeuvres_nl": n_nl,
         "predict_seconds": result.seconds,
     }
-    write_json(REPORTS / "kpi_details.json", details)
+    write_json(REPORTS / "kpi_details.json", _json_safe(details))
     (REPORTS / "kpi_tables.md").write_text(report.kpi_tables_markdown(summary, skipped, n_nl))
     (REPORTS / "findings.md").write_text(report.findings_markdown(summary, skipped, extra))
     result.per_manoeuvre.to_csv(REPORTS / "per_manoeuvre.csv", index=False, float_format="%.6g")
