@@ -2,12 +2,13 @@
 
 Inputs: data/clean (the unfiltered reference beta), data/split.json (test ids), models/.
 Outputs: reports/metrics.json (DVC metrics), reports/kpi_details.json, reports/kpi_tables.md,
-reports/findings.md, reports/per_manoeuvre.csv, reports/plots/. One MLflow run per estimator.
+reports/findings.md, reports/per_manoeuvre.csv, reports/plots/evaluate/. One MLflow run per estimator.
 """
 
 from __future__ import annotations
 
 import math
+import shutil
 import time
 from pathlib import Path
 from typing import Any
@@ -22,7 +23,7 @@ DATA_DIR = Path("data/clean")
 SPLIT = Path("data/split.json")
 MODELS_DIR = Path("models")
 REPORTS = Path("reports")
-PLOTS = REPORTS / "plots"
+PLOTS = REPORTS / "plots" / "evaluate"  # one DVC out; reports/plots/ holds other stages' too
 
 # used only where params.yaml has no evaluate section yet; the section is the source of truth
 DEFAULTS: dict[str, Any] = {
@@ -82,6 +83,8 @@ def run(params: dict[str, Any], log) -> dict[str, Any]:
     n_nl = int((result.per_manoeuvre.groupby("manoeuvre_id")["n_nl"].max() > 0).sum())
 
     REPORTS.mkdir(parents=True, exist_ok=True)
+    if PLOTS.exists():
+        shutil.rmtree(PLOTS)  # a figure this run cannot draw must not survive from the last one
     write_json(REPORTS / "metrics.json", _json_safe(summary.metrics()))
     plots = report.write_plots(result.predictions, manoeuvres, PLOTS, float(cfg["hist_bin_deg"]))
     extra = []

@@ -167,7 +167,7 @@ def test_stage_writes_every_report_and_one_mlflow_run_per_estimator(tmp_path, mo
     assert "## Table 1" in tables and "## Table 2" in tables
     assert "UKF outperforms EKF" in (tmp_path / "reports" / "findings.md").read_text()
     for name in ("error_hist.csv", "jturn_limit.csv", "fig5.png", "fig8.png", "fig10.png"):
-        assert (tmp_path / "reports" / "plots" / name).exists()
+        assert (tmp_path / "reports" / "plots" / "evaluate" / name).exists()
 
     import mlflow
 
