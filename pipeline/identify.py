@@ -1,0 +1,257 @@
+"""Identification of the Dugoff axle tyre parameters (cornering stiffnesses, friction).
+
+Two methods, both least squares of axle lateral forces against axle slip angles computed with
+the reference sideslip (vy = vx tan(beta)) and the measured yaw rate, on the training set:
+
+``forces``  the axle forces measured by the wheel force transducers (fy_fl + fy_fr,
+            fy_rl + fy_rr).
+``imu``     for data without force transducers: the axle forces that the single-track model's
+            own equations (Eq. 4) require, from the measured lateral acceleration and yaw
+            acceleration,
+                Fyf cos(delta) = (m ay lr + Izz r') / L,   Fyr = (m ay lf - Izz r') / L,
+            restricted to quasi-steady cornering (|r'| below a threshold): r' is the derivative
+            of the low-passed yaw rate and is noisy, so the steady samples, where it is
+            negligible, are the ones where the reconstruction is trustworthy.
+
+The model is fitted as the filters use it: static axle loads and one friction coefficient for
+both axles. Normalising each axle's residuals by its load weights the axles equally, and a
+soft-L1 loss keeps kerb strikes and sensor spikes from pulling the fit.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from scipy.optimize import least_squares
+
+from pipeline.schema import DataError, axle_lateral_forces, has_tyre_forces
+from pipeline.signal import LowPass, lowpass
+from pipeline.vehicle import Vehicle
+
+METHODS = ("auto", "forces", "imu")
+
+
+@dataclass(frozen=True)
+class IdentifySettings:
+    method: str = "auto"  # auto: forces when every training manoeuvre has them, else imu
+    vx_min: float = 5.0  # m/s; slip angles from vy / vx are unreliable at walking speed
+    ax_max: float = 3.0  # m/s^2; Dugoff pure lateral slip: leave hard braking/traction out
+    decimate: int = 5  # every n-th sample: neighbours at 100 Hz carry little new information
+    yaw_acc_max: float = 0.1  # rad/s^2, quasi-steady threshold of the imu method
+    lowpass_hz: float = 5.0  # smoothing of ay and yaw rate before the imu reconstruction
+    mu_bounds: tuple[float, float] = (0.2, 2.0)
+    c_bounds: tuple[float, float] = (1.0e4, 1.0e6)  # N/rad per axle
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise ValueError(f"identify method '{self.method}' not one of {METHODS}")
+
+
+@dataclass
+class AxleSamples:
+    tan_front: list[np.ndarray] = field(default_factory=list)
+    tan_rear: list[np.ndarray] = field(default_factory=list)
+    fy_front: list[np.ndarray] = field(default_factory=list)
+    fy_rear: list[np.ndarray] = field(default_factory=list)
+
+    def arrays(self) -> tuple[np.ndarray, ...]:
+        return tuple(
+            np.concatenate(x) if x else np.zeros(0)
+            for x in (self.tan_front, self.tan_rear, self.fy_front, self.fy_rear)
+        )
+
+
+def slip_tangents(frame: pd.DataFrame, vehicle: Vehicle) -> tuple[np.ndarray, np.ndarray]:
+    """tan(alpha_f), tan(alpha_r) from the reference sideslip and the measured yaw rate."""
+    vx = frame["vx"].to_numpy(float)
+    vy = vx * np.tan(frame["beta"].to_numpy(float))
+    r = frame["yaw_rate"].to_numpy(float)
+    delta = frame["delta"].to_numpy(float)
+    alpha_f = delta - np.arctan((vy + vehicle.lf * r) / vx)
+    alpha_r = -np.arctan((vy - vehicle.lr * r) / vx)
+    return np.tan(alpha_f), np.tan(alpha_r)
+
+
+def forces_from_imu(
+    frame: pd.DataFrame, vehicle: Vehicle, lowpass_hz: float = 5.0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Axle forces from ay and yaw acceleration (Eq. 4 solved for the forces), and r'."""
+    spec = LowPass(cutoff_hz=lowpass_hz, mode="zero_phase")
+    ay = frame["ay"].to_numpy(float)
+    r = frame["yaw_rate"].to_numpy(float)
+    t = frame["t"].to_numpy(float)
+    if len(frame) > 3 * spec.numtaps:
+        ay = lowpass(ay, spec)
+        r = lowpass(r, spec)
+    yaw_acc = np.gradient(r, t) if len(t) > 1 else np.zeros_like(r)
+    L = vehicle.wheelbase
+    cos_d = np.cos(frame["delta"].to_numpy(float))
+    fy_front = (vehicle.mass * ay * vehicle.lr + vehicle.izz * yaw_acc) / L / cos_d
+    fy_rear = (vehicle.mass * ay * vehicle.lf - vehicle.izz * yaw_acc) / L
+    return fy_front, fy_rear, yaw_acc
+
+
+def collect(
+    frames: Iterable[tuple[str, pd.DataFrame]],
+    vehicle: Vehicle,
+    settings: IdentifySettings,
+    method: str,
+) -> tuple[AxleSamples, dict[str, int]]:
+    samples = AxleSamples()
+    counts = {"manoeuvres": 0, "samples_total": 0, "samples_used": 0}
+    for mid, frame in frames:
+        if "beta" not in frame.columns:
+            raise DataError(mid, "beta", "reference sideslip needed to identify the tyres")
+        tan_f, tan_r = slip_tangents(frame, vehicle)
+        keep = (frame["vx"].to_numpy(float) >= settings.vx_min) & (
+            np.abs(frame["ax"].to_numpy(float)) <= settings.ax_max
+        )
+        if method == "forces":
+            fy_f, fy_r = axle_lateral_forces(frame)
+        else:
+            fy_f, fy_r, yaw_acc = forces_from_imu(frame, vehicle, settings.lowpass_hz)
+            keep &= np.abs(yaw_acc) <= settings.yaw_acc_max
+        keep &= np.isfinite(tan_f) & np.isfinite(tan_r) & np.isfinite(fy_f) & np.isfinite(fy_r)
+        idx = np.flatnonzero(keep)[:: settings.decimate]
+        counts["manoeuvres"] += 1
+        counts["samples_total"] += len(frame)
+        counts["samples_used"] += len(idx)
+        samples.tan_front.append(tan_f[idx])
+        samples.tan_rear.append(tan_r[idx])
+        samples.fy_front.append(np.asarray(fy_f)[idx])
+        samples.fy_rear.append(np.asarray(fy_r)[idx])
+    return samples, counts
+
+
+def dugoff_vec(t: np.ndarray, c: float, mu_fz: float) -> np.ndarray:
+    """Vectorised `pipeline.vehicle.dugoff_t` (same formula; tested equal)."""
+    linear = 2.0 * c * np.abs(t) <= mu_fz
+    safe_t = np.where(linear, 1.0, t)
+    return np.where(linear, c * t, np.sign(t) * mu_fz - mu_fz**2 / (4.0 * c * safe_t))
+
+
+def fit(
+    samples: AxleSamples, vehicle: Vehicle, settings: IdentifySettings
+) -> tuple[Vehicle, dict[str, Any]]:
+    """Least-squares (C_front, C_rear, mu) of the Dugoff axle model; fit statistics."""
+    tan_f, tan_r, fy_f, fy_r = samples.arrays()
+    if tan_f.size < 20:
+        raise DataError(
+            "training set", None, f"only {tan_f.size} samples usable for tyre identification"
+        )
+    fz_f, fz_r = vehicle.fz_front, vehicle.fz_rear
+
+    # start from the initial slope through the origin on the small-slip samples
+    def slope(t, f):
+        small = np.abs(t) < 0.02
+        return (
+            float(np.sum(t[small] * f[small]) / max(np.sum(t[small] ** 2), 1e-12))
+            if small.sum() > 10
+            else 1e5
+        )
+
+    lo_c, hi_c = settings.c_bounds
+    lo_mu, hi_mu = settings.mu_bounds
+    x0 = np.array(
+        [
+            np.clip(slope(tan_f, fy_f), lo_c * 1.01, hi_c * 0.99),
+            np.clip(slope(tan_r, fy_r), lo_c * 1.01, hi_c * 0.99),
+            np.clip(
+                max(np.max(np.abs(fy_f)) / fz_f, np.max(np.abs(fy_r)) / fz_r),
+                lo_mu * 1.01,
+                hi_mu * 0.99,
+            ),
+        ]
+    )
+    scale = np.array([1e5, 1e5, 1.0])
+
+    def residuals(z: np.ndarray) -> np.ndarray:
+        c_f, c_r, mu = z * scale
+        return np.concatenate(
+            [
+                (dugoff_vec(tan_f, c_f, mu * fz_f) - fy_f) / fz_f,
+                (dugoff_vec(tan_r, c_r, mu * fz_r) - fy_r) / fz_r,
+            ]
+        )
+
+    result = least_squares(
+        residuals,
+        x0 / scale,
+        loss="soft_l1",
+        f_scale=0.05,
+        bounds=(np.array([lo_c, lo_c, lo_mu]) / scale, np.array([hi_c, hi_c, hi_mu]) / scale),
+    )
+    c_f, c_r, mu = result.x * scale
+    # parameter standard errors from the Gauss-Newton covariance of the (robust) fit
+    dof = max(result.fun.size - 3, 1)
+    s2 = 2.0 * result.cost / dof
+    try:
+        cov = np.linalg.inv(result.jac.T @ result.jac) * s2
+        std = np.sqrt(np.clip(np.diag(cov), 0, None)) * scale
+    except np.linalg.LinAlgError:
+        std = np.full(3, np.nan)
+
+    def axle_stats(t, f, c, mu_fz):
+        pred = dugoff_vec(t, c, mu_fz)
+        err = pred - f
+        ss_tot = float(np.sum((f - f.mean()) ** 2))
+        return {
+            "rmse_n": float(np.sqrt(np.mean(err**2))),
+            "r2": float(1.0 - np.sum(err**2) / ss_tot) if ss_tot > 0 else math.nan,
+            "saturated_fraction": float(np.mean(2.0 * c * np.abs(t) > mu_fz)),
+            "max_abs_slip_deg": float(np.degrees(np.arctan(np.max(np.abs(t))))),
+        }
+
+    identified = replace(vehicle, c_front=float(c_f), c_rear=float(c_r), mu=float(mu))
+    stats = {
+        "n_samples": int(tan_f.size),
+        "converged": bool(result.success),
+        "front": axle_stats(tan_f, fy_f, c_f, mu * fz_f),
+        "rear": axle_stats(tan_r, fy_r, c_r, mu * fz_r),
+        "std": {"c_front": float(std[0]), "c_rear": float(std[1]), "mu": float(std[2])},
+    }
+    return identified, stats
+
+
+def identify(
+    frames: Iterable[tuple[str, pd.DataFrame]],
+    vehicle: Vehicle,
+    settings: IdentifySettings | None = None,
+) -> tuple[Vehicle, dict[str, Any]]:
+    """Identify (C_front, C_rear, mu) on training manoeuvres; returns the vehicle with them and
+    a report (method, sample counts, fit statistics)."""
+    settings = settings or IdentifySettings()
+    frames = list(frames)
+    if not frames:
+        raise DataError("training set", None, "no manoeuvres to identify the tyres on")
+    method = settings.method
+    if method == "auto":
+        method = "forces" if all(has_tyre_forces(f) for _, f in frames) else "imu"
+    elif method == "forces":
+        missing = [mid for mid, f in frames if not has_tyre_forces(f)]
+        if missing:
+            raise DataError(missing[0], "fy_*", "method 'forces' needs wheel force transducers")
+    samples, counts = collect(frames, vehicle, settings, method)
+    identified, stats = fit(samples, vehicle, settings)
+    description = {
+        "forces": "least squares of measured axle lateral forces (fy_fl+fy_fr, fy_rl+fy_rr) "
+        "against slip angles from the reference beta and measured yaw rate",
+        "imu": "least squares of axle forces reconstructed from ay and yaw acceleration "
+        "(Eq. 4 solved for the forces) in quasi-steady cornering against slip angles "
+        "from the reference beta and measured yaw rate",
+    }[method]
+    report = {
+        "method": method,
+        "description": description,
+        **counts,
+        **stats,
+        "settings": {
+            k: (list(v) if isinstance(v, tuple) else v) for k, v in settings.__dict__.items()
+        },
+    }
+    return identified, report
