@@ -130,12 +130,11 @@ class FilterConfig:
     def with_tuned(self, values: Mapping[str, float]) -> FilterConfig:
         """A copy with tuned values; `tr_low_ratio` (the searched form of the hysteresis lower
         threshold, tr_low / tr, keeps tr_low <= tr on a box) becomes tr_low."""
-        values = dict(values)
+        values = {k: float(v) for k, v in values.items()}
         ratio = values.pop("tr_low_ratio", None)
-        out = replace(self, **{k: float(v) for k, v in values.items()})
         if ratio is not None:
-            out = replace(out, tr_low=float(ratio) * out.tr)
-        return out
+            values["tr_low"] = ratio * values.get("tr", self.tr)
+        return replace(self, **values)
 
     def to_dict(self) -> dict[str, Any]:
         kind = self.kind
@@ -332,6 +331,8 @@ def save_filter(
 def load_filter(path: Path) -> SideslipFilter:
     """models/filters/<name>.json -> a ready-to-run filter (the registry's entry point)."""
     blob = json.loads(Path(path).read_text())
+    if "skipped" in blob:
+        raise ValueError(f"{path}: '{blob.get('estimator')}' was not tuned: {blob['skipped']}")
     return SideslipFilter(FilterConfig.from_dict(blob), blob.get("provenance"))
 
 

@@ -1,0 +1,85 @@
+"""The filter-tuning cost: a candidate's parameters -> the filter's beta error on a dataset.
+
+cost = mean over manoeuvres of RMSE(beta) + w_nl * mean over manoeuvres of RMSE_nl(beta),
+in degrees (the paper's KPIs, Eq. 7; w_nl weights the non-linear region |ay| >= 4 m/s^2, where
+the paper's comparison is decided). A candidate that diverges on any manoeuvre costs NaN.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from pipeline.estimators.filters import (
+    ADAPTATION,
+    PROCESS_NOISE,
+    FilterConfig,
+    PackedData,
+    evaluate,
+    kpis,
+)
+
+# default log-scaled search bounds; r_max's upper bound is set from the nominal force noise
+DEFAULT_BOUNDS: dict[str, tuple[float, float]] = {
+    "sigma_vy": (1e-4, 1.0),  # m/s per 0.01 s step
+    "sigma_r": (1e-5, 0.1),  # rad/s per step
+    "tr": (50.0, 5000.0),  # N
+    "tr_low_ratio": (0.05, 1.0),  # tr_low / tr
+    "r_max": (1.0, 1000.0),  # N, capped below the nominal sigma (see search_space)
+    "slope": (20.0, 5000.0),  # N
+}
+
+
+def search_space(
+    config: FilterConfig, bounds: Mapping[str, Sequence[float]] | None = None
+) -> dict[str, tuple[float, float]]:
+    """The tuned parameters of this estimator with their log-scaled bounds. The reduction
+    r_max is capped at 95 % of the smaller nominal force sigma, so that Eq. 6 cannot drive a
+    sigma to zero or below on any part of the box."""
+    merged = {**DEFAULT_BOUNDS, **{k: tuple(map(float, v)) for k, v in (bounds or {}).items()}}
+    names = PROCESS_NOISE + (ADAPTATION if config.kind.tyre else ())
+    space = {k: merged[k] for k in names}
+    if "r_max" in space:
+        cap = 0.95 * min(config.sigma_fy_front, config.sigma_fy_rear)
+        lo, hi = space["r_max"]
+        hi = min(hi, cap)
+        space["r_max"] = (min(lo, 0.5 * hi), hi)
+    for k, (lo, hi) in space.items():
+        if not 0 < lo < hi:
+            raise ValueError(f"bounds of '{k}' must satisfy 0 < low < high, got {lo}, {hi}")
+    return space
+
+
+def cost_of(k: Mapping[str, np.ndarray], w_nl: float) -> np.ndarray:
+    rmse_nl = np.nan_to_num(k["rmse_nl"], nan=0.0) if w_nl else 0.0
+    # a diverged candidate has rmse NaN and so stays NaN
+    return k["rmse"] + w_nl * rmse_nl
+
+
+@dataclass
+class FilterObjective:
+    """Callable cost of a parameter dict on `data`; `batch` scores many candidates at once."""
+
+    base: FilterConfig
+    data: PackedData
+    w_nl: float = 0.5
+    n_calls: int = 0
+
+    def config(self, params: Mapping[str, float]) -> FilterConfig:
+        return self.base.with_tuned(params)
+
+    def kpis(self, params_list: Sequence[Mapping[str, float]]) -> dict[str, np.ndarray]:
+        thetas = np.stack([self.config(p).theta() for p in params_list])
+        errors = evaluate(self.base.name, self.base.vehicle, thetas, self.data, self.base.dt)
+        self.n_calls += len(params_list)
+        return kpis(errors)
+
+    def batch(self, params_list: Sequence[Mapping[str, float]]) -> np.ndarray:
+        return cost_of(self.kpis(params_list), self.w_nl)
+
+    def __call__(self, params: Mapping[str, float]) -> float:
+        value = float(self.batch([params])[0])
+        return value if math.isfinite(value) else math.nan

@@ -1,0 +1,385 @@
+"""Two-stage Bayesian optimisation (TSBO) of a black-box cost on log-scaled bounds.
+
+Stage 1 searches the whole (wide, log-scaled) box; stage 2 searches a box narrowed around the
+stage-1 best, `shrink` times the stage-1 width in every log-dimension (shifted, not clipped,
+to stay inside the original bounds), warm-started with the stage-1 evaluations that fall in
+it. This is the reading of Bertipaglia et al. (IEEE IV 2022) given in the reference notes;
+the surrogate here is Optuna's Gaussian-process sampler (or TPE / random for comparison).
+
+Persistence: each stage is an Optuna study in a storage (a JournalStorage file by default,
+any RDB URL such as PostgreSQL otherwise). A rerun after the process was killed resumes:
+finished evaluations are kept and only the missing ones run. The sampler is re-seeded from
+(seed, stage, number of finished evaluations) before every ask, so a resumed run proposes
+what the uninterrupted run would have proposed.
+
+A failed evaluation (the objective returns NaN or inf: a diverging filter) is recorded as a
+FAIL trial and the study goes on.
+
+`skopt_tsbo` runs the same two stages with scikit-optimize's gp_minimize (the alternative
+backend), persisted as a JSON-lines log of evaluations.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+Space = Mapping[str, tuple[float, float]]  # name -> (low, high), searched on a log scale
+Objective = Callable[[dict[str, float]], float]
+OnTrial = Callable[["TrialRecord"], None]
+
+SAMPLERS = ("gp", "tpe", "random")
+BACKENDS = ("optuna", "skopt")
+EVALUATED = "evaluated"  # user attr marking a trial this module finished (not a stale one)
+
+
+@dataclass(frozen=True)
+class TSBOSettings:
+    n_stage1: int = 30
+    n_stage2: int = 30
+    shrink: float = 0.25  # stage-2 log-width / stage-1 log-width, per dimension
+    n_startup: int = 8  # random evaluations before the surrogate takes over in stage 1
+    n_startup_stage2: int = 3  # counting the warm-start evaluations
+    sampler: str = "gp"
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.sampler not in SAMPLERS:
+            raise ValueError(f"sampler '{self.sampler}' not one of {SAMPLERS}")
+        if not 0 < self.shrink <= 1:
+            raise ValueError("shrink must lie in (0, 1]")
+
+
+@dataclass
+class TrialRecord:
+    stage: int
+    number: int
+    params: dict[str, float]
+    value: float | None  # None for a failed evaluation
+    warm: bool = False  # a stage-1 evaluation copied into stage 2 (not a new evaluation)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+@dataclass
+class TSBOResult:
+    trials: list[TrialRecord]
+    box_stage2: dict[str, tuple[float, float]] | None
+    n_evaluations: int = 0
+    extras: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def evaluated(self) -> list[TrialRecord]:
+        """The trials that cost an objective evaluation, in the order they ran."""
+        return [t for t in self.trials if not t.warm]
+
+    @property
+    def best(self) -> TrialRecord:
+        ok = [t for t in self.evaluated if t.value is not None]
+        if not ok:
+            raise RuntimeError("no evaluation succeeded: every candidate diverged")
+        return min(ok, key=lambda t: t.value)
+
+    def top(self, k: int) -> list[TrialRecord]:
+        ok = sorted((t for t in self.evaluated if t.value is not None), key=lambda t: t.value)
+        return ok[:k]
+
+
+def narrowed_box(
+    space: Space, centre: Mapping[str, float], shrink: float
+) -> dict[str, tuple[float, float]]:
+    """The stage-2 box: `shrink` of each log-width, centred on `centre`, kept inside `space`."""
+    box = {}
+    for name, (lo, hi) in space.items():
+        llo, lhi = math.log(lo), math.log(hi)
+        width = shrink * (lhi - llo)
+        c = min(max(math.log(centre[name]), llo), lhi)
+        a = min(max(c - width / 2, llo), lhi - width)
+        box[name] = (math.exp(a), math.exp(a + width))
+    return box
+
+
+def _finite(value: float | None) -> bool:
+    return value is not None and math.isfinite(value)
+
+
+# ----------------------------------------------------------------------------- optuna
+
+
+def make_storage(storage: str | Path | None, default_path: str | Path):
+    """An Optuna storage: an RDB URL ('postgresql://...', 'sqlite:///...') is used as given;
+    anything else (or None: `default_path`) is a JournalStorage file, safe for several
+    processes on one machine."""
+    import optuna
+    from optuna.storages import JournalStorage
+    from optuna.storages.journal import JournalFileBackend
+
+    if storage is not None and "://" in str(storage):
+        return optuna.storages.RDBStorage(str(storage))
+    path = Path(storage if storage is not None else default_path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return JournalStorage(JournalFileBackend(str(path)))
+
+
+def _sampler(kind: str, seed: int, n_startup: int):
+    import optuna
+
+    if kind == "gp":
+        return optuna.samplers.GPSampler(
+            seed=seed, n_startup_trials=n_startup, deterministic_objective=True
+        )
+    if kind == "tpe":
+        return optuna.samplers.TPESampler(seed=seed, n_startup_trials=n_startup)
+    return optuna.samplers.RandomSampler(seed=seed)
+
+
+def _distributions(box: Space):
+    from optuna.distributions import FloatDistribution
+
+    return {k: FloatDistribution(lo, hi, log=True) for k, (lo, hi) in box.items()}
+
+
+def _records(study, stage: int) -> list[TrialRecord]:
+    from optuna.trial import TrialState
+
+    out = []
+    for t in study.get_trials(deepcopy=False):
+        warm = bool(t.user_attrs.get("warm", False))
+        if not (warm or t.user_attrs.get(EVALUATED)):
+            continue
+        value = t.value if t.state == TrialState.COMPLETE else None
+        out.append(TrialRecord(stage, t.number, dict(t.params), value, warm))
+    return out
+
+
+def _fail_stale(study) -> None:
+    """Trials left RUNNING by a killed process are failed so that they do not linger; they
+    carry no EVALUATED mark, so they do not count and are redone. One worker per study is
+    assumed here; with several workers use Optuna's heartbeat instead."""
+    from optuna.trial import TrialState
+
+    for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
+        study.tell(t.number, state=TrialState.FAIL)
+
+
+def run_stage(
+    study,
+    objective: Objective,
+    box: Space,
+    n_trials: int,
+    sampler: str,
+    seed: int,
+    n_startup: int,
+    stage: int,
+    on_trial: OnTrial | None = None,
+) -> int:
+    """Ask/evaluate/tell until the study holds `n_trials` evaluations; returns how many ran."""
+    from optuna.trial import TrialState
+
+    _fail_stale(study)
+    dists = _distributions(box)
+    done = len([r for r in _records(study, stage) if not r.warm])
+    ran = 0
+    for _ in range(done, n_trials):
+        # re-seeded per evaluation: a resumed study proposes what an uninterrupted one would
+        study.sampler = _sampler(sampler, seed * 7919 + 1000 * stage + done + ran, n_startup)
+        trial = study.ask(dists)
+        params = {k: float(v) for k, v in trial.params.items()}
+        value = float(objective(params))
+        ran += 1
+        trial.set_user_attr(EVALUATED, True)
+        if math.isfinite(value):
+            study.tell(trial, value)
+            record = TrialRecord(stage, trial.number, params, value)
+        else:
+            study.tell(trial, state=TrialState.FAIL)
+            record = TrialRecord(stage, trial.number, params, None)
+        if on_trial:
+            on_trial(record)
+    return ran
+
+
+def _open_study(storage, name: str):
+    import optuna
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    return optuna.create_study(
+        storage=storage, study_name=name, direction="minimize", load_if_exists=True
+    )
+
+
+def tsbo(
+    objective: Objective,
+    space: Space,
+    settings: TSBOSettings,
+    storage,
+    study_name: str,
+    on_trial: OnTrial | None = None,
+    two_stage: bool = True,
+) -> TSBOResult:
+    """Two-stage BO (or, with two_stage=False, one stage of n_stage1 + n_stage2 evaluations:
+    the baseline it is benchmarked against)."""
+    from optuna.trial import create_trial
+
+    s = settings
+    n1 = s.n_stage1 if two_stage else s.n_stage1 + s.n_stage2
+    study1 = _open_study(storage, f"{study_name}-stage1")
+    ran = run_stage(study1, objective, space, n1, s.sampler, s.seed, s.n_startup, 1, on_trial)
+    trials = _records(study1, 1)
+    if not two_stage:
+        return TSBOResult(trials, None, ran)
+
+    study2 = _open_study(storage, f"{study_name}-stage2")
+    if "box" in study2.user_attrs:
+        box = {k: tuple(v) for k, v in study2.user_attrs["box"].items()}
+    else:
+        best = min((t for t in trials if t.value is not None), key=lambda t: t.value, default=None)
+        centre = best.params if best else {k: math.sqrt(lo * hi) for k, (lo, hi) in space.items()}
+        box = narrowed_box(space, centre, s.shrink)
+        study2.set_user_attr("box", {k: list(v) for k, v in box.items()})
+    dists = _distributions(box)
+    warm_done = {t.user_attrs.get("warm_from") for t in study2.get_trials(deepcopy=False)}
+    for t in trials:
+        inside = all(box[k][0] <= v <= box[k][1] for k, v in t.params.items())
+        if t.value is not None and inside and t.number not in warm_done:
+            study2.add_trial(
+                create_trial(
+                    params=t.params,
+                    distributions=dists,
+                    value=t.value,
+                    user_attrs={"warm": True, "warm_from": t.number},
+                )
+            )
+    ran += run_stage(
+        study2, objective, box, s.n_stage2, s.sampler, s.seed, s.n_startup_stage2, 2, on_trial
+    )
+    return TSBOResult(trials + _records(study2, 2), box, ran)
+
+
+def random_search(
+    objective: Objective, space: Space, n: int, seed: int, on_trial: OnTrial | None = None
+) -> TSBOResult:
+    """Log-uniform random search (a baseline), not persisted."""
+    rng = np.random.default_rng(seed)
+    trials = []
+    for i in range(n):
+        params = {
+            k: float(math.exp(rng.uniform(math.log(lo), math.log(hi))))
+            for k, (lo, hi) in space.items()
+        }
+        value = float(objective(params))
+        rec = TrialRecord(1, i, params, value if math.isfinite(value) else None)
+        trials.append(rec)
+        if on_trial:
+            on_trial(rec)
+    return TSBOResult(trials, None, n)
+
+
+# ----------------------------------------------------------------------------- skopt
+
+
+def skopt_tsbo(
+    objective: Objective,
+    space: Space,
+    settings: TSBOSettings,
+    log_path: str | Path | None,
+    on_trial: OnTrial | None = None,
+    two_stage: bool = True,
+) -> TSBOResult:
+    """The two stages with skopt.gp_minimize. A failed evaluation enters gp_minimize as a
+    penalty (twice the worst finite cost so far, 1e3 before any), which it needs to keep its
+    surrogate finite; it is recorded as failed. Evaluations are appended to `log_path` as
+    JSON lines and reused on a rerun (a resumed run is valid but not identical to an
+    uninterrupted one: gp_minimize's random state is not persisted)."""
+    from skopt import gp_minimize
+    from skopt.space import Real
+
+    s = settings
+    log_file = Path(log_path) if log_path else None
+    done: list[TrialRecord] = []
+    if log_file and log_file.exists():
+        done = [
+            TrialRecord(**json.loads(line))
+            for line in log_file.read_text().splitlines()
+            if line.strip()
+        ]
+    else:
+        if log_file:
+            log_file.parent.mkdir(parents=True, exist_ok=True)
+            log_file.write_text("")
+    names = list(space)
+    trials: list[TrialRecord] = list(done)
+    ran = 0
+
+    def penalty() -> float:
+        finite = [t.value for t in trials if t.value is not None]
+        return 2.0 * max(finite) if finite else 1e3
+
+    def run(stage: int, box: Space, n_calls: int, n_initial: int, seed: int) -> None:
+        nonlocal ran
+        previous = [t for t in trials if t.stage == stage and not t.warm]
+        x0 = [[t.params[k] for k in names] for t in trials if t.stage == stage]
+        y0 = [t.value if t.value is not None else penalty() for t in trials if t.stage == stage]
+        if stage == 2:
+            for t in trials:
+                inside = all(box[k][0] <= t.params[k] <= box[k][1] for k in names)
+                if t.stage == 1 and t.value is not None and inside:
+                    x0.append([t.params[k] for k in names])
+                    y0.append(t.value)
+        remaining = n_calls - len(previous)
+        if remaining <= 0:
+            return
+
+        def func(x: list[float]) -> float:
+            nonlocal ran
+            params = {k: float(v) for k, v in zip(names, x, strict=True)}
+            value = float(objective(params))
+            ok = math.isfinite(value)
+            rec = TrialRecord(
+                stage, len([t for t in trials if t.stage == stage]), params, value if ok else None
+            )
+            trials.append(rec)
+            ran += 1
+            if log_file:
+                with log_file.open("a") as handle:
+                    handle.write(json.dumps(rec.to_dict()) + "\n")
+            if on_trial:
+                on_trial(rec)
+            return value if ok else penalty()
+
+        dims = [Real(box[k][0], box[k][1], prior="log-uniform", name=k) for k in names]
+        n_init = max(0, min(n_initial - len(y0), remaining))
+        gp_minimize(
+            func,
+            dims,
+            n_calls=remaining,
+            n_initial_points=n_init,
+            x0=x0 or None,
+            y0=y0 or None,
+            random_state=seed + len(previous),
+            acq_func="gp_hedge",
+        )
+
+    n1 = s.n_stage1 if two_stage else s.n_stage1 + s.n_stage2
+    run(1, space, n1, s.n_startup, s.seed)
+    if not two_stage:
+        return TSBOResult(trials, None, ran)
+    best = min(
+        (t for t in trials if t.stage == 1 and t.value is not None),
+        key=lambda t: t.value,
+        default=None,
+    )
+    centre = best.params if best else {k: math.sqrt(lo * hi) for k, (lo, hi) in space.items()}
+    box = narrowed_box(space, centre, s.shrink)
+    run(2, box, s.n_stage2, s.n_startup_stage2, s.seed + 1)
+    return TSBOResult(trials, box, ran)
