@@ -28,7 +28,7 @@ log = logging.getLogger(__name__)
 
 CATALOGUE_FILE = "catalogue.csv"
 TRUTH_DIR = "truth"
-SUMMARY_FILE = "simulation_summary.csv"
+SUMMARY_FILE = "summary.csv"  # in truth/: ingest takes every top-level .csv for a log
 BACKOFF = 0.88  # severity factor per repeated attempt
 MAX_ATTEMPTS = 6
 
@@ -244,7 +244,7 @@ def generate_dataset(
     catalogue = summary[["file", "manoeuvre_id", "type", "esc"]].copy()
     catalogue["esc"] = catalogue["esc"].map({True: "true", False: "false"})
     catalogue.to_csv(out_dir / CATALOGUE_FILE, index=False)
-    summary.to_csv(out_dir / SUMMARY_FILE, index=False)
+    summary.to_csv(out_dir / TRUTH_DIR / SUMMARY_FILE, index=False)
     return summary
 
 
