@@ -1,0 +1,234 @@
+"""Two-stage Bayesian optimisation: boxes, warm start, failures, persistence, the tune stage."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+import yaml
+
+from pipeline.estimators.filters import FilterConfig, pack
+from pipeline.schema import WHEEL_FORCES
+from pipeline.tuning.objective import FilterObjective, search_space
+from pipeline.tuning.tsbo import (
+    TSBOSettings,
+    make_storage,
+    narrowed_box,
+    random_search,
+    skopt_tsbo,
+    tsbo,
+)
+from pipeline.vehicle import Vehicle, synthetic_frame
+
+SPACE = {"a": (1e-3, 1e3), "b": (1e-4, 1e2)}
+FAST = TSBOSettings(n_stage1=8, n_stage2=6, n_startup=4, n_startup_stage2=2, seed=5)
+
+
+def bowl(p: dict[str, float]) -> float:
+    x, y = math.log(p["a"]), math.log(p["b"])
+    return (x - 1.0) ** 2 + 3 * (y + 2) ** 2
+
+
+class Crash(RuntimeError):
+    pass
+
+
+def test_narrowed_box_is_centred_shrunk_and_inside() -> None:
+    box = narrowed_box(SPACE, {"a": 1.0, "b": 1e2}, 0.25)
+    a_lo, a_hi = box["a"]
+    assert math.log(a_hi / a_lo) == pytest.approx(0.25 * math.log(1e6))
+    assert math.sqrt(a_lo * a_hi) == pytest.approx(1.0)
+    # at the edge the box is shifted inside, keeping its width
+    b_lo, b_hi = box["b"]
+    assert b_hi == pytest.approx(1e2) and math.log(b_hi / b_lo) == pytest.approx(
+        0.25 * math.log(1e6)
+    )
+
+
+def test_two_stages_warm_start_and_improve(tmp_path) -> None:
+    result = tsbo(bowl, SPACE, FAST, make_storage(None, tmp_path / "s.log"), "bowl")
+    assert result.n_evaluations == 14 and len(result.evaluated) == 14
+    warm = [t for t in result.trials if t.warm]
+    assert warm, "stage 2 should start from the stage-1 evaluations inside its box"
+    for t in warm:
+        assert all(
+            result.box_stage2[k][0] <= v <= result.box_stage2[k][1] for k, v in t.params.items()
+        )
+    stage2 = [t for t in result.evaluated if t.stage == 2]
+    assert len(stage2) == 6
+    assert all(
+        result.box_stage2[k][0] <= t.params[k] <= result.box_stage2[k][1]
+        for t in stage2
+        for k in SPACE
+    )
+    assert result.best.value < min(t.value for t in result.evaluated[:4])  # beats the random start
+
+
+def test_same_seed_same_result(tmp_path) -> None:
+    a = tsbo(bowl, SPACE, FAST, make_storage(None, tmp_path / "a.log"), "s")
+    b = tsbo(bowl, SPACE, FAST, make_storage(None, tmp_path / "b.log"), "s")
+    assert [t.value for t in a.evaluated] == [t.value for t in b.evaluated]
+
+
+def test_resume_after_a_kill_does_not_redo_finished_work(tmp_path) -> None:
+    reference = tsbo(bowl, SPACE, FAST, make_storage(None, tmp_path / "ref.log"), "s")
+    calls: list[dict[str, float]] = []
+
+    def dies_at_the_tenth(p):
+        calls.append(p)
+        if len(calls) == 10:
+            raise Crash  # the process dies mid-evaluation: the trial stays RUNNING
+        return bowl(p)
+
+    path = tmp_path / "killed.log"
+    with pytest.raises(Crash):
+        tsbo(dies_at_the_tenth, SPACE, FAST, make_storage(None, path), "s")
+    finished = [dict(p) for p in calls[:9]]
+    calls.clear()
+    resumed = tsbo(
+        lambda p: (calls.append(p), bowl(p))[1], SPACE, FAST, make_storage(None, path), "s"
+    )
+    assert len(calls) == 14 - 9  # only what was missing, the interrupted one included
+    assert not any(c == f for c in calls for f in finished)
+    # re-seeding per evaluation makes the resumed history the uninterrupted one
+    assert [t.value for t in resumed.evaluated] == pytest.approx(
+        [t.value for t in reference.evaluated], rel=1e-9
+    )
+
+
+def test_failed_evaluations_do_not_stop_the_study(tmp_path) -> None:
+    def diverges_for_large_a(p):
+        return math.nan if p["a"] > 10.0 else bowl(p)
+
+    result = tsbo(diverges_for_large_a, SPACE, FAST, make_storage(None, tmp_path / "f.log"), "f")
+    assert len(result.evaluated) == 14
+    failed = [t for t in result.evaluated if t.value is None]
+    assert failed and all(t.params["a"] > 10.0 for t in failed)
+    assert result.best.params["a"] <= 10.0
+
+
+def test_skopt_backend_two_stages_and_resume(tmp_path) -> None:
+    log_path = tmp_path / "sk.jsonl"
+    s = TSBOSettings(n_stage1=6, n_stage2=5, n_startup=3, n_startup_stage2=1, seed=2)
+    calls = []
+
+    def f(p):
+        calls.append(p)
+        return math.nan if p["b"] > 50 else bowl(p)
+
+    result = skopt_tsbo(f, SPACE, s, log_path)
+    assert len(calls) == 11 and result.box_stage2 is not None
+    assert sum(1 for _ in log_path.open()) == 11
+    calls.clear()
+    again = skopt_tsbo(f, SPACE, s, log_path)
+    assert calls == [] and again.best.value == result.best.value
+
+
+def test_random_search_baseline_is_seeded() -> None:
+    a = random_search(bowl, SPACE, 5, seed=3)
+    b = random_search(bowl, SPACE, 5, seed=3)
+    assert [t.params for t in a.trials] == [t.params for t in b.trials]
+
+
+# ------------------------------------------------------------------ the filter objective
+
+TRUTH = Vehicle(c_front=1.05e5, c_rear=1.45e5, mu=0.8)
+MODEL = Vehicle(c_front=1.15e5, c_rear=1.6e5, mu=0.95)  # a deliberately imperfect tyre
+
+
+def test_search_space_caps_r_max_below_the_nominal_sigma() -> None:
+    c = FilterConfig("ukf_tyre", sigma_fy_front=80.0, sigma_fy_rear=120.0)
+    space = search_space(c)
+    assert set(space) == {"sigma_vy", "sigma_r", "tr", "tr_low_ratio", "r_max", "slope"}
+    assert space["r_max"][1] == pytest.approx(0.95 * 80.0)
+    assert set(search_space(FilterConfig("ekf"))) == {"sigma_vy", "sigma_r"}
+
+
+def test_tuning_lowers_the_filter_cost(tmp_path) -> None:
+    frames = {
+        f"m{i}": synthetic_frame(TRUTH, seed=i, duration_s=12.0, delta_amplitude=0.03 + 0.02 * i)
+        for i in range(3)
+    }
+    base = FilterConfig("ekf", vehicle=MODEL, sigma_ay=0.1, sigma_yaw_rate=0.003)
+    objective = FilterObjective(base, pack(frames))
+    default_cost = objective({"sigma_vy": base.sigma_vy, "sigma_r": base.sigma_r})
+    s = TSBOSettings(n_stage1=10, n_stage2=6, n_startup=5, seed=1)
+    result = tsbo(objective, search_space(base), s, make_storage(None, tmp_path / "e.log"), "e")
+    assert result.best.value < 0.8 * default_cost
+
+
+# ------------------------------------------------------------------ the stage
+
+
+@pytest.fixture()
+def workdir(tmp_path, monkeypatch):
+    from tests.test_identify import write_canonical
+
+    frames = [
+        (
+            f"m{i:02d}",
+            synthetic_frame(
+                TRUTH, seed=40 + i, duration_s=10.0, delta_amplitude=0.02 + 0.015 * (i % 5)
+            ),
+        )
+        for i in range(8)
+    ]
+    ids = [m for m, _ in frames]
+    write_canonical(tmp_path, frames, {"train": ids[:5], "val": ids[5:7], "test": ids[7:]})
+    (tmp_path / "models").mkdir()
+    (tmp_path / "models" / "vehicle.json").write_text(json.dumps({"vehicle": MODEL.to_dict()}))
+    params = {
+        "seed": 3,
+        "tune": {
+            "n_stage1": 5,
+            "n_stage2": 4,
+            "n_stage1_tyre": 5,
+            "n_stage2_tyre": 4,
+            "n_startup": 3,
+            "n_startup_stage2": 2,
+            "sampler": "tpe",
+            "log_trials": True,
+        },
+    }
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{tmp_path / 'mlflow.db'}")
+    return tmp_path
+
+
+def test_tune_stage_outputs_resume_and_mlflow(workdir) -> None:
+    import mlflow
+
+    from pipeline.estimators.filters import load_filter
+    from stages import tune
+
+    assert tune.main(["ukf_tyre"]) == 0
+    report = json.loads((workdir / "reports" / "tuning" / "ukf_tyre.json").read_text())
+    assert report["n_evaluations"] == 9 and report["n_new_evaluations"] == 9
+    assert len(report["trials"]) == 9 and report["validation"]["rmse"] > 0
+    flt = load_filter(workdir / "models" / "filters" / "ukf_tyre.json")
+    assert flt.config.with_tuned(report["best"]["params"]) == flt.config
+    assert flt.config.sigma_ay == pytest.approx(report["observation_noise"]["sigma_ay"])
+    # a rerun finds the finished study and evaluates nothing new
+    assert tune.main(["ukf_tyre"]) == 0
+    again = json.loads((workdir / "reports" / "tuning" / "ukf_tyre.json").read_text())
+    assert again["n_new_evaluations"] == 0 and again["best"] == report["best"]
+    mlflow.set_tracking_uri(f"sqlite:///{workdir / 'mlflow.db'}")
+    runs = mlflow.search_runs(experiment_names=["sideslip-pipeline"])
+    parents = runs[runs["tags.mlflow.parentRunId"].isna()]
+    assert len(parents) == 2 and len(runs) == 2 + 2 * 9
+    assert np.isclose(parents["metrics.val_rmse"].iloc[0], report["validation"]["rmse"])
+
+
+def test_tune_stage_skips_tyre_variant_without_forces(workdir) -> None:
+    import pandas as pd
+
+    from stages import tune
+
+    for path in (workdir / "data" / "clean").glob("m0*.parquet"):
+        pd.read_parquet(path).drop(columns=list(WHEEL_FORCES)).to_parquet(path, index=False)
+    assert tune.main(["ekf_tyre"]) == 0
+    blob = json.loads((workdir / "models" / "filters" / "ekf_tyre.json").read_text())
+    assert "wheel-force" in blob["skipped"]
