@@ -311,7 +311,7 @@ def skidpad(rng, severity: float, wheelbase: float, k_us: float) -> DriverInputs
 
 
 def handling_circuit() -> tuple[np.ndarray, np.ndarray]:
-    """The closed handling circuit (x, y), about 2 km, counter-clockwise, radii down to ~30 m."""
+    """The closed handling circuit (x, y): 2.9 km, counter-clockwise, radii down to about 64 m."""
     theta = np.linspace(0.0, 2.0 * np.pi, 4001)[:-1]
     radius = 420.0 * (
         1.0
