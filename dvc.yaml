@@ -8,7 +8,6 @@ stages:
       - stages/simulate.py
     params:
       - seed
-      - vehicle
       - simulate
     outs:
       - ${simulate.out_dir}

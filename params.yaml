@@ -23,7 +23,9 @@ simulate:             # the built-in synthetic proving ground (pipeline/sim)
     track_lap: 9
   esc_on_fraction: 0.5
   mu_mean: 1.0
-  mu_spread: 0.05
+  mu_spread: 0.05                 # mu uniform in mu_mean +- mu_spread
+  step_s: 0.0025                  # RK4 step; halving it changes beta by < 1e-6 deg
+  n_workers: 2
 
 ingest:
   log_dir: data/raw/proving_ground
