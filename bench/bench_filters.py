@@ -1,0 +1,133 @@
+"""Filter speed: the compiled EKF/UKF against filterpy with the same model, and over 2 cores.
+
+- `ukf_speedup_vs_filterpy`, `ekf_speedup_vs_filterpy`: per-step time of filterpy's
+  UnscentedKalmanFilter (MerweScaledSigmaPoints) / ExtendedKalmanFilter, driven by the same
+  single-track model functions, noise and inputs, over the per-step time of the compiled
+  filter on one core (numba single thread, one manoeuvre). Target >= 100.
+- `filter_parallel_speedup`: many candidates x many manoeuvres through the batch kernel
+  (`pipeline.estimators.filters.evaluate`) on two threads against one. Target >= 1.7.
+Medians of repeats, in one process; the *_tyre variants are reported alongside.
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+import time
+
+import numba
+import numpy as np
+
+from pipeline.estimators import _kernels as K
+from pipeline.estimators.filters import KINDS, FilterConfig, evaluate, pack
+from pipeline.vehicle import Vehicle, synthetic_frame
+
+TRUTH = Vehicle(c_front=1.05e5, c_rear=1.45e5, mu=0.8)
+
+
+def _config(name: str) -> FilterConfig:
+    return FilterConfig(
+        name,
+        sigma_ay=0.1,
+        sigma_yaw_rate=0.003,
+        sigma_fy_front=100.0,
+        sigma_fy_rear=100.0,
+        tr=300.0,
+        tr_low=150.0,
+        r_max=50.0,
+        slope=400.0,
+    )
+
+
+def _compiled_step_s(name: str, frame, repeats: int) -> float:
+    c = _config(name)
+    kind = c.kind
+    cols = [np.ascontiguousarray(frame[k].to_numpy()) for k in ("delta", "vx", "ay", "yaw_rate")]
+    fyf = np.ascontiguousarray((frame["fy_fl"] + frame["fy_fr"]).to_numpy())
+    fyr = np.ascontiguousarray((frame["fy_rl"] + frame["fy_rr"]).to_numpy())
+    n = len(frame)
+    beta = np.empty(n)
+    no_diag = np.empty((0, K.N_DIAG))
+    args = (
+        kind.is_ukf,
+        kind.nz,
+        c.vehicle.packed(),
+        c.theta(),
+        c.dt,
+        *cols,
+        fyf,
+        fyr,
+        beta,
+        no_diag,
+    )
+    K.run_manoeuvre(*args)
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        K.run_manoeuvre(*args)
+        times.append(time.perf_counter() - t)
+    return statistics.median(times) / n
+
+
+def _filterpy_step_s(name: str, frame, repeats: int) -> float:
+    from tests.test_filters import _filterpy_run
+
+    c = _config(name)
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        _filterpy_run(c, frame)
+        times.append(time.perf_counter() - t)
+    return statistics.median(times) / len(frame)
+
+
+def _parallel_speedup(repeats: int) -> tuple[float, float]:
+    frames = {
+        f"m{i}": synthetic_frame(
+            TRUTH, seed=i, duration_s=20.0 + 15 * (i % 4), delta_amplitude=0.06
+        )
+        for i in range(24)
+    }
+    data = pack(frames)
+    c = _config("ukf")
+    rng = np.random.default_rng(0)
+    thetas = np.stack(
+        [c.with_tuned({"sigma_vy": float(rng.uniform(0.01, 0.1))}).theta() for _ in range(8)]
+    )
+    evaluate("ukf", c.vehicle, thetas, data)
+    before = numba.get_num_threads()
+    out = {}
+    try:
+        for threads in (1, 2):
+            numba.set_num_threads(threads)
+            times = []
+            for _ in range(repeats):
+                t = time.perf_counter()
+                evaluate("ukf", c.vehicle, thetas, data)
+                times.append(time.perf_counter() - t)
+            out[threads] = statistics.median(times)
+    finally:
+        numba.set_num_threads(before)
+    return out[1] / out[2], out[1] / (thetas.shape[0] * data.n_samples)
+
+
+def run(repeats: int = 5) -> dict[str, float]:
+    frame = synthetic_frame(TRUTH, seed=7, duration_s=30.0, delta_amplitude=0.07)
+    short = frame.iloc[:1000]  # filterpy takes ~0.1 ms a step: a shorter run suffices
+    figures: dict[str, float] = {}
+    for name in KINDS:
+        ours = _compiled_step_s(name, frame, repeats)
+        theirs = _filterpy_step_s(name, short, max(1, repeats // 2))
+        prefix = name.replace("_tyre", "_tyre")
+        figures[f"{prefix}_step_us"] = ours * 1e6
+        figures[f"{prefix}_filterpy_step_us"] = theirs * 1e6
+        figures[f"{prefix}_speedup_vs_filterpy"] = theirs / ours
+    speedup, batch_step = _parallel_speedup(repeats)
+    figures["filter_parallel_speedup"] = speedup
+    figures["filter_batch_step_us_one_core"] = batch_step * 1e6
+    figures["filter_cpu_count"] = float(numba.config.NUMBA_NUM_THREADS)
+    return figures
+
+
+if __name__ == "__main__":
+    print(json.dumps(run(), indent=2))
