@@ -44,8 +44,8 @@ from stages.common import load_params, setup_logging
 
 # Until params.yaml has a `tune:` section these are the defaults; a section there is merged
 # over them key by key. Sized for the 216-manoeuvre set on 2 cores: the four stages together
-# within 5 minutes (a UKF pass over the ~540k training samples takes ~0.1 s on 2 cores, a GP
-# proposal ~0.2 s).
+# within 5 minutes (a filter pass over the ~510k training samples takes 0.1-0.3 s, a GP
+# proposal 0.3 s in 2-D and ~1 s in 6-D on a shared 2-core machine).
 DEFAULTS: dict[str, Any] = {
     "data_dir": "data/clean",
     "split": "data/split.json",
@@ -56,10 +56,10 @@ DEFAULTS: dict[str, Any] = {
     "storage": None,  # None: a journal file per estimator under studies_dir; or an RDB URL
     "backend": "optuna",  # optuna | skopt
     "sampler": "gp",  # gp | tpe | random (optuna backend)
-    "n_stage1": 30,
-    "n_stage2": 30,
-    "n_stage1_tyre": 40,  # six parameters instead of two
-    "n_stage2_tyre": 40,
+    "n_stage1": 20,
+    "n_stage2": 20,
+    "n_stage1_tyre": 24,  # six parameters instead of two; a 6-D GP proposal costs ~1 s
+    "n_stage2_tyre": 24,
     "shrink": 0.25,
     "n_startup": 8,
     "n_startup_stage2": 3,
