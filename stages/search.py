@@ -230,7 +230,9 @@ def main(argv: list[str] | None = None) -> int:
     )
 
     start = time.perf_counter()
-    with tracking.stage_run("search", run_params, inputs=[cfg["split"]], estimator=name):
+    with tracking.stage_run(
+        "search", run_params, inputs=[cfg["split"], str(data_dir)], estimator=name
+    ):
         import mlflow
 
         result = run_search(
