@@ -21,8 +21,10 @@ stages:
       - pipeline/io
       - pipeline/schema.py
       - stages/ingest.py
+      - pipeline/clean.py
     params:
       - ingest
+      - clean
     outs:
       - data/canonical
       - reports/ingest.json:

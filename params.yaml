@@ -32,10 +32,14 @@ ingest:
   channel_map: config/channel_maps/proving_ground.yaml
   catalogue: catalogue.csv        # file next to the logs
   sample_rate_hz: 100.0
+  despike_fast_channels: true     # despike channels faster than 100 Hz before resampling (clean's thresholds)
+  on_error: fail                  # fail, or skip an unreadable log with a counted warning
+  workers: 2
 
 clean:
   vx_min: 2.5                     # m/s, paper section 4.1
-  hampel_window_s: 0.25           # half-width of the moving median window
+  hampel_window_s: 0.03           # half-width of the moving median (a glitch is 1-2 samples)
+  scale_window_s: 0.25            # half-width over which genuine dynamics count as rough
   hampel_n_sigma: 6.0             # robust sigmas for a sample to be a candidate spike
   agree_n_sigma: 4.0              # robust sigmas in a related channel that confirm real dynamics
   max_spike_s: 0.05               # a longer run of candidates is dynamics, not a spike

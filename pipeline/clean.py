@@ -38,7 +38,8 @@ def related_channels(channel: str) -> tuple[str, ...]:
 @dataclass(frozen=True)
 class CleanConfig:
     vx_min: float = 2.5
-    hampel_window_s: float = 0.25
+    hampel_window_s: float = 0.03
+    scale_window_s: float = 0.25
     hampel_n_sigma: float = 6.0
     agree_n_sigma: float = 4.0
     max_spike_s: float = 0.05
@@ -77,30 +78,81 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(edges[::2], edges[1::2], strict=True))
 
 
-def hampel_score(x: np.ndarray, half_window: int) -> np.ndarray:
-    """|x - moving median| in robust standard deviations.
+def noise_sigma(x: np.ndarray) -> float:
+    """The white-noise level of a channel, from the MAD of its first differences (which
+    removes the slow dynamics; a difference of white noise has sqrt(2) times its sigma)."""
+    steps = np.diff(x)
+    return float(MAD_TO_SIGMA * np.median(np.abs(steps - np.median(steps))) / np.sqrt(2.0))
 
-    The local MAD is floored by the median sample-to-sample change over the manoeuvre, so that
-    quantised, quiet or noise-free stretches (a local MAD of zero) do not flag every step."""
+
+def hampel_score(x: np.ndarray, half_window: int, scale_half_window: int) -> np.ndarray:
+    """|x - moving median| in robust standard deviations (the Hampel rule).
+
+    The scale is the largest of: the local MAD; the channel's noise level over the whole
+    manoeuvre (so that quiet, quantised or noise-free stretches do not flag every step); and
+    the local roughness, the moving median of |second difference| over 2 * scale_half_window
+    + 1 samples, scaled to equal the noise sigma on white noise. Genuine fast dynamics (a brake
+    pulse, the peak of a limit transient) are rough over many samples, a glitch at one or two
+    samples only, so the roughness floor spares the first and not the second."""
     size = 2 * half_window + 1
     median = ndimage.median_filter(x, size=size, mode="nearest")
     deviation = np.abs(x - median)
     mad = ndimage.median_filter(deviation, size=size, mode="nearest")
-    step = float(np.median(np.abs(np.diff(x)))) if x.size > 1 else 0.0
-    floor = max(step, 1e-12 + 1e-9 * float(np.max(np.abs(x), initial=0.0)))
-    return deviation / (MAD_TO_SIGMA * np.maximum(mad, floor))
+    floor = max(noise_sigma(x), 1e-12 + 1e-9 * float(np.max(np.abs(x), initial=0.0)))
+    second = np.abs(np.diff(x, 2, prepend=x[0], append=x[-1]))
+    roughness = ndimage.median_filter(second, size=2 * scale_half_window + 1, mode="nearest")
+    scale = np.maximum(np.maximum(MAD_TO_SIGMA * mad, floor), roughness / (0.6745 * np.sqrt(6.0)))
+    return deviation / scale
+
+
+def _returns(x: np.ndarray, start: int, end: int) -> bool:
+    """A spike leaves and comes back: the samples either side agree with each other far better
+    than with the run. An edge (a step steer, a kerb strike that shifts the level) does not."""
+    before = x[start - 1] if start > 0 else x[end]
+    after = x[end] if end < x.size else before
+    excursion = np.max(np.abs(x[start:end] - 0.5 * (before + after)))
+    return abs(after - before) < 0.5 * excursion
+
+
+def _isolated_runs(
+    x: np.ndarray, candidate: np.ndarray, confirmed: np.ndarray, max_run: int
+) -> np.ndarray:
+    """The candidate runs that are short, unconfirmed and come back to where they left."""
+    mask = np.zeros_like(candidate)
+    for start, end in _runs(candidate):
+        if end - start <= max_run and not confirmed[start:end].any() and _returns(x, start, end):
+            mask[start:end] = True
+    return mask
+
+
+def _windows(cfg: CleanConfig, rate_hz: float) -> tuple[int, int, int]:
+    half = max(1, int(round(cfg.hampel_window_s * rate_hz)))
+    scale = max(half, int(round(cfg.scale_window_s * rate_hz)))
+    return half, scale, max(1, int(round(cfg.max_spike_s * rate_hz)))
+
+
+def channel_spikes(x: np.ndarray, cfg: CleanConfig, rate_hz: float) -> np.ndarray:
+    """Spikes of one channel on its own, at its own rate (no related channel to confirm).
+
+    Ingest uses this on channels logged faster than 100 Hz before it resamples them: the
+    anti-aliasing filter would otherwise spread a one-sample glitch over several samples,
+    with ringing, where it no longer looks like one."""
+    half, scale, max_run = _windows(cfg, rate_hz)
+    if not np.isfinite(x).all() or x.size <= 2 * scale:
+        return np.zeros(x.size, dtype=bool)
+    candidate = hampel_score(x, half, scale) > cfg.hampel_n_sigma
+    return _isolated_runs(x, candidate, np.zeros_like(candidate), max_run)
 
 
 def find_spikes(frame: pd.DataFrame, cfg: CleanConfig) -> dict[str, np.ndarray]:
     """Boolean masks of unconfirmed spikes per channel."""
-    half = max(1, int(round(cfg.hampel_window_s * cfg.sample_rate_hz)))
-    max_run = max(1, int(round(cfg.max_spike_s * cfg.sample_rate_hz)))
+    half, scale, max_run = _windows(cfg, cfg.sample_rate_hz)
     channels = [c for c in (*IMU, *WHEEL_FORCES, REFERENCE) if c in frame.columns]
     scores = {}
     for c in channels:
         x = frame[c].to_numpy(dtype=float)
-        if np.isfinite(x).all() and x.size > 2 * half:
-            scores[c] = hampel_score(x, half)
+        if np.isfinite(x).all() and x.size > 2 * scale:
+            scores[c] = hampel_score(x, half, scale)
     spikes = {}
     reach = np.ones(2 * max_run + 1, dtype=bool)  # confirmation may lag by a few samples
     for c, score in scores.items():
@@ -113,10 +165,7 @@ def find_spikes(frame: pd.DataFrame, cfg: CleanConfig) -> dict[str, np.ndarray]:
             if others
             else np.zeros_like(candidate)
         )
-        mask = np.zeros_like(candidate)
-        for start, end in _runs(candidate):
-            if end - start <= max_run and not confirmed[start:end].any():
-                mask[start:end] = True
+        mask = _isolated_runs(frame[c].to_numpy(dtype=float), candidate, confirmed, max_run)
         if mask.any():
             spikes[c] = mask
     return spikes

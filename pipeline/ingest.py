@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from pipeline.clean import CleanConfig
 from pipeline.io.canonical import content_hash
 from pipeline.io.channel_map import ChannelMap
 from pipeline.io.logs import FORMATS, read_log
@@ -75,9 +76,12 @@ def list_logs(log_dir: str | Path, catalogue_name: str = "catalogue.csv") -> lis
     return logs
 
 
-def ingest_file(path: Path, channel_map: ChannelMap, rate_hz: float) -> tuple[pd.DataFrame, dict]:
-    """One log as a canonical frame, with its per-channel NaN counts for the report."""
-    frame = read_log(path, channel_map, rate_hz)
+def ingest_file(
+    path: Path, channel_map: ChannelMap, rate_hz: float, despike: CleanConfig | None = None
+) -> tuple[pd.DataFrame, dict]:
+    """One log as a canonical frame, with its per-channel NaN and spike counts for the report."""
+    frame = read_log(path, channel_map, rate_hz, despike)
+    spikes = frame.attrs.get("spikes_before_resampling", {})
     frame = frame.loc[:, [c for c in ALL_COLUMNS if c in frame.columns]]
     entry = {
         "n_samples": len(frame),
@@ -85,6 +89,7 @@ def ingest_file(path: Path, channel_map: ChannelMap, rate_hz: float) -> tuple[pd
             c: int(frame[c].isna().sum()) for c in frame.columns if frame[c].isna().any()
         },
         "channels": list(frame.columns),
+        "spikes_before_resampling": spikes,
     }
     return frame, entry
 

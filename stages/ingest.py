@@ -9,6 +9,7 @@ import pandas as pd
 from tqdm import tqdm
 
 from pipeline import tracking
+from pipeline.clean import CleanConfig
 from pipeline.ingest import (
     IngestReport,
     ingest_file,
@@ -27,9 +28,9 @@ REPORT = Path("reports/ingest.json")
 
 
 def _ingest_one(args: tuple) -> tuple[str, pd.DataFrame | None, dict]:
-    path, channel_map, rate_hz = args
+    path, channel_map, rate_hz, despike = args
     try:
-        frame, entry = ingest_file(path, channel_map, rate_hz)
+        frame, entry = ingest_file(path, channel_map, rate_hz, despike)
         return path.name, frame, entry
     except DataError as err:
         return path.name, None, {"error": str(err)}
@@ -50,7 +51,9 @@ def main() -> None:
     on_error = cfg.get("on_error", "fail")
     log.info("ingesting %d logs from %s with %s", len(rows), log_dir, cfg["channel_map"])
 
-    jobs = [(log_dir / f, channel_map, rate_hz) for f in rows["file"]]
+    # channels logged faster than 100 Hz are despiked at their own rate, with clean's thresholds
+    despike = CleanConfig(**params["clean"]) if cfg.get("despike_fast_channels", True) else None
+    jobs = [(log_dir / f, channel_map, rate_hz, despike) for f in rows["file"]]
     frames: dict[str, pd.DataFrame] = {}
     manifest = []
     with ProcessPoolExecutor(max_workers=int(cfg.get("workers", 2))) as pool:
@@ -73,12 +76,17 @@ def main() -> None:
     manifest_df = pd.DataFrame(manifest)
     write_dataset(OUT_DIR, manifest_df, frames)
     n_skipped = len(rows) - len(frames)
+    spikes = {}
+    for entry in report.files.values():
+        for column, n in entry.get("spikes_before_resampling", {}).items():
+            spikes[column] = spikes.get(column, 0) + n
     write_json(
         REPORT,
         {
             "n_logs": len(rows),
             "n_ingested": len(frames),
             "n_skipped": n_skipped,
+            "spikes_before_resampling": spikes,
             "warnings": report.warnings,
             "files": report.files,
         },
@@ -96,6 +104,7 @@ def main() -> None:
             {
                 "n_manoeuvres": len(frames),
                 "n_skipped": n_skipped,
+                "n_spikes_before_resampling": sum(spikes.values()),
                 "duration_min": float(manifest_df["duration_s"].sum() / 60),
                 "n_warnings": len(report.warnings),
             }

@@ -7,7 +7,10 @@ Resampling to the uniform grid: each channel is first linearly interpolated onto
 at its own nominal rate (the median sample interval, which absorbs timestamp jitter); a channel
 faster than the target is then brought down with scipy's polyphase resampler (an anti-aliasing
 FIR), and finally linearly interpolated onto the common 100 Hz grid, which spans the time all
-mapped channels cover.
+mapped channels cover. A faster channel is despiked at its own rate before the anti-aliasing
+filter (pipeline.clean.channel_spikes), because the filter would spread a one-sample glitch
+over several samples where the clean stage no longer recognises it; the count of replaced
+samples per column is in the frame's attrs["spikes_before_resampling"].
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ import numpy as np
 import pandas as pd
 from scipy import signal as sps
 
+from pipeline.clean import CleanConfig, channel_spikes
 from pipeline.io.channel_map import ChannelMap
 from pipeline.schema import ALL_COLUMNS, REQUIRED, SAMPLE_RATE_HZ, TIME, DataError
 
@@ -177,7 +181,12 @@ def _check_timestamps(t: np.ndarray, source: str, channel: str) -> None:
 
 
 def resample_channel(
-    t: np.ndarray, x: np.ndarray, grid: np.ndarray, rate_hz: float = SAMPLE_RATE_HZ
+    t: np.ndarray,
+    x: np.ndarray,
+    grid: np.ndarray,
+    rate_hz: float = SAMPLE_RATE_HZ,
+    despike: CleanConfig | None = None,
+    counts: dict[str, int] | None = None,
 ) -> np.ndarray:
     """Bring one channel onto the uniform grid (see the module docstring for the method).
 
@@ -192,6 +201,13 @@ def resample_channel(
         uniform_t = np.arange(t[0], t[-1] + 0.5 / native_rate, 1.0 / native_rate)
         filled = np.interp(t, t[~nan], x[~nan]) if nan.any() and (~nan).any() else x
         uniform = np.interp(uniform_t, t, filled)
+        if despike is not None:
+            spikes = channel_spikes(uniform, despike, native_rate)
+            if spikes.any():
+                good = ~spikes
+                uniform[spikes] = np.interp(uniform_t[spikes], uniform_t[good], uniform[good])
+                if counts is not None:
+                    counts["n"] = counts.get("n", 0) + int(spikes.sum())
         down = sps.resample_poly(uniform, ratio.numerator, ratio.denominator, padtype="line")
         down_t = uniform_t[0] + np.arange(down.size) / rate_hz
         out = np.interp(grid, down_t, down)
@@ -209,6 +225,7 @@ def to_canonical(
     channel_map: ChannelMap,
     source: str,
     rate_hz: float = SAMPLE_RATE_HZ,
+    despike: CleanConfig | None = None,
 ) -> pd.DataFrame:
     """Map, convert to SI and resample raw channels onto one uniform grid."""
     present: dict[str, RawChannel] = {}
@@ -238,16 +255,27 @@ def to_canonical(
     n = int(np.floor((end - first) * rate_hz + 1e-9)) + 1
     grid = first + np.arange(n) / rate_hz
     columns = {TIME: grid - grid[0]}
+    spikes: dict[str, int] = {}
     for column, channel in present.items():
         spec = channel_map.channels[column]
-        columns[column] = spec.to_si(
-            resample_channel(channel.timestamps, channel.values, grid, rate_hz)
+        counts: dict[str, int] = {}
+        resampled = resample_channel(
+            channel.timestamps, channel.values, grid, rate_hz, despike, counts
         )
-    return pd.DataFrame({c: columns[c] for c in ALL_COLUMNS if c in columns})
+        columns[column] = spec.to_si(resampled)
+        if counts:
+            spikes[column] = counts["n"]
+    frame = pd.DataFrame({c: columns[c] for c in ALL_COLUMNS if c in columns})
+    frame.attrs["spikes_before_resampling"] = spikes
+    return frame
 
 
 def read_log(
-    path: str | Path, channel_map: ChannelMap, rate_hz: float = SAMPLE_RATE_HZ
+    path: str | Path,
+    channel_map: ChannelMap,
+    rate_hz: float = SAMPLE_RATE_HZ,
+    despike: CleanConfig | None = None,
 ) -> pd.DataFrame:
     """One log file as a canonical frame at `rate_hz`, time starting at zero."""
-    return to_canonical(read_raw_channels(path, channel_map), channel_map, str(path), rate_hz)
+    raw = read_raw_channels(path, channel_map)
+    return to_canonical(raw, channel_map, str(path), rate_hz, despike)

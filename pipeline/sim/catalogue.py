@@ -9,6 +9,7 @@ sensors and writes one MDF4 log and one noise-free truth Parquet file per manoeu
 
 from __future__ import annotations
 
+import json
 import logging
 import multiprocessing
 from collections.abc import Mapping
@@ -169,6 +170,7 @@ def generate_one(
     groups = sensors.measure(
         result.outputs, np.random.default_rng([spec.seed, 1]), vehicle.steering_ratio
     )
+    glitches = sensors.inject_glitches(groups, np.random.default_rng([spec.seed, 2]))
     vendor.write_mdf4(
         out_dir / spec.file,
         groups,
@@ -177,6 +179,7 @@ def generate_one(
     )
     truth = truth_frame(result.outputs)
     truth.to_parquet(out_dir / TRUTH_DIR / f"{spec.manoeuvre_id}.parquet", index=False)
+    (out_dir / TRUTH_DIR / f"{spec.manoeuvre_id}.glitches.json").write_text(json.dumps(glitches))
     ay_meas = groups["vehicle_can"]["IMU_AccY"][1] * sensors.G_STANDARD
     return {
         **asdict(spec),
@@ -190,6 +193,7 @@ def generate_one(
         "peak_ay": float(np.abs(truth["ay"]).max()),
         "n_ay_ge_4": int(np.sum(np.abs(ay_meas) >= 4.0)),
         "n_ay_meas": int(ay_meas.size),
+        "n_glitches": len(glitches),
         "share_vx_below_2p5": float(np.mean(truth["vx"] < 2.5)),
     }
 

@@ -133,3 +133,62 @@ def measure(
             force = _quantise(force + white(tw.size, sigma), noise.wft_resolution)
             wft[f"WFT_{wheel.upper()}_F{axis}"] = (tw, force / 1000.0, "kN")
     return {"vehicle_can": can, "optical": optical, "wft": wft}
+
+
+@dataclass(frozen=True)
+class Glitches:
+    """Isolated sensor glitches: a sample or two far off, as bus errors and ADC hiccups give.
+
+    The clean stage must find these and leave the genuine limit dynamics alone, so the dataset
+    carries them, and the truth records where they are.
+    """
+
+    rate_per_s: float = 1.0 / 90.0  # per acquisition group
+    min_sigmas: float = 25.0
+    max_sigmas: float = 80.0
+    channels: tuple[str, ...] = (
+        "IMU_AccX",
+        "IMU_AccY",
+        "IMU_YawRate",
+        "SteerWhlAng",
+        *(f"WFT_{w}_F{a}" for w in ("FL", "FR", "RL", "RR") for a in ("x", "y", "z")),
+    )
+
+
+def _sigma_of(channel: str, noise: SensorNoise) -> float:
+    """The white-noise level of a channel in its vendor unit."""
+    if channel.startswith("WFT"):
+        return (noise.wft_sigma_z if channel.endswith("z") else noise.wft_sigma_xy) / 1000.0
+    return {
+        "IMU_AccX": noise.acc_sigma / G_STANDARD,
+        "IMU_AccY": noise.acc_sigma / G_STANDARD,
+        "IMU_YawRate": np.degrees(noise.yaw_rate_sigma),
+        "SteerWhlAng": np.degrees(noise.steer_wheel_sigma),
+    }[channel]
+
+
+def inject_glitches(
+    groups: dict[str, dict[str, tuple[np.ndarray, np.ndarray, str]]],
+    rng: np.random.Generator,
+    glitches: Glitches = Glitches(),
+    noise: SensorNoise = SensorNoise(),
+) -> list[dict]:
+    """Add glitches to the measured channels (in place); returns where they are."""
+    where = {ch: g for g, channels in groups.items() for ch in channels if ch in glitches.channels}
+    if not where:
+        return []
+    t_end = max(float(groups[g][ch][0][-1]) for ch, g in where.items())
+    n = rng.poisson(glitches.rate_per_s * t_end * len({*where.values()}))
+    names = sorted(where)
+    placed = []
+    for _ in range(n):
+        channel = names[rng.integers(len(names))]
+        t, values, unit = groups[where[channel]][channel]
+        values = values.copy()
+        i = int(rng.integers(5, values.size - 6))
+        width = 1 if rng.uniform() < 0.8 else 2
+        size = rng.uniform(glitches.min_sigmas, glitches.max_sigmas) * _sigma_of(channel, noise)
+        values[i : i + width] += rng.choice((-1.0, 1.0)) * size
+        groups[where[channel]][channel] = (t, values, unit)
+        placed.append({"channel": channel, "t": float(t[i]), "samples": width, "size": float(size)})
+    return sorted(placed, key=lambda g: g["t"])
