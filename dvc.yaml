@@ -74,3 +74,132 @@ stages:
     outs:
       - data/split.json:
           cache: false
+
+  identify:
+    cmd: python -m stages.identify
+    deps:
+      - data/clean
+      - data/split.json
+      - pipeline/identify.py
+      - pipeline/vehicle.py
+      - stages/identify.py
+    params:
+      - vehicle
+      - identify
+    outs:
+      - models/vehicle.json:
+          cache: false
+
+  tune:
+    matrix:
+      estimator: [ekf, ekf_tyre, ukf, ukf_tyre]
+    cmd: python -m stages.tune ${item.estimator}
+    deps:
+      - data/clean
+      - data/split.json
+      - models/vehicle.json
+      - pipeline/vehicle.py
+      - pipeline/estimators/filters.py
+      - pipeline/estimators/_kernels.py
+      - pipeline/tuning/tsbo.py
+      - pipeline/tuning/objective.py
+      - stages/tune.py
+    params:
+      - seed
+      - tune
+    outs:
+      - models/filters/${item.estimator}.json:
+          cache: false
+      - reports/tuning/${item.estimator}.json:
+          cache: false
+      # the persisted study: a rerun after kill -9 resumes it instead of starting over
+      - studies/tune/${item.estimator}.log:
+          persist: true
+          cache: false
+
+  search:
+    matrix:
+      estimator: [ffnn, ffnn_tyre, rnn, rnn_tyre]
+    cmd: python -m stages.search ${item.estimator}
+    deps:
+      - data/filtered
+      - data/split.json
+      - pipeline/estimators/networks.py
+      - pipeline/estimators/training.py
+      - pipeline/tuning/search.py
+      - stages/search.py
+    params:
+      - seed
+      - filter
+      - search
+    outs:
+      - models/networks/${item.estimator}
+      - reports/search/${item.estimator}.json:
+          cache: false
+      - studies/search/${item.estimator}:
+          persist: true
+          cache: false
+
+  evaluate:
+    cmd: python -m stages.evaluate
+    deps:
+      - data/clean
+      - data/split.json
+      - models/filters
+      - models/networks
+      - pipeline/kpi.py
+      - pipeline/evaluate.py
+      - pipeline/report.py
+      - pipeline/estimators
+      - stages/evaluate.py
+    params:
+      - seed
+      - evaluate
+    outs:
+      - reports/kpi_tables.md:
+          cache: false
+      - reports/findings.md:
+          cache: false
+      - reports/kpi_details.json:
+          cache: false
+      - reports/per_manoeuvre.csv:
+          cache: false
+      - reports/plots/evaluate:
+          cache: false
+    metrics:
+      - reports/metrics.json:
+          cache: false
+
+plots:
+  - Fig6/8 sideslip error distribution:
+      x: error_deg
+      y:
+        reports/plots/evaluate/error_hist.csv: [ekf, ekf_tyre, ukf, ukf_tyre, ffnn, ffnn_tyre, rnn, rnn_tyre]
+  - Fig5 model-based, limit j_turn:
+      x: t
+      y:
+        reports/plots/evaluate/jturn_limit.csv: [beta, ekf, ekf_tyre, ukf, ukf_tyre]
+  - Fig7 data-driven, limit j_turn:
+      x: t
+      y:
+        reports/plots/evaluate/jturn_limit.csv: [beta, ffnn, ffnn_tyre, rnn, rnn_tyre]
+  - Fig10 slalom:
+      x: t
+      y:
+        reports/plots/evaluate/slalom.csv: [beta, ekf_tyre, ukf_tyre, ffnn_tyre, rnn_tyre]
+  - Fig10 track_lap:
+      x: t
+      y:
+        reports/plots/evaluate/track_lap.csv: [beta, ekf_tyre, ukf_tyre, ffnn_tyre, rnn_tyre]
+  - Fig4 skidpad front axle force:
+      x: t
+      y:
+        reports/plots/evaluate/skidpad_front_force.csv: [fy_front, fy_front_ekf, fy_front_ekf_tyre]
+  - reports/plots/evaluate/fig4.png
+  - reports/plots/evaluate/fig5.png
+  - reports/plots/evaluate/fig6.png
+  - reports/plots/evaluate/fig7.png
+  - reports/plots/evaluate/fig8.png
+  - reports/plots/evaluate/fig9.png
+  - reports/plots/evaluate/fig10.png
+  - reports/plots/dataset_beta_ay.png

@@ -60,3 +60,46 @@ split:
 gate:                 # the regression gate (python -m stages.gate): a KPI regresses when
   relative: 0.05      # new > old * (1 + relative) + absolute
   absolute: 0.01      # deg
+
+identify:             # axle tyre parameters from the training set (pipeline/identify.py)
+  method: auto        # forces (least squares on measured axle forces) | imu (steady cornering) | auto
+  vx_min: 5.0         # m/s
+  ax_max: 3.0         # m/s^2, samples with more longitudinal acceleration are left out
+  decimate: 5
+  yaw_acc_max: 0.1    # rad/s^2, quasi-steady threshold of the imu method
+  lowpass_hz: 5.0
+  mu_bounds: [0.2, 2.0]
+  c_bounds: [1.0e+4, 1.0e+6]   # N/rad per axle
+
+tune:                 # two-stage Bayesian optimisation of the filters (pipeline/tuning/tsbo.py)
+  storage: null       # null: a journal file per estimator under studies/tune; or postgresql://...
+  backend: optuna     # optuna | skopt (gp_minimize)
+  sampler: gp         # gp | tpe | random (optuna backend)
+  n_stage1: 20        # evaluations in the global stage (Y1: sigma_vy, sigma_r)
+  n_stage2: 20        # evaluations in the focused stage
+  n_stage1_tyre: 24   # Y2 adds Tr, the hysteresis lower threshold, r_max and the slope
+  n_stage2_tyre: 24
+  shrink: 0.25        # the focused box spans this share of each log-scaled range
+  n_startup: 8
+  n_startup_stage2: 3
+  cost_nl_weight: 0.5
+  top_k_validation: 5 # the best few by training cost are compared on the validation set
+  max_samples_per_manoeuvre: null
+  bounds: {}          # overrides of pipeline.tuning.objective.DEFAULT_BOUNDS
+  noise: {cutoff_hz: 5.0, numtaps: 51}
+  initial: {p0_vy: 0.5, p0_r: 0.05}
+  ukf: {alpha: 1.0, beta: 2.0, kappa: 1.0}
+  log_trials: true
+
+search:               # Bayesian hyper-parameter search of the networks (pipeline/tuning/search.py)
+  storage: null       # null: a journal file per estimator under studies/search; or postgresql://...
+  sampler: tpe
+  device: auto        # auto: CUDA when present, else the CPU
+  profile: default    # default (fits 12 min on 2 cores) | tiny (smoke test) | paper (full budgets)
+
+evaluate:
+  estimators: [ekf, ekf_tyre, ukf, ukf_tyre, ffnn, ffnn_tyre, rnn, rnn_tyre]
+  ay_nl: 4.0                  # m/s^2, the non-linear region (paper section 4.2)
+  bootstrap_resamples: 2000   # resamples over test manoeuvres
+  confidence: 0.95
+  hist_bin_deg: 0.25          # Fig. 6 and 8

@@ -34,11 +34,14 @@ DVC = (
 )
 
 
-def _run(cmd: list[str], cwd: Path, timeout: int = 480) -> subprocess.CompletedProcess:
+def _run(
+    cmd: list[str], cwd: Path, timeout: int = 480, extra_env: dict | None = None
+) -> subprocess.CompletedProcess:
     env = {
         **os.environ,
         "PYTHONPATH": str(cwd),
         "MLFLOW_TRACKING_URI": f"sqlite:///{cwd}/mlflow.db",
+        **(extra_env or {}),
     }
     env["PATH"] = f"{Path(DVC).parent}:{env['PATH']}"
     proc = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
@@ -107,3 +110,50 @@ def test_retrain_pushed_to_the_remote_and_committed_on_a_branch(project):
     shutil.rmtree(project / "data/clean")
     _run([DVC, "pull", "data/clean"], project)
     assert (project / "data/clean/manifest.parquet").exists()
+
+
+@pytest.mark.slow
+def test_every_estimator_is_trained_and_scored(project):
+    metrics = json.loads((project / "reports/metrics.json").read_text())
+    assert set(metrics) == {
+        "ekf",
+        "ekf_tyre",
+        "ukf",
+        "ukf_tyre",
+        "ffnn",
+        "ffnn_tyre",
+        "rnn",
+        "rnn_tyre",
+    }
+    for name, kpis in metrics.items():
+        assert set(kpis) >= {"rmse", "rmse_nl", "me", "me_nl"}, name
+        assert 0 < kpis["rmse"] <= kpis["me"], name
+    tables = (project / "reports/kpi_tables.md").read_text()
+    assert "EKF Tyre" in tables and "FFNN Tyre" in tables
+    assert (project / "models/vehicle.json").exists()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("estimator", ["ukf_tyre", "rnn"])
+def test_predict_runs_a_trained_estimator_on_a_raw_log(project, estimator):
+    split = json.loads((project / "data/split.json").read_text())
+    log = project / "data/raw/proving_ground" / f"{split['test'][0]}.mf4"
+    out = project / f"predict_{estimator}.csv"
+    _run(
+        [
+            str(Path(DVC).parent / "sideslip"),
+            "predict",
+            "--estimator",
+            estimator,
+            "--log",
+            str(log),
+            "--channel-map",
+            "config/channel_maps/proving_ground.yaml",
+            "--out",
+            str(out),
+        ],
+        project,
+    )
+    prediction = pd.read_csv(out)
+    assert {"t", "beta_hat", "beta_std"} <= set(prediction.columns)
+    assert len(prediction) > 100 and prediction["beta_hat"].notna().all()
