@@ -232,3 +232,20 @@ def test_tune_stage_skips_tyre_variant_without_forces(workdir) -> None:
     assert tune.main(["ekf_tyre"]) == 0
     blob = json.loads((workdir / "models" / "filters" / "ekf_tyre.json").read_text())
     assert "wheel-force" in blob["skipped"]
+
+
+def test_default_bounds_and_optional_observation_noise() -> None:
+    from pipeline.tuning.objective import DEFAULT_BOUNDS
+
+    # the measured plateau of sigma_vy (flat below ~1e-5) and the sigma_r minimum (~3e-4)
+    # lie inside the default box, not on its edge
+    assert DEFAULT_BOUNDS["sigma_vy"][0] <= 1e-6 and DEFAULT_BOUNDS["sigma_r"][0] <= 1e-5
+    c = FilterConfig("ukf_tyre", sigma_fy_front=80.0, sigma_fy_rear=120.0)
+    bounds = {"sigma_ay": [0.03, 3.0], "sigma_fy": [20.0, 2000.0]}
+    space = search_space(c, bounds)
+    assert {"sigma_ay", "sigma_fy"} <= set(space) and "sigma_yaw_rate" not in space
+    assert space["r_max"][1] == pytest.approx(0.95 * 20.0)
+    assert "sigma_fy" not in search_space(FilterConfig("ekf"), bounds)
+    tuned = c.with_tuned({"sigma_fy": 500.0, "sigma_ay": 0.4})
+    assert (tuned.sigma_fy_front, tuned.sigma_fy_rear, tuned.sigma_ay) == (500.0, 500.0, 0.4)
+    assert tuned.with_tuned({"sigma_fy": 500.0, "sigma_ay": 0.4}) == tuned  # idempotent

@@ -129,8 +129,12 @@ class FilterConfig:
 
     def with_tuned(self, values: Mapping[str, float]) -> FilterConfig:
         """A copy with tuned values; `tr_low_ratio` (the searched form of the hysteresis lower
-        threshold, tr_low / tr, keeps tr_low <= tr on a box) becomes tr_low."""
+        threshold, tr_low / tr, keeps tr_low <= tr on a box) becomes tr_low, and `sigma_fy`
+        (an optionally tuned force noise) sets both axles' force noise."""
         values = {k: float(v) for k, v in values.items()}
+        fy = values.pop("sigma_fy", None)  # a tuned force noise applies to both axles
+        if fy is not None:
+            values["sigma_fy_front"] = values["sigma_fy_rear"] = fy
         ratio = values.pop("tr_low_ratio", None)
         if ratio is not None:
             values["tr_low"] = ratio * values.get("tr", self.tr)

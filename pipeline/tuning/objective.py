@@ -22,28 +22,44 @@ from pipeline.estimators.filters import (
     kpis,
 )
 
-# default log-scaled search bounds; r_max's upper bound is set from the nominal force noise
+# default log-scaled search bounds; r_max's upper bound is set from the nominal force noise.
+# Measured on the 216-manoeuvre set (docs/filters.md, "What the tuning finds"): the training
+# cost has an interior minimum in sigma_r near 3e-4 rad/s per step and falls monotonically to a
+# plateau as sigma_vy -> 0 (flat below ~1e-5 m/s per step); the former lower bound 1e-4 sat on
+# the slope of that plateau. Upper ends above ~1e-2 only give diverging or 3-5x worse filters.
 DEFAULT_BOUNDS: dict[str, tuple[float, float]] = {
-    "sigma_vy": (1e-4, 1.0),  # m/s per 0.01 s step
-    "sigma_r": (1e-5, 0.1),  # rad/s per step
+    "sigma_vy": (1e-7, 0.1),  # m/s per 0.01 s step
+    "sigma_r": (1e-6, 0.1),  # rad/s per step
     "tr": (50.0, 5000.0),  # N
     "tr_low_ratio": (0.05, 1.0),  # tr_low / tr
     "r_max": (1.0, 1000.0),  # N, capped below the nominal sigma (see search_space)
     "slope": (20.0, 5000.0),  # N
 }
 
+# observation noise is fixed from sensor statistics (the paper's method) unless one of these is
+# given bounds in params.yaml tune.bounds: then it is tuned too (sigma_fy: both axles; *_tyre
+# filters only). An opt-in for studying the sensor-noise R against the model mismatch.
+OPTIONAL_NOISE = ("sigma_ay", "sigma_yaw_rate", "sigma_fy")
+
 
 def search_space(
     config: FilterConfig, bounds: Mapping[str, Sequence[float]] | None = None
 ) -> dict[str, tuple[float, float]]:
     """The tuned parameters of this estimator with their log-scaled bounds. The reduction
-    r_max is capped at 95 % of the smaller nominal force sigma, so that Eq. 6 cannot drive a
-    sigma to zero or below on any part of the box."""
-    merged = {**DEFAULT_BOUNDS, **{k: tuple(map(float, v)) for k, v in (bounds or {}).items()}}
+    r_max is capped at 95 % of the smaller nominal force sigma (the lower bound of sigma_fy
+    when that is tuned), so that Eq. 6 cannot drive a sigma to zero or below on the box."""
+    user = {k: tuple(map(float, v)) for k, v in (bounds or {}).items()}
+    merged = {**DEFAULT_BOUNDS, **user}
     names = PROCESS_NOISE + (ADAPTATION if config.kind.tyre else ())
+    names += tuple(
+        k for k in OPTIONAL_NOISE if k in user and (k != "sigma_fy" or config.kind.tyre)
+    )
     space = {k: merged[k] for k in names}
     if "r_max" in space:
-        cap = 0.95 * min(config.sigma_fy_front, config.sigma_fy_rear)
+        nominal = min(config.sigma_fy_front, config.sigma_fy_rear)
+        if "sigma_fy" in space:
+            nominal = space["sigma_fy"][0]
+        cap = 0.95 * nominal
         lo, hi = space["r_max"]
         hi = min(hi, cap)
         space["r_max"] = (min(lo, 0.5 * hi), hi)
