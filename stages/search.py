@@ -74,6 +74,27 @@ DEFAULTS: dict[str, Any] = {
                 "pruner_warmup_epochs": 2,
             },
         },
+        # the end-to-end smoke test (profiles/tiny.yaml: search.profile: tiny)
+        "tiny": {
+            "ffnn": {
+                "n_trials": 2,
+                "max_epochs": 2,
+                "epoch_samples": 5000,
+                "val_stride": 10,
+                "n_startup_trials": 1,
+                "pruner_startup_trials": 1,
+                "pruner_warmup_epochs": 1,
+            },
+            "lstm": {
+                "n_trials": 1,
+                "max_epochs": 1,
+                "epoch_samples": 2000,
+                "val_stride": 20,
+                "n_startup_trials": 1,
+                "pruner_startup_trials": 1,
+                "pruner_warmup_epochs": 1,
+            },
+        },
         # the paper's training (every window, every epoch, patience-driven stop) with a real
         # search: hours on a CPU, minutes per trial on a GPU
         "paper": {

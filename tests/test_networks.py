@@ -24,7 +24,8 @@ REPO = Path(__file__).resolve().parents[1]
 
 @pytest.fixture(scope="module", autouse=True)
 def _torch() -> None:
-    nets.configure_torch()
+    # one thread: on a shared 2-core machine two threads contend and run many times slower
+    nets.configure_torch(1)
 
 
 @pytest.fixture(scope="module")

@@ -36,7 +36,8 @@ TINY = search.SearchBudget(
 
 @pytest.fixture(scope="module", autouse=True)
 def _torch() -> None:
-    nets.configure_torch()
+    # one thread: on a shared 2-core machine two threads contend and run many times slower
+    nets.configure_torch(1)
 
 
 @pytest.fixture(scope="module")
@@ -108,6 +109,7 @@ def test_a_killed_search_resumes_and_retries_the_interrupted_trial(frames, tmp_p
         f"""
         import os, signal, contextlib
         import pandas as pd
+        import torch
         from pipeline.signal import LowPass
         from pipeline.tuning import search
         from tests.test_search import TINY
@@ -122,6 +124,7 @@ def test_a_killed_search_resumes_and_retries_the_interrupted_trial(frames, tmp_p
                 if self.number == 1 and epoch == 0:
                     os.kill(os.getpid(), signal.SIGKILL)
 
+        torch.set_num_threads(1)
         frames = pd.read_pickle({str(data)!r})
         search.run_search("ffnn", frames[:6], frames[6:], LowPass(), TINY,
             storage_url={str(tmp_path / "studies" / "ffnn.journal")!r},
@@ -197,12 +200,13 @@ def _dataset(root: Path, tyre_forces: bool) -> None:
         "seed": 1,
         "filter": {"mode": "zero_phase", "cutoff_hz": 5.0, "numtaps": 51, "window": "hamming"},
         "search": {
+            "threads": 1,
             "profiles": {
                 "default": {
                     "ffnn": {"n_trials": 2, "max_epochs": 2, "epoch_samples": 500},
                     "lstm": {"n_trials": 1, "max_epochs": 1, "epoch_samples": 200},
                 }
-            }
+            },
         },
     }
     (root / "params.yaml").write_text(yaml.safe_dump(params))
