@@ -236,8 +236,11 @@ def main(argv: list[str] | None = None) -> int:
         **{k: v for k, v in cfg.items() if k != "profiles"},
     }
     # the study is identified by what its trials depend on: settings and training data
+    # (not the thread count: it changes the last bits only; a study may go on with another)
+    ignored = ("threads", "device", "models_dir", "reports_dir")
+    study_params = {k: v for k, v in run_params.items() if k not in ignored}
     fingerprint = tracking.params_digest(
-        {"run": run_params, "data": tracking.files_digest(inputs), "device": device.type}
+        {"run": study_params, "data": tracking.files_digest(inputs), "device": device.type}
     )
     storage = cfg["storage"] or str(Path(cfg["studies_dir"]) / name / "study.journal")
     log.info(
