@@ -51,9 +51,7 @@ def search_space(
     user = {k: tuple(map(float, v)) for k, v in (bounds or {}).items()}
     merged = {**DEFAULT_BOUNDS, **user}
     names = PROCESS_NOISE + (ADAPTATION if config.kind.tyre else ())
-    names += tuple(
-        k for k in OPTIONAL_NOISE if k in user and (k != "sigma_fy" or config.kind.tyre)
-    )
+    names += tuple(k for k in OPTIONAL_NOISE if k in user and (k != "sigma_fy" or config.kind.tyre))
     space = {k: merged[k] for k in names}
     if "r_max" in space:
         nominal = min(config.sigma_fy_front, config.sigma_fy_rear)
