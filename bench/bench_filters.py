@@ -6,12 +6,14 @@
   filter on one core (numba single thread, one manoeuvre). Target >= 100.
 - `filter_parallel_speedup`: many candidates x many manoeuvres through the batch kernel
   (`pipeline.estimators.filters.evaluate`) on two threads against one. Target >= 1.7.
-Medians of repeats, in one process; the *_tyre variants are reported alongside.
+Medians of repeats (one and two threads alternating), in one process; the *_tyre variants are
+reported alongside, and `filter_bench_loadavg` says how busy the machine was.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import statistics
 import time
 
@@ -96,22 +98,22 @@ def _parallel_speedup(repeats: int) -> tuple[float, float]:
     )
     evaluate("ukf", c.vehicle, thetas, data)
     before = numba.get_num_threads()
-    out = {}
+    times: dict[int, list[float]] = {1: [], 2: []}
     try:
-        for threads in (1, 2):
-            numba.set_num_threads(threads)
-            times = []
-            for _ in range(repeats):
+        # one and two threads alternate, so that a change in the machine's other load hits both
+        for _ in range(repeats):
+            for threads in (1, 2):
+                numba.set_num_threads(threads)
                 t = time.perf_counter()
                 evaluate("ukf", c.vehicle, thetas, data)
-                times.append(time.perf_counter() - t)
-            out[threads] = statistics.median(times)
+                times[threads].append(time.perf_counter() - t)
     finally:
         numba.set_num_threads(before)
+    out = {k: statistics.median(v) for k, v in times.items()}
     return out[1] / out[2], out[1] / (thetas.shape[0] * data.n_samples)
 
 
-def run(repeats: int = 5) -> dict[str, float]:
+def run(repeats: int = 7) -> dict[str, float]:
     frame = synthetic_frame(TRUTH, seed=7, duration_s=30.0, delta_amplitude=0.07)
     short = frame.iloc[:1000]  # filterpy takes ~0.1 ms a step: a shorter run suffices
     figures: dict[str, float] = {}
@@ -126,6 +128,9 @@ def run(repeats: int = 5) -> dict[str, float]:
     figures["filter_parallel_speedup"] = speedup
     figures["filter_batch_step_us_one_core"] = batch_step * 1e6
     figures["filter_cpu_count"] = float(numba.config.NUMBA_NUM_THREADS)
+    # the 1-minute load average when the measurement ended: above ~0.5 per core, other
+    # processes share the cores and the two-thread figure is a lower bound
+    figures["filter_bench_loadavg"] = os.getloadavg()[0]
     return figures
 
 

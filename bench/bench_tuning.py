@@ -1,12 +1,20 @@
 """Tuning benchmark: TSBO against single-stage BO, random search and skopt's gp_minimize at
-equal numbers of filter evaluations, over several seeds.
+equal numbers of filter evaluations, over several seeds, on the real training data.
 
-Problem: `ukf_tyre` (six log-scaled parameters) on synthetic manoeuvres made by a car whose
-tyre differs from the filter's (genuine model mismatch), cost on a training set, the incumbent
-(best training cost so far) scored on a validation set after every evaluation. Figures: the
-median over seeds of the final incumbent's validation cost per method, and the ratios
-`tsbo_vs_<method>_cost_ratio` (< 1: TSBO better). The curves go to
-reports/tuning_benchmark.png and, per evaluation, to an MLflow run `bench_tuning`.
+Problem: one estimator (`ukf` by default: the UKF process noise, what TSBO was made for; pass
+estimator="ukf_tyre" for the six-parameter problem, ~3x slower in GP proposals) with the
+observation noise from sensor statistics and the tuning stage's default bounds,
+exactly as `tune@<estimator>` sets it up. Cost on the training split (each manoeuvre cut to its
+first `max_samples` samples to keep the benchmark within a few minutes; the filter still runs
+at its own 100 Hz), the incumbent (best training cost so far) scored on the whole validation
+split after every evaluation. Without data/clean (a fresh checkout) it falls back to synthetic
+manoeuvres from a car whose tyre differs from the filter's.
+
+Figures, medians over seeds: `<method>_final_train_cost_deg` and `<method>_final_val_cost_deg`
+(the incumbent after all evaluations), `<method>_evals_to_1pct` (evaluations until the
+incumbent's training cost is within 1 % of the best any run found), `tsbo_vs_<method>_cost_ratio`
+(validation, < 1: TSBO better) and `tsbo_vs_<method>_train_cost_ratio`; per-seed finals in
+`tuning_bench_per_seed`. Curves: reports/tuning_benchmark.png and an MLflow run `bench_tuning`.
 """
 
 from __future__ import annotations
@@ -21,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.estimators.filters import FilterConfig, pack
+from pipeline.estimators.filters import FilterConfig, pack, sensor_noise
 from pipeline.tuning.objective import FilterObjective, cost_of, search_space
 from pipeline.tuning.tsbo import TSBOSettings, make_storage, random_search, skopt_tsbo, tsbo
 from pipeline.vehicle import Vehicle, synthetic_frame
@@ -30,9 +38,12 @@ TRUTH = Vehicle(c_front=1.05e5, c_rear=1.45e5, mu=0.8)
 MODEL = Vehicle(c_front=1.15e5, c_rear=1.55e5, mu=0.9)
 METHODS = ("tsbo", "single_stage", "random", "skopt")
 PLOT = Path("reports/tuning_benchmark.png")
+DATA = Path("data/clean")
+SPLIT = Path("data/split.json")
+VEHICLE = Path("models/vehicle.json")
 
 
-def _data(seed: int, n: int):
+def _synthetic(seed: int, n: int):
     return {
         f"m{seed}_{i}": synthetic_frame(
             TRUTH, seed=1000 * seed + i, duration_s=15.0, delta_amplitude=0.02 + 0.012 * (i % 7)
@@ -41,76 +52,120 @@ def _data(seed: int, n: int):
     }
 
 
-def _curve(result, objective_val: FilterObjective, n_total: int) -> list[float]:
-    """Validation cost of the incumbent (lowest training cost so far) after each evaluation."""
+def _problem(estimator: str, max_samples: int | None):
+    """(base config, packed train, packed val, source) as the tune stage would build them."""
+    tyre = estimator.endswith("_tyre")
+    if DATA.is_dir() and SPLIT.exists() and VEHICLE.exists():
+        from pipeline.io.canonical import read_frames, read_split
+
+        split = read_split(SPLIT)
+        train_frames = read_frames(DATA, split["train"])
+        val_frames = read_frames(DATA, split["val"])
+        vehicle = Vehicle.from_dict(json.loads(VEHICLE.read_text())["vehicle"])
+        noise = sensor_noise(train_frames.values())
+        source = f"{DATA} ({len(train_frames)} train, {len(val_frames)} val manoeuvres)"
+    else:
+        train_frames, val_frames, vehicle = _synthetic(0, 12), _synthetic(1, 6), MODEL
+        noise = sensor_noise(train_frames.values())
+        source = "synthetic (no data/clean)"
+    base = FilterConfig(
+        estimator,
+        vehicle=vehicle,
+        **{k: v for k, v in noise.items() if tyre or not k.startswith("sigma_fy")},
+    )
+    train = pack(train_frames, tyre=tyre, max_samples=max_samples)
+    val = pack(val_frames, tyre=tyre)
+    return base, train, val, source
+
+
+def _curves(result, val_objective: FilterObjective, n_total: int):
+    """Training and validation cost of the incumbent (lowest training cost so far) after each
+    evaluation. Failed (diverged) evaluations count as evaluations."""
     evaluated = result.evaluated[:n_total]
-    val = cost_of(objective_val.kpis([t.params for t in evaluated]), objective_val.w_nl)
-    curve, best_train, best_val = [], math.inf, math.nan
+    val = cost_of(val_objective.kpis([t.params for t in evaluated]), val_objective.w_nl)
+    train_curve, val_curve, best_train, best_val = [], [], math.inf, math.nan
     for t, v in zip(evaluated, val, strict=True):
         if t.value is not None and t.value < best_train:
             best_train, best_val = t.value, float(v)
-        curve.append(best_val)
-    return curve
+        train_curve.append(best_train if math.isfinite(best_train) else math.nan)
+        val_curve.append(best_val)
+    return train_curve, val_curve
 
 
 def run(
+    estimator: str = "ukf",
     seeds: tuple[int, ...] = (0, 1, 2),
-    n_stage1: int = 14,
-    n_stage2: int = 14,
+    n_stage1: int = 15,
+    n_stage2: int = 15,
+    max_samples: int | None = 1500,
     log_mlflow: bool = True,
-) -> dict[str, float]:
-    train = pack(_data(0, 12))
-    val = pack(_data(1, 6))
-    base = FilterConfig(
-        "ukf_tyre",
-        vehicle=MODEL,
-        sigma_ay=0.1,
-        sigma_yaw_rate=0.003,
-        sigma_fy_front=80.0,
-        sigma_fy_rear=80.0,
-    )
+) -> dict:
+    base, train, val, source = _problem(estimator, max_samples)
     space = search_space(base)
     n_total = n_stage1 + n_stage2
-    curves: dict[str, list[list[float]]] = {m: [] for m in METHODS}
+    train_curves: dict[str, list[list[float]]] = {m: [] for m in METHODS}
+    val_curves: dict[str, list[list[float]]] = {m: [] for m in METHODS}
     seconds: dict[str, list[float]] = {m: [] for m in METHODS}
     with tempfile.TemporaryDirectory() as tmp, warnings.catch_warnings():
         warnings.simplefilter("ignore")
         for seed in seeds:
             s = TSBOSettings(
-                n_stage1=n_stage1, n_stage2=n_stage2, n_startup=6, n_startup_stage2=3, seed=seed
+                n_stage1=n_stage1, n_stage2=n_stage2, n_startup=8, n_startup_stage2=3, seed=seed
             )
             for method in METHODS:
                 objective = FilterObjective(base, train)
                 t0 = time.perf_counter()
                 if method == "tsbo":
-                    result = tsbo(
-                        objective, space, s, make_storage(None, Path(tmp) / f"t{seed}.log"), "b"
-                    )
+                    storage = make_storage(None, Path(tmp) / f"t{seed}.log")
+                    result = tsbo(objective, space, s, storage, "b")
                 elif method == "single_stage":
-                    result = tsbo(
-                        objective,
-                        space,
-                        s,
-                        make_storage(None, Path(tmp) / f"s{seed}.log"),
-                        "b",
-                        two_stage=False,
-                    )
+                    storage = make_storage(None, Path(tmp) / f"s{seed}.log")
+                    result = tsbo(objective, space, s, storage, "b", two_stage=False)
                 elif method == "random":
                     result = random_search(objective, space, n_total, seed)
                 else:
                     result = skopt_tsbo(objective, space, s, None, two_stage=False)
                 seconds[method].append(time.perf_counter() - t0)
-                curves[method].append(_curve(result, FilterObjective(base, val), n_total))
-    final = {m: statistics.median(c[-1] for c in curves[m]) for m in METHODS}
-    figures = {f"{m}_final_val_cost_deg": final[m] for m in METHODS}
-    figures.update({f"{m}_s": statistics.median(seconds[m]) for m in METHODS})
+                assert objective.n_calls == n_total, (method, objective.n_calls)
+                tc, vc = _curves(result, FilterObjective(base, val), n_total)
+                train_curves[method].append(tc)
+                val_curves[method].append(vc)
+
+    best_known = min(c[-1] for runs in train_curves.values() for c in runs)
+    figures: dict = {}
+    for m in METHODS:
+        figures[f"{m}_final_train_cost_deg"] = statistics.median(c[-1] for c in train_curves[m])
+        figures[f"{m}_final_val_cost_deg"] = statistics.median(c[-1] for c in val_curves[m])
+        reach = [
+            next((i + 1 for i, v in enumerate(c) if v <= 1.01 * best_known), n_total + 1)
+            for c in train_curves[m]
+        ]
+        figures[f"{m}_evals_to_1pct"] = float(statistics.median(reach))
+        figures[f"{m}_s"] = statistics.median(seconds[m])
     for m in METHODS[1:]:
-        figures[f"tsbo_vs_{m}_cost_ratio"] = final["tsbo"] / final[m]
+        figures[f"tsbo_vs_{m}_cost_ratio"] = (
+            figures["tsbo_final_val_cost_deg"] / figures[f"{m}_final_val_cost_deg"]
+        )
+        figures[f"tsbo_vs_{m}_train_cost_ratio"] = (
+            figures["tsbo_final_train_cost_deg"] / figures[f"{m}_final_train_cost_deg"]
+        )
     figures["tuning_bench_evaluations"] = float(n_total)
     figures["tuning_bench_seeds"] = float(len(seeds))
-    _plot(curves, n_stage1)
+    figures["tuning_bench_best_known_train_cost_deg"] = best_known
+    problem = (
+        f"{estimator}, {len(space)} parameters, train {train.n_samples} samples "
+        f"(first {max_samples} per manoeuvre) of {source}"
+    )
+    figures["tuning_bench_per_seed"] = {
+        m: {
+            "train": [round(c[-1], 5) for c in train_curves[m]],
+            "val": [round(c[-1], 5) for c in val_curves[m]],
+        }
+        for m in METHODS
+    }
+    _plot(train_curves, val_curves, n_stage1, problem)
     if log_mlflow:
-        _log(curves, figures)
+        _log(val_curves, train_curves, figures, problem)
     return figures
 
 
@@ -118,50 +173,62 @@ def _median_curve(runs: list[list[float]]) -> np.ndarray:
     return np.nanmedian(np.array(runs, dtype=float), axis=0)
 
 
-def _plot(curves: dict[str, list[list[float]]], n_stage1: int) -> None:
+def _plot(train_curves, val_curves, n_stage1: int, title: str) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7, 4))
     labels = {
         "tsbo": "two-stage BO (GP)",
         "single_stage": "single-stage BO (GP)",
         "random": "random search",
         "skopt": "skopt gp_minimize",
     }
-    for m, runs in curves.items():
-        x = np.arange(1, len(runs[0]) + 1)
-        ax.plot(x, _median_curve(runs), label=labels[m])
-    ax.axvline(n_stage1 + 0.5, color="grey", ls=":", lw=1)
-    ax.set_xlabel("filter evaluations")
-    ax.set_ylabel("validation cost of the incumbent [deg]")
-    ax.set_title("ukf_tyre tuning, median over seeds")
-    ax.legend()
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    for ax, curves, what in zip(
+        axes, (train_curves, val_curves), ("training", "validation"), strict=True
+    ):
+        for m, runs in curves.items():
+            x = np.arange(1, len(runs[0]) + 1)
+            arr = np.array(runs, dtype=float)
+            (line,) = ax.plot(x, _median_curve(runs), label=labels[m])
+            ax.fill_between(
+                x, np.nanmin(arr, axis=0), np.nanmax(arr, axis=0), color=line.get_color(), alpha=0.1
+            )
+        ax.axvline(n_stage1 + 0.5, color="grey", ls=":", lw=1)
+        ax.set_xlabel("filter evaluations")
+        ax.set_ylabel(f"{what} cost of the incumbent [deg]")
+        ax.set_yscale("log")
+    axes[0].legend()
+    fig.suptitle(f"median (band: min-max) over seeds; {title}", fontsize=8)
     fig.tight_layout()
     PLOT.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(PLOT, dpi=120)
     plt.close(fig)
 
 
-def _log(curves: dict[str, list[list[float]]], figures: dict[str, float]) -> None:
+def _log(val_curves, train_curves, figures: dict, problem: str) -> None:
     import mlflow
     from mlflow.entities import Metric
 
     from pipeline import tracking
 
-    with tracking.stage_run("bench_tuning", {"methods": list(METHODS)}, run_name="bench_tuning"):
+    params = {"methods": list(METHODS), "problem": problem}
+    with tracking.stage_run("bench_tuning", params, run_name="bench_tuning"):
         client = mlflow.tracking.MlflowClient()
         run_id = mlflow.active_run().info.run_id
         now = int(time.time() * 1000)
         metrics = [
-            Metric(f"{m}_val_cost", float(v), now, i + 1)
+            Metric(f"{m}_{kind}_cost", float(v), now, i + 1)
+            for kind, curves in (("val", val_curves), ("train", train_curves))
             for m, runs in curves.items()
             for i, v in enumerate(_median_curve(runs))
             if math.isfinite(v)
         ]
-        metrics += [Metric(k, float(v), now, 0) for k, v in figures.items()]
+        metrics += [
+            Metric(k, float(v), now, 0) for k, v in figures.items() if isinstance(v, float | int)
+        ]
         for start in range(0, len(metrics), 1000):
             client.log_batch(run_id, metrics=metrics[start : start + 1000])
         mlflow.log_artifact(str(PLOT))
