@@ -38,7 +38,8 @@ from pipeline.estimators.filters import (
 from pipeline.io.canonical import read_frames, read_split
 from pipeline.schema import has_tyre_forces
 from pipeline.tuning.objective import FilterObjective, cost_of, search_space
-from pipeline.tuning.tsbo import TrialRecord, TSBOSettings, make_storage, skopt_tsbo, tsbo
+from pipeline.tuning.storage import make_storage
+from pipeline.tuning.tsbo import TrialRecord, TSBOSettings, skopt_tsbo, tsbo
 from pipeline.vehicle import Vehicle
 from stages.common import load_params, setup_logging
 
@@ -71,6 +72,9 @@ DEFAULTS: dict[str, Any] = {
     "initial": {"p0_vy": 0.5, "p0_r": 0.05},
     "ukf": {"alpha": 1.0, "beta": 2.0, "kappa": 1.0},
     "log_trials": True,  # one nested MLflow run per evaluation
+    # shared (RDB) storage: a worker silent for grace_period_s is dead and its trial redone
+    "heartbeat_interval_s": 5,
+    "grace_period_s": 20,
 }
 
 
@@ -135,6 +139,17 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("estimator", choices=sorted(KINDS))
     parser.add_argument("--params", type=Path, default=Path("params.yaml"))
+    parser.add_argument(
+        "--storage",
+        help="the Optuna storage URL to use (overrides tune.storage), e.g. "
+        "postgresql://user@host/db for workers on several machines",
+    )
+    parser.add_argument(
+        "--worker",
+        action="store_true",
+        help="join the study, evaluate until it is complete, and exit without writing the "
+        "stage outputs (the `dvc repro` run of the stage does that)",
+    )
     args = parser.parse_args(argv)
     name = args.estimator
     log = setup_logging(f"tune@{name}")
@@ -142,6 +157,8 @@ def main(argv: list[str] | None = None) -> int:
     started = time.perf_counter()
     params = load_params(args.params)
     cfg = settings(params)
+    if args.storage:
+        cfg["storage"] = args.storage
     seed = int(params.get("seed", 0))
     kind = kind_of(name)
 
@@ -214,7 +231,9 @@ def main(argv: list[str] | None = None) -> int:
         "noise": noise,
         "space": space,
         "bo": vars(bo),
-        **{k: v for k, v in cfg.items() if k not in ("bounds",)},
+        # not the storage: workers reach one database by different URLs (and a URL may hold
+        # a password, which has no place in MLflow)
+        **{k: v for k, v in cfg.items() if k not in ("bounds", "storage")},
     }
     # the study is named by what its evaluations depend on: a change starts a fresh study
     fingerprint = tracking.params_digest(
@@ -240,7 +259,12 @@ def main(argv: list[str] | None = None) -> int:
                 on_trial,
             )
         elif cfg["backend"] == "optuna":
-            storage = make_storage(cfg["storage"], Path(cfg["studies_dir"]) / f"{name}.log")
+            storage = make_storage(
+                cfg["storage"],
+                Path(cfg["studies_dir"]) / f"{name}.log",
+                heartbeat_interval=int(cfg["heartbeat_interval_s"]),
+                grace_period=int(cfg["grace_period_s"]),
+            )
             result = tsbo(objective, space, bo, storage, study_name, on_trial)
         else:
             raise ValueError(f"tune backend '{cfg['backend']}' is not optuna or skopt")
@@ -253,6 +277,10 @@ def main(argv: list[str] | None = None) -> int:
         bo_s,
         result.best.value,
     )
+
+    if args.worker:
+        log.info("%s: worker done, the study %s is complete", name, study_name)
+        return 0
 
     # validation: every evaluated candidate (for the history), selection among the top-k by
     # training cost, so the validation set chooses but does not drive the search

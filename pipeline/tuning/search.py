@@ -53,6 +53,7 @@ from pipeline.estimators.training import (
 )
 from pipeline.kpi import KPIS, manoeuvre_kpis
 from pipeline.signal import LowPass
+from pipeline.tuning.storage import is_shared, make_storage
 
 log = logging.getLogger(__name__)
 
@@ -187,14 +188,8 @@ class NullTracker:
 
 def open_storage(url: str) -> optuna.storages.BaseStorage:
     """A journal file for a path (``studies/x.journal`` or ``journal:///abs/path``), an RDB
-    storage with heartbeats for a database URL (``postgresql://...``, ``sqlite:///...``)."""
-    if "://" not in url or url.startswith("journal://"):
-        path = Path(url.removeprefix("journal://"))
-        path.parent.mkdir(parents=True, exist_ok=True)
-        backend = optuna.storages.journal.JournalFileBackend(str(path))
-        return optuna.storages.JournalStorage(backend)
-    # heartbeats let other workers retry the trial of a worker that died
-    return optuna.storages.RDBStorage(url, heartbeat_interval=30, grace_period=120)
+    storage with heartbeats for a database URL (pipeline.tuning.storage)."""
+    return make_storage(url, url)
 
 
 def make_sampler(kind: str, seed: int, n_startup_trials: int) -> optuna.samplers.BaseSampler:
@@ -216,7 +211,7 @@ def recover_interrupted(study: optuna.Study) -> int:
     With an RDB storage the heartbeat does this for crashed workers of a live study; a
     journal file has no heartbeat, and a search restarted on it is the only writer."""
     storage = study._storage
-    if isinstance(storage, optuna.storages.RDBStorage) and storage.is_heartbeat_enabled():
+    if is_shared(storage):  # the study's storage is a cached wrapper around the RDB one
         return 0
     stale = study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,))
     for trial in stale:

@@ -24,6 +24,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import time
 from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -40,6 +41,7 @@ OnTrial = Callable[["TrialRecord"], None]
 SAMPLERS = ("gp", "tpe", "random")
 BACKENDS = ("optuna", "skopt")
 EVALUATED = "evaluated"  # user attr marking a trial this module finished (not a stale one)
+DIVERGED = "diverged"  # user attr of an evaluation that failed because the filter diverged
 
 
 @dataclass(frozen=True)
@@ -117,18 +119,11 @@ def _finite(value: float | None) -> bool:
 
 
 def make_storage(storage: str | Path | None, default_path: str | Path):
-    """An Optuna storage: an RDB URL ('postgresql://...', 'sqlite:///...') is used as given;
-    anything else (or None: `default_path`) is a JournalStorage file, safe for several
-    processes on one machine."""
-    import optuna
-    from optuna.storages import JournalStorage
-    from optuna.storages.journal import JournalFileBackend
+    """An Optuna storage: see pipeline.tuning.storage (journal file, or an RDB URL with
+    heartbeats for workers on several machines)."""
+    from pipeline.tuning.storage import make_storage as _make
 
-    if storage is not None and "://" in str(storage):
-        return optuna.storages.RDBStorage(str(storage))
-    path = Path(storage if storage is not None else default_path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    return JournalStorage(JournalFileBackend(str(path)))
+    return _make(storage, default_path)
 
 
 def _sampler(kind: str, seed: int, n_startup: int):
@@ -149,13 +144,25 @@ def _distributions(box: Space):
     return {k: FloatDistribution(lo, hi, log=True) for k, (lo, hi) in box.items()}
 
 
+def is_evaluation(trial) -> bool:
+    """A finished evaluation: completed, or failed because the filter diverged. A trial whose
+    worker died, even after evaluating, is not one (its retry is)."""
+    from optuna.trial import TrialState
+
+    if not trial.user_attrs.get(EVALUATED) or trial.user_attrs.get("warm"):
+        return False
+    return trial.state == TrialState.COMPLETE or (
+        trial.state == TrialState.FAIL and bool(trial.user_attrs.get(DIVERGED))
+    )
+
+
 def _records(study, stage: int) -> list[TrialRecord]:
     from optuna.trial import TrialState
 
     out = []
     for t in study.get_trials(deepcopy=False):
         warm = bool(t.user_attrs.get("warm", False))
-        if not (warm or t.user_attrs.get(EVALUATED)):
+        if not (warm or is_evaluation(t)):
             continue
         value = t.value if t.state == TrialState.COMPLETE else None
         out.append(TrialRecord(stage, t.number, dict(t.params), value, warm))
@@ -163,13 +170,52 @@ def _records(study, stage: int) -> list[TrialRecord]:
 
 
 def _fail_stale(study) -> None:
-    """Trials left RUNNING by a killed process are failed so that they do not linger; they
-    carry no EVALUATED mark, so they do not count and are redone. One worker per study is
-    assumed here; with several workers use Optuna's heartbeat instead."""
+    """Trials of dead workers are failed; they carry no EVALUATED mark, so they do not count.
+
+    On a shared (RDB) storage the heartbeat says which trials are dead, and its retry callback
+    enqueues their parameters again. On a journal file there is one worker per study, so any
+    trial still RUNNING when it starts was left by a killed process."""
+    from optuna.storages import fail_stale_trials
     from optuna.trial import TrialState
 
+    from pipeline.tuning.storage import is_shared
+
+    if is_shared(study._storage):
+        fail_stale_trials(study)
+        return
     for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
         study.tell(t.number, state=TrialState.FAIL)
+
+
+def _counts(study) -> tuple[int, int, int]:
+    """(evaluations finished, running elsewhere, queued for a retry)."""
+    from optuna.trial import TrialState
+
+    finished = running = waiting = 0
+    for t in study.get_trials(deepcopy=False):
+        if t.user_attrs.get("warm"):
+            continue
+        if is_evaluation(t):
+            finished += 1
+        elif t.state == TrialState.RUNNING:
+            running += 1
+        elif t.state == TrialState.WAITING:
+            waiting += 1
+    return finished, running, waiting
+
+
+def _rank(study, number: int) -> int:
+    """1 + how many live or finished evaluations hold a smaller trial number than `number`:
+    trial numbers are handed out atomically, so this orders the workers' concurrent asks."""
+    from optuna.trial import TrialState
+
+    rank = 1
+    for t in study.get_trials(deepcopy=False):
+        if t.number >= number or t.user_attrs.get("warm"):
+            continue
+        if is_evaluation(t) or t.state in (TrialState.RUNNING, TrialState.WAITING):
+            rank += 1
+    return rank
 
 
 def run_stage(
@@ -182,31 +228,62 @@ def run_stage(
     n_startup: int,
     stage: int,
     on_trial: OnTrial | None = None,
+    poll_s: float = 1.0,
 ) -> int:
-    """Ask/evaluate/tell until the study holds `n_trials` evaluations; returns how many ran."""
+    """Ask/evaluate/tell until the study holds exactly `n_trials` evaluations; returns how
+    many this process ran. Any number of processes may run it on the same study at once: an
+    ask that would exceed the budget is withdrawn, and a process whose work is done waits for
+    the evaluations still running elsewhere, redoing those whose worker died."""
+    from optuna.exceptions import UpdateFinishedTrialError
     from optuna.trial import TrialState
+
+    from pipeline.tuning.storage import Heartbeat
 
     _fail_stale(study)
     dists = _distributions(box)
-    done = len([r for r in _records(study, stage) if not r.warm])
     ran = 0
-    for _ in range(done, n_trials):
-        # re-seeded per evaluation: a resumed study proposes what an uninterrupted one would
-        study.sampler = _sampler(sampler, seed * 7919 + 1000 * stage + done + ran, n_startup)
-        trial = study.ask(dists)
-        params = {k: float(v) for k, v in trial.params.items()}
-        value = float(objective(params))
-        ran += 1
-        trial.set_user_attr(EVALUATED, True)
-        if math.isfinite(value):
-            study.tell(trial, value)
-            record = TrialRecord(stage, trial.number, params, value)
-        else:
+    while True:
+        finished, running, waiting = _counts(study)
+        if finished >= n_trials:
+            return ran
+        if finished + running >= n_trials and not waiting:
+            time.sleep(poll_s)  # the rest is running elsewhere
+            _fail_stale(study)  # a dead worker's trial comes back as a queued retry
+            continue
+        trial = study.ask()  # the trial exists (RUNNING) from here: beat before proposing
+        rank = _rank(study, trial.number)
+        if rank > n_trials:
+            trial.set_user_attr("surplus", True)  # another worker asked first
             study.tell(trial, state=TrialState.FAIL)
-            record = TrialRecord(stage, trial.number, params, None)
+            continue
+        # seeded by the evaluation's rank, before the first suggest samples: a resumed study
+        # proposes what an uninterrupted one would, and concurrent workers (distinct ranks)
+        # do not propose the same point
+        study.sampler = _sampler(sampler, seed * 7919 + 1000 * stage + rank - 1, n_startup)
+        try:
+            with Heartbeat(study._storage, trial._trial_id):
+                params = {
+                    k: float(trial.suggest_float(k, d.low, d.high, log=True))
+                    for k, d in dists.items()
+                }
+                value = float(objective(params))
+            trial.set_user_attr(EVALUATED, True)
+            if math.isfinite(value):
+                study.tell(trial, value)
+            else:
+                trial.set_user_attr(DIVERGED, True)
+                study.tell(trial, state=TrialState.FAIL)
+        except UpdateFinishedTrialError:
+            # another worker took this one for dead (a stall longer than the grace period):
+            # its parameters are queued again and the evaluation counts there, not here
+            log.warning(
+                "trial %d was failed as stale while running; its retry counts", trial.number
+            )
+            continue
+        ran += 1
+        record = TrialRecord(stage, trial.number, params, value if math.isfinite(value) else None)
         if on_trial:
             on_trial(record)
-    return ran
 
 
 def _open_study(storage, name: str):
