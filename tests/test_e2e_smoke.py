@@ -157,3 +157,61 @@ def test_predict_runs_a_trained_estimator_on_a_raw_log(project, estimator):
     prediction = pd.read_csv(out)
     assert {"t", "beta_hat", "beta_std"} <= set(prediction.columns)
     assert len(prediction) > 100 and prediction["beta_hat"].notna().all()
+
+
+def _evaluations(journal: Path) -> int:
+    import optuna
+
+    from pipeline.tuning.tsbo import is_evaluation
+
+    storage = optuna.storages.JournalStorage(
+        optuna.storages.journal.JournalFileBackend(str(journal))
+    )
+    return sum(
+        is_evaluation(t)
+        for summary in optuna.get_all_study_summaries(storage)
+        for t in optuna.load_study(study_name=summary.study_name, storage=storage).trials
+    )
+
+
+@pytest.mark.slow
+def test_kill_9_during_tune_then_repro_resumes_without_redoing_trials(project):
+    import signal
+    import time
+
+    import yaml
+
+    params = yaml.safe_load((project / "params.yaml").read_text())
+    params["tune"].update(n_stage1=14, n_stage2=10)  # a new study, long enough to be caught
+    (project / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    journal = project / "studies/tune/ekf.log"
+    before = _evaluations(journal)
+    env = {
+        **os.environ,
+        "PYTHONPATH": str(project),
+        "MLFLOW_TRACKING_URI": f"sqlite:///{project}/mlflow.db",
+        "PATH": f"{Path(DVC).parent}:{os.environ['PATH']}",
+    }
+    proc = subprocess.Popen(
+        [DVC, "repro", "tune@ekf"],
+        cwd=project,
+        env=env,
+        start_new_session=True,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    deadline = time.monotonic() + 240
+    while (
+        _evaluations(journal) - before < 6 and time.monotonic() < deadline and proc.poll() is None
+    ):
+        time.sleep(0.1)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    done_at_kill = _evaluations(journal) - before
+    assert 6 <= done_at_kill < 24, done_at_kill
+
+    _run([DVC, "repro", "tune@ekf"], project)
+    report = json.loads((project / "reports/tuning/ekf.json").read_text())
+    assert report["n_evaluations"] == 24
+    assert report["n_new_evaluations"] == 24 - done_at_kill  # finished trials were not redone
+    assert _evaluations(journal) - before == 24
