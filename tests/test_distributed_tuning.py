@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -89,7 +90,9 @@ def _finish(proc: subprocess.Popen, timeout: float = 300) -> str:
 def _studies(url: str) -> dict:
     import optuna
 
-    storage = optuna.storages.RDBStorage(url)
+    from pipeline.tuning.storage import make_storage
+
+    storage = make_storage(url, "unused")  # retries while the workers create the schema
     return {
         s.study_name: optuna.load_study(study_name=s.study_name, storage=storage)
         for s in optuna.get_all_study_summaries(storage)
@@ -105,15 +108,20 @@ def test_three_workers_one_killed_share_one_study(workdir):
 
     with scratch_database() as url:
         workers = [_tune(workdir, "--storage", url, "--worker") for _ in range(3)]
-        # kill one worker while it is inside a trial: wait until work is under way
+        # kill one worker while it is inside a trial: each trial names the process running it
+        victim = f"{socket.gethostname()}:{workers[0].pid}"
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline:
             studies = _studies(url) if _has_tables(url) else {}
-            stage1 = next((s for n, s in studies.items() if n.endswith("stage1")), None)
-            # past the random start-up trials, inside the GP phase where proposals take time
-            if stage1 and sum(is_evaluation(t) for t in stage1.trials) >= 4:
+            running = [
+                t
+                for s in studies.values()
+                for t in s.get_trials(states=(TrialState.RUNNING,))
+                if t.user_attrs.get("worker") == victim
+            ]
+            if running and sum(is_evaluation(t) for s in studies.values() for t in s.trials) >= 4:
                 break
-            time.sleep(0.2)
+            time.sleep(0.05)
         workers[0].send_signal(signal.SIGKILL)
         workers[0].wait()
         for proc in workers[1:]:

@@ -353,7 +353,10 @@ def run_search(
     remaining = budget.n_trials - len(study.get_trials(deepcopy=False, states=done))
     if remaining > 0:
         log.info("%s: study %s, %d trials to run", name, study_name, remaining)
-        study.optimize(objective, n_trials=remaining, show_progress_bar=progress)
+        # other processes may share the study: stop when it holds the budget, not when this
+        # process has run `remaining` (Optuna's way for distributed optimisation)
+        stop = optuna.study.MaxTrialsCallback(budget.n_trials, states=done)
+        study.optimize(objective, n_trials=remaining, callbacks=[stop], show_progress_bar=progress)
     else:
         log.info("%s: study %s already has its %d trials", name, study_name, budget.n_trials)
     best = study.best_trial

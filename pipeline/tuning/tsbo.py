@@ -24,6 +24,8 @@ from __future__ import annotations
 import json
 import logging
 import math
+import os
+import socket
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, field
@@ -41,6 +43,7 @@ OnTrial = Callable[["TrialRecord"], None]
 SAMPLERS = ("gp", "tpe", "random")
 BACKENDS = ("optuna", "skopt")
 EVALUATED = "evaluated"  # user attr marking a trial this module finished (not a stale one)
+WORKER = f"{socket.gethostname()}:{os.getpid()}"
 DIVERGED = "diverged"  # user attr of an evaluation that failed because the filter diverged
 
 
@@ -256,6 +259,7 @@ def run_stage(
             trial.set_user_attr("surplus", True)  # another worker asked first
             study.tell(trial, state=TrialState.FAIL)
             continue
+        trial.set_user_attr("worker", WORKER)  # which process ran it, for operators and tests
         # seeded by the evaluation's rank, before the first suggest samples: a resumed study
         # proposes what an uninterrupted one would, and concurrent workers (distinct ranks)
         # do not propose the same point
