@@ -1,0 +1,84 @@
+"""The whole default `dvc repro` from a clean state, in a scratch copy of the project.
+
+Figures: repro_total_s (target <= 25 min on 2 cores), repro_noop_s (a second repro with
+nothing changed, target <= 5 s), and from the run's own reports: tune_total_s (the four tune
+stages), search_total_s (the four searches), evaluate_s (wall time of the evaluate stage).
+Baseline for the ratio: the duration of the simulated driving, so repro_realtime_factor says
+how many seconds of driving the whole pipeline handles per wall second.
+
+Long (the whole pipeline): `python -m bench bench_pipeline` runs it alone.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+
+from bench.project import scratch_project
+
+
+def _repro(root: Path) -> tuple[float, str]:
+    env = {
+        **os.environ,
+        "PYTHONPATH": str(root),
+        "MLFLOW_TRACKING_URI": f"sqlite:///{root}/mlflow.db",
+        "PATH": f"{Path(sys.executable).parent}:{os.environ['PATH']}",
+    }
+    start = time.perf_counter()
+    proc = subprocess.run(
+        [str(Path(sys.executable).parent / "dvc"), "repro"],
+        cwd=root,
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    return time.perf_counter() - start, proc.stdout + proc.stderr
+
+
+def run(noop_repeats: int = 3) -> dict[str, float]:
+    root = scratch_project()
+    try:
+        subprocess.run(["git", "init", "-q"], cwd=root, check=True)
+        subprocess.run(
+            [str(Path(sys.executable).parent / "dvc"), "init", "-q"], cwd=root, check=True
+        )
+        total, log = _repro(root)
+        noop = statistics.median(_repro(root)[0] for _ in range(noop_repeats))
+        tune = sum(
+            json.loads(p.read_text())["elapsed_s"] for p in (root / "reports/tuning").glob("*.json")
+        )
+        search = sum(
+            json.loads(p.read_text()).get("seconds", 0.0)
+            for p in (root / "reports/search").glob("*.json")
+        )
+        evaluate = re.findall(r"wrote reports/ in ([0-9.]+) s", log)
+        driving = float(
+            pd.read_parquet(root / "data/canonical/manifest.parquet")["duration_s"].sum()
+        )
+        figures = {
+            "repro_total_s": total,
+            "repro_noop_s": noop,
+            "repro_realtime_factor": driving / total,
+            "tune_total_s": tune,
+            "search_total_s": search,
+        }
+        if evaluate:
+            figures["evaluate_s"] = float(evaluate[-1])
+        (Path("reports") / "bench_repro.log").write_text(log[-200_000:])
+        return figures
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    print(json.dumps(run(), indent=2))
