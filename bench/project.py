@@ -12,7 +12,7 @@ from pathlib import Path
 
 import yaml
 
-from stages.profile import deep_merge
+from stages.common import deep_merge
 
 REPO = Path(__file__).resolve().parents[1]
 COPY = ("pipeline", "stages", "config", "profiles", "dvc.yaml", "params.yaml")

@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+import copy
 import json
 import logging
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -52,3 +53,17 @@ def _json_default(value: Any) -> Any:
     if isinstance(value, Path):
         return str(value)
     raise TypeError(f"not JSON serialisable: {type(value)}")
+
+
+def deep_merge(
+    base: Mapping[str, Any], override: Mapping[str, Any] | None, replace: tuple[str, ...] = ()
+) -> dict[str, Any]:
+    """`override` over `base`: leaves are replaced, sub-mappings merged key by key, except the
+    keys in `replace`, whose mapping is taken whole (a profile's type mix is the whole mix)."""
+    out = copy.deepcopy(dict(base))
+    for key, value in (override or {}).items():
+        if isinstance(value, Mapping) and isinstance(out.get(key), Mapping) and key not in replace:
+            out[key] = deep_merge(out[key], value, replace)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out

@@ -9,7 +9,6 @@ logs an MLflow parent run with one nested run per trial and the best model.
 from __future__ import annotations
 
 import argparse
-import copy
 import json
 import shutil
 import time
@@ -34,7 +33,7 @@ from pipeline.io.canonical import read_dataset, read_split
 from pipeline.schema import has_tyre_forces
 from pipeline.signal import LowPass
 from pipeline.tuning.search import SearchBudget, network_kpis, run_search
-from stages.common import load_params, setup_logging
+from stages.common import deep_merge, load_params, setup_logging
 
 SKIPPED_FILE = "skipped.json"
 
@@ -121,18 +120,8 @@ DEFAULTS: dict[str, Any] = {
 }
 
 
-def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
-    out = copy.deepcopy(base)
-    for key, value in (over or {}).items():
-        if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = _merge(out[key], value)
-        else:
-            out[key] = value
-    return out
-
-
 def settings(params: dict[str, Any]) -> dict[str, Any]:
-    return _merge(DEFAULTS, params.get("search") or {})
+    return deep_merge(DEFAULTS, params.get("search"))
 
 
 def budget_for(name: str, cfg: dict[str, Any]) -> SearchBudget:

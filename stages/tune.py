@@ -14,7 +14,6 @@ reports/tuning/<estimator>.json; logs an MLflow parent run with one nested run p
 from __future__ import annotations
 
 import argparse
-import copy
 import json
 import logging
 import math
@@ -41,7 +40,7 @@ from pipeline.tuning.objective import FilterObjective, cost_of, search_space
 from pipeline.tuning.storage import make_storage
 from pipeline.tuning.tsbo import TrialRecord, TSBOSettings, skopt_tsbo, tsbo
 from pipeline.vehicle import Vehicle
-from stages.common import load_params, setup_logging
+from stages.common import deep_merge, load_params, setup_logging
 
 # Until params.yaml has a `tune:` section these are the defaults; a section there is merged
 # over them key by key. Sized for the 216-manoeuvre set on 2 cores: the four stages together
@@ -78,18 +77,8 @@ DEFAULTS: dict[str, Any] = {
 }
 
 
-def _merge(base: dict[str, Any], over: dict[str, Any] | None) -> dict[str, Any]:
-    out = copy.deepcopy(base)
-    for key, value in (over or {}).items():
-        if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = _merge(out[key], value)
-        else:
-            out[key] = value
-    return out
-
-
 def settings(params: dict[str, Any]) -> dict[str, Any]:
-    return _merge(DEFAULTS, params.get("tune"))
+    return deep_merge(DEFAULTS, params.get("tune"))
 
 
 def _skip(name: str, cfg: dict[str, Any], reason: str, log: logging.Logger) -> int:

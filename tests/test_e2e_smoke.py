@@ -215,3 +215,13 @@ def test_kill_9_during_tune_then_repro_resumes_without_redoing_trials(project):
     assert report["n_evaluations"] == 24
     assert report["n_new_evaluations"] == 24 - done_at_kill  # finished trials were not redone
     assert _evaluations(journal) - before == 24
+
+
+@pytest.mark.slow
+def test_metrics_and_plots_diff_between_commits(project):
+    # the retrain commit holds the metrics; its parent (the initial commit) has none
+    diff = _run([DVC, "metrics", "diff", "HEAD~1", "--md"], project).stdout
+    assert "reports/metrics.json" in diff and "ukf_tyre.rmse" in diff
+    out = project / "plots_diff"
+    _run([DVC, "plots", "diff", "HEAD~1", "-o", str(out)], project)
+    assert (out / "index.html").stat().st_size > 1000
