@@ -3,6 +3,8 @@ PYTHON ?= python3.11
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+# dvc.yaml runs `python -m stages.X`: that must be the project's interpreter
+export PATH := $(abspath $(BIN)):$(PATH)
 
 .PHONY: install run test bench lint ui mlflow-server retrain
 
