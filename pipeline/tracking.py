@@ -13,6 +13,7 @@ import json
 import os
 import subprocess
 import time
+import warnings
 from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
@@ -138,8 +139,12 @@ def child_run(name: str, params: Mapping[str, Any] | None = None) -> Iterator[An
 def log_dataset(manifest: Any, name: str, source: str, context: str) -> None:
     """Record a dataset (its manifest) as a run input, so MLflow shows its digest."""
     mlflow = _mlflow()
-    dataset = mlflow.data.from_pandas(manifest, source=source, name=name)
-    mlflow.log_input(dataset, context=context)
+    with warnings.catch_warnings():
+        # a local path 'can be interpreted in multiple ways', and the manifest's integer
+        # columns draw a schema hint: both are about model serving, not a dataset record
+        warnings.simplefilter("ignore", UserWarning)
+        dataset = mlflow.data.from_pandas(manifest, source=source, name=name)
+        mlflow.log_input(dataset, context=context)
 
 
 def log_metrics(metrics: Mapping[str, float], step: int | None = None) -> None:

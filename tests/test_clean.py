@@ -9,7 +9,6 @@ import pytest
 from pipeline.clean import CleanConfig, clean_manoeuvre, find_spikes
 from tests import logfactory
 
-
 NOISE = {"ay": 0.05, "yaw_rate": 0.002, "beta": 0.002, "delta": 0.0005, "ax": 0.05, "vx": 0.02}
 
 
