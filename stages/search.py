@@ -188,11 +188,24 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("estimator", choices=sorted(VARIANTS))
     parser.add_argument("--params", type=Path, default=Path("params.yaml"))
+    parser.add_argument(
+        "--storage",
+        help="the Optuna storage URL (overrides search.storage), e.g. "
+        "postgresql://user@host/db for several processes sharing one study",
+    )
+    parser.add_argument(
+        "--worker",
+        action="store_true",
+        help="join the study, train until it holds its budget, and exit without writing the "
+        "stage outputs (the `dvc repro` run of the stage does that)",
+    )
     args = parser.parse_args(argv)
     name = args.estimator
     log = setup_logging(f"search@{name}")
     params = load_params(args.params)
     cfg = settings(params)
+    if args.storage:
+        cfg["storage"] = args.storage
     seed = int(params.get("seed", 0))
     lowpass = LowPass(**(params.get("filter") or {}))
     budget = budget_for(name, cfg)
@@ -222,7 +235,9 @@ def main(argv: list[str] | None = None) -> int:
         "seed": seed,
         "filter": lowpass.to_dict(),
         "budget": vars(budget),
-        **{k: v for k, v in cfg.items() if k != "profiles"},
+        # not the storage: processes reach one database by different URLs, and a URL may
+        # hold a password, which has no place in MLflow
+        **{k: v for k, v in cfg.items() if k not in ("profiles", "storage")},
     }
     # the study is identified by what its trials depend on: settings and training data
     # (not the thread count: it changes the last bits only; a study may go on with another)
@@ -262,6 +277,9 @@ def main(argv: list[str] | None = None) -> int:
             tracker=MlflowTracker(name),
             device=device,
         )
+        if args.worker:
+            log.info("%s: worker done, the study %s holds its budget", name, result.study_name)
+            return 0
         if model_dir.exists():
             shutil.rmtree(model_dir)
         shutil.copytree(result.best_model_dir, model_dir)
@@ -286,7 +304,7 @@ def main(argv: list[str] | None = None) -> int:
         "estimator": name,
         "profile": cfg["profile"],
         "study": result.study_name,
-        "storage": storage,
+        "storage": "journal" if "://" not in storage else storage.split("://")[0],
         "device": str(device),
         "threads": threads,
         "budget": vars(budget),
