@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import argparse
 import copy
 import json
 import logging
 import sys
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -67,3 +68,25 @@ def deep_merge(
         else:
             out[key] = copy.deepcopy(value)
     return out
+
+
+def study_parser(
+    description: str | None, estimators: Iterable[str], section: str
+) -> argparse.ArgumentParser:
+    """The command line of a stage that runs an Optuna study (tune, search): the estimator,
+    the params file, and --storage / --worker for processes that share one study."""
+    parser = argparse.ArgumentParser(description=description)
+    parser.add_argument("estimator", choices=sorted(estimators))
+    parser.add_argument("--params", type=Path, default=PARAMS_FILE)
+    parser.add_argument(
+        "--storage",
+        help=f"the Optuna storage URL (overrides {section}.storage), e.g. "
+        "postgresql://user@host/db for processes on several machines sharing one study",
+    )
+    parser.add_argument(
+        "--worker",
+        action="store_true",
+        help="join the study, work until it holds its budget, and exit without writing the "
+        "stage outputs (the `dvc repro` run of the stage does that)",
+    )
+    return parser

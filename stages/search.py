@@ -8,7 +8,6 @@ logs an MLflow parent run with one nested run per trial and the best model.
 
 from __future__ import annotations
 
-import argparse
 import json
 import shutil
 import time
@@ -33,7 +32,7 @@ from pipeline.io.canonical import read_dataset, read_split
 from pipeline.schema import has_tyre_forces
 from pipeline.signal import LowPass
 from pipeline.tuning.search import SearchBudget, network_kpis, run_search
-from stages.common import deep_merge, load_params, setup_logging
+from stages.common import deep_merge, load_params, setup_logging, study_parser
 
 SKIPPED_FILE = "skipped.json"
 
@@ -185,20 +184,7 @@ def _log_best_model(name: str, model_dir: Path, example_frame) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("estimator", choices=sorted(VARIANTS))
-    parser.add_argument("--params", type=Path, default=Path("params.yaml"))
-    parser.add_argument(
-        "--storage",
-        help="the Optuna storage URL (overrides search.storage), e.g. "
-        "postgresql://user@host/db for several processes sharing one study",
-    )
-    parser.add_argument(
-        "--worker",
-        action="store_true",
-        help="join the study, train until it holds its budget, and exit without writing the "
-        "stage outputs (the `dvc repro` run of the stage does that)",
-    )
+    parser = study_parser(__doc__, VARIANTS, "search")
     args = parser.parse_args(argv)
     name = args.estimator
     log = setup_logging(f"search@{name}")

@@ -13,7 +13,6 @@ reports/tuning/<estimator>.json; logs an MLflow parent run with one nested run p
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 import math
@@ -40,7 +39,7 @@ from pipeline.tuning.objective import FilterObjective, cost_of, search_space
 from pipeline.tuning.storage import make_storage
 from pipeline.tuning.tsbo import TrialRecord, TSBOSettings, skopt_tsbo, tsbo
 from pipeline.vehicle import Vehicle
-from stages.common import deep_merge, load_params, setup_logging
+from stages.common import deep_merge, load_params, setup_logging, study_parser
 
 # Until params.yaml has a `tune:` section these are the defaults; a section there is merged
 # over them key by key. Sized for the 216-manoeuvre set on 2 cores: the four stages together
@@ -125,20 +124,7 @@ def _log_trials(name: str, trials: list[dict[str, Any]]) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("estimator", choices=sorted(KINDS))
-    parser.add_argument("--params", type=Path, default=Path("params.yaml"))
-    parser.add_argument(
-        "--storage",
-        help="the Optuna storage URL to use (overrides tune.storage), e.g. "
-        "postgresql://user@host/db for workers on several machines",
-    )
-    parser.add_argument(
-        "--worker",
-        action="store_true",
-        help="join the study, evaluate until it is complete, and exit without writing the "
-        "stage outputs (the `dvc repro` run of the stage does that)",
-    )
+    parser = study_parser(__doc__, KINDS, "tune")
     args = parser.parse_args(argv)
     name = args.estimator
     log = setup_logging(f"tune@{name}")
