@@ -145,9 +145,11 @@ def test_three_workers_one_killed_share_one_study(workdir):
             assert not counted & set(retried), (
                 f"{name}: a dead worker's trial counted and was redone"
             )
-            # ... and concurrent workers did not draw the same random start-up points
-            startup = sorted(evaluated, key=lambda t: t.number)[:3]
-            assert len({tuple(sorted(t.params.items())) for t in startup}) == 3, name
+            # ... and concurrent workers did not draw the same random start-up points (stage 1's
+            # three; stage 2 starts from the GP, which may propose a box corner twice)
+            if name.endswith("stage1"):
+                startup = sorted(evaluated, key=lambda t: t.number)[:3]
+                assert len({tuple(sorted(t.params.items())) for t in startup}) == 3, name
             assert not [t for t in study.trials if t.state == TrialState.RUNNING]
             stale += sum(
                 1
