@@ -33,7 +33,18 @@ SPEC_FILE = "spec.json"
 WEIGHTS_FILE = "weights.pt"
 SPEC_FORMAT = 1
 
-INPUT_SETS: dict[str, tuple[str, ...]] = {"I1": IMU, "I2": (*IMU, *WHEEL_FORCES)}
+# What a tuned UKF adds to a hybrid network's inputs (pipeline/estimators/hybrids.py): its
+# beta, the beta standard deviation from its covariance and its innovations (measurement minus
+# the prior's predicted measurement), all computed causally on the cleaned log.
+UKF_FEATURES_Y1 = ("ukf_beta", "ukf_beta_std", "ukf_innov_ay", "ukf_innov_yaw_rate")
+UKF_FEATURES_Y2 = (*UKF_FEATURES_Y1, "ukf_innov_fy_front", "ukf_innov_fy_rear")
+
+INPUT_SETS: dict[str, tuple[str, ...]] = {
+    "I1": IMU,
+    "I2": (*IMU, *WHEEL_FORCES),
+    "I1U": (*IMU, *UKF_FEATURES_Y1),
+    "I2U": (*IMU, *WHEEL_FORCES, *UKF_FEATURES_Y2),
+}
 KINDS = ("ffnn", "lstm")
 LSTM_ACTIVATIONS = ("tanh", "sigmoid")
 
@@ -51,7 +62,7 @@ class Variant:
 
     @property
     def needs_tyre_forces(self) -> bool:
-        return self.input_set == "I2"
+        return self.input_set.startswith("I2")
 
 
 VARIANTS: dict[str, Variant] = {
@@ -60,6 +71,12 @@ VARIANTS: dict[str, Variant] = {
     "rnn": Variant("lstm", "I1"),
     "rnn_tyre": Variant("lstm", "I2"),
 }
+# the UKF-informed networks of the hybrid estimators: searched like the others, trained on
+# inputs that include the UKF's features
+HYBRID_VARIANTS: dict[str, Variant] = {
+    "hybrid": Variant("ffnn", "I1U"),
+    "hybrid_tyre": Variant("ffnn", "I2U"),
+}
 
 # Paper section 3. The window is 0.20 s at 100 Hz.
 PAPER_HIDDEN: dict[str, tuple[int, ...]] = {
@@ -67,15 +84,19 @@ PAPER_HIDDEN: dict[str, tuple[int, ...]] = {
     "ffnn_tyre": (150, 50),
     "rnn": (100, 80),
     "rnn_tyre": (100, 50),
+    # no paper architecture: the hybrids start from the FFNN of the same measurement set
+    "hybrid": (250, 100),
+    "hybrid_tyre": (150, 50),
 }
 PAPER_WINDOW = int(round(0.20 * SAMPLE_RATE_HZ))
 PAPER_DROPOUT = 0.2
 
 
 def variant(name: str) -> Variant:
-    if name not in VARIANTS:
-        raise ValueError(f"unknown network '{name}'; known: {tuple(VARIANTS)}")
-    return VARIANTS[name]
+    known = {**VARIANTS, **HYBRID_VARIANTS}
+    if name not in known:
+        raise ValueError(f"unknown network '{name}'; known: {tuple(known)}")
+    return known[name]
 
 
 # --------------------------------------------------------------------------------------------
@@ -294,7 +315,7 @@ class TrainedNetwork:
         self.spec = spec
         self.module = module.eval()
         self.name = spec.name
-        self.needs_tyre_forces = spec.input_set == "I2"
+        self.needs_tyre_forces = spec.input_set.startswith("I2")
         self.lowpass = LowPass(**spec.lowpass)
 
     @property
@@ -393,6 +414,9 @@ def paper_spec(name: str, lowpass: LowPass | None = None) -> NetworkSpec:
 
 __all__ = [
     "FFNN",
+    "HYBRID_VARIANTS",
+    "UKF_FEATURES_Y1",
+    "UKF_FEATURES_Y2",
     "INPUT_SETS",
     "LSTMNet",
     "ActivationLSTM",
