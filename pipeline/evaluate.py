@@ -96,13 +96,20 @@ def score(
     manoeuvre: Manoeuvre,
     prediction: pd.DataFrame,
     ay_threshold: float = kpi.NL_AY_THRESHOLD,
+    interval_confidence: float = 0.95,
 ) -> dict[str, object]:
-    """One row of the per-manoeuvre table."""
+    """One row of the per-manoeuvre table: the KPIs and the sums of the interval KPIs."""
     values = kpi.manoeuvre_kpis(
         prediction[REFERENCE].to_numpy(),
         prediction["beta_hat"].to_numpy(),
         prediction["ay"].to_numpy(),
         ay_threshold,
+    )
+    intervals = kpi.manoeuvre_uncertainty(
+        prediction[REFERENCE].to_numpy(),
+        prediction["beta_hat"].to_numpy(),
+        prediction["beta_std"].to_numpy(),
+        interval_confidence,
     )
     return {
         "estimator": name,
@@ -110,6 +117,7 @@ def score(
         "type": manoeuvre.type,
         "esc": manoeuvre.esc,
         **values,
+        **intervals,
     }
 
 
@@ -118,6 +126,7 @@ def evaluate(
     manoeuvres: Sequence[Manoeuvre],
     ay_threshold: float = kpi.NL_AY_THRESHOLD,
     progress: bool = True,
+    interval_confidence: float = 0.95,
 ) -> Evaluation:
     """Every estimator on every manoeuvre: predictions and the per-manoeuvre KPI table."""
     without_reference = [m.manoeuvre_id for m in manoeuvres if REFERENCE not in m.data]
@@ -133,7 +142,7 @@ def evaluate(
         for manoeuvre in bar:
             prediction = predict_manoeuvre(estimator, manoeuvre)
             predictions[name][manoeuvre.manoeuvre_id] = prediction
-            rows.append(score(name, manoeuvre, prediction, ay_threshold))
+            rows.append(score(name, manoeuvre, prediction, ay_threshold, interval_confidence))
         seconds[name] = time.perf_counter() - start
         invalid = sum(int(r["n_invalid"]) for r in rows if r["estimator"] == name)
         log.info(
@@ -143,5 +152,12 @@ def evaluate(
             seconds[name],
             f", {invalid} samples without an estimate (not scored)" if invalid else "",
         )
-    columns = ["estimator", "manoeuvre_id", "type", "esc", *kpi.PER_MANOEUVRE_COLUMNS]
+    columns = [
+        "estimator",
+        "manoeuvre_id",
+        "type",
+        "esc",
+        *kpi.PER_MANOEUVRE_COLUMNS,
+        *kpi.UNCERTAINTY_COLUMNS,
+    ]
     return Evaluation(predictions, pd.DataFrame(rows, columns=columns), seconds)

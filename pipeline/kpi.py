@@ -192,6 +192,13 @@ def paper_contrasts(available: Iterable[str]) -> list[Contrast]:
     ]
     for base in ("ekf", "ukf", "ffnn", "rnn", "hybrid"):
         pairs.append((f"{base}_tyre vs {base}", (f"{base}_tyre",), (base,)))
+    others = ("ekf", "ekf_tyre", "ukf", "ukf_tyre", "ffnn", "ffnn_tyre", "rnn", "rnn_tyre")
+    for hybrid, suffix in (("hybrid", ""), ("hybrid_tyre", "_tyre")):
+        pairs += [
+            (f"{hybrid} vs all others", (hybrid,), others),
+            (f"{hybrid} vs model-based", (hybrid,), (f"ekf{suffix}", f"ukf{suffix}")),
+            (f"{hybrid} vs data-driven", (hybrid,), (f"ffnn{suffix}", f"rnn{suffix}")),
+        ]
     pairs += [
         ("data-driven vs model-based (IMU)", ("ffnn", "rnn"), ("ekf", "ukf")),
         ("data-driven vs model-based (tyre)", ("ffnn_tyre", "rnn_tyre"), ("ekf_tyre", "ukf_tyre")),
@@ -381,3 +388,130 @@ def summarise(
         confidence,
         seed,
     )
+
+
+# --------------------------------------------------------------------------------------------
+# uncertainty: is the estimator's standard deviation honest?
+
+UNCERTAINTY_COLUMNS = ("n_std", "n_covered", "width_sum", "nees_sum")
+UNCERTAINTY_KPIS = ("coverage", "mean_width", "anees")
+
+
+def z_value(confidence: float) -> float:
+    """The two-sided Gaussian quantile of an interval of this confidence (1.96 for 0.95)."""
+    from scipy.stats import norm
+
+    return float(norm.ppf(0.5 + confidence / 2.0))
+
+
+def manoeuvre_uncertainty(
+    beta: np.ndarray, beta_hat: np.ndarray, beta_std: np.ndarray, confidence: float = 0.95
+) -> dict[str, float]:
+    """Sums over one manoeuvre of what the interval KPIs need, from radians.
+
+    ``n_std`` samples have a finite, positive standard deviation (and a scored estimate);
+    ``n_covered`` of them lie inside beta_hat +- z * std; ``width_sum`` adds the interval
+    widths 2 z std in degrees; ``nees_sum`` adds e^2 / std^2, the normalised estimation error
+    squared of the scalar beta (chi-square with one degree of freedom for a consistent
+    estimator). An estimator without uncertainty has n_std = 0.
+    """
+    beta = np.asarray(beta, dtype=float)
+    beta_hat = np.asarray(beta_hat, dtype=float)
+    beta_std = np.asarray(beta_std, dtype=float)
+    if not beta.shape == beta_hat.shape == beta_std.shape:
+        raise ValueError(
+            f"beta, beta_hat and beta_std must have one shape, got "
+            f"{beta.shape}, {beta_hat.shape}, {beta_std.shape}"
+        )
+    with np.errstate(invalid="ignore"):
+        valid = np.isfinite(beta) & np.isfinite(beta_hat) & np.isfinite(beta_std) & (beta_std > 0)
+    error = beta_hat[valid] - beta[valid]
+    std = beta_std[valid]
+    z = z_value(confidence)
+    return {
+        "n_std": int(valid.sum()),
+        "n_covered": int(np.sum(np.abs(error) <= z * std)),
+        "width_sum": float(np.sum(np.degrees(2.0 * z * std))),
+        "nees_sum": float(np.sum((error / std) ** 2)),
+    }
+
+
+def nees_bounds(n_manoeuvres: int, confidence: float = 0.95) -> tuple[float, float]:
+    """Two-sided chi-square bounds of the average NEES over ``n_manoeuvres`` test runs.
+
+    Bar-Shalom's consistency test over Monte-Carlo runs: with N independent runs the average of
+    N chi-square(1) values lies within chi2.ppf((1 -+ c) / 2, N) / N. The samples inside one
+    manoeuvre are strongly correlated, so a manoeuvre is counted as one run (its time-averaged
+    NEES as one draw): the widest, most forgiving bounds, so a filter outside them is
+    inconsistent beyond doubt."""
+    from scipy.stats import chi2
+
+    if n_manoeuvres < 1:
+        return float("nan"), float("nan")
+    tail = (1.0 - confidence) / 2.0
+    return (
+        float(chi2.ppf(tail, n_manoeuvres) / n_manoeuvres),
+        float(chi2.ppf(1.0 - tail, n_manoeuvres) / n_manoeuvres),
+    )
+
+
+def _uncertainty_aggregate(values: Mapping[str, np.ndarray], counts: np.ndarray):
+    """coverage and mean width pooled over samples, ANEES as the mean over manoeuvres of each
+    manoeuvre's time-averaged NEES; (B, E) arrays for (B, M) draw counts."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        n = counts @ values["n_std"].T
+        covered = counts @ values["n_covered"].T
+        width = counts @ values["width_sum"].T
+        per_manoeuvre = np.where(values["n_std"] > 0, values["nees_sum"] / values["n_std"], 0.0)
+        present = (values["n_std"] > 0).astype(float)
+        weight = counts @ present.T
+        return {
+            "coverage": np.where(n > 0, covered / n, np.nan),
+            "mean_width": np.where(n > 0, width / n, np.nan),
+            "anees": np.where(weight > 0, (counts @ per_manoeuvre.T) / weight, np.nan),
+        }
+
+
+def summarise_uncertainty(
+    per_manoeuvre: pd.DataFrame,
+    n_resamples: int = 2000,
+    confidence: float = 0.95,
+    seed: int = 0,
+) -> dict[str, dict[str, object]]:
+    """Per estimator with a standard deviation: 95 % interval coverage (fraction of test
+    samples inside), mean interval width (deg) and ANEES with its chi-square bounds, each with
+    the bootstrap interval over manoeuvres (same draws as the KPI bootstrap for this seed).
+    Estimators without uncertainty are listed with ``available: False``."""
+    estimators = tuple(dict.fromkeys(per_manoeuvre["estimator"]))
+    manoeuvres = tuple(dict.fromkeys(per_manoeuvre["manoeuvre_id"]))
+    indexed = per_manoeuvre.set_index(["estimator", "manoeuvre_id"])
+    values = {
+        c: indexed[c]
+        .unstack("manoeuvre_id")
+        .loc[list(estimators), list(manoeuvres)]
+        .to_numpy(float)
+        for c in UNCERTAINTY_COLUMNS
+    }
+    point = _uncertainty_aggregate(values, np.ones((1, len(manoeuvres))))
+    reps = _uncertainty_aggregate(values, bootstrap_counts(len(manoeuvres), n_resamples, seed))
+    out: dict[str, dict[str, object]] = {}
+    for e, name in enumerate(estimators):
+        n_with = int((values["n_std"][e] > 0).sum())
+        if values["n_std"][e].sum() == 0:
+            out[name] = {"available": False}
+            continue
+        entry: dict[str, object] = {"available": True, "n_manoeuvres": n_with}
+        for key in UNCERTAINTY_KPIS:
+            entry[key] = _interval(point[key][0, e], reps[key][:, e], confidence).as_dict()
+        lo, hi = nees_bounds(n_with, confidence)
+        anees = entry["anees"]["value"]
+        entry["anees_bounds"] = [lo, hi]
+        entry["consistency"] = (
+            "consistent"
+            if lo <= anees <= hi
+            else "overconfident"
+            if anees > hi
+            else "underconfident"
+        )
+        out[name] = entry
+    return out

@@ -116,11 +116,17 @@ def kpi_table(
 
 
 def kpi_tables_markdown(
-    summary: KpiSummary, skipped: Mapping[str, str] | None = None, n_nl: int | None = None
+    summary: KpiSummary,
+    skipped: Mapping[str, str] | None = None,
+    n_nl: int | None = None,
+    uncertainty: Mapping[str, Mapping[str, object]] | None = None,
+    interval_confidence: float = 0.95,
 ) -> str:
     """reports/kpi_tables.md: Table 1 (model-based) and Table 2 (data-driven), mean over
-    manoeuvres as in the paper, then the same pooled over all samples."""
+    manoeuvres as in the paper, Table 3 (hybrids) and the interval table when there are
+    hybrids and uncertainties, then the KPIs pooled over all samples."""
     skipped = skipped or {}
+    interval_pct = int(round(100 * interval_confidence))
     conf = int(round(100 * summary.confidence))
     m = len(summary.manoeuvres)
     parts = [
@@ -144,9 +150,23 @@ def kpi_tables_markdown(
     ]
     if any(h in summary.aggregates for h in HYBRID):
         parts += [
-            "## Beyond the paper: hybrid",
+            "## Table 3 (beyond the paper): hybrid against the best of the others",
             "",
-            kpi_table(summary, HYBRID, "mean", skipped),
+            "Each hybrid beside the best model-based and the best data-driven estimator of its "
+            "measurement set (the best per KPI, named in the cell), then the difference hybrid "
+            "minus the best of all eight others (negative: the hybrid is better) with its paired "
+            f"{conf} % bootstrap interval; the best of the others is chosen anew in every resample.",
+            "",
+            hybrid_table(summary),
+            "",
+            hybrid_difference_table(summary),
+            "",
+        ]
+    if uncertainty:
+        parts += [
+            f"## Uncertainty: the {interval_pct} % intervals on the test set",
+            "",
+            uncertainty_table(uncertainty, interval_pct),
             "",
         ]
     parts += [
@@ -165,6 +185,122 @@ def kpi_tables_markdown(
         parts += [f"- {LABELS.get(n, n)}: {why}" for n, why in skipped.items()]
         parts.append("")
     return "\n".join(parts)
+
+
+# groups a hybrid is compared with: (label, IMU-only members, with-tyre members)
+HYBRID_BASELINES = (
+    ("best model-based", ("ekf", "ukf"), ("ekf_tyre", "ukf_tyre")),
+    ("best data-driven", ("ffnn", "rnn"), ("ffnn_tyre", "rnn_tyre")),
+)
+OTHERS = (*MODEL_BASED, *DATA_DRIVEN)
+
+
+def _best_of(summary: KpiSummary, group: Sequence[str], kpi: str) -> tuple[str, float] | None:
+    values = [
+        (name, summary.aggregates[name]["mean"][kpi].value)
+        for name in group
+        if name in summary.aggregates and math.isfinite(summary.aggregates[name]["mean"][kpi].value)
+    ]
+    return min(values, key=lambda item: item[1]) if values else None
+
+
+def hybrid_table(summary: KpiSummary) -> str:
+    """Table 3: each hybrid next to the best model-based and best data-driven estimator of its
+    measurement set, mean over manoeuvres."""
+    columns: list[tuple[str, Sequence[str]]] = []
+    for hybrid, tyre in (("hybrid", False), ("hybrid_tyre", True)):
+        if hybrid not in summary.aggregates:
+            continue
+        columns.append((LABELS[hybrid], (hybrid,)))
+        for label, imu, with_tyre in HYBRID_BASELINES:
+            columns.append((f"{label}{' (tyre)' if tyre else ''}", with_tyre if tyre else imu))
+    lines = [
+        "| KPIs [deg] | " + " | ".join(label for label, _ in columns) + " |",
+        "|---" * (len(columns) + 1) + "|",
+    ]
+    for kpi in KPIS:
+        cells = []
+        for _, group in columns:
+            best = _best_of(summary, group, kpi)
+            if best is None:
+                cells.append("n/a")
+                continue
+            name, _ = best
+            cell = _cell(summary.aggregates[name]["mean"][kpi].as_dict(), False)
+            cells.append(cell if len(group) == 1 else f"{cell} ({LABELS.get(name, name)})")
+        lines.append(f"| {KPI_LABELS[kpi]} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def hybrid_difference_table(summary: KpiSummary) -> str:
+    """Hybrid minus the best of the eight others per KPI (deg), with the paired interval."""
+    lines = [
+        "| Difference [deg] | " + " | ".join(KPI_LABELS[k] for k in KPIS) + " |",
+        "|---" * (len(KPIS) + 1) + "|",
+    ]
+    for hybrid in HYBRID:
+        contrast = summary.contrasts.get(f"{hybrid} vs all others")
+        if contrast is None:
+            continue
+        cells = []
+        for kpi in KPIS:
+            entry = contrast["mean"][kpi]
+            diff = entry["diff"]
+            if not math.isfinite(diff["value"]):
+                cells.append("n/a")
+                continue
+            mark = "**" if math.isfinite(diff["hi"]) and diff["hi"] < 0 else ""
+            cells.append(
+                f"{mark}{diff['value']:+.3f}{mark} [{diff['lo']:+.3f}, {diff['hi']:+.3f}] "
+                f"vs {LABELS.get(entry['baseline'], entry['baseline'])}"
+            )
+        lines.append(f"| {LABELS[hybrid]} - best other | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+UNCERTAINTY_SOURCES = {
+    **{name: "covariance" for name in MODEL_BASED},
+    **{name: "MC dropout, calibrated on val" for name in DATA_DRIVEN},
+    "hybrid": "construction",
+    "hybrid_tyre": "construction",
+}
+
+
+def _interval_cell(entry: Mapping[str, float], fmt: str, scale: float = 1.0) -> str:
+    value = format(scale * entry["value"], fmt)
+    if not math.isfinite(entry["lo"]):
+        return value
+    return f"{value} [{format(scale * entry['lo'], fmt)}, {format(scale * entry['hi'], fmt)}]"
+
+
+def uncertainty_table(uncertainty: Mapping[str, Mapping[str, object]], interval_pct: int) -> str:
+    """Coverage of the intervals, their mean width and the filters' NEES consistency test."""
+    lines = [
+        f"Coverage: share of test samples whose reference beta lies inside beta_hat +- "
+        f"z std ({interval_pct} % Gaussian interval; a calibrated estimator covers "
+        f"{interval_pct} %). Width: the mean full width 2 z std. ANEES: the mean over "
+        "manoeuvres of the time-averaged e^2 / std^2 (1 for a consistent estimator), against "
+        "the two-sided chi-square bounds with one run per manoeuvre (pipeline.kpi.nees_bounds)"
+        "; ANEES above the bounds: the stated std is too small (overconfident). "
+        "[bootstrap interval over manoeuvres].",
+        "",
+        "| Estimator | std from | Coverage [%] | Width [deg] | ANEES | chi-square bounds | |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name, entry in uncertainty.items():
+        label = LABELS.get(name, name)
+        source = UNCERTAINTY_SOURCES.get(name, "")
+        if not entry.get("available"):
+            lines.append(f"| {label} | none | n/a | n/a | n/a | n/a | |")
+            continue
+        lo, hi = entry["anees_bounds"]
+        lines.append(
+            f"| {label} | {source} | {_interval_cell(entry['coverage'], '.1f', 100.0)} | "
+            f"{_interval_cell(entry['mean_width'], '.3f')} | "
+            f"{_interval_cell(entry['anees'], '.3g')} | [{lo:.2f}, {hi:.2f}] | "
+            f"{entry['consistency']} |"
+        )
+    return "\n".join(lines)
 
 
 # --------------------------------------------------------------------------------------------
@@ -258,6 +394,37 @@ CLAIMS = (
 )
 
 
+# beyond the paper: the goal of the hybrid estimators (pipeline/estimators/hybrids.py)
+HYBRID_CLAIMS = (
+    Claim(
+        "Hybrid beats every other estimator on all four KPIs",
+        "hybrid vs all others",
+        KPIS,
+        "better",
+    ),
+    Claim(
+        "Hybrid Tyre beats every other estimator on all four KPIs",
+        "hybrid_tyre vs all others",
+        KPIS,
+        "better",
+    ),
+    Claim("Hybrid beats the model-based estimators (IMU)", "hybrid vs model-based", KPIS, "better"),
+    Claim("Hybrid beats the data-driven estimators (IMU)", "hybrid vs data-driven", KPIS, "better"),
+    Claim(
+        "Hybrid Tyre beats the model-based estimators with tyre forces",
+        "hybrid_tyre vs model-based",
+        KPIS,
+        "better",
+    ),
+    Claim(
+        "Hybrid Tyre beats the data-driven estimators with tyre forces",
+        "hybrid_tyre vs data-driven",
+        KPIS,
+        "better",
+    ),
+)
+
+
 def _paper_best(group: Sequence[str], kpi: str) -> float:
     return min(PAPER[g][kpi] for g in group)
 
@@ -292,10 +459,12 @@ def _overall(verdicts: Sequence[str]) -> str:
     return "does not hold"
 
 
-def check_claims(summary: KpiSummary, aggregate: str = "mean") -> list[dict[str, object]]:
+def check_claims(
+    summary: KpiSummary, aggregate: str = "mean", claims: Sequence[Claim] = CLAIMS
+) -> list[dict[str, object]]:
     """Each claim with per-KPI numbers, the paper's own figure, and a verdict."""
     out = []
-    for claim in CLAIMS:
+    for claim in claims:
         table = summary.interactions if claim.interaction else summary.contrasts
         if claim.source not in table:
             out.append({"claim": claim.text, "source": claim.source, "overall": "not evaluated"})
@@ -365,12 +534,62 @@ def _fmt_pct(interval: Mapping[str, float]) -> str:
     return f"{interval['value']:+.1f} % [{interval['lo']:+.1f}, {interval['hi']:+.1f}]"
 
 
+def _claim_lines(n: int, result: Mapping[str, object]) -> list[str]:
+    lines: list[str] = []
+    lines.append(f"## {n}. {result['claim']}: **{result['overall']}**")
+    lines.append("")
+    if "kpis" not in result:
+        lines += [f"Not evaluated: the estimators of '{result['source']}' did not run.", ""]
+        return lines
+    for row in result["kpis"]:
+        paper = row["paper_pct"]
+        paper_txt = f"; paper's tables {paper:+.1f} %" if paper is not None else ""
+        label = KPI_LABELS[row["kpi"]]
+        if "candidate" in row:
+            cand, base = LABELS.get(row["candidate"]), LABELS.get(row["baseline"])
+            lines.append(
+                f"- {label}: {cand} {row['candidate_value']:.3f} vs {base} "
+                f"{row['baseline_value']:.3f} deg, improvement {_fmt_pct(row['pct'])}"
+                f"{paper_txt}: {row['verdict']}"
+            )
+        else:
+            lines.append(
+                f"- {label}: {row['first_pct']:+.1f} % vs {row['second_pct']:+.1f} %, "
+                f"difference {_fmt_pct(row['pct']).replace('%', 'points', 1)}"
+                f"{paper_txt.replace('%', 'points')}: {row['verdict']}"
+            )
+    lines.append("")
+    return lines
+
+
+def uncertainty_findings(uncertainty: Mapping[str, Mapping[str, object]]) -> list[str]:
+    """One line per estimator: how honest its stated standard deviation is on the test set."""
+    out = []
+    for name, entry in uncertainty.items():
+        label = LABELS.get(name, name)
+        if not entry.get("available"):
+            out.append(f"- {label}: no uncertainty")
+            continue
+        cov = entry["coverage"]
+        lo, hi = entry["anees_bounds"]
+        out.append(
+            f"- {label} ({UNCERTAINTY_SOURCES.get(name, '')}): its 95 % interval covers "
+            f"{100 * cov['value']:.1f} % of the test samples "
+            f"[{100 * cov['lo']:.1f}, {100 * cov['hi']:.1f}], mean width "
+            f"{entry['mean_width']['value']:.3f} deg; ANEES {entry['anees']['value']:.3g} "
+            f"(bounds [{lo:.2f}, {hi:.2f}]): {entry['consistency']}"
+        )
+    return out
+
+
 def findings_markdown(
     summary: KpiSummary,
     skipped: Mapping[str, str] | None = None,
     extra: Sequence[str] = (),
+    uncertainty: Mapping[str, Mapping[str, object]] | None = None,
 ) -> str:
-    """reports/findings.md: each conclusion of the paper, whether it holds here, with numbers."""
+    """reports/findings.md: each conclusion of the paper, whether it holds here, with numbers;
+    the hybrids' goal and the honesty of every estimator's uncertainty when available."""
     conf = int(round(100 * summary.confidence))
     lines = [
         "# Findings: do the paper's conclusions hold on this data?",
@@ -388,29 +607,22 @@ def findings_markdown(
         "",
     ]
     for n, result in enumerate(check_claims(summary), start=1):
-        lines.append(f"## {n}. {result['claim']}: **{result['overall']}**")
-        lines.append("")
-        if "kpis" not in result:
-            lines += [f"Not evaluated: the estimators of '{result['source']}' did not run.", ""]
-            continue
-        for row in result["kpis"]:
-            paper = row["paper_pct"]
-            paper_txt = f"; paper's tables {paper:+.1f} %" if paper is not None else ""
-            label = KPI_LABELS[row["kpi"]]
-            if "candidate" in row:
-                cand, base = LABELS.get(row["candidate"]), LABELS.get(row["baseline"])
-                lines.append(
-                    f"- {label}: {cand} {row['candidate_value']:.3f} vs {base} "
-                    f"{row['baseline_value']:.3f} deg, improvement {_fmt_pct(row['pct'])}"
-                    f"{paper_txt}: {row['verdict']}"
-                )
-            else:
-                lines.append(
-                    f"- {label}: {row['first_pct']:+.1f} % vs {row['second_pct']:+.1f} %, "
-                    f"difference {_fmt_pct(row['pct']).replace('%', 'points', 1)}"
-                    f"{paper_txt.replace('%', 'points')}: {row['verdict']}"
-                )
-        lines.append("")
+        lines += _claim_lines(n, result)
+    hybrid_results = [
+        r for r in check_claims(summary, claims=HYBRID_CLAIMS) if r["overall"] != "not evaluated"
+    ]
+    if hybrid_results:
+        lines += [
+            "# Beyond the paper: hybrid estimators",
+            "",
+            "The goal: a hybrid better than every other estimator on all four KPIs, the interval "
+            "of the difference excluding zero.",
+            "",
+        ]
+        for n, result in enumerate(hybrid_results, start=len(CLAIMS) + 1):
+            lines += _claim_lines(n, result)
+    if uncertainty:
+        lines += ["# Uncertainty", "", *uncertainty_findings(uncertainty), ""]
     if extra:
         lines += ["## Other observations", "", *[f"- {e}" for e in extra], ""]
     if skipped:

@@ -32,6 +32,7 @@ DEFAULTS: dict[str, Any] = {
     "bootstrap_resamples": 2000,
     "confidence": 0.95,
     "hist_bin_deg": 0.25,
+    "interval_confidence": 0.95,
 }
 
 
@@ -50,6 +51,21 @@ def _json_safe(value: Any) -> Any:
     if isinstance(value, list | tuple):
         return [_json_safe(v) for v in value]
     return value
+
+
+def uncertainty_metrics(uncertainty: dict[str, dict[str, Any]]) -> dict[str, dict[str, float]]:
+    """The flat interval metrics per estimator that has a standard deviation."""
+    out = {}
+    for name, entry in uncertainty.items():
+        if not entry.get("available"):
+            continue
+        out[name] = {
+            "coverage": entry["coverage"]["value"],
+            "mean_width_deg": entry["mean_width"]["value"],
+            "anees": entry["anees"]["value"],
+            "anees_upper_bound": entry["anees_bounds"][1],
+        }
+    return out
 
 
 def run(params: dict[str, Any], log) -> dict[str, Any]:
@@ -72,9 +88,21 @@ def run(params: dict[str, Any], log) -> dict[str, Any]:
     if not estimators:
         raise SystemExit("evaluate: no trained estimator available (run the tune/search stages)")
 
-    result = evaluate(estimators, manoeuvres, ay_threshold=float(cfg["ay_nl"]))
+    interval_confidence = float(cfg["interval_confidence"])
+    result = evaluate(
+        estimators,
+        manoeuvres,
+        ay_threshold=float(cfg["ay_nl"]),
+        interval_confidence=interval_confidence,
+    )
     log.info("bootstrap: %d resamples over manoeuvres", cfg["bootstrap_resamples"])
     summary = kpi.summarise(
+        result.per_manoeuvre,
+        n_resamples=int(cfg["bootstrap_resamples"]),
+        confidence=float(cfg["confidence"]),
+        seed=seed,
+    )
+    uncertainty = kpi.summarise_uncertainty(
         result.per_manoeuvre,
         n_resamples=int(cfg["bootstrap_resamples"]),
         confidence=float(cfg["confidence"]),
@@ -86,6 +114,8 @@ def run(params: dict[str, Any], log) -> dict[str, Any]:
     if PLOTS.exists():
         shutil.rmtree(PLOTS)  # a figure this run cannot draw must not survive from the last one
     write_json(REPORTS / "metrics.json", _json_safe(summary.metrics()))
+    # its own metrics file: the regression gate reads metrics.json as lower-is-better KPIs
+    write_json(REPORTS / "uncertainty.json", _json_safe(uncertainty_metrics(uncertainty)))
     plots = report.write_plots(result.predictions, manoeuvres, PLOTS, float(cfg["hist_bin_deg"]))
     extra = []
     if "front_force_rms_n" in plots:
@@ -99,6 +129,9 @@ def run(params: dict[str, Any], log) -> dict[str, Any]:
     details = {
         **summary.as_dict(),
         "findings": report.check_claims(summary),
+        "hybrid_findings": report.check_claims(summary, claims=report.HYBRID_CLAIMS),
+        "uncertainty": uncertainty,
+        "interval_confidence": interval_confidence,
         "skipped": skipped,
         "plots": plots,
         "ay_nl": float(cfg["ay_nl"]),
@@ -106,8 +139,12 @@ def run(params: dict[str, Any], log) -> dict[str, Any]:
         "predict_seconds": result.seconds,
     }
     write_json(REPORTS / "kpi_details.json", _json_safe(details))
-    (REPORTS / "kpi_tables.md").write_text(report.kpi_tables_markdown(summary, skipped, n_nl))
-    (REPORTS / "findings.md").write_text(report.findings_markdown(summary, skipped, extra))
+    (REPORTS / "kpi_tables.md").write_text(
+        report.kpi_tables_markdown(summary, skipped, n_nl, uncertainty, interval_confidence)
+    )
+    (REPORTS / "findings.md").write_text(
+        report.findings_markdown(summary, skipped, extra, uncertainty)
+    )
     result.per_manoeuvre.to_csv(REPORTS / "per_manoeuvre.csv", index=False, float_format="%.6g")
     evaluate_s = time.perf_counter() - start
 
@@ -127,6 +164,7 @@ def run(params: dict[str, Any], log) -> dict[str, Any]:
             estimator=name,
         ):
             tracking.log_metrics(_finite(metrics))
+            tracking.log_metrics(_finite(uncertainty_metrics(uncertainty).get(name, {})))
             tracking.log_metrics({"n_manoeuvres": len(manoeuvres), "n_manoeuvres_nl": n_nl})
     with tracking.stage_run(
         "evaluate", {**cfg, "seed": seed, "estimators": ",".join(cfg["estimators"])}, inputs

@@ -171,3 +171,49 @@ def test_write_plots_without_such_manoeuvres_reports_what_is_missing(evaluated, 
     assert set(written["missing"]) == {"jturn", "track_lap", "skidpad"}
     assert not (tmp_path / "fig5.png").exists()
     assert (tmp_path / "fig10.png").exists()
+
+
+class WithStd(ScaledErrorEstimator):
+    """A test double that states a standard deviation `std_scale` times its error pattern's."""
+
+    def __init__(self, name: str, scale: float, std_deg: float) -> None:
+        super().__init__(name, scale)
+        self.std_deg = std_deg
+
+    def predict(self, frame: pd.DataFrame) -> pd.DataFrame:
+        out = super().predict(frame)
+        out["beta_std"] = np.radians(self.std_deg)
+        return out
+
+
+def test_table3_sets_each_hybrid_against_the_best_others_and_the_interval_table():
+    manoeuvres = [manoeuvre(f"m{i}", "j_turn", 2.0 + i, n=200 + 10 * i) for i in range(6)]
+    estimators = {n: ScaledErrorEstimator(n, s) for n, s in SCALE.items()}
+    # hybrid: clearly the best IMU-only estimator; hybrid_tyre: worse than FFNN Tyre
+    estimators["hybrid"] = WithStd("hybrid", 0.3, std_deg=1.0)
+    estimators["hybrid_tyre"] = WithStd("hybrid_tyre", 0.6, std_deg=0.01)
+    result = evaluate.evaluate(estimators, manoeuvres, progress=False)
+    summary = kpi.summarise(result.per_manoeuvre, n_resamples=200, seed=0)
+    uncertainty = kpi.summarise_uncertainty(result.per_manoeuvre, n_resamples=200, seed=0)
+    text = report.kpi_tables_markdown(summary, {}, None, uncertainty)
+    table3 = text.split("## Table 3")[1].split("## Uncertainty")[0]
+    rmse_row = next(line for line in table3.splitlines() if line.startswith("| RMSE |"))
+    cells = [c.strip() for c in rmse_row.strip("|").split("|")][1:]
+    assert len(cells) == 6  # hybrid, best MB, best DD, hybrid tyre, best MB tyre, best DD tyre
+    assert "(UKF)" in cells[1] and "(FFNN)" in cells[2]
+    assert "(UKF Tyre)" in cells[4] and "(FFNN Tyre)" in cells[5]
+    diff_rows = [line for line in table3.splitlines() if "- best other" in line]
+    assert len(diff_rows) == 2
+    # the hybrid's difference is negative everywhere and excludes zero (bold); the tyre
+    # hybrid's is positive (FFNN Tyre, scale 0.4, beats it)
+    assert diff_rows[0].count("**") == 8 and "vs FFNN Tyre" in diff_rows[0]
+    assert "**" not in diff_rows[1] and "| +" in diff_rows[1]
+    table_u = text.split("## Uncertainty")[1].split("## Pooled")[0]
+    assert "| EKF | none |" in table_u
+    hybrid_row = next(line for line in table_u.splitlines() if line.startswith("| Hybrid |"))
+    tyre_row = next(line for line in table_u.splitlines() if line.startswith("| Hybrid Tyre |"))
+    assert hybrid_row.endswith("underconfident |") and tyre_row.endswith("overconfident |")
+    findings = report.findings_markdown(summary, {}, (), uncertainty)
+    assert "Hybrid beats every other estimator on all four KPIs: **holds**" in findings
+    assert "Hybrid Tyre beats every other estimator on all four KPIs: **does not hold**" in findings
+    assert "# Uncertainty" in findings and "Hybrid Tyre (construction)" in findings
