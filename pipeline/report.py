@@ -822,7 +822,87 @@ def _save(fig: plt.Figure, path: str | Path) -> Path:
 
 
 # file names under reports/plots/, shared with the dvc.yaml plots section
+def calibration_curve(
+    predictions: Mapping[str, Mapping[str, pd.DataFrame]],
+    levels: Sequence[float] = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.99),
+) -> pd.DataFrame:
+    """Observed coverage of the Gaussian interval beta_hat +- z(c) std against the nominal
+    confidence c, pooled over the test samples, per estimator with a standard deviation (the
+    diagonal is a calibrated estimator; below it, overconfident)."""
+    from pipeline.kpi import z_value
+
+    table = {"nominal": list(levels)}
+    for name, by_manoeuvre in predictions.items():
+        frames = list(by_manoeuvre.values())
+        error = np.concatenate([np.abs(f["beta_hat"] - f["beta"]).to_numpy() for f in frames])
+        std = np.concatenate([f["beta_std"].to_numpy(dtype=float) for f in frames])
+        with np.errstate(invalid="ignore"):
+            ok = np.isfinite(error) & np.isfinite(std) & (std > 0)
+        if not ok.any():
+            continue
+        table[name] = [float(np.mean(error[ok] <= z_value(c) * std[ok])) for c in levels]
+    return pd.DataFrame(table)
+
+
+def plot_calibration(curve: pd.DataFrame, path: str | Path) -> Path:
+    fig, ax = plt.subplots(figsize=(5.5, 5))
+    ax.plot([0, 1], [0, 1], color="black", lw=1, ls="--", label="calibrated")
+    for name in curve.columns[1:]:
+        ax.plot(
+            curve["nominal"],
+            curve[name],
+            marker="o",
+            ms=3,
+            color=COLOURS.get(name),
+            label=LABELS.get(name, name),
+        )
+    ax.set_xlabel("nominal confidence of the Gaussian interval")
+    ax.set_ylabel("observed coverage on the test set")
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_intervals(
+    predictions: Mapping[str, Mapping[str, pd.DataFrame]],
+    manoeuvre_id: str,
+    names: Sequence[str],
+    title: str,
+    path: str | Path,
+    z: float = 1.96,
+) -> Path:
+    """beta against each estimator's estimate and its 95 % band, one panel per estimator."""
+    names = [n for n in names if n in predictions and manoeuvre_id in predictions[n]]
+    fig, axes = plt.subplots(1, len(names), figsize=(5.5 * len(names), 4), squeeze=False)
+    for ax, name in zip(axes[0], names, strict=True):
+        frame = predictions[name][manoeuvre_id]
+        t, hat = frame["t"], np.degrees(frame["beta_hat"])
+        band = np.degrees(z * frame["beta_std"].to_numpy(dtype=float))
+        ax.plot(t, np.degrees(frame["beta"]), color="black", lw=2.0, label="reference")
+        ax.plot(t, hat, color=COLOURS.get(name), lw=1.2, label=LABELS.get(name, name))
+        if np.isfinite(band).any():
+            ax.fill_between(
+                t,
+                hat - band,
+                hat + band,
+                color=COLOURS.get(name),
+                alpha=0.25,
+                label="95 % interval",
+            )
+        ax.set_xlabel("t [s]")
+        ax.set_ylabel("beta [deg]")
+        ax.set_title(f"{title}: {LABELS.get(name, name)}")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
 PLOT_FILES = {
+    "calibration": "calibration.csv",
     "error_hist": "error_hist.csv",
     "jturn": "jturn_limit.csv",
     "slalom": "slalom.csv",
@@ -903,4 +983,22 @@ def write_plots(
         written["front_force_rms_n"] = force_mismatch(series["skidpad"])
     elif "skidpad" in series:
         written["missing"]["fig4"] = "no filter reported fy_front_hat"
+
+    curve = calibration_curve(predictions)
+    curve.to_csv(out_dir / PLOT_FILES["calibration"], index=False)
+    keep(out_dir / PLOT_FILES["calibration"])
+    if len(curve.columns) > 1:
+        keep(plot_calibration(curve, out_dir / "calibration.png"))
+    # the hybrids and the best of the others with their 95 % bands, on the limit J-turn
+    if "jturn" in series and _present(HYBRID, have):
+        shown = [*_present(HYBRID, have), *_present(("ukf_tyre", "ffnn_tyre"), have)]
+        keep(
+            plot_intervals(
+                predictions,
+                chosen["jturn"].manoeuvre_id,
+                shown,
+                f"limit J-turn {chosen['jturn'].manoeuvre_id}",
+                out_dir / "fig11_intervals.png",
+            )
+        )
     return written
