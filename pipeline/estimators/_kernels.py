@@ -17,6 +17,13 @@ filterpy is a bit-for-bit-close oracle (tests/test_filters.py):
 Step k = 0 is an update of the initial state only; step k >= 1 predicts with the previous
 sample's inputs (explicit Euler) and updates with the current sample.
 
+Pseudo-measurement of sideslip (the network-informed filters): after a sample's update,
+`pseudo_update` may fuse an external beta estimate (a network's) as a sequential scalar update
+with h(x) = atan2(vy, vx) and variance (pseudo_beta_scale * its std)^2, as filterpy would with a
+second `update` call: the EKF with the Jacobian of h and the Joseph form, the UKF with sigma
+points redrawn from the posterior of the first update. A sequential update equals the joint one
+for the EKF (uncorrelated noise), and keeps Y1/Y2 kernels and their filterpy oracle unchanged.
+
 The tyre-force adaptation (Eq. 6) compares the measured axle forces with the model forces at
 the prior mean; a flag per axle switches on when |dF| > Tr and off when |dF| < Tr_low (the
 hysteresis loop); while on, sigma = sigma_nom - r_max (1 - exp(-0.05 ((|dF| - Tr) / slope)^2)),
@@ -55,16 +62,35 @@ from pipeline.vehicle import (
     T_UKF_ALPHA,
     T_UKF_BETA,
     T_UKF_KAPPA,
-) = range(16)
-N_THETA = 16
+    T_PSEUDO_SCALE,
+) = range(17)
+N_THETA = 17
 
 # aux state: hysteresis flags, step counter, previous inputs (steering as tan and cos)
 A_FLAG_FRONT, A_FLAG_REAR, A_STEP, A_TAN_PREV, A_COS_PREV, A_VX_PREV = range(6)
 N_AUX = 6
 
-# diagnostics columns written by run_manoeuvre
-D_BETA_STD, D_VY, D_YAW_RATE, D_FY_FRONT, D_FY_REAR, D_ADAPT_FRONT, D_ADAPT_REAR = range(7)
-N_DIAG = 7
+# diagnostics columns written by run_manoeuvre; the innovations are measurement minus the
+# prior's predicted measurement (filterpy's `.y`), NaN for a force column of Y1 and for beta
+# where no pseudo-measurement was fused
+(
+    D_BETA_STD,
+    D_VY,
+    D_YAW_RATE,
+    D_FY_FRONT,
+    D_FY_REAR,
+    D_ADAPT_FRONT,
+    D_ADAPT_REAR,
+    D_INNOV_AY,
+    D_INNOV_YAW_RATE,
+    D_INNOV_FY_FRONT,
+    D_INNOV_FY_REAR,
+    D_INNOV_BETA,
+) = range(12)
+N_DIAG = 12
+# the innovation block of the diagnostics, in measurement order (ay, r, Fy_f, Fy_r, beta)
+D_INNOV = D_INNOV_AY
+N_INNOV = 5
 
 # per-(candidate, manoeuvre) error statistics written by batch_errors
 E_SSE, E_N, E_SSE_NL, E_N_NL, E_MAX, E_MAX_NL = range(6)
@@ -72,9 +98,12 @@ N_ERR = 6
 
 SIGMA_FLOOR = 1e-3
 # row offsets of the blocks in the work array: sigma points (5 x 2), sigmas through h (5 x 4),
-# S, S^-1, Gauss-Jordan scratch (4 x 8), gain K and cross-covariance (2 x 4). Indexing one
-# array (no slices) keeps numba from creating reference-counted views in the hot loop.
-W_SIG, W_SH, W_S, W_SI, W_GJ, W_K, W_PXZ, W_Z, W_H, W_R, W_ZP = (
+# S, S^-1, Gauss-Jordan scratch (4 x 8), gain K and cross-covariance (2 x 4), z, h(x) (EKF),
+# R, zp (UKF), and the pseudo-measurement row (beta of the 5 sigma points, then the innovation
+# in column W_PB_INNOV, kept there so that a causal caller can read it after the step).
+# Indexing one array (no slices) keeps numba from creating reference-counted views in the hot
+# loop.
+W_SIG, W_SH, W_S, W_SI, W_GJ, W_K, W_PXZ, W_Z, W_H, W_R, W_ZP, W_PB = (
     0,
     5,
     10,
@@ -86,8 +115,10 @@ W_SIG, W_SH, W_S, W_SI, W_GJ, W_K, W_PXZ, W_Z, W_H, W_R, W_ZP = (
     27,
     28,
     29,
+    30,
 )
-WORK_ROWS = 30
+W_PB_INNOV = 5
+WORK_ROWS = 31
 WORK_COLS = 8
 
 
@@ -117,6 +148,14 @@ def _invert_spd(w: np.ndarray, n: int) -> bool:
         for j in range(n):
             w[W_SI + i, j] = w[W_GJ + i, n + j]
     return True
+
+
+@nb.njit(cache=True, inline="always")
+def _healthy(x: np.ndarray, P: np.ndarray) -> bool:
+    """The divergence test after an update: P positive definite, state and P finite."""
+    det = P[0, 0] * P[1, 1] - P[0, 1] * P[1, 0]
+    ok = P[0, 0] > 0.0 and P[1, 1] > 0.0 and det > 0.0
+    return ok and math.isfinite(x[0]) and math.isfinite(x[1]) and math.isfinite(det)
 
 
 @nb.njit(cache=True, inline="always")
@@ -418,9 +457,101 @@ def step(
     aux[A_TAN_PREV] = tan_d
     aux[A_COS_PREV] = cos_d
     aux[A_VX_PREV] = vx
-    det = P[0, 0] * P[1, 1] - P[0, 1] * P[1, 0]
-    ok = P[0, 0] > 0.0 and P[1, 1] > 0.0 and det > 0.0
-    return ok and math.isfinite(x[0]) and math.isfinite(x[1]) and math.isfinite(det)
+    w[W_PB, W_PB_INNOV] = np.nan
+    return _healthy(x, P)
+
+
+@nb.njit(cache=True)
+def pseudo_update(
+    is_ukf: bool,
+    theta: np.ndarray,
+    x: np.ndarray,
+    P: np.ndarray,
+    w: np.ndarray,
+    vx: float,
+    beta_pseudo: float,
+    beta_pseudo_std: float,
+) -> bool:
+    """The sequential scalar update with an external beta after `step`; False on divergence.
+    A sample without a usable pseudo-measurement (NaN, std not > 0, or a non-finite variance)
+    is left alone. The innovation goes to w[W_PB, W_PB_INNOV] (NaN when skipped)."""
+    w[W_PB, W_PB_INNOV] = np.nan
+    r = (theta[T_PSEUDO_SCALE] * beta_pseudo_std) ** 2
+    if not (math.isfinite(beta_pseudo) and beta_pseudo_std > 0.0 and math.isfinite(r)):
+        return True
+    if is_ukf:
+        alpha = theta[T_UKF_ALPHA]
+        lam = alpha * alpha * (2.0 + theta[T_UKF_KAPPA]) - 2.0
+        wc_i = 0.5 / (2.0 + lam)
+        wm0 = lam / (2.0 + lam)
+        wc0 = wm0 + (1.0 - alpha * alpha + theta[T_UKF_BETA])
+        if not _sigma_points(x, P, lam, w):
+            return False
+        zp = 0.0
+        for i in range(5):
+            hb = math.atan2(w[W_SIG + i, 0], vx)
+            w[W_PB, i] = hb
+            zp += (wm0 if i == 0 else wc_i) * hb
+        s = 0.0
+        pxz0 = 0.0
+        pxz1 = 0.0
+        for i in range(5):
+            wi = wc0 if i == 0 else wc_i
+            e = w[W_PB, i] - zp
+            s += wi * e * e
+            pxz0 += wi * (w[W_SIG + i, 0] - x[0]) * e
+            pxz1 += wi * (w[W_SIG + i, 1] - x[1]) * e
+        s += r
+        if not s > 0.0 or not math.isfinite(s):
+            return False
+        k0 = pxz0 / s
+        k1 = pxz1 / s
+        y = beta_pseudo - zp
+        x[0] += k0 * y
+        x[1] += k1 * y
+        # P -= K S K'
+        P[0, 0] -= k0 * s * k0
+        P[0, 1] -= k0 * s * k1
+        P[1, 0] -= k1 * s * k0
+        P[1, 1] -= k1 * s * k1
+    else:
+        vy = x[0]
+        hv = vx / (vx * vx + vy * vy)  # d atan2(vy, vx) / d vy; beta does not depend on r
+        ph0 = P[0, 0] * hv
+        ph1 = P[1, 0] * hv
+        s = hv * ph0 + r
+        if not s > 0.0 or not math.isfinite(s):
+            return False
+        k0 = ph0 / s
+        k1 = ph1 / s
+        y = beta_pseudo - math.atan2(vy, vx)
+        x[0] += k0 * y
+        x[1] += k1 * y
+        # Joseph form with H = (hv, 0): I - K H = [[1 - k0 hv, 0], [-k1 hv, 1]]
+        i00 = 1.0 - k0 * hv
+        i10 = -k1 * hv
+        t00 = i00 * P[0, 0]
+        t01 = i00 * P[0, 1]
+        t10 = i10 * P[0, 0] + P[1, 0]
+        t11 = i10 * P[0, 1] + P[1, 1]
+        P[0, 0] = t00 * i00 + k0 * r * k0
+        P[0, 1] = t00 * i10 + t01 + k0 * r * k1
+        P[1, 0] = t10 * i00 + k1 * r * k0
+        P[1, 1] = t10 * i10 + t11 + k1 * r * k1
+    w[W_PB, W_PB_INNOV] = y
+    return _healthy(x, P)
+
+
+@nb.njit(cache=True)
+def innovations(is_ukf: bool, nz: int, w: np.ndarray):
+    """The last step's innovations from the work array: (ay, yaw rate, Fy front, Fy rear,
+    beta), measurement minus the prior's prediction (EKF h(x), UKF zp); NaN where not measured."""
+    zrow = W_ZP if is_ukf else W_H
+    i_ay = w[W_Z, 0] - w[zrow, 0]
+    i_r = w[W_Z, 1] - w[zrow, 1]
+    i_ff = w[W_Z, 2] - w[zrow, 2] if nz == 4 else np.nan
+    i_fr = w[W_Z, 3] - w[zrow, 3] if nz == 4 else np.nan
+    return i_ay, i_r, i_ff, i_fr, w[W_PB, W_PB_INNOV]
 
 
 @nb.njit(cache=True)
@@ -447,9 +578,13 @@ def run_manoeuvre(
     fy_rear: np.ndarray,
     beta_out: np.ndarray,
     diag: np.ndarray,
+    beta_pseudo=None,
+    beta_pseudo_std=None,
 ) -> int:
-    """Filter one manoeuvre; beta_hat into beta_out, diagnostics into diag when it has rows.
-    Returns -1, or the first sample at which the filter diverged (outputs NaN from there)."""
+    """Filter one manoeuvre; beta_hat into beta_out, diagnostics into diag when it has rows;
+    with beta_pseudo and beta_pseudo_std (per sample, NaN = none) the pseudo update after each
+    sample's update. Returns -1, or the first sample at which the filter diverged (outputs NaN
+    from there)."""
     n = delta.shape[0]
     x = np.empty(2)
     P = np.empty((2, 2))
@@ -463,6 +598,12 @@ def run_manoeuvre(
         ok = step(
             is_ukf, nz, p, theta, dt, x, P, aux, work, delta[k], vx[k], ay[k], yaw_rate[k], fyf, fyr
         )
+        # an omitted argument is a compile-time None: the plain filter compiles without this
+        if beta_pseudo is not None:
+            if ok:
+                ok = pseudo_update(
+                    is_ukf, theta, x, P, work, vx[k], beta_pseudo[k], beta_pseudo_std[k]
+                )
         if not ok:
             for j in range(k, n):
                 beta_out[j] = np.nan
@@ -483,7 +624,19 @@ def run_manoeuvre(
             diag[k, D_FY_REAR] = fyr_hat
             diag[k, D_ADAPT_FRONT] = aux[A_FLAG_FRONT]
             diag[k, D_ADAPT_REAR] = aux[A_FLAG_REAR]
+            i_ay, i_r, i_ff, i_fr, i_b = innovations(is_ukf, nz, work)
+            diag[k, D_INNOV_AY] = i_ay
+            diag[k, D_INNOV_YAW_RATE] = i_r
+            diag[k, D_INNOV_FY_FRONT] = i_ff
+            diag[k, D_INNOV_FY_REAR] = i_fr
+            diag[k, D_INNOV_BETA] = i_b
     return -1
+
+
+@nb.njit(cache=True, inline="always")
+def _span(arr, a: int, b: int):
+    """arr[a:b], and None for None (so that the kernel's None branches stay compile-time)."""
+    return arr if arr is None else arr[a:b]
 
 
 @nb.njit(cache=True, parallel=True)
@@ -504,11 +657,14 @@ def batch_errors(
     beta_ref: np.ndarray,
     nonlinear: np.ndarray,
     out: np.ndarray,
+    beta_pseudo=None,
+    beta_pseudo_std=None,
 ) -> None:
     """Every candidate theta on every manoeuvre (concatenated, manoeuvre m spans
     offsets[m]:offsets[m+1]), in parallel over (candidate, manoeuvre) pairs, taken in the order
     `order` (longest first balances the cores). out[s, m] holds error statistics E_*, NaN
-    for a diverged run."""
+    for a diverged run. Pseudo-measurements, when given, are concatenated like the inputs;
+    omitted, the plain filter's kernel is compiled (the tuning inner loop stays as fast)."""
     n_sets = thetas.shape[0]
     n_man = offsets.shape[0] - 1
     no_diag = np.empty((0, N_DIAG))
@@ -533,6 +689,8 @@ def batch_errors(
             fy_rear[a:b],
             beta_hat,
             no_diag,
+            _span(beta_pseudo, a, b),
+            _span(beta_pseudo_std, a, b),
         )
         if status >= 0:
             for c in range(N_ERR):
@@ -579,10 +737,15 @@ def causal_step(
     yaw_rate: float,
     fy_front: float,
     fy_rear: float,
+    beta_pseudo: float,
+    beta_pseudo_std: float,
 ):
-    """One deployed-filter step (initialising on the first call): (ok, beta_hat, beta_std)."""
+    """One deployed-filter step (initialising on the first call), with the pseudo update when
+    beta_pseudo and its std are usable: (ok, beta_hat, beta_std)."""
     if aux[A_STEP] == 0.0:
         init_state(theta, yaw_rate, x, P, aux)
     ok = step(is_ukf, nz, p, theta, dt, x, P, aux, work, delta, vx, ay, yaw_rate, fy_front, fy_rear)
+    if ok:
+        ok = pseudo_update(is_ukf, theta, x, P, work, vx, beta_pseudo, beta_pseudo_std)
     beta, std = beta_and_std(x, P, vx)
     return ok, beta, std

@@ -11,6 +11,11 @@ The four estimators are one implementation in four configurations:
 (models/filters/<name>.json). `SideslipFilter.predict` runs a whole manoeuvre; `FilterStep` is
 the causal one-sample-at-a-time form of a deployed 100 Hz filter; `evaluate` runs many
 candidate parameter sets on many manoeuvres at once on all cores (the tuning inner loop).
+
+Each of them optionally fuses a pseudo-measurement of sideslip per sample (beta_pseudo and its
+standard deviation, e.g. a network's estimate): the network-informed EKF/UKF. Its noise is
+(pseudo_beta_scale * beta_pseudo_std)^2, so the scale is what the tuning adjusts when the
+network's own uncertainty is too confident or too timid.
 """
 
 from __future__ import annotations
@@ -92,11 +97,17 @@ class FilterConfig:
     ukf_beta: float = 2.0
     ukf_kappa: float = 1.0
     dt: float = DT
+    # the pseudo-measurement's sigma is this times the given beta_pseudo_std
+    pseudo_beta_scale: float = 1.0
 
     def __post_init__(self) -> None:
         kind_of(self.name)
         if not 0 < self.tr_low <= self.tr:
             raise ValueError(f"hysteresis needs 0 < tr_low <= tr, got {self.tr_low}, {self.tr}")
+        if not (math.isfinite(self.pseudo_beta_scale) and self.pseudo_beta_scale > 0):
+            raise ValueError(
+                f"pseudo_beta_scale must be finite and > 0, got {self.pseudo_beta_scale}"
+            )
 
     @property
     def kind(self) -> FilterKind:
@@ -125,6 +136,7 @@ class FilterConfig:
         t[K.T_UKF_ALPHA] = self.ukf_alpha
         t[K.T_UKF_BETA] = self.ukf_beta
         t[K.T_UKF_KAPPA] = self.ukf_kappa
+        t[K.T_PSEUDO_SCALE] = self.pseudo_beta_scale
         return t
 
     def with_tuned(self, values: Mapping[str, float]) -> FilterConfig:
@@ -170,6 +182,7 @@ class FilterConfig:
                 "p0_r": self.p0_r,
             },
             "unscented": {"alpha": self.ukf_alpha, "beta": self.ukf_beta, "kappa": self.ukf_kappa},
+            "pseudo_measurement": {"beta_std_scale": self.pseudo_beta_scale},
         }
 
     @classmethod
@@ -186,6 +199,8 @@ class FilterConfig:
             ukf_alpha=float(d["unscented"]["alpha"]),
             ukf_beta=float(d["unscented"]["beta"]),
             ukf_kappa=float(d["unscented"]["kappa"]),
+            # files written before the pseudo-measurement existed lack the key
+            pseudo_beta_scale=float(d.get("pseudo_measurement", {}).get("beta_std_scale", 1.0)),
         )
 
 
@@ -211,6 +226,27 @@ def _inputs(frame: pd.DataFrame, tyre: bool, source: str = "frame"):
     return arrays
 
 
+def _pseudo_arrays(
+    beta_pseudo: Any, beta_pseudo_std: Any, n: int, source: str = "frame"
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """The pseudo-measurement as two float64 arrays of length n, or None for the plain filter."""
+    if beta_pseudo is None and beta_pseudo_std is None:
+        return None
+    if beta_pseudo is None or beta_pseudo_std is None:
+        raise ValueError(f"{source}: beta_pseudo and beta_pseudo_std go together; one is missing")
+    out = []
+    for name, values in (("beta_pseudo", beta_pseudo), ("beta_pseudo_std", beta_pseudo_std)):
+        arr = np.ascontiguousarray(np.asarray(values, dtype=np.float64).reshape(-1))
+        if arr.shape[0] != n:
+            raise DataError(source, name, f"{arr.shape[0]} samples, the manoeuvre has {n}")
+        out.append(arr)
+    return out[0], out[1]
+
+
+# SideslipFilter.predict's innovation columns, in the kernels' D_INNOV order
+INNOVATION_COLUMNS = ("innov_ay", "innov_yaw_rate", "innov_fy_front", "innov_fy_rear", "innov_beta")
+
+
 class SideslipFilter:
     """A configured EKF/UKF: runs whole manoeuvres (`predict`) or steps causally (`stepper`)."""
 
@@ -222,15 +258,25 @@ class SideslipFilter:
         self._p = config.vehicle.packed()
         self._theta = config.theta()
 
-    def predict(self, frame: pd.DataFrame) -> pd.DataFrame:
-        """beta_hat, beta_std [rad] and diagnostics, one row per row of `frame`."""
+    def predict(
+        self,
+        frame: pd.DataFrame,
+        beta_pseudo: np.ndarray | pd.Series | None = None,
+        beta_pseudo_std: np.ndarray | pd.Series | None = None,
+    ) -> pd.DataFrame:
+        """beta_hat, beta_std [rad] and diagnostics, one row per row of `frame`: the estimated
+        states and axle forces, the adaptation flags and the innovations (measurement minus the
+        prior's prediction; innov_fy_* NaN for Y1). With beta_pseudo and beta_pseudo_std [rad]
+        (one per row, NaN where there is none) the filter fuses them as a pseudo-measurement
+        after each update; innov_beta is its innovation (NaN where none was fused)."""
         kind = self.config.kind
         n = len(frame)
         delta, vx, ay, yaw_rate, fyf, fyr = _inputs(frame, kind.tyre)
+        pseudo = _pseudo_arrays(beta_pseudo, beta_pseudo_std, n)
         beta = np.empty(n)
         diag = np.empty((n, K.N_DIAG))
         if n:
-            K.run_manoeuvre(
+            args = (
                 kind.is_ukf,
                 kind.nz,
                 self._p,
@@ -245,6 +291,8 @@ class SideslipFilter:
                 beta,
                 diag,
             )
+            # without pseudo data the arguments are omitted, which compiles the plain filter
+            K.run_manoeuvre(*args, *(pseudo or ()))
         out = pd.DataFrame(
             {
                 "beta_hat": beta,
@@ -255,6 +303,7 @@ class SideslipFilter:
                 "fy_rear_hat": diag[:, K.D_FY_REAR],
                 "adapt_front": diag[:, K.D_ADAPT_FRONT],
                 "adapt_rear": diag[:, K.D_ADAPT_REAR],
+                **{col: diag[:, K.D_INNOV + j] for j, col in enumerate(INNOVATION_COLUMNS)},
             },
             index=frame.index,
         )
@@ -289,6 +338,14 @@ class FilterStep:
     def adapt_flags(self) -> tuple[float, float]:
         return float(self._aux[K.A_FLAG_FRONT]), float(self._aux[K.A_FLAG_REAR])
 
+    @property
+    def innovations(self) -> dict[str, float]:
+        """The last step's innovations, keyed as predict's columns (all NaN before a step)."""
+        if self._aux[K.A_STEP] == 0.0:
+            return dict.fromkeys(INNOVATION_COLUMNS, math.nan)
+        values = K.innovations(self._is_ukf, self._nz, self._work)
+        return {col: float(v) for col, v in zip(INNOVATION_COLUMNS, values, strict=True)}
+
     def step(
         self,
         delta: float,
@@ -297,8 +354,11 @@ class FilterStep:
         yaw_rate: float,
         fy_front: float = 0.0,
         fy_rear: float = 0.0,
+        beta_pseudo: float = math.nan,
+        beta_pseudo_std: float = math.nan,
     ) -> tuple[float, float]:
-        """Feed one sample; returns (beta_hat, beta_std) [rad]. Raises on divergence."""
+        """Feed one sample, optionally with a pseudo-measurement beta_pseudo +- beta_pseudo_std
+        [rad] (NaN: none); returns (beta_hat, beta_std) [rad]. Raises on divergence."""
         ok, beta, std = K.causal_step(
             self._is_ukf,
             self._nz,
@@ -315,6 +375,8 @@ class FilterStep:
             yaw_rate,
             fy_front,
             fy_rear,
+            float(beta_pseudo),
+            float(beta_pseudo_std),
         )
         if not ok:
             raise FloatingPointError("filter diverged: covariance not positive definite")
@@ -358,6 +420,10 @@ class PackedData:
     beta: np.ndarray
     nonlinear: np.ndarray
     has_forces: bool
+    # pseudo-measurements of beta and their std per sample (NaN arrays when there are none)
+    beta_pseudo: np.ndarray
+    beta_pseudo_std: np.ndarray
+    has_pseudo: bool
 
     @property
     def n_samples(self) -> int:
@@ -372,21 +438,33 @@ def pack(
     frames: Mapping[str, pd.DataFrame] | Sequence[tuple[str, pd.DataFrame]],
     tyre: bool = True,
     max_samples: int | None = None,
+    pseudo: Mapping[str, tuple[np.ndarray, np.ndarray]] | None = None,
 ) -> PackedData:
     """Concatenate manoeuvres; `tyre` keeps the axle forces when every frame has them.
     `max_samples` keeps only the first samples of each manoeuvre (tuning-time decimation:
-    the filter must run at its own sample rate, so data are shortened, never resampled)."""
+    the filter must run at its own sample rate, so data are shortened, never resampled).
+    `pseudo` maps every manoeuvre id to its (beta_pseudo, beta_pseudo_std) arrays, one value
+    per sample of the frame (NaN where there is none), for the network-informed filters."""
     items = list(frames.items()) if isinstance(frames, Mapping) else list(frames)
     if not items:
         raise ValueError("no manoeuvres to pack")
     with_forces = tyre and all(has_tyre_forces(f) for _, f in items)
     cols: dict[str, list[np.ndarray]] = {
-        c: [] for c in ("delta", "vx", "ay", "yaw_rate", "fyf", "fyr", "beta")
+        c: [] for c in ("delta", "vx", "ay", "yaw_rate", "fyf", "fyr", "beta", "bp", "bps")
     }
     lengths = []
     for mid, frame in items:
+        if pseudo is None:
+            bp = bps = np.full(len(frame), np.nan)
+        elif mid not in pseudo:
+            raise DataError(mid, "beta_pseudo", "no pseudo-measurement for this manoeuvre")
+        else:
+            bp, bps = _pseudo_arrays(*pseudo[mid], len(frame), mid)
         if max_samples is not None:
             frame = frame.iloc[:max_samples]
+            bp, bps = bp[:max_samples], bps[:max_samples]
+        cols["bp"].append(bp)
+        cols["bps"].append(bps)
         if "beta" not in frame.columns:
             raise DataError(mid, "beta", "reference sideslip needed to score a filter")
         delta, vx, ay, yaw_rate, fyf, fyr = _inputs(frame, with_forces, mid)
@@ -412,6 +490,9 @@ def pack(
         beta=cat["beta"],
         nonlinear=np.abs(cat["ay"]) >= NONLINEAR_AY,
         has_forces=with_forces,
+        beta_pseudo=cat["bp"],
+        beta_pseudo_std=cat["bps"],
+        has_pseudo=pseudo is not None,
     )
 
 
@@ -420,7 +501,8 @@ def evaluate(
 ) -> np.ndarray:
     """Error statistics (n_sets, n_manoeuvres, 6) of each theta row on each manoeuvre,
     columns E_* of _kernels (sums of squared beta error, counts, maxima; all and |ay| >= 4);
-    NaN rows where a filter diverged. Runs on all numba threads."""
+    NaN rows where a filter diverged. Runs on all numba threads. Data packed with `pseudo`
+    are filtered with the pseudo update, its noise scaled by each theta's T_PSEUDO_SCALE."""
     kind = kind_of(name)
     if kind.tyre and not data.has_forces:
         raise DataError("dataset", "fy_*", f"'{name}' needs tyre forces; the data have none")
@@ -431,6 +513,8 @@ def evaluate(
     by_length = np.argsort(-data.lengths, kind="stable")
     order = (np.arange(n_sets)[None, :] * n_man + by_length[:, None]).ravel().astype(np.int64)
     out = np.empty((n_sets, n_man, K.N_ERR))
+    # without pseudo data the arguments are omitted, which compiles the plain filter's kernel
+    pseudo = (data.beta_pseudo, data.beta_pseudo_std) if data.has_pseudo else ()
     with nb.parallel_chunksize(1):
         K.batch_errors(
             kind.is_ukf,
@@ -449,6 +533,7 @@ def evaluate(
             data.beta,
             data.nonlinear,
             out,
+            *pseudo,
         )
     return out
 
