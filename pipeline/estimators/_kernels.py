@@ -457,7 +457,6 @@ def step(
     aux[A_TAN_PREV] = tan_d
     aux[A_COS_PREV] = cos_d
     aux[A_VX_PREV] = vx
-    w[W_PB, W_PB_INNOV] = np.nan
     return _healthy(x, P)
 
 
@@ -590,6 +589,7 @@ def run_manoeuvre(
     P = np.empty((2, 2))
     aux = np.empty(N_AUX)
     work = np.zeros((WORK_ROWS, WORK_COLS))
+    work[W_PB, W_PB_INNOV] = np.nan  # no pseudo update has been made
     want_diag = diag.shape[0] > 0
     init_state(theta, yaw_rate[0], x, P, aux)
     for k in range(n):
