@@ -21,8 +21,9 @@ Pseudo-measurement of sideslip (the network-informed filters): after a sample's 
 `pseudo_update` may fuse an external beta estimate (a network's) as a sequential scalar update
 with h(x) = atan2(vy, vx) and variance (pseudo_beta_scale * its std)^2, as filterpy would with a
 second `update` call: the EKF with the Jacobian of h and the Joseph form, the UKF with sigma
-points redrawn from the posterior of the first update. A sequential update equals the joint one
-for the EKF (uncorrelated noise), and keeps Y1/Y2 kernels and their filterpy oracle unchanged.
+points redrawn from the posterior of the first update. With uncorrelated noise the sequential
+update equals a joint one up to re-linearising at the first update's posterior, and it leaves
+the Y1/Y2 updates, and so their filterpy oracle, untouched.
 
 The tyre-force adaptation (Eq. 6) compares the measured axle forces with the model forces at
 the prior mean; a flag per axle switches on when |dF| > Tr and off when |dF| < Tr_low (the
