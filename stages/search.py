@@ -1,7 +1,8 @@
 """search@<estimator>: Bayesian hyper-parameter search of one network (ffnn, ffnn_tyre, rnn,
 rnn_tyre), trained on the train ids of data/filtered, selected on the val ids; test is never
-read. Writes models/networks/<name>/ (the best network) and reports/search/<name>.json, and
-logs an MLflow parent run with one nested run per trial and the best model.
+read. The best network's MC-dropout uncertainty is calibrated on the val ids too. Writes
+models/networks/<name>/ (the best network) and reports/search/<name>.json, and logs an MLflow
+parent run with one nested run per trial and the best model.
 
     python -m stages.search ffnn [--params params.yaml]
 """
@@ -9,6 +10,7 @@ logs an MLflow parent run with one nested run per trial and the best model.
 from __future__ import annotations
 
 import json
+import logging
 import shutil
 import time
 import warnings
@@ -16,18 +18,22 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pandas as pd
 import torch
 
 from pipeline import tracking
 from pipeline.estimators.networks import (
     VARIANTS,
+    TrainedNetwork,
     configure_torch,
     default_device,
     load_network,
     n_parameters,
     padded_windows,
+    save_spec,
     variant,
 )
+from pipeline.estimators.uncertainty import calibrate_uncertainty
 from pipeline.io.canonical import read_dataset, read_split
 from pipeline.schema import has_tyre_forces
 from pipeline.signal import LowPass
@@ -49,6 +55,10 @@ DEFAULTS: dict[str, Any] = {
     "device": "auto",  # auto: CUDA when present, else CPU
     "threads": None,  # None: all cores this process may use
     "profile": "default",
+    # MC-dropout passes of the beta_std calibration (docs/networks.md, "Uncertainty"): sized
+    # so that evaluate's 23 test manoeuvres with the four networks take <= ~30 s on 2 cores.
+    # Not part of the study's identity: it acts on the best network after the search.
+    "uncertainty": {"passes_ffnn": 50, "passes_lstm": 20, "stride": 10, "seed": 0},
     "profiles": {
         # <= 12 min for the four searches on a 2-core CPU with the 216-manoeuvre dataset
         # (~540k training samples): random windows per epoch instead of all of them
@@ -183,6 +193,30 @@ def _log_best_model(name: str, model_dir: Path, example_frame) -> None:
     mlflow.log_artifacts(str(model_dir), artifact_path=f"{name}_network")
 
 
+def _calibrate(
+    network: TrainedNetwork,
+    frames: list[pd.DataFrame],
+    ucfg: dict[str, Any],
+    log: logging.Logger,
+) -> tuple[TrainedNetwork, float]:
+    """The network with its MC-dropout beta_std calibrated on the validation frames, and the
+    seconds that took (kept out of the spec, which must repeat bit for bit)."""
+    kind = network.spec.kind
+    passes = int(ucfg[f"passes_{kind}"])
+    log.info("%s: calibrating beta_std, MC dropout with %d passes", network.name, passes)
+    start = time.perf_counter()
+    network = calibrate_uncertainty(
+        network,
+        frames,
+        prefiltered=True,
+        passes=passes,
+        seed=int(ucfg["seed"]),
+        stride=int(ucfg["stride"]),
+        fitted_on="validation",
+    )
+    return network, time.perf_counter() - start
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = study_parser(__doc__, VARIANTS, "search")
     args = parser.parse_args(argv)
@@ -227,7 +261,7 @@ def main(argv: list[str] | None = None) -> int:
     }
     # the study is identified by what its trials depend on: settings and training data
     # (not the thread count: it changes the last bits only; a study may go on with another)
-    ignored = ("threads", "device", "models_dir", "reports_dir")
+    ignored = ("threads", "device", "models_dir", "reports_dir", "uncertainty")
     study_params = {k: v for k, v in run_params.items() if k not in ignored}
     fingerprint = tracking.params_digest(
         {"run": study_params, "data": tracking.files_digest(inputs), "device": device.type}
@@ -271,6 +305,11 @@ def main(argv: list[str] | None = None) -> int:
         shutil.copytree(result.best_model_dir, model_dir)
         network = load_network(model_dir)
         kpis = network_kpis(network, [m.data for m in val])
+        network, calibration_seconds = _calibrate(
+            network, [m.data for m in val], cfg["uncertainty"], log
+        )
+        save_spec(network.spec, model_dir)
+        calibration = network.spec.uncertainty
         seconds = time.perf_counter() - start
         states = [t["state"] for t in result.trials]
         mlflow.log_metrics(
@@ -281,6 +320,12 @@ def main(argv: list[str] | None = None) -> int:
                 "n_complete": states.count("COMPLETE"),
                 "n_pruned": states.count("PRUNED"),
                 "search_seconds": seconds,
+                "uncertainty_scale": calibration["scale"],
+                "uncertainty_floor_deg": float(np.degrees(calibration["floor"])),
+                "val_coverage": calibration["fit_interval"]["coverage"],
+                "val_mean_width_deg": calibration["fit_interval"]["mean_width_deg"],
+                "val_anees": calibration["fit_interval"]["anees"],
+                "uncertainty_seconds": calibration_seconds,
             }
         )
         mlflow.log_params({f"best.{k}": v for k, v in result.best_params.items()})
@@ -301,6 +346,7 @@ def main(argv: list[str] | None = None) -> int:
             "n_parameters": n_parameters(network.module),
         },
         "val_kpis_deg": kpis,
+        "uncertainty": {**calibration, "seconds": calibration_seconds},
         "n_train_manoeuvres": len(train),
         "n_val_manoeuvres": len(val),
         "resumed_trials": result.resumed_trials,
@@ -308,6 +354,14 @@ def main(argv: list[str] | None = None) -> int:
         "trials": result.trials,
     }
     report_path.write_text(json.dumps(report, indent=2, default=float))
+    log.info(
+        "%s: val 95 %% interval coverage %.3f, mean width %.3f deg (scale %.3f, floor %.3f deg)",
+        name,
+        calibration["fit_interval"]["coverage"],
+        calibration["fit_interval"]["mean_width_deg"],
+        calibration["scale"],
+        np.degrees(calibration["floor"]),
+    )
     log.info(
         "%s: best trial %d (val loss %.4f), val rmse %.3f deg, rmse_nl %.3f deg, %.0f s",
         name,

@@ -10,6 +10,10 @@ A trained network is a folder ``models/networks/<name>/`` with ``spec.json`` (ar
 input set, normalisation, the LowPass spec, the window) and ``weights.pt`` (the state dict).
 ``predict`` takes a cleaned, unfiltered canonical frame and applies the stored low-pass itself,
 so a new log is seen exactly as the training data was.
+
+``beta_std`` is NaN unless the spec carries an uncertainty calibration
+(pipeline/estimators/uncertainty.py): then it is the spread of seeded MC-dropout passes, scaled
+and floored as fitted on the validation set. ``beta_hat`` is always the eval-mode forward pass.
 """
 
 from __future__ import annotations
@@ -230,6 +234,9 @@ class NetworkSpec:
     y_std: float = 1.0
     lowpass: dict[str, Any] = field(default_factory=lambda: LowPass().to_dict())
     training: dict[str, Any] = field(default_factory=dict)
+    # filled by pipeline.estimators.uncertainty.calibrate_uncertainty; empty: beta_std is NaN
+    # (spec.json files written before this field load with it empty)
+    uncertainty: dict[str, Any] = field(default_factory=dict)
     format: int = SPEC_FORMAT
 
     def __post_init__(self) -> None:
@@ -306,6 +313,73 @@ def padded_windows(x: torch.Tensor, window: int) -> torch.Tensor:
 
 
 PREDICT_CHUNK = 8192
+# rows (passes x samples) per forward of the MC-dropout passes: measured on the rnn (100-80,
+# window 20), 2048 rows ran 20 % faster than 8192, whose (rows, 20, 100) activations spill
+# the cache; the FFNN does not care
+MC_CHUNK_ROWS = 2048
+
+
+class DropoutPasses:
+    """`passes` thinned copies of a module in one batched forward, through hooks on its
+    nn.Dropout layers (the module stays in eval mode, so nothing else changes behaviour).
+
+    Not nn.Dropout in train mode, for two measured reasons: its per-element Bernoulli draws
+    cost ~5x the matrix products of an FFNN pass (98 ms against 15 ms for an 8192 x 250
+    layer), and masks drawn per element depend on the chunking and on what else is in the
+    batch. Here each pass draws one mask per dropout call (per unit, and per time step for an
+    LSTM sequence) from its own seeded generator and applies it to every sample, the inverted
+    scaling of nn.Dropout included; for any one sample the masks have the same distribution as
+    nn.Dropout's, and beta_std becomes a fixed function of the sample's window.
+
+    The first dropout call of a forward branches the batch into the passes (rows b -> passes
+    * b), so everything before it (an FFNN's first layer, an LSTM's first layer over the whole
+    window) is computed once; the modules here keep the batch in the first dimension.
+    """
+
+    def __init__(self, module: nn.Module, passes: int, seed: int, device: torch.device) -> None:
+        self.module = module
+        self.passes = passes
+        self.generator = torch.Generator(device=device).manual_seed(int(seed))
+        self.masks: list[torch.Tensor] = []
+        self.call = 0
+        self.handles: list[Any] = []
+
+    def __enter__(self) -> DropoutPasses:
+        layers = [m for m in self.module.modules() if isinstance(m, nn.Dropout)]
+        if not layers:
+            raise ValueError("the module has no dropout layer: MC dropout has nothing to sample")
+        self.handles = [layer.register_forward_hook(self._hook) for layer in layers]
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for handle in self.handles:
+            handle.remove()
+        self.handles = []
+
+    def run(self, batch: torch.Tensor) -> torch.Tensor:
+        """(passes, b) outputs of the thinned networks for a batch of b inputs."""
+        self.call = 0
+        out = self.module(batch)
+        if self.call == 0 or out.shape[0] != self.passes * batch.shape[0]:
+            raise RuntimeError("no dropout layer ran on the batch: cannot branch the passes")
+        return out.view(self.passes, batch.shape[0])
+
+    def _hook(self, layer: nn.Dropout, inputs: tuple[torch.Tensor, ...], _: torch.Tensor):
+        x = inputs[0]
+        if self.call == 0:
+            x = x.unsqueeze(0).expand(self.passes, *x.shape)
+        else:
+            x = x.reshape(self.passes, -1, *x.shape[1:])
+        if self.call == len(self.masks):
+            # drawn on first use, in forward order, so every chunk of a call meets the same
+            # thinned networks
+            keep = 1.0 - float(layer.p)
+            probs = torch.full((self.passes, 1, *x.shape[2:]), keep, device=x.device)
+            mask = torch.bernoulli(probs, generator=self.generator)
+            self.masks.append(mask / keep if keep > 0 else mask)
+        mask = self.masks[self.call]
+        self.call += 1
+        return (x * mask).reshape(-1, *x.shape[2:])
 
 
 class TrainedNetwork:
@@ -323,18 +397,83 @@ class TrainedNetwork:
         return next(self.module.parameters()).device
 
     def predict(self, frame: pd.DataFrame, source: str = "frame") -> pd.DataFrame:
-        """beta_hat (rad) and beta_std (NaN: no uncertainty yet) for a cleaned, unfiltered
-        canonical frame; the stored low-pass is applied to the inputs first."""
-        filtered = lowpass_frame(frame, self.lowpass, columns=self.spec.inputs)
-        return self.predict_filtered(filtered, source)
+        """beta_hat (rad) and beta_std (rad; NaN when the spec has no uncertainty calibration)
+        for a cleaned, unfiltered canonical frame; the stored low-pass is applied first."""
+        return self.predict_filtered(self.lowpass_inputs(frame), source)
 
     def predict_filtered(self, frame: pd.DataFrame, source: str = "frame") -> pd.DataFrame:
         """The same on a frame whose inputs are already low-passed (the filter stage output)."""
-        x = normalise(frame_inputs(frame, self.spec.inputs, source), self.spec)
-        beta_hat = self.predict_normalised(torch.from_numpy(x)) * self.spec.y_std + self.spec.y_mean
-        return pd.DataFrame(
-            {"beta_hat": beta_hat, "beta_std": np.full(len(frame), np.nan)}, index=frame.index
-        )
+        x = self.normalised_inputs(frame, source)
+        beta_hat = self.predict_normalised(x) * self.spec.y_std + self.spec.y_mean
+        return pd.DataFrame({"beta_hat": beta_hat, "beta_std": self.beta_std(x)}, index=frame.index)
+
+    def lowpass_inputs(self, frame: pd.DataFrame) -> pd.DataFrame:
+        """The frame with this network's input channels low-passed by the stored filter."""
+        return lowpass_frame(frame, self.lowpass, columns=self.spec.inputs)
+
+    def normalised_inputs(self, frame: pd.DataFrame, source: str = "frame") -> torch.Tensor:
+        """(n, F) normalised inputs of a low-passed frame, as the module sees them."""
+        return torch.from_numpy(normalise(frame_inputs(frame, self.spec.inputs, source), self.spec))
+
+    def beta_std(self, x: torch.Tensor) -> np.ndarray:
+        """Calibrated standard deviation (rad) of beta_hat for normalised (n, F) inputs:
+        sqrt(scale^2 var_mc + floor^2); NaN everywhere without a calibration."""
+        calibration = self.spec.uncertainty
+        if not calibration:
+            return np.full(len(x), np.nan)
+        scale, floor = float(calibration["scale"]), float(calibration["floor"])
+        if scale > 0:
+            var = self.mc_variance(
+                x,
+                int(calibration["passes"]),
+                int(calibration["seed"]),
+                int(calibration.get("stride", 1)),
+            )
+        else:
+            # nothing for the passes to add (dropout 0): the floor is the whole std
+            var = np.zeros(len(x))
+        return np.sqrt(scale**2 * var + floor**2)
+
+    @torch.no_grad()
+    def mc_variance(self, x: torch.Tensor, passes: int, seed: int, stride: int = 1) -> np.ndarray:
+        """Variance (rad^2) of beta over `passes` MC-dropout passes for one manoeuvre's
+        normalised (n, F) inputs; with `stride` > 1 it is computed at every stride-th sample
+        (and the last) and interpolated linearly in between.
+
+        Each pass is one thinned network: its dropout masks are drawn once per call from a
+        generator seeded here and shared by all samples (``DropoutPasses``). The module stays
+        in eval mode and the process's RNG is not touched, so the same inputs, passes and
+        seed give the same variance bit for bit whatever ran before.
+        """
+        if passes < 2:
+            raise ValueError(f"MC dropout needs at least 2 passes, got {passes}")
+        if stride < 1:
+            raise ValueError(f"stride must be >= 1, got {stride}")
+        device = self.device
+        windows = padded_windows(x.to(device), self.spec.window)
+        if self.spec.kind == "ffnn":
+            windows = windows[:, 0]
+        n = len(windows)
+        if n == 0:
+            return np.empty(0)
+        at = np.unique(np.r_[np.arange(0, n, stride), n - 1]) if stride > 1 else np.arange(n)
+        if stride > 1:
+            windows = windows[torch.from_numpy(at).to(device)]
+        per_chunk = max(1, MC_CHUNK_ROWS // passes)
+        variance = np.empty(len(at))
+        was_training = self.module.training
+        self.module.eval()
+        try:
+            with DropoutPasses(self.module, passes, seed, device) as dropout:
+                for start in range(0, len(at), per_chunk):
+                    chunk = windows[start : start + per_chunk]
+                    out = dropout.run(chunk).double()
+                    variance[start : start + len(chunk)] = out.var(dim=0).cpu().numpy()
+        finally:
+            self.module.train(was_training)
+        if stride > 1:
+            variance = np.interp(np.arange(n), at, variance)
+        return variance * self.spec.y_std**2
 
     @torch.no_grad()
     def predict_normalised(self, x: torch.Tensor) -> np.ndarray:
@@ -353,9 +492,17 @@ def save_network(network: TrainedNetwork, path: str | Path) -> Path:
     path.mkdir(parents=True, exist_ok=True)
     state = {k: v.detach().cpu() for k, v in network.module.state_dict().items()}
     torch.save(state, path / WEIGHTS_FILE)
-    with (path / SPEC_FILE).open("w") as handle:
-        json.dump(network.spec.to_dict(), handle, indent=2)
+    save_spec(network.spec, path)
     return path
+
+
+def save_spec(spec: NetworkSpec, path: str | Path) -> Path:
+    """Write (or overwrite) only the spec.json of a network folder; the weights stay as they are."""
+    path = Path(path)
+    path.mkdir(parents=True, exist_ok=True)
+    with (path / SPEC_FILE).open("w") as handle:
+        json.dump(spec.to_dict(), handle, indent=2)
+    return path / SPEC_FILE
 
 
 def load_network(path: str | Path, device: str | torch.device = "cpu") -> TrainedNetwork:
@@ -414,6 +561,7 @@ def paper_spec(name: str, lowpass: LowPass | None = None) -> NetworkSpec:
 
 __all__ = [
     "FFNN",
+    "DropoutPasses",
     "HYBRID_VARIANTS",
     "UKF_FEATURES_Y1",
     "UKF_FEATURES_Y2",
@@ -433,5 +581,6 @@ __all__ = [
     "padded_windows",
     "paper_spec",
     "save_network",
+    "save_spec",
     "variant",
 ]

@@ -1,0 +1,193 @@
+"""A standard deviation for the networks' sideslip estimate: MC dropout, calibrated post hoc.
+
+The epistemic part is the spread of ``passes`` forward passes with the dropout layers active
+(Gal and Ghahramani's MC dropout; every trained network here has dropout, and a deep ensemble
+would multiply the search's training time). That spread alone is neither in radians of real
+error nor aware of the noise the network cannot explain, so it is calibrated on held-out
+(validation) manoeuvres:
+
+    beta_std = sqrt(scale^2 * var_mc + floor^2)
+
+with ``scale`` and ``floor`` (rad) maximising the Gaussian likelihood of the validation
+residuals beta - beta_hat, where beta_hat is the deterministic eval-mode prediction. The
+floor carries the homoscedastic part the dropout spread does not see.
+
+Limits: residuals are autocorrelated within a manoeuvre (the effective sample count is far
+smaller than the sample count), and the calibration is marginal over the validation set, not
+conditional on the manoeuvre type or the operating point.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from scipy.optimize import minimize
+
+from pipeline import kpi
+from pipeline.estimators.networks import TrainedNetwork
+from pipeline.schema import REFERENCE
+
+METHOD = "mc_dropout"
+# sized so that evaluating the 23 test manoeuvres (~76k samples) with the four networks stays
+# within ~30 s on a 2-core CPU (docs/networks.md, "Uncertainty"): the ffnn's validation
+# likelihood stopped improving at ~50 passes; an LSTM pass costs ~40x an FFNN one
+DEFAULT_PASSES = {"ffnn": 50, "lstm": 20}
+DEFAULT_SEED = 0
+# the MC variance at every 10th sample (10 Hz), interpolated: the inputs are low-passed at
+# 5 Hz, and on the validation set this moved the MC std by 0.3 % (rnn) and 1.5 % (ffnn) at
+# the 95th percentile, against 13-20 % median seed-to-seed noise, for a tenth of the cost
+DEFAULT_STRIDE = 10
+# bounds of the fit, relative to the residual RMS (floor) or absolute (scale), finite so that
+# a degenerate set cannot run away; the floor does reach its lower bound when the MC spread
+# alone explains the residuals (the LSTMs of the default search)
+_SCALE_BOUNDS = (1e-4, 1e4)
+_FLOOR_BOUNDS = (1e-6, 10.0)
+
+
+def default_passes(kind: str) -> int:
+    """The default number of MC-dropout passes for a network kind (ffnn or lstm)."""
+    if kind not in DEFAULT_PASSES:
+        raise ValueError(f"network kind '{kind}' is not one of {tuple(DEFAULT_PASSES)}")
+    return DEFAULT_PASSES[kind]
+
+
+def fit_calibration(residual: np.ndarray, var_mc: np.ndarray) -> tuple[float, float, float]:
+    """(scale, floor, mean NLL) minimising the Gaussian negative log-likelihood of the
+    residuals (rad) under variances scale^2 var_mc + floor^2 (var_mc in rad^2).
+
+    Without any MC spread the likelihood does not depend on the scale: scale is 0 and the
+    floor is the residual RMS, the closed-form maximum.
+    """
+    residual = np.asarray(residual, dtype=float)
+    var_mc = np.asarray(var_mc, dtype=float)
+    if residual.shape != var_mc.shape or residual.size == 0:
+        raise ValueError(f"residual and var_mc need one non-empty shape: {residual.shape}")
+    if not (np.all(np.isfinite(residual)) and np.all(np.isfinite(var_mc))):
+        raise ValueError("residuals and MC variances must be finite")
+    rms = float(np.sqrt(np.mean(residual**2)))
+    if rms == 0:
+        raise ValueError("residuals are all zero: nothing to calibrate")
+    # in units of the residual RMS, so that both log-parameters start near 0
+    r2 = (residual / rms) ** 2
+    v = np.clip(var_mc, 0.0, None) / rms**2
+    if not np.any(v > 0):
+        return 0.0, rms, _nll(r2, np.ones_like(r2), rms)
+
+    def objective(theta: np.ndarray) -> tuple[float, np.ndarray]:
+        a2, b2 = math.exp(2 * theta[0]), math.exp(2 * theta[1])
+        s2 = a2 * v + b2
+        w = 1.0 / s2 - r2 / s2**2  # d NLL / d s2, times 2
+        value = 0.5 * float(np.mean(np.log(s2) + r2 / s2))
+        grad = np.array([float(np.mean(w * a2 * v)), float(np.mean(w * b2))])
+        return value, grad
+
+    # start by sharing the residual variance equally between the two terms
+    a0 = 0.5 * math.log(0.5 / max(float(np.mean(v)), 1e-300))
+    theta0 = np.array([np.clip(a0, *np.log(_SCALE_BOUNDS)), math.log(math.sqrt(0.5))])
+    bounds = [tuple(np.log(_SCALE_BOUNDS)), tuple(np.log(_FLOOR_BOUNDS))]
+    result = minimize(objective, theta0, jac=True, method="L-BFGS-B", bounds=bounds)
+    scale, floor = math.exp(result.x[0]), math.exp(result.x[1]) * rms
+    return scale, floor, _nll(r2, scale**2 * v + (floor / rms) ** 2, rms)
+
+
+def _nll(r2: np.ndarray, s2: np.ndarray, rms: float) -> float:
+    """Mean Gaussian NLL per sample in radians, from quantities in units of the residual RMS."""
+    return float(0.5 * np.mean(np.log(2 * np.pi * s2 * rms**2) + r2 / s2))
+
+
+def interval_stats(
+    beta: np.ndarray,
+    beta_hat: np.ndarray,
+    beta_std: np.ndarray,
+    confidence: float = 0.95,
+) -> dict[str, float]:
+    """Coverage of beta_hat +- z std (fraction of samples with a finite, positive std),
+    mean interval width (deg) and ANEES, pooled over the samples given (radians in), with the
+    same definitions as the evaluate stage's interval KPIs (pipeline.kpi)."""
+    sums = kpi.manoeuvre_uncertainty(beta, beta_hat, beta_std, confidence)
+    n = sums["n_std"]
+    return {
+        "confidence": float(confidence),
+        "coverage": sums["n_covered"] / n if n else float("nan"),
+        "mean_width_deg": sums["width_sum"] / n if n else float("nan"),
+        "anees": sums["nees_sum"] / n if n else float("nan"),
+        "n": n,
+    }
+
+
+def calibrate_uncertainty(
+    network: TrainedNetwork,
+    frames: Sequence[pd.DataFrame],
+    prefiltered: bool = True,
+    passes: int | None = None,
+    seed: int = DEFAULT_SEED,
+    stride: int = DEFAULT_STRIDE,
+    fitted_on: str = "validation",
+    confidence: float = 0.95,
+) -> TrainedNetwork:
+    """A copy of `network` whose spec.uncertainty holds an MC-dropout calibration fitted on
+    `frames` (manoeuvres with beta and the network's input channels, including the UKF
+    features of an I1U/I2U network): low-passed already (``prefiltered``, the filter stage
+    output) or clean. `passes` defaults to ``default_passes(kind)``; the MC variance is
+    computed at every `stride`-th sample and interpolated (TrainedNetwork.mc_variance), in the
+    calibration as in every later prediction. The weights and beta_hat are unchanged; the
+    calibration set's interval statistics are stored alongside."""
+    if not frames:
+        raise ValueError("calibrate_uncertainty needs at least one manoeuvre")
+    passes = default_passes(network.spec.kind) if passes is None else int(passes)
+    if passes < 2:
+        raise ValueError(f"MC dropout needs at least 2 passes, got {passes}")
+    betas, hats, variances = [], [], []
+    spec = network.spec
+    for k, frame in enumerate(frames):
+        source = f"calibration manoeuvre {k}"
+        if REFERENCE not in frame.columns:
+            raise ValueError(f"{source}: no '{REFERENCE}' column to calibrate against")
+        filtered = frame if prefiltered else network.lowpass_inputs(frame)
+        x = network.normalised_inputs(filtered, source)
+        hats.append(network.predict_normalised(x) * spec.y_std + spec.y_mean)
+        if spec.dropout > 0:
+            variances.append(network.mc_variance(x, passes, seed, stride))
+        else:
+            variances.append(np.zeros(len(x)))
+        betas.append(frame[REFERENCE].to_numpy(dtype=float))
+    beta, beta_hat, var_mc = (np.concatenate(a) for a in (betas, hats, variances))
+    valid = np.isfinite(beta)
+    scale, floor, nll = fit_calibration(beta[valid] - beta_hat[valid], var_mc[valid])
+    beta_std = np.sqrt(scale**2 * var_mc + floor**2)
+    stats = interval_stats(beta[valid], beta_hat[valid], beta_std[valid], confidence)
+    mc_std_deg = np.degrees(np.sqrt(var_mc[valid]))
+    calibration: dict[str, Any] = {
+        "method": METHOD,
+        "passes": passes,
+        "seed": int(seed),
+        "stride": int(stride),
+        "scale": scale,
+        "floor": floor,
+        "fitted_on": fitted_on,
+        "n_manoeuvres": len(frames),
+        "n_samples": int(valid.sum()),
+        "nll": nll,
+        "residual_rms_deg": float(np.degrees(np.sqrt(np.mean((beta - beta_hat)[valid] ** 2)))),
+        "mc_std_median_deg": float(np.median(mc_std_deg)),
+        "mc_std_p95_deg": float(np.percentile(mc_std_deg, 95)),
+        "fit_interval": stats,
+    }
+    out_spec = copy.deepcopy(spec)
+    out_spec.uncertainty = calibration
+    return TrainedNetwork(out_spec, copy.deepcopy(network.module))
+
+
+__all__ = [
+    "DEFAULT_PASSES",
+    "DEFAULT_STRIDE",
+    "calibrate_uncertainty",
+    "default_passes",
+    "fit_calibration",
+    "interval_stats",
+]
