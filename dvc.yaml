@@ -140,6 +140,35 @@ stages:
           persist: true
           cache: false
 
+  hybrid:
+    matrix:
+      estimator: [hybrid, hybrid_tyre]
+    cmd: python -m stages.hybrid ${item.estimator}
+    deps:
+      - data/clean
+      - data/filtered
+      - data/split.json
+      - models/filters
+      - models/networks
+      - reports/search
+      - pipeline/estimators
+      - pipeline/tuning
+      - pipeline/kpi.py
+      - stages/hybrid.py
+      - stages/search.py
+    params:
+      - seed
+      - filter
+      - search
+      - hybrid
+    outs:
+      - models/hybrids/${item.estimator}
+      - reports/hybrid/${item.estimator}.json:
+          cache: false
+      - studies/hybrid/${item.estimator}:
+          persist: true
+          cache: false
+
   evaluate:
     cmd: python -m stages.evaluate
     deps:
@@ -147,6 +176,7 @@ stages:
       - data/split.json
       - models/filters
       - models/networks
+      - models/hybrids
       - pipeline/kpi.py
       - pipeline/evaluate.py
       - pipeline/report.py
@@ -169,12 +199,14 @@ stages:
     metrics:
       - reports/metrics.json:
           cache: false
+      - reports/uncertainty.json:
+          cache: false
 
 plots:
   - Fig6/8 sideslip error distribution:
       x: error_deg
       y:
-        reports/plots/evaluate/error_hist.csv: [ekf, ekf_tyre, ukf, ukf_tyre, ffnn, ffnn_tyre, rnn, rnn_tyre]
+        reports/plots/evaluate/error_hist.csv: [ekf, ekf_tyre, ukf, ukf_tyre, ffnn, ffnn_tyre, rnn, rnn_tyre, hybrid, hybrid_tyre]
   - Fig5 model-based, limit j_turn:
       x: t
       y:
@@ -183,6 +215,14 @@ plots:
       x: t
       y:
         reports/plots/evaluate/jturn_limit.csv: [beta, ffnn, ffnn_tyre, rnn, rnn_tyre]
+  - Hybrids, limit j_turn:
+      x: t
+      y:
+        reports/plots/evaluate/jturn_limit.csv: [beta, ukf_tyre, ffnn_tyre, hybrid, hybrid_tyre]
+  - Calibration of the intervals (observed coverage vs nominal):
+      x: nominal
+      y:
+        reports/plots/evaluate/calibration.csv: [ekf, ekf_tyre, ukf, ukf_tyre, ffnn, ffnn_tyre, rnn, rnn_tyre, hybrid, hybrid_tyre]
   - Fig10 slalom:
       x: t
       y:
@@ -202,4 +242,6 @@ plots:
   - reports/plots/evaluate/fig8.png
   - reports/plots/evaluate/fig9.png
   - reports/plots/evaluate/fig10.png
+  - reports/plots/evaluate/fig11_intervals.png
+  - reports/plots/evaluate/calibration.png
   - reports/plots/dataset_beta_ay.png

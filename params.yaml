@@ -97,9 +97,21 @@ search:               # Bayesian hyper-parameter search of the networks (pipelin
   device: auto        # auto: CUDA when present, else the CPU
   profile: default    # default (fits 12 min on 2 cores) | tiny (smoke test) | paper (full budgets)
 
+hybrid:               # the hybrid estimators (pipeline/estimators/hybrids.py, stages/hybrid.py)
+  storage: null       # the UKF-informed network's search study: null = a journal file; or postgresql://...
+  fusion:             # the network-informed UKF: two-stage BO of its noise on the validation set
+    n_stage1: 14
+    n_stage2: 10
+    cost_nl_weight: 0.5
+    bounds:
+      sigma_vy: [1.0e-7, 0.1]          # m/s per step
+      sigma_r: [1.0e-6, 0.1]           # rad/s per step
+      pseudo_beta_scale: [0.1, 10.0]   # pseudo-measurement std = scale * the network's std
+
 evaluate:
-  estimators: [ekf, ekf_tyre, ukf, ukf_tyre, ffnn, ffnn_tyre, rnn, rnn_tyre]
+  estimators: [ekf, ekf_tyre, ukf, ukf_tyre, ffnn, ffnn_tyre, rnn, rnn_tyre, hybrid, hybrid_tyre]
   ay_nl: 4.0                  # m/s^2, the non-linear region (paper section 4.2)
   bootstrap_resamples: 2000   # resamples over test manoeuvres
   confidence: 0.95
   hist_bin_deg: 0.25          # Fig. 6 and 8
+  interval_confidence: 0.95   # the Gaussian interval whose coverage and width are reported

@@ -25,3 +25,9 @@ search:
   profile: tiny
 evaluate:
   bootstrap_resamples: 200
+hybrid:
+  fusion:
+    n_stage1: 4
+    n_stage2: 3
+    n_startup: 3
+    n_startup_stage2: 2

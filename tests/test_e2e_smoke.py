@@ -124,17 +124,27 @@ def test_every_estimator_is_trained_and_scored(project):
         "ffnn_tyre",
         "rnn",
         "rnn_tyre",
+        "hybrid",
+        "hybrid_tyre",
     }
     for name, kpis in metrics.items():
         assert set(kpis) >= {"rmse", "rmse_nl", "me", "me_nl"}, name
         assert 0 < kpis["rmse"] <= kpis["me"], name
     tables = (project / "reports/kpi_tables.md").read_text()
     assert "EKF Tyre" in tables and "FFNN Tyre" in tables
+    assert "## Table 3" in tables and "Hybrid Tyre - best other" in tables
+    # every estimator states an uncertainty, and its coverage is reported
+    uncertainty = json.loads((project / "reports/uncertainty.json").read_text())
+    assert set(uncertainty) == set(metrics)
+    for name, figures in uncertainty.items():
+        assert 0 <= figures["coverage"] <= 1 and figures["mean_width_deg"] > 0, name
+    choice = json.loads((project / "models/hybrids/hybrid/hybrid.json").read_text())["choice"]
+    assert choice in ("ukf_informed_network", "network_informed_ukf")
     assert (project / "models/vehicle.json").exists()
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("estimator", ["ukf_tyre", "rnn"])
+@pytest.mark.parametrize("estimator", ["ukf_tyre", "rnn", "hybrid_tyre"])
 def test_predict_runs_a_trained_estimator_on_a_raw_log(project, estimator):
     split = json.loads((project / "data/split.json").read_text())
     log = project / "data/raw/proving_ground" / f"{split['test'][0]}.mf4"
@@ -157,6 +167,7 @@ def test_predict_runs_a_trained_estimator_on_a_raw_log(project, estimator):
     prediction = pd.read_csv(out)
     assert {"t", "beta_hat", "beta_std"} <= set(prediction.columns)
     assert len(prediction) > 100 and prediction["beta_hat"].notna().all()
+    assert (prediction["beta_std"] > 0).all()
 
 
 def _evaluations(journal: Path) -> int:

@@ -10,7 +10,7 @@ import pandas as pd
 FILTERS = ("ekf", "ekf_tyre", "ukf", "ukf_tyre")
 NETWORKS = ("ffnn", "ffnn_tyre", "rnn", "rnn_tyre")
 HYBRIDS = ("hybrid", "hybrid_tyre")
-ESTIMATORS = (*FILTERS, *NETWORKS)
+ESTIMATORS = (*FILTERS, *NETWORKS, *HYBRIDS)
 
 
 class Estimator(Protocol):
@@ -31,6 +31,8 @@ def model_path(name: str, models_dir: str | Path = "models") -> Path:
         return models_dir / "filters" / f"{name}.json"
     if name in NETWORKS:
         return models_dir / "networks" / name
+    if name in HYBRIDS:
+        return models_dir / "hybrids" / name
     raise ValueError(f"unknown estimator '{name}'; known: {ESTIMATORS}")
 
 
@@ -42,6 +44,10 @@ def load_estimator(name: str, models_dir: str | Path = "models") -> Estimator:
         from pipeline.estimators.filters import load_filter
 
         return load_filter(path)
+    if name in HYBRIDS:
+        from pipeline.estimators.hybrids import load_hybrid
+
+        return load_hybrid(path)
     from pipeline.estimators.networks import load_network
 
     return load_network(path)
