@@ -2,9 +2,10 @@
 clean as the training data was, check the inputs the estimator needs, estimate, write.
 
 The output has one row per cleaned sample: ``t`` (s from the start of the log, so samples cut
-by cleaning leave a visible offset), ``beta_hat`` and
-``beta_std`` (rad; NaN for the networks, which have no uncertainty), and ``beta`` where the log
-carries a reference.
+by cleaning leave a visible offset), ``beta_hat`` and ``beta_std`` (rad: the filters' from their
+covariance, the networks' from calibrated MC dropout, the hybrids' from their construction;
+NaN only for a network saved without a calibration), and ``beta`` where the log carries a
+reference.
 """
 
 from __future__ import annotations

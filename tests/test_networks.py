@@ -60,7 +60,10 @@ def test_paper_architectures() -> None:
         spec = nets.paper_spec(name)
         module = nets.build_module(spec)
         assert spec.hidden == list(hidden)
-        n_in = 17 if name.endswith("_tyre") else 5
+        # the hybrids' networks read the UKF's 4 (IMU) or 6 (tyre) features as well
+        n_in = (17 if name.endswith("_tyre") else 5) + (
+            (6 if name.endswith("_tyre") else 4) if name.startswith("hybrid") else 0
+        )
         if spec.kind == "ffnn":
             linears = [m for m in module.modules() if isinstance(m, torch.nn.Linear)]
             assert [(m.in_features, m.out_features) for m in linears] == [
