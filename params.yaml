@@ -106,7 +106,8 @@ hybrid:               # the hybrid estimators (pipeline/estimators/hybrids.py, s
     bounds:
       sigma_vy: [1.0e-7, 0.1]          # m/s per step
       sigma_r: [1.0e-6, 0.1]           # rad/s per step
-      pseudo_beta_scale: [0.1, 10.0]   # pseudo-measurement std = scale * the network's std
+      # pseudo-measurement std = scale * the network's std; 0.1 bound the first tuning
+      pseudo_beta_scale: [0.01, 10.0]
 
 evaluate:
   estimators: [ekf, ekf_tyre, ukf, ukf_tyre, ffnn, ffnn_tyre, rnn, rnn_tyre, hybrid, hybrid_tyre]

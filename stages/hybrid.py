@@ -85,7 +85,7 @@ DEFAULTS: dict[str, Any] = {
         "bounds": {
             "sigma_vy": [1.0e-7, 0.1],
             "sigma_r": [1.0e-6, 0.1],
-            "pseudo_beta_scale": [0.1, 10.0],
+            "pseudo_beta_scale": [0.01, 10.0],
         },
     },
 }
@@ -218,8 +218,10 @@ def main(argv: list[str] | None = None) -> int:
         "profile": search_cfg["profile"],
         **{k: v for k, v in cfg.items() if k != "storage"},
     }
+    # the network study depends on its data and search settings, not on the fused filter's
+    study_params = {k: v for k, v in run_params.items() if k != "fusion"}
     fingerprint = tracking.params_digest(
-        {"run": run_params, "data": tracking.files_digest(inputs), "device": device.type}
+        {"run": study_params, "data": tracking.files_digest(inputs), "device": device.type}
     )
     storage = cfg["storage"] or str(Path(cfg["studies_dir"]) / name / "study.journal")
 
