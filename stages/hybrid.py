@@ -11,7 +11,7 @@ the train ids, and chooses between them on the val ids; the test set is never re
 - network_informed_ukf: the better (on val) of the searched networks of the same measurement
   set gives the pseudo-measurement; the fused UKF's sigma_vy, sigma_r and the pseudo-noise
   scale are tuned by two-stage BO on val (the network's errors on train are in-sample and far
-  too small to weigh it by).
+  too small to weigh it by); its covariance std is then recalibrated on val.
 
 Writes models/hybrids/<name>/ and reports/hybrid/<name>.json; logs an MLflow parent run with
 one nested run per search trial.
@@ -304,6 +304,17 @@ def main(argv: list[str] | None = None) -> int:
             SideslipFilter(fused_config, {"pseudo_network": net_name, "tuned_on": "val"}),
             pseudo_net,
         )
+        # its covariance std, recalibrated on val (hybrids.NetworkInformedFilter says why)
+        raw = [fused.fused(m.data, m.manoeuvre_id) for m in clean_val]
+        residual = np.concatenate(
+            [
+                o["beta_hat"].to_numpy() - m.data["beta"].to_numpy()
+                for o, m in zip(raw, clean_val, strict=True)
+            ]
+        )
+        fused = fused.with_std_calibration(
+            residual, np.concatenate([o["filter_beta_std"].to_numpy() for o in raw])
+        )
 
         # ---- choose on the validation set, end to end as evaluate will run them
         candidates = {"ukf_informed_network": ukf_informed, "network_informed_ukf": fused}
@@ -348,6 +359,7 @@ def main(argv: list[str] | None = None) -> int:
             "best_val_cost": tuned.best.value,
             "n_evaluations": len(tuned.evaluated),
             "box_stage2": tuned.box_stage2,
+            "std_calibration": fused.std_calibration,
         },
         "device": str(device),
         "threads": threads,

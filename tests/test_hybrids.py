@@ -100,6 +100,28 @@ def test_the_fused_filter_weighs_the_network_by_its_stated_std(frames):
     assert {"network_beta", "network_beta_std"} <= set(confident.columns)
 
 
+def test_the_fused_filters_std_is_recalibrated_to_its_errors(tmp_path, frames, trained):
+    # a confident network with a bias: the fused covariance claims far too little
+    fused = hybrids.NetworkInformedFilter("hybrid", _ukf(), FakeNetwork(1e-4, offset=0.003))
+    raw = pd.concat([fused.predict(f) for f in frames[:3]])
+    error = np.concatenate([fused.predict(f)["beta_hat"] - f["beta"] for f in frames[:3]])
+    assert np.mean(np.abs(error) <= 1.96 * raw["beta_std"]) < 0.2
+    calibrated = fused.with_std_calibration(error, raw["filter_beta_std"].to_numpy())
+    out = pd.concat([calibrated.predict(f) for f in frames[3:]])
+    held_out = np.concatenate([calibrated.predict(f)["beta_hat"] - f["beta"] for f in frames[3:]])
+    np.testing.assert_array_equal(
+        out["filter_beta_std"], pd.concat([fused.predict(f) for f in frames[3:]])["beta_std"]
+    )
+    assert 0.9 <= np.mean(np.abs(held_out) <= 1.96 * out["beta_std"]) <= 1.0
+    # the calibration travels with the saved candidate
+    hybrids.save_candidate(
+        hybrids.NetworkInformedFilter("hybrid", _ukf(), trained[2], calibrated.std_calibration),
+        tmp_path,
+    )
+    loaded = hybrids.load_candidate("hybrid", "network_informed_ukf", tmp_path)
+    assert loaded.std_calibration == calibrated.std_calibration
+
+
 def test_a_network_without_uncertainty_cannot_inform_the_filter(frames):
     with pytest.raises(ValueError, match="no uncertainty"):
         hybrids.NetworkInformedFilter("hybrid", _ukf(), FakeNetwork(np.nan)).predict(frames[0])

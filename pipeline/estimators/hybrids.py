@@ -15,7 +15,8 @@ Two ways to combine them, both built for every hybrid and chosen between on the 
     The UKF with the network's beta as a pseudo-measurement of h(x) = atan(vy / vx), whose
     noise is the network's own calibrated standard deviation times a tuned scale. The vehicle
     model keeps the estimate consistent with the measured ay and yaw rate; the network pulls it
-    off the model's bias. Uncertainty: the filter's posterior covariance.
+    off the model's bias. Uncertainty: the filter's posterior covariance, recalibrated on the
+    validation set (scale and floor, as the networks' MC dropout).
 
 ``hybrid`` uses the IMU channels and the ``ukf``; ``hybrid_tyre`` adds the wheel forces and uses
 the ``ukf_tyre``. A trained hybrid is a folder ``models/hybrids/<name>/`` with ``hybrid.json``
@@ -49,6 +50,7 @@ from pipeline.signal import LowPass, lowpass_frame
 HYBRID_FILE = "hybrid.json"
 FILTER_FILE = "filter.json"
 NETWORK_DIR = "network"
+CALIBRATION_FILE = "std_calibration.json"
 CANDIDATES = ("ukf_informed_network", "network_informed_ukf")
 
 # feature column -> the filter output column it comes from
@@ -152,15 +154,52 @@ class UKFInformedNetwork:
 
 
 class NetworkInformedFilter:
-    """A tuned UKF that fuses a network's beta as a pseudo-measurement."""
+    """A tuned UKF that fuses a network's beta as a pseudo-measurement.
+
+    Tuned for accuracy, the pseudo-noise scale is a weight rather than a noise (it settles
+    well below 1: the filter follows the network more than the network's std says it
+    should), so the fused covariance understates the error by orders of magnitude. The
+    stated std is therefore recalibrated like the networks': beta_std = sqrt(scale^2 P_beta +
+    floor^2), scale and floor fitted by Gaussian NLL on the validation residuals
+    (`std_calibration`; None: the raw covariance)."""
 
     candidate = "network_informed_ukf"
 
-    def __init__(self, name: str, ukf: SideslipFilter, network: TrainedNetwork) -> None:
+    def __init__(
+        self,
+        name: str,
+        ukf: SideslipFilter,
+        network: TrainedNetwork,
+        std_calibration: dict[str, float] | None = None,
+    ) -> None:
         self.name = name
         self.ukf = ukf
         self.network = network
+        self.std_calibration = dict(std_calibration) if std_calibration else None
         self.needs_tyre_forces = network.needs_tyre_forces or ukf.needs_tyre_forces
+
+    def with_std_calibration(self, residual: np.ndarray, std: np.ndarray) -> NetworkInformedFilter:
+        """A copy whose std is calibrated on these residuals (rad) and raw filter stds."""
+        from pipeline.estimators.uncertainty import fit_calibration
+
+        residual, std = np.asarray(residual, dtype=float), np.asarray(std, dtype=float)
+        ok = np.isfinite(residual) & np.isfinite(std)  # a diverged stretch is not evidence
+        scale, floor, nll = fit_calibration(residual[ok], std[ok] ** 2)
+        calibration = {"scale": scale, "floor": floor, "nll": nll, "n_samples": int(ok.sum())}
+        return NetworkInformedFilter(self.name, self.ukf, self.network, calibration)
+
+    def fused(self, frame: pd.DataFrame, source: str = "frame") -> pd.DataFrame:
+        """The fused filter's output with its raw covariance std."""
+        pseudo = self.pseudo_measurement(frame, source)
+        out = self.ukf.predict(
+            frame,
+            beta_pseudo=pseudo["beta_hat"].to_numpy(dtype=float),
+            beta_pseudo_std=pseudo["beta_std"].to_numpy(dtype=float),
+        )
+        out["network_beta"] = pseudo["beta_hat"].to_numpy()
+        out["network_beta_std"] = pseudo["beta_std"].to_numpy()
+        out["filter_beta_std"] = out["beta_std"].to_numpy()
+        return out
 
     def pseudo_measurement(self, frame: pd.DataFrame, source: str = "frame") -> pd.DataFrame:
         out = self.network.predict(frame, source)
@@ -173,15 +212,13 @@ class NetworkInformedFilter:
         return out
 
     def predict(self, frame: pd.DataFrame, source: str = "frame") -> pd.DataFrame:
-        """beta_hat and beta_std from the fused filter, plus the network's beta and std."""
-        pseudo = self.pseudo_measurement(frame, source)
-        out = self.ukf.predict(
-            frame,
-            beta_pseudo=pseudo["beta_hat"].to_numpy(dtype=float),
-            beta_pseudo_std=pseudo["beta_std"].to_numpy(dtype=float),
-        )
-        out["network_beta"] = pseudo["beta_hat"].to_numpy()
-        out["network_beta_std"] = pseudo["beta_std"].to_numpy()
+        """beta_hat from the fused filter and beta_std (calibrated when a calibration is
+        stored), plus the network's beta and std and the filter's raw std."""
+        out = self.fused(frame, source)
+        if self.std_calibration is not None:
+            scale, floor = self.std_calibration["scale"], self.std_calibration["floor"]
+            raw = out["filter_beta_std"].to_numpy()
+            out["beta_std"] = np.sqrt(scale**2 * raw**2 + floor**2)
         return out
 
 
@@ -197,6 +234,9 @@ def save_candidate(estimator: Hybrid, folder: str | Path) -> Path:
     folder.mkdir(parents=True, exist_ok=True)
     save_filter(estimator.ukf.config, folder / FILTER_FILE, estimator.ukf.extras)
     save_network(estimator.network, folder / NETWORK_DIR)
+    calibration = getattr(estimator, "std_calibration", None)
+    if calibration is not None:
+        (folder / CALIBRATION_FILE).write_text(json.dumps(calibration, indent=2) + "\n")
     return folder
 
 
@@ -206,6 +246,9 @@ def load_candidate(name: str, candidate: str, folder: str | Path) -> Hybrid:
     folder = Path(folder)
     ukf = load_filter(folder / FILTER_FILE)
     network = load_network(folder / NETWORK_DIR)
+    if candidate == "network_informed_ukf" and (folder / CALIBRATION_FILE).exists():
+        calibration = json.loads((folder / CALIBRATION_FILE).read_text())
+        return NetworkInformedFilter(name, ukf, network, calibration)
     return _CLASSES[candidate](name, ukf, network)
 
 
