@@ -2,7 +2,8 @@
 
 Figures: repro_total_s (target <= 25 min on 2 cores), repro_noop_s (a second repro with
 nothing changed, target <= 5 s), and from the run's own reports: tune_total_s (the four tune
-stages), search_total_s (the four searches), evaluate_s (wall time of the evaluate stage).
+stages), search_total_s (the four searches), hybrid_total_s (the two hybrid stages),
+evaluate_s (wall time of the evaluate stage).
 Baseline for the ratio: the duration of the simulated driving, so repro_realtime_factor says
 how many seconds of driving the whole pipeline handles per wall second.
 
@@ -61,6 +62,10 @@ def run(noop_repeats: int = 3) -> dict[str, float]:
             json.loads(p.read_text()).get("seconds", 0.0)
             for p in (root / "reports/search").glob("*.json")
         )
+        hybrid = sum(
+            json.loads(p.read_text()).get("seconds", 0.0)
+            for p in (root / "reports/hybrid").glob("*.json")
+        )
         evaluate = re.findall(r"wrote reports/ in ([0-9.]+) s", log)
         driving = float(
             pd.read_parquet(root / "data/canonical/manifest.parquet")["duration_s"].sum()
@@ -71,6 +76,7 @@ def run(noop_repeats: int = 3) -> dict[str, float]:
             "repro_realtime_factor": driving / total,
             "tune_total_s": tune,
             "search_total_s": search,
+            "hybrid_total_s": hybrid,
         }
         if evaluate:
             figures["evaluate_s"] = float(evaluate[-1])
