@@ -186,6 +186,28 @@ def _evaluations(journal: Path) -> int:
 
 
 @pytest.mark.slow
+def test_a_hybrid_worker_joins_the_finished_study_and_writes_nothing(project):
+    model = project / "models/hybrids/hybrid/hybrid.json"
+    before = model.read_text()
+    journal = project / "studies/hybrid/hybrid/study.journal"
+
+    def n_trials() -> int:
+        from pipeline.tuning.search import open_storage
+
+        storage = open_storage(str(journal))
+        return sum(len(storage.get_all_trials(s._study_id)) for s in storage.get_all_studies())
+
+    trials = n_trials()
+    assert trials > 0
+    python = str(Path(DVC).parent / "python")
+    proc = _run([python, "-m", "stages.hybrid", "hybrid", "--worker"], project)
+    assert "holds its budget" in proc.stdout + proc.stderr
+    assert "trials to run" not in proc.stdout + proc.stderr
+    assert model.read_text() == before
+    assert n_trials() == trials
+
+
+@pytest.mark.slow
 def test_kill_9_during_tune_then_repro_resumes_without_redoing_trials(project):
     import signal
     import time
