@@ -70,16 +70,26 @@ def _oracle_sigma(nom, dforce, flag, c: FilterConfig):
     return max(sigma, 1e-3 * nom), flag
 
 
-def _filterpy_run(c: FilterConfig, frame: pd.DataFrame):
-    """The same model, noise, inputs and adaptation run through filterpy."""
+def filterpy_oracle(
+    c: FilterConfig,
+    frame: pd.DataFrame,
+    beta_pseudo: np.ndarray | None = None,
+    beta_pseudo_std: np.ndarray | None = None,
+) -> dict[str, np.ndarray]:
+    """The same model, noise, inputs and adaptation run through filterpy: beta, its std, the
+    adaptation flags and filterpy's `.y` after each update; with a pseudo-measurement, that is
+    a second, scalar filterpy update of the same filter object."""
     kind = c.kind
     nz = kind.nz
     p = c.vehicle.packed()
     dt = c.dt
+    n = len(frame)
     delta = frame["delta"].to_numpy()
     vx = frame["vx"].to_numpy()
     fyf, fyr = axle_lateral_forces(frame)
     zs = np.column_stack([frame["ay"], frame["yaw_rate"], fyf, fyr])[:, :nz]
+    if beta_pseudo is None:
+        beta_pseudo = beta_pseudo_std = np.full(n, np.nan)
 
     def fx(x, dt_, d, v):
         return np.array(transition(x[0], x[1], d, v, p, dt_))
@@ -94,22 +104,30 @@ def _filterpy_run(c: FilterConfig, frame: pd.DataFrame):
         measurement_jacobian(x[0], x[1], d, v, p, out, nz)
         return out[:nz]
 
-    x0 = np.array([0.0, zs[0, 1]])
-    P0 = np.diag([c.p0_vy**2, c.p0_r**2])
-    Q = np.diag([c.sigma_vy**2, c.sigma_r**2])
+    def h_beta(x, v):
+        return np.array([math.atan2(x[0], v)])
+
+    def h_beta_jac(x, v):
+        return np.array([[v / (v * v + x[0] * x[0]), 0.0]])
+
     r_nom = np.array([c.sigma_ay, c.sigma_yaw_rate, c.sigma_fy_front, c.sigma_fy_rear])[:nz]
     if kind.is_ukf:
         points = MerweScaledSigmaPoints(2, alpha=c.ukf_alpha, beta=c.ukf_beta, kappa=c.ukf_kappa)
         kf = UnscentedKalmanFilter(2, nz, dt, hx=hx, fx=fx, points=points)
     else:
         kf = ExtendedKalmanFilter(2, nz)
-    kf.x = x0.copy()
-    kf.P = P0.copy()
-    kf.Q = Q
+    kf.x = np.array([0.0, zs[0, 1]])
+    kf.P = np.diag([c.p0_vy**2, c.p0_r**2])
+    kf.Q = np.diag([c.sigma_vy**2, c.sigma_r**2])
     flags = [False, False]
-    beta = np.empty(len(frame))
-    out_flags = np.zeros((len(frame), 2))
-    for k in range(len(frame)):
+    out = {
+        "beta": np.empty(n),
+        "beta_std": np.empty(n),
+        "innov": np.full((n, 4), np.nan),
+        "innov_beta": np.full(n, np.nan),
+        "flags": np.zeros((n, 2)),
+    }
+    for k in range(n):
         if k == 0:
             if kind.is_ukf:
                 kf.sigmas_f = points.sigma_points(kf.x, kf.P)
@@ -134,9 +152,30 @@ def _filterpy_run(c: FilterConfig, frame: pd.DataFrame):
             kf.update(zs[k], R=R, d=delta[k], v=vx[k])
         else:
             kf.update(zs[k], hjac, hx, R=R, args=(delta[k], vx[k]), hx_args=(delta[k], vx[k]))
-        beta[k] = math.atan2(kf.x[0], vx[k])
-        out_flags[k] = flags
-    return beta, out_flags
+        out["innov"][k, :nz] = kf.y
+        b, s = beta_pseudo[k], beta_pseudo_std[k]
+        if np.isfinite(b) and s > 0:
+            z_beta = np.array([b])
+            # a matrix R: a scalar would be expanded to the filter's dim_z (nz) by filterpy
+            R_beta = np.array([[(c.pseudo_beta_scale * s) ** 2]])
+            if kind.is_ukf:
+                # sigma points of the posterior of the first update (its own update used the
+                # prior's)
+                kf.sigmas_f = points.sigma_points(kf.x, kf.P)
+                kf.update(z_beta, R=R_beta, hx=h_beta, v=vx[k])
+            else:
+                kf.update(z_beta, h_beta_jac, h_beta, R=R_beta, args=(vx[k],), hx_args=(vx[k],))
+            out["innov_beta"][k] = kf.y[0]
+        out["flags"][k] = flags
+        out["beta"][k] = math.atan2(kf.x[0], vx[k])
+        out["beta_std"][k] = abs(vx[k] / (vx[k] ** 2 + kf.x[0] ** 2)) * math.sqrt(kf.P[0, 0])
+    return out
+
+
+def _filterpy_run(c: FilterConfig, frame: pd.DataFrame):
+    """beta and the adaptation flags of the filterpy oracle."""
+    out = filterpy_oracle(c, frame)
+    return out["beta"], out["flags"]
 
 
 @pytest.mark.parametrize("name", list(KINDS))

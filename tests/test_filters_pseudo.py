@@ -8,12 +8,10 @@ import math
 import numpy as np
 import pandas as pd
 import pytest
-from filterpy.kalman import ExtendedKalmanFilter, MerweScaledSigmaPoints, UnscentedKalmanFilter
 
 from pipeline.estimators.filters import (
     INNOVATION_COLUMNS,
     KINDS,
-    FilterConfig,
     SideslipFilter,
     evaluate,
     load_filter,
@@ -22,13 +20,9 @@ from pipeline.estimators.filters import (
 )
 from pipeline.schema import DataError, axle_lateral_forces
 from pipeline.vehicle import (
-    measurement,
-    measurement_jacobian,
     synthetic_frame,
-    transition,
-    transition_jacobian,
 )
-from tests.test_filters import MODEL, TRUTH, _config, _oracle_sigma
+from tests.test_filters import MODEL, TRUTH, _config, filterpy_oracle
 
 MEASURED = ("innov_ay", "innov_yaw_rate", "innov_fy_front", "innov_fy_rear")
 
@@ -52,105 +46,6 @@ def _network_like(frame: pd.DataFrame, seed: int = 0) -> tuple[np.ndarray, np.nd
     return beta, std
 
 
-def _filterpy_run(
-    c: FilterConfig,
-    frame: pd.DataFrame,
-    beta_pseudo: np.ndarray | None = None,
-    beta_pseudo_std: np.ndarray | None = None,
-) -> dict[str, np.ndarray]:
-    """tests/test_filters.py's oracle, recording filterpy's `.y` after each update, and with the
-    pseudo-measurement as a second, scalar filterpy update of the same filter object."""
-    kind = c.kind
-    nz = kind.nz
-    p = c.vehicle.packed()
-    dt = c.dt
-    n = len(frame)
-    delta = frame["delta"].to_numpy()
-    vx = frame["vx"].to_numpy()
-    fyf, fyr = axle_lateral_forces(frame)
-    zs = np.column_stack([frame["ay"], frame["yaw_rate"], fyf, fyr])[:, :nz]
-    if beta_pseudo is None:
-        beta_pseudo = beta_pseudo_std = np.full(n, np.nan)
-
-    def fx(x, dt_, d, v):
-        return np.array(transition(x[0], x[1], d, v, p, dt_))
-
-    def hx(x, d, v):
-        out = np.empty(4)
-        measurement(x[0], x[1], d, v, p, out, nz)
-        return out[:nz]
-
-    def hjac(x, d, v):
-        out = np.empty((4, 2))
-        measurement_jacobian(x[0], x[1], d, v, p, out, nz)
-        return out[:nz]
-
-    def h_beta(x, v):
-        return np.array([math.atan2(x[0], v)])
-
-    def h_beta_jac(x, v):
-        return np.array([[v / (v * v + x[0] * x[0]), 0.0]])
-
-    r_nom = np.array([c.sigma_ay, c.sigma_yaw_rate, c.sigma_fy_front, c.sigma_fy_rear])[:nz]
-    if kind.is_ukf:
-        points = MerweScaledSigmaPoints(2, alpha=c.ukf_alpha, beta=c.ukf_beta, kappa=c.ukf_kappa)
-        kf = UnscentedKalmanFilter(2, nz, dt, hx=hx, fx=fx, points=points)
-    else:
-        kf = ExtendedKalmanFilter(2, nz)
-    kf.x = np.array([0.0, zs[0, 1]])
-    kf.P = np.diag([c.p0_vy**2, c.p0_r**2])
-    kf.Q = np.diag([c.sigma_vy**2, c.sigma_r**2])
-    flags = [False, False]
-    out = {
-        "beta": np.empty(n),
-        "beta_std": np.empty(n),
-        "innov": np.full((n, 4), np.nan),
-        "innov_beta": np.full(n, np.nan),
-    }
-    for k in range(n):
-        if k == 0:
-            if kind.is_ukf:
-                kf.sigmas_f = points.sigma_points(kf.x, kf.P)
-        elif kind.is_ukf:
-            kf.predict(d=delta[k - 1], v=vx[k - 1])
-        else:
-            A = np.empty((2, 2))
-            transition_jacobian(kf.x[0], kf.x[1], delta[k - 1], vx[k - 1], p, dt, A)
-            kf.F = A
-            x_next = fx(kf.x, dt, delta[k - 1], vx[k - 1])
-            kf.predict_x = lambda u=0, _x=x_next: setattr(kf, "x", _x)
-            kf.predict()
-        sig = r_nom.copy()
-        if kind.tyre:
-            h_prior = hx(kf.x, delta[k], vx[k])
-            for j in range(2):
-                sig[2 + j], flags[j] = _oracle_sigma(
-                    r_nom[2 + j], abs(zs[k, 2 + j] - h_prior[2 + j]), flags[j], c
-                )
-        R = np.diag(sig**2)
-        if kind.is_ukf:
-            kf.update(zs[k], R=R, d=delta[k], v=vx[k])
-        else:
-            kf.update(zs[k], hjac, hx, R=R, args=(delta[k], vx[k]), hx_args=(delta[k], vx[k]))
-        out["innov"][k, :nz] = kf.y
-        b, s = beta_pseudo[k], beta_pseudo_std[k]
-        if np.isfinite(b) and s > 0:
-            z_beta = np.array([b])
-            # a matrix R: a scalar would be expanded to the filter's dim_z (nz) by filterpy
-            R_beta = np.array([[(c.pseudo_beta_scale * s) ** 2]])
-            if kind.is_ukf:
-                # sigma points of the posterior of the first update (its own update used the
-                # prior's)
-                kf.sigmas_f = points.sigma_points(kf.x, kf.P)
-                kf.update(z_beta, R=R_beta, hx=h_beta, v=vx[k])
-            else:
-                kf.update(z_beta, h_beta_jac, h_beta, R=R_beta, args=(vx[k],), hx_args=(vx[k],))
-            out["innov_beta"][k] = kf.y[0]
-        out["beta"][k] = math.atan2(kf.x[0], vx[k])
-        out["beta_std"][k] = abs(vx[k] / (vx[k] ** 2 + kf.x[0] ** 2)) * math.sqrt(kf.P[0, 0])
-    return out
-
-
 def _assert_innovations(ours: pd.DataFrame, ref: dict[str, np.ndarray], nz: int) -> None:
     for j, col in enumerate(MEASURED):
         got = ours[col].to_numpy()
@@ -166,7 +61,7 @@ def _assert_innovations(ours: pd.DataFrame, ref: dict[str, np.ndarray], nz: int)
 def test_innovations_equal_filterpy_y(name: str, frame: pd.DataFrame) -> None:
     c = _config(name)
     ours = SideslipFilter(c).predict(frame)
-    ref = _filterpy_run(c, frame)
+    ref = filterpy_oracle(c, frame)
     assert list(ours.columns[-5:]) == list(INNOVATION_COLUMNS)
     _assert_innovations(ours, ref, c.kind.nz)
     assert np.isnan(ours["innov_beta"]).all()
@@ -179,7 +74,7 @@ def test_pseudo_update_matches_filterpy_sequential_update(name: str, frame: pd.D
     c = _config(name).with_tuned({"pseudo_beta_scale": 1.5})
     bp, bps = _network_like(frame)
     ours = SideslipFilter(c).predict(frame, bp, bps)
-    ref = _filterpy_run(c, frame, bp, bps)
+    ref = filterpy_oracle(c, frame, bp, bps)
     assert np.isfinite(ours["beta_hat"]).all()
     assert np.max(np.abs(ours["beta_hat"].to_numpy() - ref["beta"])) <= 1e-10
     np.testing.assert_allclose(ours["beta_std"], ref["beta_std"], rtol=1e-8, atol=0)
