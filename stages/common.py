@@ -6,6 +6,7 @@ import argparse
 import copy
 import json
 import logging
+import shutil
 import sys
 from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
@@ -90,3 +91,18 @@ def study_parser(
         "stage outputs (the `dvc repro` run of the stage does that)",
     )
     return parser
+
+
+def write_skipped(
+    name: str, reason: str, model_dir: Path, marker: str, report_path: Path, log: logging.Logger
+) -> int:
+    """A stage whose model is a folder, skipped (e.g. a tyre variant on data without forces):
+    the folder holds only `marker` with the reason, the report says the same; exit code 0."""
+    log.warning("%s: %s", name, reason)
+    if model_dir.exists():
+        shutil.rmtree(model_dir)
+    model_dir.mkdir(parents=True)
+    blob = {"estimator": name, "skipped": reason}
+    (model_dir / marker).write_text(json.dumps(blob))
+    report_path.write_text(json.dumps(blob, indent=2))
+    return 0

@@ -36,6 +36,7 @@ from pipeline import kpi, tracking
 from pipeline.estimators.filters import SideslipFilter, load_filter, pack
 from pipeline.estimators.hybrids import (
     COMBINATIONS,
+    HYBRID_FILE,
     NetworkInformedFilter,
     UKFInformedNetwork,
     hybrid_variant,
@@ -50,6 +51,7 @@ from pipeline.estimators.networks import (
     n_parameters,
 )
 from pipeline.estimators.uncertainty import calibrate_uncertainty
+from pipeline.evaluate import evaluate
 from pipeline.io.canonical import read_dataset, read_split
 from pipeline.schema import has_tyre_forces
 from pipeline.signal import LowPass
@@ -58,9 +60,16 @@ from pipeline.tuning.search import run_search
 from pipeline.tuning.storage import make_storage
 from pipeline.tuning.tsbo import TSBOSettings, tsbo
 from stages import search as search_stage
-from stages.common import deep_merge, load_params, setup_logging, study_parser, write_json
+from stages.common import (
+    deep_merge,
+    load_params,
+    setup_logging,
+    study_parser,
+    write_json,
+    write_skipped,
+)
 
-SKIPPED_FILE = "hybrid.json"
+SKIPPED_FILE = HYBRID_FILE  # a skipped hybrid is a folder whose hybrid.json says why
 
 DEFAULTS: dict[str, Any] = {
     "clean_dir": "data/clean",
@@ -95,25 +104,18 @@ def settings(params: dict[str, Any]) -> dict[str, Any]:
     return deep_merge(DEFAULTS, params.get("hybrid"))
 
 
-def val_scores(estimator, clean_val, confidence: float = 0.95) -> dict[str, float]:
-    """The four KPIs (mean over manoeuvres, deg) and the 95 % interval coverage and width of
-    an estimator run end to end on cleaned validation manoeuvres, as evaluate runs it."""
-    rows, sums = [], {c: 0.0 for c in kpi.UNCERTAINTY_COLUMNS}
-    for m in clean_val:
-        out = estimator.predict(m.data, m.manoeuvre_id)
-        beta = m.data["beta"].to_numpy()
-        rows.append(kpi.manoeuvre_kpis(beta, out["beta_hat"].to_numpy(), m.data["ay"].to_numpy()))
-        unc = kpi.manoeuvre_uncertainty(
-            beta, out["beta_hat"].to_numpy(), out["beta_std"].to_numpy(), confidence
-        )
-        for c in sums:
-            sums[c] += unc[c]
+def val_scores(estimator, manoeuvres, confidence: float = 0.95) -> dict[str, float]:
+    """The four KPIs (mean over manoeuvres, deg) and the pooled 95 % interval coverage and
+    width of an estimator run end to end on cleaned manoeuvres, as evaluate runs it."""
+    table = evaluate(
+        {estimator.name: estimator}, manoeuvres, progress=False, interval_confidence=confidence
+    ).per_manoeuvre
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # no non-linear samples: NaN
-        scores = {k: float(np.nanmean([r[k] for r in rows])) for k in kpi.KPIS}
-    n = sums["n_std"]
-    scores["coverage"] = sums["n_covered"] / n if n else math.nan
-    scores["mean_width_deg"] = sums["width_sum"] / n if n else math.nan
+        scores = {k: float(np.nanmean(table[k])) for k in kpi.KPIS}
+    n = table["n_std"].sum()
+    scores["coverage"] = float(table["n_covered"].sum() / n) if n else math.nan
+    scores["mean_width_deg"] = float(table["width_sum"].sum() / n) if n else math.nan
     return scores
 
 
@@ -134,16 +136,6 @@ def pick_network(combo, cfg: dict[str, Any], log) -> str:
     best = min(scored, key=scored.get)
     log.info("pseudo-measurement network: %s (val scores %s)", best, scored)
     return best
-
-
-def skip(name: str, reason: str, model_dir: Path, report_path: Path, log) -> int:
-    log.warning("%s: %s", name, reason)
-    if model_dir.exists():
-        shutil.rmtree(model_dir)
-    model_dir.mkdir(parents=True)
-    (model_dir / SKIPPED_FILE).write_text(json.dumps({"estimator": name, "skipped": reason}))
-    report_path.write_text(json.dumps({"estimator": name, "skipped": reason}, indent=2))
-    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -170,10 +162,11 @@ def main(argv: list[str] | None = None) -> int:
     clean_train = read_dataset(clean_dir, split["train"])
     clean_val = read_dataset(clean_dir, split["val"])
     if combo.tyre and not all(has_tyre_forces(m.data) for m in (*clean_train, *clean_val)):
-        return skip(
+        return write_skipped(
             name,
             "no (complete) wheel-force channels: tyre hybrid skipped",
             model_dir,
+            SKIPPED_FILE,
             report_path,
             log,
         )

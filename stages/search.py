@@ -38,7 +38,7 @@ from pipeline.io.canonical import read_dataset, read_split
 from pipeline.schema import has_tyre_forces
 from pipeline.signal import LowPass
 from pipeline.tuning.search import SearchBudget, network_kpis, run_search
-from stages.common import deep_merge, load_params, setup_logging, study_parser
+from stages.common import deep_merge, load_params, setup_logging, study_parser, write_skipped
 
 SKIPPED_FILE = "skipped.json"
 
@@ -239,13 +239,7 @@ def main(argv: list[str] | None = None) -> int:
     val = read_dataset(data_dir, split["val"])
     if variant(name).needs_tyre_forces and not all(has_tyre_forces(m.data) for m in (*train, *val)):
         reason = "the dataset has no (complete) wheel-force channels: tyre variant skipped"
-        log.warning("%s: %s", name, reason)
-        if model_dir.exists():
-            shutil.rmtree(model_dir)
-        model_dir.mkdir(parents=True)
-        (model_dir / SKIPPED_FILE).write_text(json.dumps({"skipped": reason}))
-        report_path.write_text(json.dumps({"estimator": name, "skipped": reason}, indent=2))
-        return 0
+        return write_skipped(name, reason, model_dir, SKIPPED_FILE, report_path, log)
 
     threads = configure_torch(cfg["threads"])
     device = default_device() if cfg["device"] == "auto" else torch.device(cfg["device"])
