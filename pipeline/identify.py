@@ -21,7 +21,7 @@ soft-L1 loss keeps kerb strikes and sensor spikes from pulling the fit.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -34,6 +34,7 @@ from pipeline.signal import LowPass, lowpass
 from pipeline.vehicle import Vehicle
 
 METHODS = ("auto", "forces", "imu")
+TYRE_FIELDS = ("c_front", "c_rear", "mu")  # the identified Vehicle fields
 
 
 @dataclass(frozen=True)
@@ -135,10 +136,31 @@ def dugoff_vec(t: np.ndarray, c: float, mu_fz: float) -> np.ndarray:
     return np.where(linear, c * t, np.sign(t) * mu_fz - mu_fz**2 / (4.0 * c * safe_t))
 
 
+def _axle_stats(t: np.ndarray, f: np.ndarray, c: float, mu_fz: float) -> dict[str, float]:
+    pred = dugoff_vec(t, c, mu_fz)
+    err = pred - f
+    ss_tot = float(np.sum((f - f.mean()) ** 2))
+    return {
+        "rmse_n": float(np.sqrt(np.mean(err**2))),
+        "r2": float(1.0 - np.sum(err**2) / ss_tot) if ss_tot > 0 else math.nan,
+        "saturated_fraction": float(np.mean(2.0 * c * np.abs(t) > mu_fz)),
+        "max_abs_slip_deg": float(np.degrees(np.arctan(np.max(np.abs(t))))),
+    }
+
+
 def fit(
-    samples: AxleSamples, vehicle: Vehicle, settings: IdentifySettings
+    samples: AxleSamples,
+    vehicle: Vehicle,
+    settings: IdentifySettings,
+    fixed: Mapping[str, float] | None = None,
 ) -> tuple[Vehicle, dict[str, Any]]:
-    """Least-squares (C_front, C_rear, mu) of the Dugoff axle model; fit statistics."""
+    """Least-squares (C_front, C_rear, mu) of the Dugoff axle model; fit statistics. The
+    fields in `fixed` (of TYRE_FIELDS) are held at the given values and only the others are
+    fitted (all fixed: only the statistics of those values)."""
+    fixed = {k: float(v) for k, v in (fixed or {}).items()}
+    unknown = sorted(set(fixed) - set(TYRE_FIELDS))
+    if unknown:
+        raise ValueError(f"fixed tyre parameter '{unknown[0]}' is not one of {TYRE_FIELDS}")
     tan_f, tan_r, fy_f, fy_r = samples.arrays()
     if tan_f.size < 20:
         raise DataError(
@@ -169,9 +191,18 @@ def fit(
         ]
     )
     scale = np.array([1e5, 1e5, 1.0])
+    lower = np.array([lo_c, lo_c, lo_mu])
+    upper = np.array([hi_c, hi_c, hi_mu])
+    free = np.array([k not in fixed for k in TYRE_FIELDS])
+    held = np.array([fixed.get(k, 0.0) for k in TYRE_FIELDS])
+
+    def unpack(z: np.ndarray) -> np.ndarray:
+        values = held.copy()
+        values[free] = z * scale[free]
+        return values
 
     def residuals(z: np.ndarray) -> np.ndarray:
-        c_f, c_r, mu = z * scale
+        c_f, c_r, mu = unpack(z)
         return np.concatenate(
             [
                 (dugoff_vec(tan_f, c_f, mu * fz_f) - fy_f) / fz_f,
@@ -179,41 +210,37 @@ def fit(
             ]
         )
 
-    result = least_squares(
-        residuals,
-        x0 / scale,
-        loss="soft_l1",
-        f_scale=0.05,
-        bounds=(np.array([lo_c, lo_c, lo_mu]) / scale, np.array([hi_c, hi_c, hi_mu]) / scale),
-    )
-    c_f, c_r, mu = result.x * scale
-    # parameter standard errors from the Gauss-Newton covariance of the (robust) fit
-    dof = max(result.fun.size - 3, 1)
-    s2 = 2.0 * result.cost / dof
-    try:
-        cov = np.linalg.inv(result.jac.T @ result.jac) * s2
-        std = np.sqrt(np.clip(np.diag(cov), 0, None)) * scale
-    except np.linalg.LinAlgError:
-        std = np.full(3, np.nan)
-
-    def axle_stats(t, f, c, mu_fz):
-        pred = dugoff_vec(t, c, mu_fz)
-        err = pred - f
-        ss_tot = float(np.sum((f - f.mean()) ** 2))
-        return {
-            "rmse_n": float(np.sqrt(np.mean(err**2))),
-            "r2": float(1.0 - np.sum(err**2) / ss_tot) if ss_tot > 0 else math.nan,
-            "saturated_fraction": float(np.mean(2.0 * c * np.abs(t) > mu_fz)),
-            "max_abs_slip_deg": float(np.degrees(np.arctan(np.max(np.abs(t))))),
-        }
+    std = np.full(3, np.nan)
+    if free.any():
+        result = least_squares(
+            residuals,
+            x0[free] / scale[free],
+            loss="soft_l1",
+            f_scale=0.05,
+            bounds=(lower[free] / scale[free], upper[free] / scale[free]),
+        )
+        c_f, c_r, mu = unpack(result.x)
+        converged = bool(result.success)
+        # parameter standard errors from the Gauss-Newton covariance of the (robust) fit
+        dof = max(result.fun.size - int(free.sum()), 1)
+        s2 = 2.0 * result.cost / dof
+        try:
+            cov = np.linalg.inv(result.jac.T @ result.jac) * s2
+            std[free] = np.sqrt(np.clip(np.diag(cov), 0, None)) * scale[free]
+        except np.linalg.LinAlgError:
+            pass
+    else:
+        c_f, c_r, mu = held
+        converged = True
 
     identified = replace(vehicle, c_front=float(c_f), c_rear=float(c_r), mu=float(mu))
     stats = {
         "n_samples": int(tan_f.size),
-        "converged": bool(result.success),
-        "front": axle_stats(tan_f, fy_f, c_f, mu * fz_f),
-        "rear": axle_stats(tan_r, fy_r, c_r, mu * fz_r),
-        "std": {"c_front": float(std[0]), "c_rear": float(std[1]), "mu": float(std[2])},
+        "converged": converged,
+        "front": _axle_stats(tan_f, fy_f, c_f, mu * fz_f),
+        "rear": _axle_stats(tan_r, fy_r, c_r, mu * fz_r),
+        # held parameters have no standard error
+        "std": {k: float(std[i]) for i, k in enumerate(TYRE_FIELDS) if free[i]},
     }
     return identified, stats
 
@@ -222,10 +249,18 @@ def identify(
     frames: Iterable[tuple[str, pd.DataFrame]],
     vehicle: Vehicle,
     settings: IdentifySettings | None = None,
+    overrides: Mapping[str, float] | None = None,
 ) -> tuple[Vehicle, dict[str, Any]]:
     """Identify (C_front, C_rear, mu) on training manoeuvres; returns the vehicle with them and
-    a report (method, sample counts, fit statistics)."""
+    a report (method, sample counts, fit statistics).
+
+    `overrides` (Vehicle fields c_front, c_rear, mu -> value, e.g. from a tyre test) replace
+    the identified values in the returned vehicle. The free identification still runs and
+    stays the report's top level; report["overrides"] has the given, identified and used
+    values, the parameters refitted with the overrides held (a friction given, the cornering
+    stiffnesses are refitted for it) and the fit statistics of the used values."""
     settings = settings or IdentifySettings()
+    overrides = {k: float(v) for k, v in (overrides or {}).items()}
     frames = list(frames)
     if not frames:
         raise DataError("training set", None, "no manoeuvres to identify the tyres on")
@@ -238,6 +273,9 @@ def identify(
             raise DataError(missing[0], "fy_*", "method 'forces' needs wheel force transducers")
     samples, counts = collect(frames, vehicle, settings, method)
     identified, stats = fit(samples, vehicle, settings)
+    used = identified
+    if overrides:
+        used, used_stats = fit(samples, vehicle, settings, fixed=overrides)
     description = {
         "forces": "least squares of measured axle lateral forces (fy_fl+fy_fr, fy_rl+fy_rr) "
         "against slip angles from the reference beta and measured yaw rate",
@@ -254,4 +292,12 @@ def identify(
             k: (list(v) if isinstance(v, tuple) else v) for k, v in settings.__dict__.items()
         },
     }
-    return identified, report
+    if overrides:
+        report["overrides"] = {
+            "given": overrides,
+            "identified": {k: getattr(identified, k) for k in TYRE_FIELDS},
+            "used": {k: getattr(used, k) for k in TYRE_FIELDS},
+            "refitted": [k for k in TYRE_FIELDS if k not in overrides],
+            **{k: used_stats[k] for k in ("converged", "front", "rear", "std")},
+        }
+    return used, report

@@ -36,6 +36,9 @@ import pandas as pd
 
 GRAVITY = 9.80665
 VX_MIN = 1.0  # m/s; the data are cleaned to vx >= 2.5 m/s, this only guards the division
+# the paper's BMW 3 series (section 2.3): the car the defaults are for; tuning bounds in newtons
+# scale with mass / REFERENCE_MASS (pipeline.tuning.objective)
+REFERENCE_MASS = 1970.0  # kg
 
 # indices into the packed vehicle parameter vector
 P_MASS, P_IZZ, P_LF, P_LR, P_C_FRONT, P_C_REAR, P_MU, P_FZ_FRONT, P_FZ_REAR = range(9)
@@ -46,7 +49,7 @@ N_VEHICLE_PARAMS = 9
 class Vehicle:
     """Chassis (from params.yaml `vehicle:`) and axle tyre parameters (from `identify`)."""
 
-    mass: float = 1970.0
+    mass: float = REFERENCE_MASS
     izz: float = 3498.0
     lf: float = 1.47
     lr: float = 1.41
@@ -88,8 +91,89 @@ class Vehicle:
 
     @classmethod
     def from_dict(cls, values: Mapping[str, float]) -> Vehicle:
-        known = {k: float(values[k]) for k in cls.__dataclass_fields__ if k in values}
-        return cls(**known)
+        """The inverse of `to_dict` (models/vehicle.json, a filter's JSON); missing fields take
+        the defaults, an unknown one is an error."""
+        unknown = sorted(set(values) - set(cls.__dataclass_fields__))
+        if unknown:
+            raise ValueError(
+                f"vehicle: unknown field '{unknown[0]}' (known: {', '.join(cls.__dataclass_fields__)})"
+            )
+        return cls(**{k: float(v) for k, v in values.items()})
+
+
+# ------------------------------------------------------------- the car from params.yaml
+
+# params.yaml `vehicle:` keys -> unit; mass, lf and lr are required, the others may be null
+VEHICLE_PARAMS: dict[str, str] = {
+    "mass": "kg",
+    "izz": "kg m^2, yaw inertia; null: izz_approximation",
+    "lf": "m, CG to front axle",
+    "lr": "m, CG to rear axle",
+    "cf": "N/rad, front axle cornering stiffness; null: identified",
+    "cr": "N/rad, rear axle cornering stiffness; null: identified",
+    "mu": "friction coefficient of both axles; null: identified",
+}
+REQUIRED_VEHICLE_PARAMS = ("mass", "lf", "lr")
+# params key -> Vehicle field, for the tyre values that otherwise come from identification
+TYRE_OVERRIDES = {"cf": "c_front", "cr": "c_rear", "mu": "mu"}
+# keys someone describing another car is likely to try, and why the code has no use for them
+_NOT_USED = {
+    "steering_ratio": "canonical delta is the road-wheel angle; a steering-wheel angle is "
+    "converted once, at ingest, by the channel map (delta: {..., scale: 1 / ratio})",
+    "track_f": "the single-track model has no track width",
+    "track_r": "the single-track model has no track width",
+    "wheel_radius": "no estimator or identification uses the wheel speeds",
+}
+
+
+def izz_approximation(mass: float, lf: float, lr: float, dynamic_index: float = 1.0) -> float:
+    """Yaw inertia [kg m^2] from mass and axle distances when it is not known: the dynamic
+    index k^2 / (lf lr) (k the yaw radius of gyration) is close to 1 for passenger cars, so
+    Izz ~ dynamic_index * m lf lr. (The paper's BMW: 3498 kg m^2 stated, 4083 approximated,
+    i.e. a dynamic index of 0.86.)"""
+    return dynamic_index * mass * lf * lr
+
+
+@dataclass(frozen=True)
+class VehicleParams:
+    """A `vehicle:` section read and checked: the chassis (with the default tyre, replaced by
+    identification), where izz came from, and the tyre values that override identification."""
+
+    chassis: Vehicle
+    izz_approximated: bool
+    overrides: dict[str, float]  # Vehicle field (c_front, c_rear, mu) -> value
+
+
+def vehicle_from_params(section: Mapping[str, object] | None) -> VehicleParams:
+    """Build the vehicle from params.yaml's `vehicle:` mapping (keys VEHICLE_PARAMS). Unknown
+    keys, missing required ones and non-positive values are errors naming the key."""
+    section = dict(section or {})
+    for key in section:
+        if key not in VEHICLE_PARAMS:
+            hint = f": {_NOT_USED[key]}" if key in _NOT_USED else ""
+            raise ValueError(
+                f"params vehicle: unknown key '{key}'{hint} (known: {', '.join(VEHICLE_PARAMS)})"
+            )
+    for key in REQUIRED_VEHICLE_PARAMS:
+        if section.get(key) is None:
+            raise ValueError(f"params vehicle: '{key}' ({VEHICLE_PARAMS[key]}) must be set")
+    values: dict[str, float] = {}
+    for key, value in section.items():
+        if value is None:
+            continue
+        try:
+            number = float(value)  # type: ignore[arg-type]
+        except (TypeError, ValueError):
+            raise ValueError(f"params vehicle: '{key}' must be a number, got {value!r}") from None
+        if not (math.isfinite(number) and number > 0):
+            raise ValueError(f"params vehicle: '{key}' must be finite and > 0, got {value!r}")
+        values[key] = number
+    approximated = "izz" not in values
+    if approximated:
+        values["izz"] = izz_approximation(values["mass"], values["lf"], values["lr"])
+    chassis = Vehicle(**{k: values[k] for k in ("mass", "izz", "lf", "lr")})
+    overrides = {name: values[key] for key, name in TYRE_OVERRIDES.items() if key in values}
+    return VehicleParams(chassis, approximated, overrides)
 
 
 @nb.njit(cache=True, inline="always")

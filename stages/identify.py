@@ -2,7 +2,8 @@
 
 Reads data/clean and data/split.json (train ids only), the `vehicle:` and `identify:` sections
 of params.yaml; writes models/vehicle.json (chassis, identified tyre, method, fit statistics)
-and logs it to MLflow.
+and logs it to MLflow. `vehicle.izz: null` takes the approximation m lf lr; `vehicle.cf`, `cr`,
+`mu` (when set) replace the identified values, which are still identified and reported.
 
     python -m stages.identify [--params params.yaml]
 """
@@ -17,7 +18,7 @@ from typing import Any
 from pipeline import tracking
 from pipeline.identify import IdentifySettings, identify
 from pipeline.io.canonical import read_frames, read_split
-from pipeline.vehicle import Vehicle
+from pipeline.vehicle import Vehicle, vehicle_from_params
 from stages.common import load_params, setup_logging
 
 # until params.yaml has an `identify:` section these are the defaults (merged key by key)
@@ -47,7 +48,14 @@ def main(argv: list[str] | None = None) -> int:
     log = setup_logging("identify")
     params = load_params(args.params)
     cfg = settings(params)
-    chassis = Vehicle.from_dict(params.get("vehicle") or {})
+    car = vehicle_from_params(params.get("vehicle"))
+    chassis = car.chassis
+    if car.izz_approximated:
+        log.info(
+            "vehicle.izz is null: yaw inertia approximated as mass lf lr = %.0f kg m^2 "
+            "(dynamic index 1; docs/filters.md, 'Another car')",
+            chassis.izz,
+        )
     split = read_split(cfg["split"])
     data_dir = Path(cfg["data_dir"])
     log.info("identifying tyres on %d training manoeuvres in %s", len(split["train"]), data_dir)
@@ -62,22 +70,39 @@ def main(argv: list[str] | None = None) -> int:
         mu_bounds=tuple(cfg["mu_bounds"]),
         c_bounds=tuple(cfg["c_bounds"]),
     )
-    vehicle, report = identify(frames.items(), chassis, fit_settings)
+    vehicle, report = identify(frames.items(), chassis, fit_settings, car.overrides)
+    identified = report.get("overrides", {}).get("identified") or {
+        k: getattr(vehicle, k) for k in ("c_front", "c_rear", "mu")
+    }
     log.info(
         "method %s on %d samples: C_front %.0f N/rad, C_rear %.0f N/rad, mu %.3f; "
         "R2 front %.3f rear %.3f",
         report["method"],
         report["n_samples"],
-        vehicle.c_front,
-        vehicle.c_rear,
-        vehicle.mu,
+        identified["c_front"],
+        identified["c_rear"],
+        identified["mu"],
         report["front"]["r2"],
         report["rear"]["r2"],
     )
+    if car.overrides:
+        used = report["overrides"]
+        log.info(
+            "params vehicle overrides %s: using C_front %.0f N/rad, C_rear %.0f N/rad, mu %.3f "
+            "(refitted: %s); R2 front %.3f rear %.3f",
+            ", ".join(f"{k} {v:g}" for k, v in car.overrides.items()),
+            vehicle.c_front,
+            vehicle.c_rear,
+            vehicle.mu,
+            ", ".join(used["refitted"]) or "none",
+            used["front"]["r2"],
+            used["rear"]["r2"],
+        )
     out = Path(cfg["out"])
     out.parent.mkdir(parents=True, exist_ok=True)
     blob = {
         "vehicle": vehicle.to_dict(),
+        "izz_source": "approximation mass lf lr" if car.izz_approximated else "params",
         "identification": report,
         "train_manoeuvres": len(split["train"]),
     }
@@ -93,6 +118,8 @@ def main(argv: list[str] | None = None) -> int:
                 "c_front": vehicle.c_front,
                 "c_rear": vehicle.c_rear,
                 "mu": vehicle.mu,
+                **{f"identified_{k}": v for k, v in identified.items()},
+                "izz": vehicle.izz,
                 "r2_front": report["front"]["r2"],
                 "r2_rear": report["rear"]["r2"],
                 "rmse_front_n": report["front"]["rmse_n"],

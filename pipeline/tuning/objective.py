@@ -21,8 +21,12 @@ from pipeline.estimators.filters import (
     evaluate,
     kpis,
 )
+from pipeline.vehicle import REFERENCE_MASS
 
-# default log-scaled search bounds; r_max's upper bound is set from the nominal force noise.
+# default log-scaled search bounds, for the paper's BMW (REFERENCE_MASS); r_max's upper bound
+# is set from the nominal force noise. The bounds in newtons (FORCE_BOUNDS) follow the car:
+# search_space scales them by mass / REFERENCE_MASS, since axle forces and their model mismatch
+# grow with the axle loads.
 # Measured on the 216-manoeuvre set (docs/filters.md, "What the tuning finds"): the training
 # cost has an interior minimum in sigma_r near 3e-4 rad/s per step and falls monotonically to a
 # plateau as sigma_vy -> 0 (flat below ~1e-5 m/s per step); the former lower bound 1e-4 sat on
@@ -35,6 +39,7 @@ DEFAULT_BOUNDS: dict[str, tuple[float, float]] = {
     "r_max": (1.0, 1000.0),  # N, capped below the nominal sigma (see search_space)
     "slope": (20.0, 5000.0),  # N
 }
+FORCE_BOUNDS = ("tr", "r_max", "slope")  # in N: scaled with the vehicle's mass
 
 # observation noise is fixed from sensor statistics (the paper's method) unless one of these is
 # given bounds in params.yaml tune.bounds: then it is tuned too (sigma_fy: both axles; *_tyre
@@ -42,14 +47,28 @@ DEFAULT_BOUNDS: dict[str, tuple[float, float]] = {
 OPTIONAL_NOISE = ("sigma_ay", "sigma_yaw_rate", "sigma_fy")
 
 
+def default_bounds(mass: float = REFERENCE_MASS) -> dict[str, tuple[float, float]]:
+    """DEFAULT_BOUNDS for a car of `mass` kg: the force bounds (FORCE_BOUNDS) times
+    mass / REFERENCE_MASS (exactly DEFAULT_BOUNDS for the paper's 1970 kg)."""
+    if not (math.isfinite(mass) and mass > 0):
+        raise ValueError(f"vehicle mass must be finite and > 0, got {mass}")
+    ratio = mass / REFERENCE_MASS
+    return {
+        k: (lo * ratio, hi * ratio) if k in FORCE_BOUNDS else (lo, hi)
+        for k, (lo, hi) in DEFAULT_BOUNDS.items()
+    }
+
+
 def search_space(
     config: FilterConfig, bounds: Mapping[str, Sequence[float]] | None = None
 ) -> dict[str, tuple[float, float]]:
-    """The tuned parameters of this estimator with their log-scaled bounds. The reduction
-    r_max is capped at 95 % of the smaller nominal force sigma (the lower bound of sigma_fy
-    when that is tuned), so that Eq. 6 cannot drive a sigma to zero or below on the box."""
+    """The tuned parameters of this estimator with their log-scaled bounds: `default_bounds`
+    for the config's vehicle mass, under the given `bounds` (absolute, not scaled). The
+    reduction r_max is capped at 95 % of the smaller nominal force sigma (the lower bound of
+    sigma_fy when that is tuned), so that Eq. 6 cannot drive a sigma to zero or below on the
+    box."""
     user = {k: tuple(map(float, v)) for k, v in (bounds or {}).items()}
-    merged = {**DEFAULT_BOUNDS, **user}
+    merged = {**default_bounds(config.vehicle.mass), **user}
     names = PROCESS_NOISE + (ADAPTATION if config.kind.tyre else ())
     names += tuple(k for k in OPTIONAL_NOISE if k in user and (k != "sigma_fy" or config.kind.tyre))
     space = {k: merged[k] for k in names}
