@@ -14,6 +14,8 @@ and the lateral tyre forces together, a sensor spike in one channel only.
 
 from __future__ import annotations
 
+from collections import Counter
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -209,7 +211,7 @@ def clean_manoeuvre(
 
     valid_runs = _runs(~invalid)
     if not valid_runs:
-        report.excluded = "no sample left (speed below threshold or invalid throughout)"
+        report.excluded = _nothing_valid(slow, cfg)
         return None, report
     start, end = max(valid_runs, key=lambda r: r[1] - r[0])
     lost_elsewhere = int((~invalid).sum()) - (end - start)
@@ -229,6 +231,27 @@ def clean_manoeuvre(
     out[TIME] = out[TIME] - out[TIME].iloc[0]
     report.n_out = len(out)
     if len(out) < cfg.min_samples:
-        report.excluded = f"only {len(out)} samples left, fewer than min_samples={cfg.min_samples}"
+        # the count is n_out: the reason reads the same for every manoeuvre, for the summary
+        report.excluded = f"too short (fewer than min_samples={cfg.min_samples} samples left)"
         return None, report
     return out, report
+
+
+def _nothing_valid(slow: np.ndarray, cfg: CleanConfig) -> str:
+    """Why no sample of a manoeuvre is valid, in words that read the same for every manoeuvre
+    it applies to (so that a summary can count them); `slow` marks the samples at or below
+    vx_min, the other invalid ones are in NaN stretches too long to bridge."""
+    too_slow = f"speed at or below vx_min={cfg.vx_min} m/s"
+    nan = f"NaN stretches longer than max_gap_s={cfg.max_gap_s} s"
+    if slow.all():
+        return f"no sample left ({too_slow} throughout)"
+    if not slow.any():
+        return f"no sample left ({nan} throughout)"
+    return f"no sample left ({too_slow}, or {nan}, throughout)"
+
+
+def exclusion_summary(excluded: Mapping[str, str | None]) -> str:
+    """One line for a dataset cleaning left empty: how many manoeuvres each reason excluded."""
+    reasons = Counter(r for r in excluded.values() if r)
+    parts = [f"{n} {reason}" for reason, n in reasons.most_common()]
+    return f"no manoeuvre left after cleaning: all {len(excluded)} excluded, " + "; ".join(parts)

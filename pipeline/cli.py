@@ -44,7 +44,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     for noisy in ("numba", "matplotlib"):
         logging.getLogger(noisy).setLevel(logging.WARNING)
     # imported here: torch and numba take seconds, `sideslip --help` should not
-    from pipeline.predict import output_format, predict_log, write_prediction
+    from pipeline.predict import ModelUnavailable, output_format, predict_log, write_prediction
 
     try:
         output_format(args.out)
@@ -52,7 +52,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             args.estimator, args.log, args.channel_map, args.models, CleanConfig(vx_min=args.vx_min)
         )
         path = write_prediction(result.frame, args.out)
-    except (DataError, FileNotFoundError) as err:
+    except (DataError, FileNotFoundError, ModelUnavailable) as err:
         print(f"sideslip predict: error: {err}", file=sys.stderr)
         return 2
     print(f"{path}: {len(result.frame)} samples of beta_hat from {args.estimator}")

@@ -18,7 +18,12 @@ import numpy as np
 import pandas as pd
 
 from pipeline.clean import CleanConfig, CleanReport, clean_manoeuvre
-from pipeline.estimators.registry import Estimator, load_estimator
+from pipeline.estimators.registry import (
+    Estimator,
+    load_estimator,
+    model_path,
+    not_applicable_reason,
+)
 from pipeline.io.channel_map import ChannelMap, load_channel_map
 from pipeline.io.logs import read_log
 from pipeline.schema import IMU, REFERENCE, TIME, WHEEL_FORCES, DataError
@@ -27,6 +32,35 @@ log = logging.getLogger(__name__)
 
 OUTPUT_FORMATS = (".parquet", ".csv")
 _LOG_TIME = "t_log"  # log time, carried through cleaning (which restarts t at zero)
+
+
+class ModelUnavailable(Exception):
+    """The project has no usable model of the estimator asked for; the message says why."""
+
+
+def unavailable_reason(name: str, models_dir: str | Path = "models") -> str | None:
+    """Why `name` cannot run in this project (no model, or its stage did not build one), or
+    None when its model is there."""
+    path = model_path(name, models_dir)
+    if not path.exists():
+        return f"no trained '{name}' at {path} (run its stage: dvc repro)"
+    return not_applicable_reason(name, models_dir)
+
+
+def load_model(name: str, models_dir: str | Path = "models") -> Estimator:
+    """The trained estimator, or ModelUnavailable with one line saying why there is none."""
+    reason = unavailable_reason(name, models_dir)
+    if reason:
+        raise ModelUnavailable(f"{name} is not available in this project: {reason}")
+    try:
+        return load_estimator(name, models_dir)
+    except DataError:
+        raise
+    except (OSError, ValueError, LookupError) as err:  # a model file that is damaged
+        raise ModelUnavailable(
+            f"{name} is not available in this project: its model at "
+            f"{model_path(name, models_dir)} cannot be loaded ({err})"
+        ) from err
 
 
 @dataclass
@@ -86,13 +120,28 @@ def predict_log(
     source = str(log_path)
     if not Path(log_path).exists():
         raise DataError(source, None, "log file not found")
-    estimator = load_estimator(estimator_name, models_dir)
+    estimator = load_model(estimator_name, models_dir)
     channel_map = load_channel_map(channel_map_path)
-    raw = read_log(log_path, channel_map)
+    clean = clean or CleanConfig()
+    # no repairs: a log cut short or with text in a numeric cell is an error here
+    raw = read_log(log_path, channel_map, max_gap_s=clean.max_gap_s)
     raw[_LOG_TIME] = raw[TIME]
-    frame, report = clean_manoeuvre(raw, clean or CleanConfig())
+    for gap in raw.attrs.get("time_gaps", []):
+        log.warning(
+            "%s: no sample from %.3f s to %.3f s (log time) in %s: not interpolated, cut",
+            source,
+            gap["start_s"],
+            gap["end_s"],
+            gap["channels"],
+        )
+    frame, report = clean_manoeuvre(raw, clean)
     if frame is None:
-        raise DataError(source, None, f"nothing left after cleaning: {report.excluded}")
+        raise DataError(
+            source,
+            None,
+            f"nothing left after cleaning: {report.excluded} "
+            f"({report.n_out} of {report.n_in} samples)",
+        )
     removed = report.n_in - report.n_out
     if removed:
         log.info(

@@ -32,25 +32,52 @@ def _round_half_up(x: float) -> int:
     return int(np.floor(x + 0.5))
 
 
+def _esc_stratum(value: object) -> str:
+    """The ESC stratum of a manifest value; a missing setting (None or NaN) is a stratum of its
+    own, not dropped (pandas' groupby drops NaN keys)."""
+    return "None" if pd.isna(value) else str(bool(value))
+
+
+def _counts(n: int, cfg: SplitConfig) -> tuple[int, int]:
+    """Test and validation counts of a type with n manoeuvres: the rounded shares."""
+    n_test = _round_half_up(cfg.test * n)
+    n_val = _round_half_up(cfg.val * n)
+    if n >= 3 and cfg.train > 0:
+        # a type with few runs still trains on at least one
+        n_val = min(n_val, n - n_test - 1)
+    return n_test, n_val
+
+
+def _fill_empty_subsets(plan: list[list], cfg: SplitConfig) -> None:
+    """A small campaign (each type's share rounding to zero) still gets a validation and a test
+    manoeuvre wherever its fractions ask for them: one moves from the largest training part, so
+    long as that leaves training one. In place on [order, n_test, n_val] entries."""
+    for index, fraction in ((1, cfg.test), (2, cfg.val)):
+        if fraction <= 0 or any(entry[index] for entry in plan):
+            continue
+        entry = max(plan, key=lambda e: len(e[0]) - e[1] - e[2])
+        if len(entry[0]) - entry[1] - entry[2] >= 2:
+            entry[index] += 1
+
+
 def split_manoeuvres(manifest: pd.DataFrame, cfg: SplitConfig, seed: int) -> dict[str, list[str]]:
     """{"train", "val", "test"}: sorted manoeuvre ids, disjoint, covering the manifest."""
     rng = np.random.default_rng(seed)
-    out: dict[str, list[str]] = {"train": [], "val": [], "test": []}
-    for _, group in manifest.sort_values("manoeuvre_id").groupby("type", sort=True):
+    plan: list[list] = []  # per type: [order, n_test, n_val]
+    manifest = manifest.sort_values("manoeuvre_id")
+    for _, group in manifest.groupby("type", sort=True, dropna=False):
         strata = []
-        for _, esc_group in group.groupby(group["esc"].astype(str), sort=True):
+        for _, esc_group in group.groupby(group["esc"].map(_esc_stratum), sort=True):
             ids = list(esc_group["manoeuvre_id"])
             rng.shuffle(ids)
             strata.append(ids)
         # interleave the ESC strata, longest first, so any prefix is balanced
         strata.sort(key=len, reverse=True)
         order = [ids[i] for i in range(max(map(len, strata))) for ids in strata if i < len(ids)]
-        n = len(order)
-        n_test = _round_half_up(cfg.test * n)
-        n_val = _round_half_up(cfg.val * n)
-        if n >= 3 and cfg.train > 0:
-            # a type with few runs still trains on at least one
-            n_val = min(n_val, n - n_test - 1)
+        plan.append([order, *_counts(len(order), cfg)])
+    _fill_empty_subsets(plan, cfg)
+    out: dict[str, list[str]] = {"train": [], "val": [], "test": []}
+    for order, n_test, n_val in plan:
         out["test"] += order[:n_test]
         out["val"] += order[n_test : n_test + n_val]
         out["train"] += order[n_test + n_val :]

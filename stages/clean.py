@@ -8,9 +8,10 @@ import pandas as pd
 from tqdm import tqdm
 
 from pipeline import tracking
-from pipeline.clean import CleanConfig, clean_manoeuvre
+from pipeline.clean import CleanConfig, clean_manoeuvre, exclusion_summary
 from pipeline.dataset import dataset_summary, plot_beta_ay
 from pipeline.io.canonical import content_hash, read_frames, read_manifest, write_dataset
+from pipeline.schema import DataError
 from stages.common import load_params, run_stage, setup_logging, write_json
 
 IN_DIR = Path("data/canonical")
@@ -26,6 +27,8 @@ def main() -> None:
     cfg = CleanConfig(**params["clean"])
     manifest = read_manifest(IN_DIR)
     frames = read_frames(IN_DIR)
+    if not frames:
+        raise DataError(str(IN_DIR), None, "no manoeuvres to clean (the ingest stage wrote none)")
     cleaned: dict[str, pd.DataFrame] = {}
     per_manoeuvre = {}
     for manoeuvre_id, frame in tqdm(frames.items(), desc="clean"):
@@ -35,12 +38,6 @@ def main() -> None:
             log.warning("%s excluded: %s", manoeuvre_id, report.excluded)
         else:
             cleaned[manoeuvre_id] = out
-    kept = manifest[manifest["manoeuvre_id"].isin(cleaned)].copy()
-    kept["n_samples"] = [len(cleaned[i]) for i in kept["manoeuvre_id"]]
-    kept["duration_s"] = kept["n_samples"] / cfg.sample_rate_hz
-    kept["content_hash"] = [content_hash(cleaned[i]) for i in kept["manoeuvre_id"]]
-    write_dataset(OUT_DIR, kept, cleaned)
-
     totals: dict[str, dict[str, int]] = {}
     for entry in per_manoeuvre.values():
         for channel, reasons in entry["removed"].items():
@@ -60,6 +57,13 @@ def main() -> None:
         "manoeuvres": per_manoeuvre,
     }
     write_json(REPORT, summary)
+    if not cleaned:  # the report just written has every manoeuvre's reason
+        raise DataError(str(IN_DIR), None, f"{exclusion_summary(excluded)}; details in {REPORT}")
+    kept = manifest[manifest["manoeuvre_id"].isin(cleaned)].copy()
+    kept["n_samples"] = [len(cleaned[i]) for i in kept["manoeuvre_id"]]
+    kept["duration_s"] = kept["n_samples"] / cfg.sample_rate_hz
+    kept["content_hash"] = [content_hash(cleaned[i]) for i in kept["manoeuvre_id"]]
+    write_dataset(OUT_DIR, kept, cleaned)
     write_json(DATASET, dataset_summary(cleaned, kept))
     plot_beta_ay(cleaned, FIGURE)
     log.info(

@@ -11,6 +11,7 @@ from tqdm import tqdm
 
 from pipeline import tracking
 from pipeline.io.canonical import content_hash, read_frames, read_manifest, write_dataset
+from pipeline.schema import DataError
 from pipeline.signal import LowPass, lowpass_frame
 from stages.common import load_params, run_stage, setup_logging, write_json
 
@@ -24,6 +25,8 @@ def main() -> None:
     params = load_params()
     spec = LowPass(**params["filter"])
     manifest = read_manifest(IN_DIR)
+    if manifest.empty:
+        raise DataError(str(IN_DIR), None, "no manoeuvres to filter (the clean stage kept none)")
     frames = {
         i: lowpass_frame(f, spec) for i, f in tqdm(read_frames(IN_DIR).items(), desc="filter")
     }

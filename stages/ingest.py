@@ -12,6 +12,7 @@ from pipeline import tracking
 from pipeline.clean import CleanConfig
 from pipeline.ingest import (
     IngestReport,
+    file_warnings,
     ingest_file,
     list_logs,
     manifest_row,
@@ -27,54 +28,60 @@ OUT_DIR = Path("data/canonical")
 REPORT = Path("reports/ingest.json")
 
 
-def _ingest_one(args: tuple) -> tuple[str, pd.DataFrame | None, dict]:
-    path, channel_map, rate_hz, despike = args
+def _ingest_one(args: tuple) -> tuple[str, pd.DataFrame | None, dict, DataError | None]:
+    path, channel_map, rate_hz, despike, max_gap_s, lenient = args
     try:
-        frame, entry = ingest_file(path, channel_map, rate_hz, despike)
-        return path.name, frame, entry
-    except DataError as err:
-        return path.name, None, {"error": str(err)}
+        frame, entry = ingest_file(path, channel_map, rate_hz, despike, max_gap_s, lenient)
+        return path.name, frame, entry, None
+    except DataError as err:  # comes back whole (DataError pickles its fields)
+        return path.name, None, {"error": str(err)}, err
 
 
 def main() -> None:
     log = setup_logging("ingest")
     params = load_params()
     cfg = params["ingest"]
-    log_dir = Path(cfg["log_dir"])
-    channel_map = load_channel_map(cfg["channel_map"])
-    catalogue_path = log_dir / cfg["catalogue"]
+    source = params["data"]
+    log_dir = Path(source["log_dir"])
+    channel_map = load_channel_map(source["channel_map"])
+    catalogue_path = log_dir / source["catalogue"]
     catalogue = read_catalogue(catalogue_path)
-    logs = list_logs(log_dir, cfg["catalogue"])
+    logs = list_logs(log_dir, source["catalogue"])
     report = IngestReport()
     rows = match_catalogue(logs, catalogue, str(catalogue_path), report)
     rate_hz = float(cfg["sample_rate_hz"])
     on_error = cfg.get("on_error", "fail")
-    log.info("ingesting %d logs from %s with %s", len(rows), log_dir, cfg["channel_map"])
+    if on_error not in ("fail", "skip"):
+        raise DataError("params.yaml", None, f"ingest.on_error is '{on_error}', not fail or skip")
+    log.info("ingesting %d logs from %s with %s", len(rows), log_dir, source["channel_map"])
 
     # channels logged faster than 100 Hz are despiked at their own rate, with clean's thresholds
     despike = CleanConfig(**params["clean"]) if cfg.get("despike_fast_channels", True) else None
-    jobs = [(log_dir / f, channel_map, rate_hz, despike) for f in rows["file"]]
+    # a hole in time longer than clean.max_gap_s is left invalid, never interpolated; skip
+    # mode also keeps the complete rows of a CSV cut short (each repair is a warning)
+    max_gap_s = float(params["clean"]["max_gap_s"])
+    lenient = on_error == "skip"
+    jobs = [(log_dir / f, channel_map, rate_hz, despike, max_gap_s, lenient) for f in rows["file"]]
     frames: dict[str, pd.DataFrame] = {}
     manifest = []
     with ProcessPoolExecutor(max_workers=int(cfg.get("workers", 2))) as pool:
         results = list(
             tqdm(pool.map(_ingest_one, jobs, chunksize=4), total=len(jobs), desc="ingest")
         )
-    for (_, row), (name, frame, entry) in zip(rows.iterrows(), results, strict=True):
+    errors = []
+    for (_, row), (name, frame, entry, error) in zip(rows.iterrows(), results, strict=True):
         report.files[name] = entry
-        if frame is None:
+        if error is not None:
             if on_error == "fail":
-                raise DataError(str(log_dir / name), None, entry["error"].split(": ", 1)[-1])
-            report.warn(f"skipped: {entry['error']}")
+                raise error
+            errors.append(error)
+            report.warn(f"skipped: {error}")
             continue
-        for column, count in entry["nan_samples"].items():
-            report.warn(
-                f"{log_dir / name}, channel '{column}': {count} NaN samples (cleaned later)"
-            )
+        for message in file_warnings(log_dir / name, entry):
+            report.warn(message)
         frames[row["manoeuvre_id"]] = frame
         manifest.append(manifest_row(row, frame, rate_hz))
     manifest_df = pd.DataFrame(manifest)
-    write_dataset(OUT_DIR, manifest_df, frames)
     n_skipped = len(rows) - len(frames)
     spikes = {}
     for entry in report.files.values():
@@ -91,6 +98,14 @@ def main() -> None:
             "files": report.files,
         },
     )
+    if not frames:  # the report above says why for every log
+        raise DataError(
+            str(log_dir),
+            None,
+            f"nothing ingested: all {len(rows)} logs skipped (ingest.on_error: skip), e.g. "
+            f"{errors[0]}; every reason is in {REPORT}",
+        )
+    write_dataset(OUT_DIR, manifest_df, frames)
     log.info(
         "wrote %d manoeuvres (%.1f min) to %s; %d skipped",
         len(frames),
@@ -98,7 +113,9 @@ def main() -> None:
         OUT_DIR,
         n_skipped,
     )
-    with tracking.stage_run("ingest", params=cfg, inputs=[log_dir, Path(cfg["channel_map"])]):
+    with tracking.stage_run(
+        "ingest", params={**source, **cfg}, inputs=[log_dir, Path(source["channel_map"])]
+    ):
         tracking.log_dataset(manifest_df, "canonical", str(OUT_DIR), "ingest")
         tracking.log_metrics(
             {

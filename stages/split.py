@@ -6,6 +6,7 @@ from pathlib import Path
 
 from pipeline import tracking
 from pipeline.io.canonical import read_manifest
+from pipeline.schema import DataError
 from pipeline.split import SplitConfig, split_manoeuvres
 from stages.common import load_params, run_stage, setup_logging, write_json
 
@@ -17,7 +18,19 @@ def main() -> None:
     log = setup_logging("split")
     params = load_params()
     manifest = read_manifest(IN_DIR)
-    split = split_manoeuvres(manifest, SplitConfig(**params["split"]), seed=int(params["seed"]))
+    cfg = SplitConfig(**params["split"])
+    if manifest.empty:
+        raise DataError(str(IN_DIR), None, "no manoeuvres to split (the clean stage kept none)")
+    split = split_manoeuvres(manifest, cfg, seed=int(params["seed"]))
+    # tuning needs a validation set and evaluate a test set wherever the fractions ask for one
+    empty = [k for k, v in split.items() if not v and getattr(cfg, k) > 0]
+    if empty:
+        raise DataError(
+            str(IN_DIR),
+            None,
+            f"only {len(manifest)} manoeuvres: the {' and '.join(empty)} set would be empty "
+            f"(a split needs at least 3)",
+        )
     write_json(OUT, split)
     types = manifest.set_index("manoeuvre_id")["type"]
     composition = {k: types.loc[v].value_counts().sort_index().to_dict() for k, v in split.items()}

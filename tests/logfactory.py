@@ -104,8 +104,10 @@ def write_mdf4(
     wft_rate_hz: float | None = None,
     jitter_s: float = 0.0,
     seed: int = 0,
+    wft_hole_s: tuple[float, float] | None = None,
 ) -> Path:
-    """MDF4 with units in the channel metadata; optionally the WFT group at another rate."""
+    """MDF4 with units in the channel metadata; optionally the WFT group at another rate, and
+    with no WFT sample between the times of `wft_hole_s` (a transducer dropout)."""
     from asammdf import MDF, Signal
 
     units = {name: unit for name, unit, _, _ in VENDOR.values()}
@@ -120,6 +122,8 @@ def write_mdf4(
             continue
         if name.startswith("WFT") and wft_rate_hz:
             t_wft = np.arange(t[0], t[-1], 1.0 / wft_rate_hz)
+            if wft_hole_s:
+                t_wft = t_wft[(t_wft <= wft_hole_s[0]) | (t_wft >= wft_hole_s[1])]
             wft.append(
                 Signal(
                     np.interp(t_wft, t, vendor[name].to_numpy()), t_wft, name=name, unit=units[name]

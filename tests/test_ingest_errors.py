@@ -161,9 +161,8 @@ def _stage_env():
 
 def _write_params(workdir: Path, log_dir: Path, map_path: Path, on_error: str = "fail") -> None:
     params = yaml.safe_load((REPO / "params.yaml").read_text())
-    params["ingest"].update(
-        log_dir=str(log_dir), channel_map=str(map_path), on_error=on_error, workers=1
-    )
+    params["data"].update(simulate=[], log_dir=str(log_dir), channel_map=str(map_path))
+    params["ingest"].update(on_error=on_error, workers=1)
     (workdir / "params.yaml").write_text(yaml.safe_dump(params))
 
 

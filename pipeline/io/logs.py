@@ -11,13 +11,26 @@ mapped channels cover. A faster channel is despiked at its own rate before the a
 filter (pipeline.clean.channel_spikes), because the filter would spread a one-sample glitch
 over several samples where the clean stage no longer recognises it; the count of replaced
 samples per column is in the frame's attrs["spikes_before_resampling"].
+
+Missing data is never made up. A hole in a channel's timestamps longer than `max_gap_s` beyond
+its own sample interval (the clean stage's limit for what it bridges) is left NaN on the grid,
+so that cleaning cuts the manoeuvre there instead of interpolation filling it with a straight
+line; the holes are in attrs["time_gaps"]. A defect a reader can repair (the incomplete last
+row of a CSV cut short, text in a numeric cell) is an error, unless the caller passes a
+`repairs` list: then the complete part is kept and each repair is described in the list.
 """
 
 from __future__ import annotations
 
+import csv
+import gc
+import re
+import sys
+from collections.abc import Callable
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -29,12 +42,28 @@ from pipeline.schema import ALL_COLUMNS, REQUIRED, SAMPLE_RATE_HZ, TIME, DataErr
 
 FORMATS = {".parquet": "parquet", ".csv": "csv", ".mat": "mat", ".mf4": "mdf4", ".mdf": "mdf4"}
 
+# CSV cells that mean "no sample" (empty, or NaN as numpy and pandas write it); any other text
+# in a numeric column ("n/a", a decimal comma "1,5") is bad input, not a missing sample
+_CSV_MISSING = ["", "nan", "NaN", "-nan", "-NaN"]
+# what the readers' messages say when a file ends early (pyarrow, asammdf, h5py, scipy, pandas)
+_TRUNCATION_SIGNS = (
+    "truncated",
+    "exceeds the file size",
+    "seek out of range",
+    "could not read bytes",
+    "eof inside string",
+    "unexpected end",
+)
+
 
 @dataclass(frozen=True)
 class RawChannel:
     timestamps: np.ndarray
     values: np.ndarray
     unit: str = ""
+    # the log's time channel where channels share one (CSV, Parquet, MAT); None for MDF4,
+    # whose channels carry their own timestamps: what a timestamp error blames
+    time_channel: str | None = None
 
 
 def log_format(path: Path) -> str:
@@ -46,28 +75,120 @@ def log_format(path: Path) -> str:
     return FORMATS[suffix]
 
 
+def _read_failure(path: Path, fmt: str, err: Exception, channel: str | None = None) -> DataError:
+    """A reader's exception as one line: 'truncated' when the file ends early, else corrupt."""
+    text = str(err).lower()
+    if _parquet_cut_short(path) or any(sign in text for sign in _TRUNCATION_SIGNS):
+        size = path.stat().st_size
+        return DataError(
+            str(path),
+            channel,
+            f"truncated: the {fmt} file ends early ({size} bytes), nothing kept ({err})",
+        )
+    return DataError(str(path), channel, f"cannot read the {fmt} file (corrupt?): {err}")
+
+
+def _parquet_cut_short(path: Path) -> bool:
+    """A Parquet file starts and ends with b'PAR1'; one cut short has lost its footer."""
+    if path.suffix.lower() != ".parquet" or path.stat().st_size < 8:
+        return False
+    with path.open("rb") as handle:
+        head = handle.read(4)
+        handle.seek(-4, 2)
+        return head == b"PAR1" and handle.read(4) != b"PAR1"
+
+
+def _numeric(
+    values: pd.Series, source: str, channel: str, column: str, repairs: list[str] | None
+) -> np.ndarray:
+    """A column as floats; a cell that holds text rather than a number is an error naming the
+    first such row, or with `repairs` a missing sample and a note."""
+    if pd.api.types.is_numeric_dtype(values):
+        return values.to_numpy(dtype=float)
+    numbers = pd.to_numeric(values, errors="coerce")
+    text = (numbers.isna() & values.notna()).to_numpy()
+    if text.any():
+        first = int(np.argmax(text))
+        cell = str(values.iloc[first])
+        comma = (
+            " (a decimal comma? write 1.5, not 1,5)" if re.fullmatch(r"[-+]?\d+,\d+", cell) else ""
+        )
+        n_text = int(text.sum())
+        others = f" (the first of {n_text} such cells)" if n_text > 1 else ""
+        problem = f"'{cell}' is not a number{comma}{others}"
+        if repairs is None:
+            raise DataError(source, channel, problem, canonical=column, row=first + 1)
+        repairs.append(
+            f"channel '{channel}' ({column}), data row {first + 1}: {problem}; "
+            "read as missing samples"
+        )
+    return numbers.to_numpy(dtype=float)
+
+
 def _table_channels(
-    table: pd.DataFrame, channel_map: ChannelMap, source: str
+    table: pd.DataFrame, channel_map: ChannelMap, source: str, repairs: list[str] | None = None
 ) -> dict[str, RawChannel]:
     time_name = channel_map.time.channel
     if time_name not in table.columns:
-        raise DataError(source, time_name, "time channel missing")
-    t = channel_map.time.to_si(table[time_name].to_numpy(dtype=float))
+        raise DataError(source, time_name, "time channel missing", canonical=TIME)
+    # text in the time channel is never repaired: a sample without a time has no place
+    t = channel_map.time.to_si(_numeric(table[time_name], source, time_name, TIME, None))
     out = {}
-    for name in channel_map.source_channels:
-        if name in table.columns:
-            out[name] = RawChannel(t, pd.to_numeric(table[name], errors="coerce").to_numpy(float))
+    for column, spec in channel_map.channels.items():
+        if spec.channel in table.columns and spec.channel not in out:
+            values = _numeric(table[spec.channel], source, spec.channel, column, repairs)
+            out[spec.channel] = RawChannel(t, values, time_channel=time_name)
     return out
 
 
-def _read_tabular(path: Path, channel_map: ChannelMap, fmt: str) -> dict[str, RawChannel]:
+def _incomplete_last_row(path: Path, n_fields: int) -> str | None:
+    """Why the last row of a CSV is incomplete, or None: a writer cut short leaves a last line
+    without its newline, or with fewer fields than the header."""
+    with path.open("rb") as handle:
+        handle.seek(0, 2)
+        handle.seek(max(0, handle.tell() - 65536))
+        tail = handle.read()
+    if not tail.endswith(b"\n"):
+        return "no newline at its end"
+    lines = [line for line in tail.splitlines() if line.strip()]
+    fields = next(csv.reader([lines[-1].decode("utf-8", "replace")])) if lines else []
+    if len(fields) < n_fields:
+        return f"{len(fields)} of {n_fields} fields"
+    return None
+
+
+def _read_csv(path: Path, repairs: list[str] | None) -> pd.DataFrame:
     try:
-        table = pd.read_parquet(path) if fmt == "parquet" else pd.read_csv(path)
-    except Exception as err:  # pyarrow and the csv parser raise many types for a bad file
-        raise DataError(
-            str(path), None, f"cannot read {fmt} file (truncated or corrupt?): {err}"
-        ) from err
-    return _table_channels(table, channel_map, str(path))
+        table = pd.read_csv(path, keep_default_na=False, na_values=_CSV_MISSING)
+    except Exception as err:  # the csv parser raises many types for a bad file
+        raise _read_failure(path, "csv", err) from None
+    if table.empty:
+        raise DataError(str(path), None, "no data rows: the file holds only a header")
+    why = _incomplete_last_row(path, table.shape[1])
+    if why is not None:
+        kept = len(table) - 1
+        if repairs is None or kept == 0:
+            raise DataError(
+                str(path), None, f"truncated: last row incomplete ({why}), {kept} complete rows"
+            )
+        repairs.append(f"truncated: last row incomplete ({why}), kept {kept} rows")
+        table = table.iloc[:kept]
+    return table
+
+
+def _read_tabular(
+    path: Path, channel_map: ChannelMap, fmt: str, repairs: list[str] | None = None
+) -> dict[str, RawChannel]:
+    if fmt == "csv":
+        table = _read_csv(path, repairs)
+    else:
+        try:
+            table = pd.read_parquet(path)
+        except Exception as err:  # pyarrow raises many types for a bad file
+            raise _read_failure(path, fmt, err) from None
+        if table.empty:
+            raise DataError(str(path), None, "no data rows")
+    return _table_channels(table, channel_map, str(path), repairs)
 
 
 def _mat_variables_v5(path: Path) -> dict[str, np.ndarray]:
@@ -100,55 +221,94 @@ def _mat_variables_v73(path: Path) -> dict[str, np.ndarray]:
     return variables
 
 
-def _read_mat(path: Path, channel_map: ChannelMap) -> dict[str, RawChannel]:
+def _read_mat(
+    path: Path, channel_map: ChannelMap, repairs: list[str] | None = None
+) -> dict[str, RawChannel]:
     import h5py
 
     try:
         variables = _mat_variables_v73(path) if h5py.is_hdf5(path) else _mat_variables_v5(path)
     except Exception as err:
-        raise DataError(
-            str(path), None, f"cannot read MAT file (truncated or corrupt?): {err}"
-        ) from err
-    lengths = {k: v.size for k, v in variables.items()}
-    table = pd.DataFrame(
-        {
-            k: v.astype(float)
-            for k, v in variables.items()
-            if lengths[k] == lengths.get(channel_map.time.channel)
-        }
-    )
-    return _table_channels(table, channel_map, str(path))
+        raise _read_failure(path, "MAT", err) from None
+    time_name = channel_map.time.channel
+    n_time = variables[time_name].size if time_name in variables else None
+    for column, spec in channel_map.channels.items():
+        values = variables.get(spec.channel)
+        if n_time is not None and values is not None and values.size != n_time:
+            # one time vector per file: a channel of another length cannot be placed on it
+            raise DataError(
+                str(path),
+                spec.channel,
+                f"{values.size} samples, but the time channel '{time_name}' has {n_time}",
+                canonical=column,
+            )
+    table = pd.DataFrame({k: v.ravel() for k, v in variables.items() if v.size == n_time})
+    return _table_channels(table, channel_map, str(path), repairs)
+
+
+def _quiet_asammdf(previous: Callable[[Any], None]) -> Callable[[Any], None]:
+    """An unraisable-exception hook that drops the error asammdf's half-built reader raises in
+    its __del__ after a failed open (it would print a traceback for a file already reported)."""
+
+    def hook(unraisable: Any) -> None:
+        if not getattr(unraisable.object, "__qualname__", "").startswith("MDF"):
+            previous(unraisable)
+
+    return hook
+
+
+def _open_mdf(path: Path) -> Any:
+    from asammdf import MDF
+
+    previous = sys.unraisablehook
+    sys.unraisablehook = _quiet_asammdf(previous)
+    try:
+        try:
+            return MDF(path)
+        except Exception as err:
+            failure = _read_failure(path, "MDF4", err)
+        gc.collect()  # the failed reader goes now, under the quiet hook
+        raise failure
+    finally:
+        sys.unraisablehook = previous
 
 
 def _read_mdf4(path: Path, channel_map: ChannelMap) -> dict[str, RawChannel]:
-    from asammdf import MDF
-
-    try:
-        mdf = MDF(path)
-    except Exception as err:
-        raise DataError(
-            str(path), None, f"cannot read MDF4 file (truncated or corrupt?): {err}"
-        ) from err
+    mdf = _open_mdf(path)
     out = {}
     try:
-        for name in channel_map.source_channels:
-            if name not in mdf.channels_db:
+        for column, spec in channel_map.channels.items():
+            name = spec.channel
+            if name not in mdf.channels_db or name in out:
                 continue
             try:
                 sig = mdf.get(name)
             except Exception as err:
-                raise DataError(str(path), name, f"cannot read channel: {err}") from err
-            out[name] = RawChannel(
-                np.asarray(sig.timestamps, float),
-                np.asarray(sig.samples, float),
-                str(sig.unit or ""),
-            )
+                failure = _read_failure(path, "MDF4", err, name)
+                raise DataError(
+                    str(path), name, f"cannot read channel: {failure.problem}", canonical=column
+                ) from None
+            try:
+                values = np.asarray(sig.samples, float)
+            except (TypeError, ValueError):
+                raise DataError(
+                    str(path),
+                    name,
+                    f"not numeric (samples of type {sig.samples.dtype})",
+                    canonical=column,
+                ) from None
+            out[name] = RawChannel(np.asarray(sig.timestamps, float), values, str(sig.unit or ""))
     finally:
         mdf.close()
     return out
 
 
-def read_raw_channels(path: str | Path, channel_map: ChannelMap) -> dict[str, RawChannel]:
+def read_raw_channels(
+    path: str | Path, channel_map: ChannelMap, repairs: list[str] | None = None
+) -> dict[str, RawChannel]:
+    """The mapped channels of a log as logged. `repairs`: None makes every defect an error; a
+    list lets a reader keep the complete part of a CSV cut short and read text cells as
+    missing samples, each repair described in the list."""
     path = Path(path)
     if not path.exists():
         raise DataError(str(path), None, "log file not found")
@@ -156,28 +316,53 @@ def read_raw_channels(path: str | Path, channel_map: ChannelMap) -> dict[str, Ra
         raise DataError(str(path), None, "file is empty")
     fmt = log_format(path)
     if fmt in ("parquet", "csv"):
-        return _read_tabular(path, channel_map, fmt)
+        return _read_tabular(path, channel_map, fmt, repairs)
     if fmt == "mat":
-        return _read_mat(path, channel_map)
+        return _read_mat(path, channel_map, repairs)
     return _read_mdf4(path, channel_map)
 
 
-def _check_timestamps(t: np.ndarray, source: str, channel: str) -> None:
+def _check_timestamps(t: np.ndarray, source: str, channel: str, column: str) -> None:
+    """`channel` is the log's time channel (`column` 't') or, in MDF4, the channel whose own
+    timestamps these are: the one an error blames."""
+    own = "" if column == TIME else "its timestamps: "
     if t.size < 2:
-        raise DataError(source, channel, f"only {t.size} samples")
+        raise DataError(source, channel, f"{own}only {t.size} sample(s)", canonical=column)
     if not np.all(np.isfinite(t)):
-        raise DataError(source, channel, "timestamps contain NaN or inf")
+        i = int(np.argmax(~np.isfinite(t)))
+        raise DataError(
+            source, channel, f"{own}timestamp missing, NaN or inf", canonical=column, row=i + 1
+        )
     steps = np.diff(t)
     if np.any(steps == 0):
         i = int(np.argmax(steps == 0))
-        raise DataError(source, channel, f"duplicated timestamp {t[i]:.6f} s at sample {i + 1}")
+        raise DataError(
+            source,
+            channel,
+            f"{own}duplicated timestamp {t[i]:.6f} s (also at data row {i + 1})",
+            canonical=column,
+            row=i + 2,
+        )
     if np.any(steps < 0):
         i = int(np.argmax(steps < 0))
         raise DataError(
             source,
             channel,
-            f"timestamps not monotonic: {t[i]:.6f} s then {t[i + 1]:.6f} s at sample {i + 1}",
+            f"{own}timestamps not monotonic: {t[i]:.6f} s then {t[i + 1]:.6f} s",
+            canonical=column,
+            row=i + 2,
         )
+
+
+def time_gaps(t: np.ndarray, max_gap_s: float) -> list[tuple[float, float]]:
+    """(last timestamp before, first after) of each hole in a channel's timestamps: a step that
+    leaves more than `max_gap_s` without a sample beyond the channel's own (median) interval,
+    which would let interpolation invent data the clean stage is not allowed to bridge."""
+    steps = np.diff(t)
+    if steps.size == 0:
+        return []
+    holes = np.flatnonzero(steps - np.median(steps) > max_gap_s + 1e-9)
+    return [(float(t[i]), float(t[i + 1])) for i in holes]
 
 
 def resample_channel(
@@ -226,13 +411,17 @@ def to_canonical(
     source: str,
     rate_hz: float = SAMPLE_RATE_HZ,
     despike: CleanConfig | None = None,
+    max_gap_s: float = CleanConfig.max_gap_s,
 ) -> pd.DataFrame:
-    """Map, convert to SI and resample raw channels onto one uniform grid."""
+    """Map, convert to SI and resample raw channels onto one uniform grid; holes in time longer
+    than `max_gap_s` stay NaN (attrs["time_gaps"])."""
     present: dict[str, RawChannel] = {}
     for column, spec in channel_map.channels.items():
         if spec.channel not in raw:
             if column in REQUIRED:
-                raise DataError(source, spec.channel, f"required channel for '{column}' missing")
+                raise DataError(
+                    source, spec.channel, "required channel missing from the log", canonical=column
+                )
             continue
         channel = raw[spec.channel]
         if channel.unit and channel.unit.strip() not in ("", spec.unit):
@@ -240,34 +429,70 @@ def to_canonical(
                 source,
                 spec.channel,
                 f"log says unit '{channel.unit}' but the channel map says '{spec.unit}'",
+                canonical=column,
             )
         if np.isfinite(channel.values).sum() == 0:
             if column in REQUIRED:
-                raise DataError(source, spec.channel, "channel holds no finite sample")
+                raise DataError(
+                    source, spec.channel, "holds no finite sample (all missing)", canonical=column
+                )
             continue
-        _check_timestamps(channel.timestamps, source, spec.channel)
+        if channel.time_channel:
+            _check_timestamps(channel.timestamps, source, channel.time_channel, TIME)
+        else:
+            _check_timestamps(channel.timestamps, source, spec.channel, column)
         present[column] = channel
-    start = max(c.timestamps[0] for c in present.values())
-    end = min(c.timestamps[-1] for c in present.values())
+    late = max(present, key=lambda c: present[c].timestamps[0])
+    early = min(present, key=lambda c: present[c].timestamps[-1])
+    start, end = present[late].timestamps[0], present[early].timestamps[-1]
     if end - start < 2.0 / rate_hz:
-        raise DataError(source, None, f"channels do not overlap in time ({start:.3f}..{end:.3f} s)")
+        raise DataError(
+            source,
+            None,
+            f"channels do not overlap in time: '{channel_map.channels[late].channel}' starts at "
+            f"{start:.3f} s, '{channel_map.channels[early].channel}' ends at {end:.3f} s",
+        )
     first = np.ceil(start * rate_hz - 1e-9) / rate_hz
     n = int(np.floor((end - first) * rate_hz + 1e-9)) + 1
     grid = first + np.arange(n) / rate_hz
     columns = {TIME: grid - grid[0]}
     spikes: dict[str, int] = {}
+    holes: dict[tuple[float, float, int], list[str]] = {}
     for column, channel in present.items():
         spec = channel_map.channels[column]
         counts: dict[str, int] = {}
         resampled = resample_channel(
             channel.timestamps, channel.values, grid, rate_hz, despike, counts
         )
+        for gap in time_gaps(channel.timestamps, max_gap_s):
+            n_blanked = blank_gap(resampled, grid, gap)
+            if n_blanked:
+                holes.setdefault((*gap, n_blanked), []).append(column)
         columns[column] = spec.to_si(resampled)
         if counts:
             spikes[column] = counts["n"]
     frame = pd.DataFrame({c: columns[c] for c in ALL_COLUMNS if c in columns})
     frame.attrs["spikes_before_resampling"] = spikes
+    frame.attrs["time_gaps"] = [
+        {
+            "start_s": before,
+            "end_s": after,
+            "length_s": after - before,
+            "n_samples": n_blanked,
+            "channels": [channel_map.channels[c].channel for c in cols],
+            "columns": cols,
+        }
+        for (before, after, n_blanked), cols in sorted(holes.items())
+    ]
     return frame
+
+
+def blank_gap(values: np.ndarray, grid: np.ndarray, gap: tuple[float, float]) -> int:
+    """Set the grid samples strictly inside a hole in time to NaN, in place; how many."""
+    lo = int(np.searchsorted(grid, gap[0], side="right"))
+    hi = int(np.searchsorted(grid, gap[1], side="left"))
+    values[lo:hi] = np.nan
+    return max(hi - lo, 0)
 
 
 def read_log(
@@ -275,7 +500,10 @@ def read_log(
     channel_map: ChannelMap,
     rate_hz: float = SAMPLE_RATE_HZ,
     despike: CleanConfig | None = None,
+    max_gap_s: float = CleanConfig.max_gap_s,
+    repairs: list[str] | None = None,
 ) -> pd.DataFrame:
-    """One log file as a canonical frame at `rate_hz`, time starting at zero."""
-    raw = read_raw_channels(path, channel_map)
-    return to_canonical(raw, channel_map, str(path), rate_hz, despike)
+    """One log file as a canonical frame at `rate_hz`, time starting at zero (see the module
+    docstring for `max_gap_s` and `repairs`)."""
+    raw = read_raw_channels(path, channel_map, repairs)
+    return to_canonical(raw, channel_map, str(path), rate_hz, despike, max_gap_s)
