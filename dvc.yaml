@@ -1,28 +1,36 @@
 # The stage graph. Each stage is a thin script in stages/ over the library in pipeline/;
 # every tunable number lives in params.yaml. `dvc repro` runs what changed.
+# Commands run through ops/python, the project's interpreter whichever shell started dvc.
 stages:
+  # one stage per simulated campaign in data.simulate; with your own logs the list is empty
+  # and the simulator is not part of the DAG
   simulate:
-    cmd: python -m stages.simulate
-    deps:
-      - pipeline/sim
-      - stages/simulate.py
-    params:
-      - seed
-      - simulate
-    outs:
-      - ${simulate.out_dir}
+    foreach: ${data.simulate}
+    do:
+      cmd: ops/python -m stages.simulate ${item}
+      deps:
+        - pipeline/sim
+        - stages/simulate.py
+      params:
+        - seed
+        - simulate
+      outs:
+        - data/raw/${item}
 
   ingest:
-    cmd: python -m stages.ingest
+    cmd: ops/python -m stages.ingest
     deps:
-      - ${ingest.log_dir}
-      - ${ingest.channel_map}
+      - ${data.log_dir}
+      - ${data.channel_map}
       - pipeline/ingest.py
       - pipeline/io
       - pipeline/schema.py
       - stages/ingest.py
       - pipeline/clean.py
     params:
+      - data.log_dir
+      - data.channel_map
+      - data.catalogue
       - ingest
       - clean
     outs:
@@ -31,7 +39,7 @@ stages:
           cache: false
 
   clean:
-    cmd: python -m stages.clean
+    cmd: ops/python -m stages.clean
     deps:
       - data/canonical
       - pipeline/clean.py
@@ -50,7 +58,7 @@ stages:
           cache: false
 
   filter:
-    cmd: python -m stages.filter
+    cmd: ops/python -m stages.filter
     deps:
       - data/clean
       - pipeline/signal.py
@@ -63,7 +71,7 @@ stages:
           cache: false
 
   split:
-    cmd: python -m stages.split
+    cmd: ops/python -m stages.split
     deps:
       - data/clean
       - pipeline/split.py
@@ -76,7 +84,7 @@ stages:
           cache: false
 
   identify:
-    cmd: python -m stages.identify
+    cmd: ops/python -m stages.identify
     deps:
       - data/clean
       - data/split.json
@@ -93,7 +101,7 @@ stages:
   tune:
     matrix:
       estimator: [ekf, ekf_tyre, ukf, ukf_tyre]
-    cmd: python -m stages.tune ${item.estimator}
+    cmd: ops/python -m stages.tune ${item.estimator}
     deps:
       - data/clean
       - data/split.json
@@ -120,7 +128,7 @@ stages:
   search:
     matrix:
       estimator: [ffnn, ffnn_tyre, rnn, rnn_tyre]
-    cmd: python -m stages.search ${item.estimator}
+    cmd: ops/python -m stages.search ${item.estimator}
     deps:
       - data/filtered
       - data/split.json
@@ -143,7 +151,7 @@ stages:
   hybrid:
     matrix:
       estimator: [hybrid, hybrid_tyre]
-    cmd: python -m stages.hybrid ${item.estimator}
+    cmd: ops/python -m stages.hybrid ${item.estimator}
     deps:
       - data/clean
       - data/filtered
@@ -170,7 +178,7 @@ stages:
           cache: false
 
   evaluate:
-    cmd: python -m stages.evaluate
+    cmd: ops/python -m stages.evaluate
     deps:
       - data/clean
       - data/split.json

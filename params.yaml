@@ -2,14 +2,24 @@
 # (Bertipaglia et al., reference/paper.md) unless a comment says otherwise.
 seed: 20221
 
-vehicle:              # paper section 2.3 (BMW 3 series)
+vehicle:              # paper section 2.3 (BMW 3 series); another car: docs/filters.md
   mass: 1970.0        # kg
-  izz: 3498.0         # kg m^2
+  izz: 3498.0         # kg m^2, yaw inertia; null: approximated as mass lf lr (logged)
   lf: 1.47            # m, CG to front axle
   lr: 1.41            # m, CG to rear axle
+  cf: null            # N/rad, front axle cornering stiffness; null: identified
+  cr: null            # N/rad, rear axle cornering stiffness; null: identified
+  mu: null            # tyre-road friction, both axles; null: identified
+
+data:                 # the campaign the pipeline runs on (README, "Bring your own logs")
+  # Simulated campaigns: each name here is written by the `simulate` stage to data/raw/<name>.
+  # For your own logs set `simulate: []`: the simulator then is not part of the DAG at all.
+  simulate: [proving_ground]
+  log_dir: data/raw/proving_ground                     # the folder ingest reads
+  channel_map: config/channel_maps/proving_ground.yaml # vendor channel names and units -> canonical
+  catalogue: catalogue.csv                             # next to the logs: file, manoeuvre_id, type[, esc]
 
 simulate:             # the built-in synthetic proving ground (pipeline/sim)
-  out_dir: data/raw/proving_ground
   n_manoeuvres: 216
   # type mix: counts whose 10 % test share is the paper's test composition
   type_mix:
@@ -28,9 +38,6 @@ simulate:             # the built-in synthetic proving ground (pipeline/sim)
   n_workers: 2
 
 ingest:
-  log_dir: data/raw/proving_ground
-  channel_map: config/channel_maps/proving_ground.yaml
-  catalogue: catalogue.csv        # file next to the logs
   sample_rate_hz: 100.0
   despike_fast_channels: true     # despike channels faster than 100 Hz before resampling (clean's thresholds)
   on_error: fail                  # fail, or skip an unreadable log with a counted warning
@@ -116,3 +123,4 @@ evaluate:
   confidence: 0.95
   hist_bin_deg: 0.25          # Fig. 6 and 8
   interval_confidence: 0.95   # the Gaussian interval whose coverage and width are reported
+  min_test_manoeuvres: 10     # below this, findings.md decides no claim (the tables still show the values)

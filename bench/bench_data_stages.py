@@ -21,7 +21,7 @@ STAGES = ("ingest", "clean", "filter", "split")
 def run(repeats: int = 3) -> dict[str, float]:
     root = scratch_project()
     try:
-        run_stage(root, "simulate")
+        run_stage(root, "simulate", "proving_ground")
         runs = [{stage: run_stage(root, stage) for stage in STAGES} for _ in range(repeats)]
         manifest = pd.read_parquet(root / "data/canonical/manifest.parquet")
         data_s = float(manifest["duration_s"].sum())

@@ -235,15 +235,16 @@ def evaluate_seconds(
     data_dir: Path, split: Path, models_dir: Path, repeats: int, n_resamples: int = 2000
 ) -> float:
     from pipeline import kpi, report
-    from pipeline.evaluate import all_have_tyre_forces, evaluate, load_available
+    from pipeline.evaluate import evaluate, load_available
     from pipeline.io.canonical import read_dataset, read_split
+    from pipeline.schema import tyre_forces_missing
 
     times = []
     for _ in range(repeats):
         start = time.perf_counter()
         manoeuvres = read_dataset(data_dir, read_split(split)["test"])
         estimators, skipped = load_available(
-            ESTIMATORS, models_dir, all_have_tyre_forces(manoeuvres)
+            ESTIMATORS, models_dir, tyre_forces_missing({"test": [m.data for m in manoeuvres]})
         )
         result = evaluate(estimators, manoeuvres, progress=False)
         summary = kpi.summarise(result.per_manoeuvre, n_resamples=n_resamples, seed=0)

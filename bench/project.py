@@ -15,7 +15,7 @@ import yaml
 from stages.common import deep_merge
 
 REPO = Path(__file__).resolve().parents[1]
-COPY = ("pipeline", "stages", "config", "profiles", "dvc.yaml", "params.yaml")
+COPY = ("pipeline", "stages", "config", "profiles", "ops", "dvc.yaml", "params.yaml")
 
 
 def scratch_project(overrides: dict | None = None) -> Path:

@@ -18,8 +18,13 @@ import pandas as pd
 from tqdm import tqdm
 
 from pipeline import kpi
-from pipeline.estimators.registry import Estimator, load_estimator, model_path
-from pipeline.schema import REFERENCE, TIME, Manoeuvre, has_tyre_forces
+from pipeline.estimators.registry import (
+    Estimator,
+    load_estimator,
+    model_path,
+    not_applicable_reason,
+)
+from pipeline.schema import REFERENCE, TIME, Manoeuvre
 
 log = logging.getLogger(__name__)
 
@@ -36,31 +41,31 @@ class Evaluation:
 
 
 def load_available(
-    names: Iterable[str], models_dir: str | Path, tyre_forces: bool
+    names: Iterable[str], models_dir: str | Path, tyre_forces_missing: str | None
 ) -> tuple[dict[str, Estimator], dict[str, str]]:
     """The estimators that can run here, and for each one that cannot, the reason.
 
-    A missing model file or data without tyre forces for a *_tyre estimator is an expected
-    situation (DESIGN.md: a dataset without tyre forces is valid) and gives a reason, not an error.
+    A tyre variant whose stage found no wheel forces (its model says "not applicable"), a test
+    set without them (`tyre_forces_missing`, the reason) or a missing model is an expected
+    situation (DESIGN.md: a dataset without tyre forces is valid): a reason, not an error.
     """
     loaded: dict[str, Estimator] = {}
     skipped: dict[str, str] = {}
     for name in names:
         path = model_path(name, models_dir)
-        if name.endswith("_tyre") and not tyre_forces:
-            skipped[name] = "the test data has no tyre forces"
+        reason = not_applicable_reason(name, models_dir)
+        if reason:
+            skipped[name] = reason
+        elif name.endswith("_tyre") and tyre_forces_missing:
+            skipped[name] = f"{tyre_forces_missing} (test set)"
         elif not path.exists():
             skipped[name] = f"no trained model at {path}"
         else:
             loaded[name] = load_estimator(name, models_dir)
-            if loaded[name].needs_tyre_forces and not tyre_forces:
+            if loaded[name].needs_tyre_forces and tyre_forces_missing:
                 del loaded[name]
-                skipped[name] = "it needs tyre forces and the test data has none"
+                skipped[name] = f"{tyre_forces_missing} (test set)"
     return loaded, skipped
-
-
-def all_have_tyre_forces(manoeuvres: Sequence[Manoeuvre]) -> bool:
-    return bool(manoeuvres) and all(has_tyre_forces(m.data) for m in manoeuvres)
 
 
 def predict_manoeuvre(estimator: Estimator, manoeuvre: Manoeuvre) -> pd.DataFrame:

@@ -450,6 +450,8 @@ def verdict(claim: Claim, interval: Mapping[str, float]) -> str:
 def _overall(verdicts: Sequence[str]) -> str:
     if not verdicts:
         return "not evaluated"
+    if all(v == TOO_FEW for v in verdicts):
+        return TOO_FEW
     if all(v == "holds" for v in verdicts):
         return "holds"
     if all(v.startswith(("holds", "consistent")) for v in verdicts):
@@ -459,15 +461,38 @@ def _overall(verdicts: Sequence[str]) -> str:
     return "does not hold"
 
 
+TOO_FEW = "too few test manoeuvres to decide"
+
+
+def _not_run(claim: Claim, skipped: Mapping[str, str]) -> dict[str, object]:
+    """A claim whose estimators did not all run: "not applicable" when every reason given is
+    that (a tyre variant on data without wheel forces), else "not evaluated"."""
+    reasons = sorted(set(skipped.values()))
+    applicable = not reasons or not all(r.startswith("not applicable") for r in reasons)
+    return {
+        "claim": claim.text,
+        "source": claim.source,
+        "overall": "not evaluated" if applicable else "not applicable",
+        "reasons": reasons,
+    }
+
+
 def check_claims(
-    summary: KpiSummary, aggregate: str = "mean", claims: Sequence[Claim] = CLAIMS
+    summary: KpiSummary,
+    aggregate: str = "mean",
+    claims: Sequence[Claim] = CLAIMS,
+    min_manoeuvres: int = 0,
+    skipped: Mapping[str, str] | None = None,
 ) -> list[dict[str, object]]:
-    """Each claim with per-KPI numbers, the paper's own figure, and a verdict."""
+    """Each claim with per-KPI numbers, the paper's own figure, and a verdict. Below
+    `min_manoeuvres` test manoeuvres the bootstrap interval means little: the numbers stay,
+    the verdict is TOO_FEW."""
+    too_few = len(summary.manoeuvres) < min_manoeuvres
     out = []
     for claim in claims:
         table = summary.interactions if claim.interaction else summary.contrasts
         if claim.source not in table:
-            out.append({"claim": claim.text, "source": claim.source, "overall": "not evaluated"})
+            out.append(_not_run(claim, skipped or {}))
             continue
         entry = table[claim.source]
         rows = []
@@ -497,7 +522,7 @@ def check_claims(
                     "kpi": kpi,
                     "pct": interval,
                     "paper_pct": paper,
-                    "verdict": verdict(claim, interval),
+                    "verdict": TOO_FEW if too_few else verdict(claim, interval),
                     **detail,
                 }
             )
@@ -539,7 +564,8 @@ def _claim_lines(n: int, result: Mapping[str, object]) -> list[str]:
     lines.append(f"## {n}. {result['claim']}: **{result['overall']}**")
     lines.append("")
     if "kpis" not in result:
-        lines += [f"Not evaluated: the estimators of '{result['source']}' did not run.", ""]
+        why = "; ".join(result.get("reasons") or ()) or "they did not run"
+        lines += [f"The estimators of '{result['source']}' did not all run: {why}.", ""]
         return lines
     for row in result["kpis"]:
         paper = row["paper_pct"]
@@ -587,6 +613,7 @@ def findings_markdown(
     skipped: Mapping[str, str] | None = None,
     extra: Sequence[str] = (),
     uncertainty: Mapping[str, Mapping[str, object]] | None = None,
+    min_manoeuvres: int = 0,
 ) -> str:
     """reports/findings.md: each conclusion of the paper, whether it holds here, with numbers;
     the hybrids' goal and the honesty of every estimator's uncertainty when available."""
@@ -606,10 +633,23 @@ def findings_markdown(
         f"16.0 %).",
         "",
     ]
-    for n, result in enumerate(check_claims(summary), start=1):
+    if len(summary.manoeuvres) < min_manoeuvres:
+        lines += [
+            f"**{TOO_FEW.capitalize()}**: {len(summary.manoeuvres)} test manoeuvres, fewer than "
+            f"the {min_manoeuvres} (evaluate.min_test_manoeuvres) below which a bootstrap over "
+            f"manoeuvres cannot bound a difference. The numbers are shown; no claim is decided.",
+            "",
+        ]
+    for n, result in enumerate(
+        check_claims(summary, min_manoeuvres=min_manoeuvres, skipped=skipped), start=1
+    ):
         lines += _claim_lines(n, result)
     hybrid_results = [
-        r for r in check_claims(summary, claims=HYBRID_CLAIMS) if r["overall"] != "not evaluated"
+        r
+        for r in check_claims(
+            summary, claims=HYBRID_CLAIMS, min_manoeuvres=min_manoeuvres, skipped=skipped
+        )
+        if r["overall"] not in ("not evaluated", "not applicable")
     ]
     if hybrid_results:
         lines += [
@@ -626,7 +666,7 @@ def findings_markdown(
     if extra:
         lines += ["## Other observations", "", *[f"- {e}" for e in extra], ""]
     if skipped:
-        lines += ["## Not evaluated", ""]
+        lines += ["## Estimators not evaluated", ""]
         lines += [f"- {LABELS.get(n, n)}: {why}" for n, why in skipped.items()]
         lines.append("")
     return "\n".join(lines)

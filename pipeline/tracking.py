@@ -147,6 +147,10 @@ def log_dataset(manifest: Any, name: str, source: str, context: str) -> None:
         mlflow.log_input(dataset, context=context)
 
 
+def set_tag(key: str, value: str) -> None:
+    _mlflow().set_tag(key, value[:5000])
+
+
 def log_metrics(metrics: Mapping[str, float], step: int | None = None) -> None:
     mlflow = _mlflow()
     mlflow.log_metrics({k: float(v) for k, v in metrics.items()}, step=step)

@@ -93,16 +93,41 @@ def study_parser(
     return parser
 
 
-def write_skipped(
-    name: str, reason: str, model_dir: Path, marker: str, report_path: Path, log: logging.Logger
+def write_not_applicable(
+    stage: str,
+    name: str,
+    reason: str,
+    model: Path,
+    report: Path,
+    study: Path,
+    log: logging.Logger,
 ) -> int:
-    """A stage whose model is a folder, skipped (e.g. a tyre variant on data without forces):
-    the folder holds only `marker` with the reason, the report says the same; exit code 0."""
+    """A stage whose estimator cannot be built on this data (a tyre variant without wheel
+    forces) still writes every output dvc.yaml declares, each saying why, so `dvc repro`
+    succeeds and a second one is a no-op. `model` is the model file (a filter, *.json) or
+    folder; `study` the study's journal file (*.log, left empty: a study without trials) or
+    folder. Exit code 0."""
+    from pipeline import tracking
+    from pipeline.estimators.registry import NOT_APPLICABLE_FILE
+
     log.warning("%s: %s", name, reason)
-    if model_dir.exists():
-        shutil.rmtree(model_dir)
-    model_dir.mkdir(parents=True)
-    blob = {"estimator": name, "skipped": reason}
-    (model_dir / marker).write_text(json.dumps(blob))
-    report_path.write_text(json.dumps(blob, indent=2))
+    blob = json.dumps({"estimator": name, "not_applicable": reason}, indent=2) + "\n"
+    for path in (model, study):
+        if path.is_dir():
+            shutil.rmtree(path)
+        elif path.exists():
+            path.unlink()
+        if path.suffix == ".json":
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(blob)
+        elif path.suffix == ".log":
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text("")
+        else:
+            path.mkdir(parents=True)
+            (path / NOT_APPLICABLE_FILE).write_text(blob)
+    report.parent.mkdir(parents=True, exist_ok=True)
+    report.write_text(blob)
+    with tracking.stage_run(stage, {"estimator": name}, estimator=name):
+        tracking.set_tag("not_applicable", reason)
     return 0

@@ -15,8 +15,9 @@ from typing import Any
 
 from pipeline import kpi, report, tracking
 from pipeline.estimators.registry import ESTIMATORS, model_path
-from pipeline.evaluate import all_have_tyre_forces, evaluate, load_available
+from pipeline.evaluate import evaluate, load_available
 from pipeline.io.canonical import read_dataset, read_split
+from pipeline.schema import DataError, tyre_forces_missing
 from stages.common import load_params, run_stage, setup_logging, write_json
 
 DATA_DIR = Path("data/clean")
@@ -33,6 +34,7 @@ DEFAULTS: dict[str, Any] = {
     "confidence": 0.95,
     "hist_bin_deg": 0.25,
     "interval_confidence": 0.95,
+    "min_test_manoeuvres": 10,
 }
 
 
@@ -78,15 +80,21 @@ def run(params: dict[str, Any], log) -> dict[str, Any]:
 
     test_ids = read_split(SPLIT)["test"]
     manoeuvres = read_dataset(DATA_DIR, test_ids)
-    tyre = all_have_tyre_forces(manoeuvres)
-    log.info(
-        "test set: %d manoeuvres, tyre forces %s", len(manoeuvres), "present" if tyre else "absent"
-    )
-    estimators, skipped = load_available(cfg["estimators"], MODELS_DIR, tyre)
+    tyre_missing = tyre_forces_missing({"test": [m.data for m in manoeuvres]})
+    log.info("test set: %d manoeuvres, tyre forces: %s", len(manoeuvres), tyre_missing or "all")
+    estimators, skipped = load_available(cfg["estimators"], MODELS_DIR, tyre_missing)
     for name, why in skipped.items():
-        log.info("skipping %s: %s", name, why)
+        log.info("%s: %s", name, why)
     if not estimators:
-        raise SystemExit("evaluate: no trained estimator available (run the tune/search stages)")
+        raise DataError(str(MODELS_DIR), None, "no trained estimator to evaluate: " + str(skipped))
+    min_n = int(cfg["min_test_manoeuvres"])
+    if len(manoeuvres) < min_n:
+        log.warning(
+            "%d test manoeuvres, fewer than evaluate.min_test_manoeuvres = %d: the KPIs are "
+            "reported, the paper's claims are not decided",
+            len(manoeuvres),
+            min_n,
+        )
 
     interval_confidence = float(cfg["interval_confidence"])
     result = evaluate(
@@ -128,8 +136,10 @@ def run(params: dict[str, Any], log) -> dict[str, Any]:
         )
     details = {
         **summary.as_dict(),
-        "findings": report.check_claims(summary),
-        "hybrid_findings": report.check_claims(summary, claims=report.HYBRID_CLAIMS),
+        "findings": report.check_claims(summary, min_manoeuvres=min_n, skipped=skipped),
+        "hybrid_findings": report.check_claims(
+            summary, claims=report.HYBRID_CLAIMS, min_manoeuvres=min_n, skipped=skipped
+        ),
         "uncertainty": uncertainty,
         "interval_confidence": interval_confidence,
         "skipped": skipped,
@@ -143,7 +153,7 @@ def run(params: dict[str, Any], log) -> dict[str, Any]:
         report.kpi_tables_markdown(summary, skipped, n_nl, uncertainty, interval_confidence)
     )
     (REPORTS / "findings.md").write_text(
-        report.findings_markdown(summary, skipped, extra, uncertainty)
+        report.findings_markdown(summary, skipped, extra, uncertainty, min_manoeuvres=min_n)
     )
     result.per_manoeuvre.to_csv(REPORTS / "per_manoeuvre.csv", index=False, float_format="%.6g")
     evaluate_s = time.perf_counter() - start
@@ -166,6 +176,11 @@ def run(params: dict[str, Any], log) -> dict[str, Any]:
             tracking.log_metrics(_finite(metrics))
             tracking.log_metrics(_finite(uncertainty_metrics(uncertainty).get(name, {})))
             tracking.log_metrics({"n_manoeuvres": len(manoeuvres), "n_manoeuvres_nl": n_nl})
+    for name, why in skipped.items():
+        with tracking.stage_run("evaluate", {"estimator": name}, estimator=name):
+            tracking.set_tag(
+                "not_applicable" if why.startswith("not applicable") else "not_evaluated", why
+            )
     with tracking.stage_run(
         "evaluate", {**cfg, "seed": seed, "estimators": ",".join(cfg["estimators"])}, inputs
     ):

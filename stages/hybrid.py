@@ -36,7 +36,6 @@ from pipeline import kpi, tracking
 from pipeline.estimators.filters import SideslipFilter, load_filter, pack
 from pipeline.estimators.hybrids import (
     COMBINATIONS,
-    HYBRID_FILE,
     NetworkInformedFilter,
     UKFInformedNetwork,
     hybrid_variant,
@@ -53,7 +52,7 @@ from pipeline.estimators.networks import (
 from pipeline.estimators.uncertainty import calibrate_uncertainty
 from pipeline.evaluate import evaluate
 from pipeline.io.canonical import read_dataset, read_split
-from pipeline.schema import has_tyre_forces
+from pipeline.schema import tyre_forces_missing
 from pipeline.signal import LowPass
 from pipeline.tuning.objective import FilterObjective
 from pipeline.tuning.search import run_search
@@ -66,10 +65,8 @@ from stages.common import (
     setup_logging,
     study_parser,
     write_json,
-    write_skipped,
+    write_not_applicable,
 )
-
-SKIPPED_FILE = HYBRID_FILE  # a skipped hybrid is a folder whose hybrid.json says why
 
 DEFAULTS: dict[str, Any] = {
     "clean_dir": "data/clean",
@@ -161,15 +158,12 @@ def main(argv: list[str] | None = None) -> int:
     clean_dir, filtered_dir = Path(cfg["clean_dir"]), Path(cfg["filtered_dir"])
     clean_train = read_dataset(clean_dir, split["train"])
     clean_val = read_dataset(clean_dir, split["val"])
-    if combo.tyre and not all(has_tyre_forces(m.data) for m in (*clean_train, *clean_val)):
-        return write_skipped(
-            name,
-            "no (complete) wheel-force channels: tyre hybrid skipped",
-            model_dir,
-            SKIPPED_FILE,
-            report_path,
-            log,
-        )
+    missing = tyre_forces_missing(
+        {"train": [m.data for m in clean_train], "val": [m.data for m in clean_val]}
+    )
+    if combo.tyre and missing:
+        study = Path(cfg["studies_dir"]) / name
+        return write_not_applicable("hybrid", name, missing, model_dir, report_path, study, log)
     filter_path = Path(cfg["filters_dir"]) / f"{combo.filter_name}.json"
     ukf = load_filter(filter_path)
     filtered_train = read_dataset(filtered_dir, split["train"])

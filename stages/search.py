@@ -35,12 +35,16 @@ from pipeline.estimators.networks import (
 )
 from pipeline.estimators.uncertainty import calibrate_uncertainty
 from pipeline.io.canonical import read_dataset, read_split
-from pipeline.schema import has_tyre_forces
+from pipeline.schema import tyre_forces_missing
 from pipeline.signal import LowPass
 from pipeline.tuning.search import SearchBudget, network_kpis, run_search
-from stages.common import deep_merge, load_params, setup_logging, study_parser, write_skipped
-
-SKIPPED_FILE = "skipped.json"
+from stages.common import (
+    deep_merge,
+    load_params,
+    setup_logging,
+    study_parser,
+    write_not_applicable,
+)
 
 # Until params.yaml has a `search:` section these are the defaults; a section there is
 # merged over them key by key.
@@ -237,9 +241,10 @@ def main(argv: list[str] | None = None) -> int:
     data_dir = Path(cfg["data_dir"])
     train = read_dataset(data_dir, split["train"])
     val = read_dataset(data_dir, split["val"])
-    if variant(name).needs_tyre_forces and not all(has_tyre_forces(m.data) for m in (*train, *val)):
-        reason = "the dataset has no (complete) wheel-force channels: tyre variant skipped"
-        return write_skipped(name, reason, model_dir, SKIPPED_FILE, report_path, log)
+    missing = tyre_forces_missing({"train": [m.data for m in train], "val": [m.data for m in val]})
+    if variant(name).needs_tyre_forces and missing:
+        study = Path(cfg["studies_dir"]) / name
+        return write_not_applicable("search", name, missing, model_dir, report_path, study, log)
 
     threads = configure_torch(cfg["threads"])
     device = default_device() if cfg["device"] == "auto" else torch.device(cfg["device"])

@@ -1,22 +1,30 @@
-"""Stage simulate: write the synthetic proving-ground logs that `ingest` reads like real data.
+"""Stage simulate@<campaign>: write the synthetic proving-ground logs that `ingest` reads like
+real data. dvc.yaml runs one per name in params.data.simulate; `proving_ground` is the built-in
+campaign (params.simulate).
 
-Outputs in params.simulate.out_dir: one <manoeuvre_id>.mf4 per manoeuvre, catalogue.csv
+Outputs in data/raw/<campaign>: one <manoeuvre_id>.mf4 per manoeuvre, catalogue.csv
 (file, manoeuvre_id, type, esc), truth/<manoeuvre_id>.parquet (noise-free, canonical names,
 SI) and truth/summary.csv (per manoeuvre: attempts, peak beta, peak ay, ...).
 """
 
 from __future__ import annotations
 
+import argparse
 from pathlib import Path
 
 from pipeline import tracking
 from pipeline.sim import build_catalogue, dataset_metrics, generate_dataset
 from pipeline.sim.model import DEFAULT_STEP
-from stages.common import load_params, setup_logging
+from stages.common import load_params, run_stage, setup_logging
+
+CAMPAIGNS = ("proving_ground",)  # the simulated campaigns this project knows how to write
 
 
-def main() -> None:
-    log = setup_logging("simulate")
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("campaign", choices=CAMPAIGNS)
+    campaign = parser.parse_args(argv).campaign
+    log = setup_logging(f"simulate@{campaign}")
     params = load_params()
     sim = params["simulate"]
     seed = int(params["seed"])
@@ -28,7 +36,7 @@ def main() -> None:
         mu_spread=float(sim["mu_spread"]),
         seed=seed,
     )
-    out_dir = Path(sim["out_dir"])
+    out_dir = Path("data/raw") / campaign
     step = float(sim.get("step_s", DEFAULT_STEP))
     n_workers = int(sim.get("n_workers", 2))
     log.info(
@@ -54,4 +62,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_stage(main)

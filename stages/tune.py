@@ -34,12 +34,18 @@ from pipeline.estimators.filters import (
     sensor_noise,
 )
 from pipeline.io.canonical import read_frames, read_split
-from pipeline.schema import has_tyre_forces
+from pipeline.schema import tyre_forces_missing
 from pipeline.tuning.objective import FilterObjective, cost_of, search_space
 from pipeline.tuning.storage import make_storage
 from pipeline.tuning.tsbo import TrialRecord, TSBOSettings, skopt_tsbo, tsbo
 from pipeline.vehicle import Vehicle
-from stages.common import deep_merge, load_params, setup_logging, study_parser
+from stages.common import (
+    deep_merge,
+    load_params,
+    setup_logging,
+    study_parser,
+    write_not_applicable,
+)
 
 # Until params.yaml has a `tune:` section these are the defaults; a section there is merged
 # over them key by key. Sized for the 216-manoeuvre set on 2 cores: the four stages together
@@ -78,18 +84,6 @@ DEFAULTS: dict[str, Any] = {
 
 def settings(params: dict[str, Any]) -> dict[str, Any]:
     return deep_merge(DEFAULTS, params.get("tune"))
-
-
-def _skip(name: str, cfg: dict[str, Any], reason: str, log: logging.Logger) -> int:
-    log.warning("%s: %s", name, reason)
-    blob = {"estimator": name, "skipped": reason}
-    for path in (
-        Path(cfg["models_dir"]) / f"{name}.json",
-        Path(cfg["reports_dir"]) / f"{name}.json",
-    ):
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(blob, indent=2) + "\n")
-    return 0
 
 
 def _log_trials(name: str, trials: list[dict[str, Any]]) -> None:
@@ -141,13 +135,17 @@ def main(argv: list[str] | None = None) -> int:
     data_dir = Path(cfg["data_dir"])
     train_frames = read_frames(data_dir, split["train"])
     val_frames = read_frames(data_dir, split["val"])
-    if kind.tyre and not all(
-        has_tyre_forces(f) for f in (*train_frames.values(), *val_frames.values())
-    ):
-        return _skip(
+    missing = tyre_forces_missing(
+        {"train": [*train_frames.values()], "val": [*val_frames.values()]}
+    )
+    if kind.tyre and missing:
+        return write_not_applicable(
+            "tune",
             name,
-            cfg,
-            "the dataset has no (complete) wheel-force channels: tyre variant skipped",
+            missing,
+            Path(cfg["models_dir"]) / f"{name}.json",
+            Path(cfg["reports_dir"]) / f"{name}.json",
+            Path(cfg["studies_dir"]) / f"{name}.log",
             log,
         )
     vehicle_path = Path(cfg["vehicle"])

@@ -6,7 +6,8 @@ import pandas as pd
 import pytest
 
 from pipeline import evaluate, kpi
-from pipeline.schema import DT, WHEEL_FORCES, Manoeuvre
+from pipeline.estimators.registry import NOT_APPLICABLE_FILE, NotApplicableError, load_estimator
+from pipeline.schema import DT, NO_TYRE_FORCES, WHEEL_FORCES, Manoeuvre, tyre_forces_missing
 
 
 class OffsetEstimator:
@@ -78,18 +79,35 @@ def test_an_estimator_failure_names_the_manoeuvre():
 
 
 def test_load_available_skips_missing_models_and_tyre_variants_without_forces(tmp_path):
-    loaded, skipped = evaluate.load_available(["ekf", "ffnn_tyre"], tmp_path, tyre_forces=False)
+    loaded, skipped = evaluate.load_available(["ekf", "ffnn_tyre"], tmp_path, NO_TYRE_FORCES)
     assert loaded == {}
     assert "no trained model" in skipped["ekf"]
-    assert "no tyre forces" in skipped["ffnn_tyre"]
+    assert skipped["ffnn_tyre"].startswith(NO_TYRE_FORCES)
 
 
-def test_all_have_tyre_forces():
-    with_forces = manoeuvre("a", "j_turn")
-    without = Manoeuvre("b", "j_turn", None, with_forces.data.drop(columns=list(WHEEL_FORCES)))
-    assert evaluate.all_have_tyre_forces([with_forces])
-    assert not evaluate.all_have_tyre_forces([with_forces, without])
-    assert not evaluate.all_have_tyre_forces([])
+def test_load_available_reports_what_the_stage_found_not_applicable(tmp_path):
+    reason = "not applicable: the data has no wheel-force channels"
+    (tmp_path / "filters").mkdir()
+    (tmp_path / "filters/ekf_tyre.json").write_text(json.dumps({"not_applicable": reason}))
+    (tmp_path / "networks/rnn_tyre").mkdir(parents=True)
+    (tmp_path / "networks/rnn_tyre" / NOT_APPLICABLE_FILE).write_text(
+        json.dumps({"estimator": "rnn_tyre", "not_applicable": reason})
+    )
+    # even with forces on the test set, a variant its stage did not build is not applicable
+    loaded, skipped = evaluate.load_available(["ekf_tyre", "rnn_tyre"], tmp_path, None)
+    assert loaded == {} and skipped == {"ekf_tyre": reason, "rnn_tyre": reason}
+    with pytest.raises(NotApplicableError, match="not available in this project"):
+        load_estimator("ekf_tyre", tmp_path)
+
+
+def test_tyre_forces_missing_names_none_all_and_a_partial_campaign():
+    with_forces = manoeuvre("a", "j_turn").data
+    without = with_forces.drop(columns=list(WHEEL_FORCES))
+    assert tyre_forces_missing({"train": [with_forces], "val": [with_forces]}) is None
+    assert tyre_forces_missing({"train": [without], "val": [without]}) == NO_TYRE_FORCES
+    partial = tyre_forces_missing({"train": [with_forces, without], "val": [without]})
+    assert partial.startswith("not applicable") and "1 of 3" in partial
+    assert "train 1 of 2, val 0 of 1" in partial
 
 
 def test_stage_writes_every_report_and_one_mlflow_run_per_estimator(tmp_path, monkeypatch):
@@ -160,20 +178,34 @@ def test_stage_writes_every_report_and_one_mlflow_run_per_estimator(tmp_path, mo
     # m0 (ay peak 2) and m1 (ay peak 3) never reach 4 m/s^2: left out of the _nl mean
     assert metrics["ekf"]["rmse_nl"] == pytest.approx(ekf["rmse_nl"].iloc[2:].mean(), rel=1e-5)
     details = json.loads((tmp_path / "reports" / "kpi_details.json").read_text())
-    assert details["skipped"]["ekf_tyre"] == "the test data has no tyre forces"
+    assert details["skipped"]["ekf_tyre"] == f"{NO_TYRE_FORCES} (test set)"
     assert "no trained model" in details["skipped"]["rnn"]
     assert details["plots"]["manoeuvres"]["jturn"] in ("m0", "m1")
     tables = (tmp_path / "reports" / "kpi_tables.md").read_text()
     assert "## Table 1" in tables and "## Table 2" in tables
-    assert "UKF outperforms EKF" in (tmp_path / "reports" / "findings.md").read_text()
+    findings = (tmp_path / "reports" / "findings.md").read_text()
+    assert "UKF outperforms EKF" in findings
+    # 6 test manoeuvres, fewer than the default evaluate.min_test_manoeuvres (10)
+    assert "too few test manoeuvres to decide" in findings.lower()
+    verdicts = [line for line in findings.splitlines() if line.startswith(("## ", "- "))]
+    assert not any(v.endswith(("holds", "holds**", "reversed")) for v in verdicts), verdicts
+    assert all(
+        r["overall"] in ("too few test manoeuvres to decide", "not applicable", "not evaluated")
+        for r in details["findings"]
+    )
     for name in ("error_hist.csv", "jturn_limit.csv", "fig5.png", "fig8.png", "fig10.png"):
         assert (tmp_path / "reports" / "plots" / "evaluate" / name).exists()
 
     import mlflow
 
     runs = mlflow.search_runs(experiment_names=["sideslip-pipeline"])
-    per_estimator = runs[runs["tags.estimator"].notna()]
+    scored = runs["tags.estimator"].notna() & runs["tags.not_applicable"].isna()
+    scored &= runs["tags.not_evaluated"].isna()
+    per_estimator = runs[scored]
     assert sorted(per_estimator["tags.estimator"]) == ["ekf", "ffnn", "ukf"]
+    not_applicable = runs[runs["tags.not_applicable"].notna()]
+    assert list(not_applicable["tags.estimator"]) == ["ekf_tyre"]
+    assert not_applicable["tags.not_applicable"].iloc[0].startswith(NO_TYRE_FORCES)
     ukf = per_estimator[per_estimator["tags.estimator"] == "ukf"].iloc[0]
     assert ukf["metrics.rmse"] == pytest.approx(metrics["ukf"]["rmse"])
     assert ukf["metrics.rmse_lo"] <= ukf["metrics.rmse"] <= ukf["metrics.rmse_hi"]

@@ -182,11 +182,14 @@ def test_hybrid_folder_round_trip_and_the_chosen_candidate(tmp_path, frames, tra
         hybrids.save_hybrid("hybrid", candidates, "both", tmp_path / "x", {})
 
 
-def test_a_skipped_hybrid_says_why(tmp_path):
+def test_a_hybrid_not_applicable_here_says_why(tmp_path):
+    from pipeline.estimators.registry import NOT_APPLICABLE_FILE, NotApplicableError
+
     path = tmp_path / "hybrid_tyre"
     path.mkdir()
-    (path / hybrids.HYBRID_FILE).write_text('{"estimator": "hybrid_tyre", "skipped": "no forces"}')
-    with pytest.raises(FileNotFoundError, match="not trained: no forces"):
+    blob = '{"estimator": "hybrid_tyre", "not_applicable": "no forces"}'
+    (path / NOT_APPLICABLE_FILE).write_text(blob)
+    with pytest.raises(NotApplicableError, match="not built: no forces"):
         hybrids.load_hybrid(path)
 
 

@@ -17,8 +17,9 @@ import yaml
 
 from pipeline.estimators import networks as nets
 from pipeline.estimators import training
+from pipeline.estimators.registry import NOT_APPLICABLE_FILE, NotApplicableError
 from pipeline.io.canonical import content_hash, write_dataset
-from pipeline.schema import WHEEL_FORCES
+from pipeline.schema import NO_TYRE_FORCES, WHEEL_FORCES
 from pipeline.signal import LowPass
 from pipeline.tuning import search
 
@@ -261,7 +262,14 @@ def test_the_stage_skips_tyre_variants_without_forces(tmp_path, monkeypatch) -> 
     monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{tmp_path / 'mlflow.db'}")
     assert stage.main(["rnn_tyre"]) == 0
     report = json.loads((tmp_path / "reports" / "search" / "rnn_tyre.json").read_text())
-    assert "wheel-force" in report["skipped"]
-    with pytest.raises(FileNotFoundError, match="not trained"):
+    assert report == {"estimator": "rnn_tyre", "not_applicable": NO_TYRE_FORCES}
+    with pytest.raises(NotApplicableError, match="not trained"):
         nets.load_network(tmp_path / "models" / "networks" / "rnn_tyre")
-    assert not (tmp_path / "mlflow.db").exists()  # nothing was run, so nothing was logged
+    # every output dvc.yaml declares exists and says why
+    study = tmp_path / "studies" / "search" / "rnn_tyre" / NOT_APPLICABLE_FILE
+    assert json.loads(study.read_text()) == report
+    import mlflow
+
+    runs = mlflow.search_runs(experiment_names=["sideslip-pipeline"])
+    assert list(runs["tags.not_applicable"]) == [NO_TYRE_FORCES]
+    assert list(runs["tags.stage"]) == ["search"]

@@ -222,16 +222,24 @@ def test_tune_stage_outputs_resume_and_mlflow(workdir) -> None:
     assert np.isclose(parents["metrics.val_rmse"].iloc[0], report["validation"]["rmse"])
 
 
-def test_tune_stage_skips_tyre_variant_without_forces(workdir) -> None:
+def test_tune_stage_writes_every_output_not_applicable_with_forces_on_some_manoeuvres(
+    workdir,
+) -> None:
     import pandas as pd
 
     from stages import tune
 
-    for path in (workdir / "data" / "clean").glob("m0*.parquet"):
+    logs = sorted((workdir / "data" / "clean").glob("m*.parquet"))
+    for path in logs[:1]:  # forces on every manoeuvre but one
         pd.read_parquet(path).drop(columns=list(WHEEL_FORCES)).to_parquet(path, index=False)
     assert tune.main(["ekf_tyre"]) == 0
     blob = json.loads((workdir / "models" / "filters" / "ekf_tyre.json").read_text())
-    assert "wheel-force" in blob["skipped"]
+    reason = blob["not_applicable"]
+    assert reason.startswith("not applicable: the wheel-force channels are on") and "only" in reason
+    report = json.loads((workdir / "reports" / "tuning" / "ekf_tyre.json").read_text())
+    assert report == blob
+    # the declared study output exists (DVC checks it) and holds no trial
+    assert (workdir / "studies" / "tune" / "ekf_tyre.log").read_text() == ""
 
 
 def test_default_bounds_and_optional_observation_noise() -> None:

@@ -32,6 +32,7 @@ import numpy as np
 import pandas as pd
 
 from pipeline.estimators import _kernels as K
+from pipeline.estimators.registry import NotApplicableError
 from pipeline.schema import DT, DataError, axle_lateral_forces, has_tyre_forces
 from pipeline.vehicle import Vehicle
 
@@ -397,8 +398,10 @@ def save_filter(
 def load_filter(path: Path) -> SideslipFilter:
     """models/filters/<name>.json -> a ready-to-run filter (the registry's entry point)."""
     blob = json.loads(Path(path).read_text())
-    if "skipped" in blob:
-        raise ValueError(f"{path}: '{blob.get('estimator')}' was not tuned: {blob['skipped']}")
+    if "not_applicable" in blob:
+        raise NotApplicableError(
+            f"{path}: '{blob.get('estimator')}' was not tuned: {blob['not_applicable']}"
+        )
     return SideslipFilter(FilterConfig.from_dict(blob), blob.get("provenance"))
 
 

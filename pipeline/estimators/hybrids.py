@@ -44,6 +44,7 @@ from pipeline.estimators.networks import (
     load_network,
     save_network,
 )
+from pipeline.estimators.registry import NOT_APPLICABLE_FILE, NotApplicableError
 from pipeline.schema import DataError
 from pipeline.signal import LowPass, lowpass_frame
 
@@ -275,11 +276,13 @@ def load_hybrid(path: str | Path, candidate: str | None = None) -> Hybrid:
     """The chosen (or the named) candidate of a trained hybrid (the registry's entry point)."""
     path = Path(path)
     spec_path = path / HYBRID_FILE
+    marker = path / NOT_APPLICABLE_FILE
+    if marker.exists() and not spec_path.exists():
+        reason = json.loads(marker.read_text()).get("not_applicable")
+        raise NotApplicableError(f"{path}: this hybrid was not built: {reason}")
     if not spec_path.exists():
         raise FileNotFoundError(f"{spec_path}: not a trained hybrid folder")
     blob = json.loads(spec_path.read_text())
-    if "skipped" in blob:
-        raise FileNotFoundError(f"{path}: this hybrid was not trained: {blob['skipped']}")
     candidate = candidate or blob["choice"]
     if candidate not in blob["candidates"]:
         raise ValueError(f"{path}: no candidate '{candidate}' (has {blob['candidates']})")

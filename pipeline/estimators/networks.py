@@ -30,6 +30,7 @@ import pandas as pd
 import torch
 from torch import nn
 
+from pipeline.estimators.registry import NOT_APPLICABLE_FILE, NotApplicableError
 from pipeline.schema import IMU, REFERENCE, SAMPLE_RATE_HZ, WHEEL_FORCES, DataError
 from pipeline.signal import LowPass, lowpass_frame
 
@@ -509,10 +510,10 @@ def load_network(path: str | Path, device: str | torch.device = "cpu") -> Traine
     """A trained network from its folder (spec.json + weights.pt)."""
     path = Path(path)
     spec_path = path / SPEC_FILE
-    skipped = path / "skipped.json"
-    if skipped.exists() and not spec_path.exists():
-        reason = json.loads(skipped.read_text()).get("skipped", "skipped")
-        raise FileNotFoundError(f"{path}: this network was not trained: {reason}")
+    marker = path / NOT_APPLICABLE_FILE
+    if marker.exists() and not spec_path.exists():
+        reason = json.loads(marker.read_text()).get("not_applicable")
+        raise NotApplicableError(f"{path}: this network was not trained: {reason}")
     if not spec_path.exists():
         raise FileNotFoundError(f"{spec_path}: not a trained network folder")
     with spec_path.open() as handle:

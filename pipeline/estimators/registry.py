@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Protocol
 
@@ -11,6 +12,14 @@ FILTERS = ("ekf", "ekf_tyre", "ukf", "ukf_tyre")
 NETWORKS = ("ffnn", "ffnn_tyre", "rnn", "rnn_tyre")
 HYBRIDS = ("hybrid", "hybrid_tyre")
 ESTIMATORS = (*FILTERS, *NETWORKS, *HYBRIDS)
+# what a stage writes instead of a model where its estimator cannot be built on this data (a
+# tyre variant without wheel forces): the model file itself for a filter, this file in the
+# model folder for a network or a hybrid; {"estimator": name, "not_applicable": reason}
+NOT_APPLICABLE_FILE = "not_applicable.json"
+
+
+class NotApplicableError(LookupError):
+    """The estimator was not built here, for a stated reason (see NOT_APPLICABLE_FILE)."""
 
 
 class Estimator(Protocol):
@@ -36,10 +45,27 @@ def model_path(name: str, models_dir: str | Path = "models") -> Path:
     raise ValueError(f"unknown estimator '{name}'; known: {ESTIMATORS}")
 
 
+def not_applicable_reason(name: str, models_dir: str | Path = "models") -> str | None:
+    """The reason its stage gave for not building `name`, or None for a model (or none)."""
+    path = model_path(name, models_dir)
+    marker = path / NOT_APPLICABLE_FILE if path.is_dir() else path
+    if not marker.is_file():
+        return None
+    try:
+        blob = json.loads(marker.read_text())
+    except ValueError:
+        return None
+    reason = blob.get("not_applicable") if isinstance(blob, dict) else None
+    return str(reason) if reason else None
+
+
 def load_estimator(name: str, models_dir: str | Path = "models") -> Estimator:
     path = model_path(name, models_dir)
     if not path.exists():
         raise FileNotFoundError(f"{path}: no trained '{name}' (run its tune/search stage)")
+    reason = not_applicable_reason(name, models_dir)
+    if reason:
+        raise NotApplicableError(f"{name} is not available in this project: {reason}")
     if name in FILTERS:
         from pipeline.estimators.filters import load_filter
 

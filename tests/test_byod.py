@@ -1,0 +1,220 @@
+"""A user's own campaign through the whole DAG, with the README's commands as written.
+
+The campaign is generated at test time (pipeline.sim.campaign): another car (a 1250 kg
+hatchback), one manoeuvre type, no wheel forces, an empty esc column, CSV logs at 100 Hz and
+MAT logs at 50 Hz. The README's campaign file and its command block are extracted from
+README.md, so the test and the README cannot drift apart, and run verbatim from a plain shell
+(no venv on PATH, no PYTHONPATH) in a fresh git + DVC copy of the project on the tiny profile.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import subprocess
+import textwrap
+from pathlib import Path
+
+import pandas as pd
+import pytest
+import yaml
+
+from pipeline.schema import NO_TYRE_FORCES
+from pipeline.sim.campaign import write_campaign
+from stages.profile import apply_profile
+
+REPO = Path(__file__).resolve().parents[1]
+COPY = (
+    "pipeline",
+    "stages",
+    "config",
+    "profiles",
+    "ops",
+    "Makefile",
+    "README.md",
+    "dvc.yaml",
+    "params.yaml",
+    "pyproject.toml",
+    "constraints.txt",
+)
+TYRE_VARIANTS = ("ekf_tyre", "ukf_tyre", "ffnn_tyre", "rnn_tyre", "hybrid_tyre")
+
+
+def readme_block(marker: str, language: str) -> str:
+    """The fenced block that follows `<!-- marker` in README.md, dedented."""
+    text = (REPO / "README.md").read_text()
+    start = text.index(f"<!-- {marker}")
+    match = re.compile(rf"```{language}\n(.*?)\n\s*```", re.S).search(text, start)
+    assert match, f"README.md: no ```{language} block after '{marker}'"
+    return textwrap.dedent(match.group(1))
+
+
+def plain_shell_env() -> dict[str, str]:
+    """The environment of a shell in which nobody activated the venv."""
+    venv_bin = str(REPO / ".venv/bin")
+    path = [p for p in os.environ["PATH"].split(os.pathsep) if p and p != venv_bin]
+    env = {k: v for k, v in os.environ.items() if k not in ("VIRTUAL_ENV", "PYTHONPATH")}
+    env.pop("MLFLOW_TRACKING_URI", None)
+    return {**env, "PATH": os.pathsep.join(path)}
+
+
+def shell(line: str, cwd: Path, timeout: int = 600) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        ["bash", "-c", line],
+        cwd=cwd,
+        env=plain_shell_env(),
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+def fresh_project(root: Path) -> Path:
+    """A clone-like copy: tracked files only, the repository's .venv linked in (copy2 keeps the
+    modification times, so `make install` finds it up to date)."""
+    root.mkdir(parents=True)
+    for name in COPY:
+        src = REPO / name
+        if src.is_dir():
+            shutil.copytree(src, root / name, ignore=shutil.ignore_patterns("__pycache__"))
+        else:
+            shutil.copy2(src, root / name)
+    (root / ".venv").symlink_to(REPO / ".venv")
+    apply_profile(str(root / "profiles/tiny.yaml"), root / "params.yaml")
+    for cmd in (
+        ["git", "init", "-q", "-b", "main"],
+        [str(REPO / ".venv/bin/dvc"), "init", "-q"],
+    ):
+        subprocess.run(cmd, cwd=root, check=True)
+    (root / ".gitignore").write_text("mlflow.db\n__pycache__/\n/studies/\n/.venv\n/data/raw\n")
+    subprocess.run(["git", "add", "-A"], cwd=root, check=True)
+    subprocess.run(
+        ["git", "-c", "user.name=t", "-c", "user.email=t@t", "commit", "-q", "-m", "init"],
+        cwd=root,
+        check=True,
+    )
+    return root
+
+
+def merge_campaigns(target: Path, parts: list[Path]) -> None:
+    """Logs of several generated campaigns in one folder, with one catalogue."""
+    target.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for k, part in enumerate(parts):
+        catalogue = pd.read_csv(part / "catalogue.csv", dtype=str, keep_default_na=False)
+        for row in catalogue.to_dict("records"):
+            name = f"part{k}_{row['file']}"
+            shutil.move(part / row["file"], target / name)
+            rows.append({**row, "file": name, "manoeuvre_id": f"part{k}_{row['manoeuvre_id']}"})
+        shutil.copy(part / "channel_map.yaml", target / "channel_map.yaml")
+    pd.DataFrame(rows).to_csv(target / "catalogue.csv", index=False)
+
+
+@pytest.fixture(scope="module")
+def project(tmp_path_factory) -> tuple[Path, dict[str, subprocess.CompletedProcess]]:
+    base = tmp_path_factory.mktemp("byod")
+    root = fresh_project(base / "project")
+    campaign = yaml.safe_load(readme_block("byod-campaign", "yaml"))
+    parts = []
+    for k, (fmt, rate) in enumerate((("csv", 100.0), ("mat", 50.0))):
+        files = write_campaign(
+            base / f"part{k}",
+            types={"lane_change": 7 if k == 0 else 5},
+            seed=11 + k,
+            fmt=fmt,
+            rate_hz=rate,
+            forces=False,
+            esc_column="empty",
+            max_duration_s=10.0,
+        )
+        parts.append(files.out_dir)
+    merge_campaigns(root / campaign["data"]["log_dir"], parts)
+    (root / "my_campaign.yaml").write_text(readme_block("byod-campaign", "yaml"))
+    results = {}
+    for line in readme_block("byod-commands", "bash").splitlines():
+        line = line.split("#", 1)[0].strip()
+        if line:
+            results[line] = shell(line, root)
+    return root, results
+
+
+@pytest.mark.slow
+def test_every_readme_command_succeeds_from_a_plain_shell(project):
+    root, results = project
+    assert any("dvc repro" in line for line in results)
+    for line, proc in results.items():
+        out = proc.stdout + proc.stderr
+        assert proc.returncode == 0, f"{line}:\n{out[-4000:]}"
+        assert "Traceback" not in out, f"{line}:\n{out[-4000:]}"
+
+
+@pytest.mark.slow
+def test_the_simulator_is_not_part_of_the_dag(project):
+    root, _ = project
+    stages = shell(".venv/bin/dvc stage list", root).stdout
+    assert "simulate" not in stages and "ingest" in stages
+    assert not (root / "data/raw/proving_ground").exists()
+    manifest = pd.read_parquet(root / "data/clean/manifest.parquet")
+    assert set(manifest["type"]) == {"lane_change"} and manifest["esc"].isna().all()
+    assert len(manifest) == 12
+
+
+@pytest.mark.slow
+def test_the_car_is_the_users(project):
+    root, _ = project
+    vehicle = json.loads((root / "models/vehicle.json").read_text())
+    assert json.dumps(vehicle).count("1250") >= 1, vehicle
+
+
+@pytest.mark.slow
+def test_tyre_variants_are_not_applicable_everywhere(project):
+    root, _ = project
+    metrics = json.loads((root / "reports/metrics.json").read_text())
+    assert set(metrics) == {"ekf", "ukf", "ffnn", "rnn", "hybrid"}
+    for name in TYRE_VARIANTS:
+        kind = {"e": "filters", "u": "filters", "f": "networks", "r": "networks"}.get(name[0])
+        if kind == "filters":
+            blob = json.loads((root / f"models/filters/{name}.json").read_text())
+        else:
+            folder = "hybrids" if name.startswith("hybrid") else "networks"
+            blob = json.loads((root / f"models/{folder}/{name}/not_applicable.json").read_text())
+        assert blob["not_applicable"] == NO_TYRE_FORCES, name
+    details = json.loads((root / "reports/kpi_details.json").read_text())
+    assert all(details["skipped"][n] == NO_TYRE_FORCES for n in TYRE_VARIANTS)
+    tables = (root / "reports/kpi_tables.md").read_text()
+    findings = (root / "reports/findings.md").read_text()
+    assert NO_TYRE_FORCES in tables and NO_TYRE_FORCES in findings
+    assert "**not applicable**" in findings  # the tyre-force claims
+    # 12 manoeuvres of one type: a test set of 1-2, below evaluate.min_test_manoeuvres
+    assert "too few test manoeuvres to decide" in findings
+
+
+@pytest.mark.slow
+def test_a_second_repro_is_a_no_op(project):
+    root, _ = project
+    proc = shell(".venv/bin/dvc repro", root)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "Running stage" not in proc.stdout, proc.stdout
+    assert "changed" not in shell(".venv/bin/dvc status", root).stdout
+
+
+@pytest.mark.slow
+def test_predict_with_an_untuned_tyre_variant_is_one_line(project):
+    root, _ = project
+    log = next((root / "data/raw/my_campaign").glob("*.csv"))
+    proc = shell(
+        f".venv/bin/sideslip predict --estimator ukf_tyre --log {log} --channel-map "
+        f"data/raw/my_campaign/channel_map.yaml --out beta.csv",
+        root,
+    )
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert "Traceback" not in proc.stderr and "not applicable" in proc.stderr
+    proc = shell(
+        f".venv/bin/sideslip predict --estimator ukf --log {log} --channel-map "
+        f"data/raw/my_campaign/channel_map.yaml --out beta.csv",
+        root,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert len(pd.read_csv(root / "beta.csv")) > 100
