@@ -8,10 +8,11 @@ from typing import Protocol
 
 import pandas as pd
 
-FILTERS = ("ekf", "ekf_tyre", "ukf", "ukf_tyre")
-NETWORKS = ("ffnn", "ffnn_tyre", "rnn", "rnn_tyre")
-HYBRIDS = ("hybrid", "hybrid_tyre")
-ESTIMATORS = (*FILTERS, *NETWORKS, *HYBRIDS)
+from pipeline.estimators.catalogue import DATA_DRIVEN, HYBRID, MODEL_BASED, entry, names
+
+FILTERS = names(MODEL_BASED)
+NETWORKS = names(DATA_DRIVEN)
+HYBRIDS = names(HYBRID)
 # what a stage writes instead of a model where its estimator cannot be built on this data (a
 # tyre variant without wheel forces): the model file itself for a filter, this file in the
 # model folder for a network or a hybrid; {"estimator": name, "not_applicable": reason}
@@ -35,14 +36,7 @@ class Estimator(Protocol):
 
 
 def model_path(name: str, models_dir: str | Path = "models") -> Path:
-    models_dir = Path(models_dir)
-    if name in FILTERS:
-        return models_dir / "filters" / f"{name}.json"
-    if name in NETWORKS:
-        return models_dir / "networks" / name
-    if name in HYBRIDS:
-        return models_dir / "hybrids" / name
-    raise ValueError(f"unknown estimator '{name}'; known: {ESTIMATORS}")
+    return entry(name).model_path(models_dir)
 
 
 def not_applicable_reason(name: str, models_dir: str | Path = "models") -> str | None:
