@@ -9,6 +9,7 @@ from typing import Protocol
 import pandas as pd
 
 from pipeline.estimators.catalogue import DATA_DRIVEN, HYBRID, MODEL_BASED, entry, names
+from pipeline.estimators.catalogue import ESTIMATORS as ESTIMATORS  # re-exported
 
 FILTERS = names(MODEL_BASED)
 NETWORKS = names(DATA_DRIVEN)
