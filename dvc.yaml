@@ -101,7 +101,10 @@ stages:
   tune:
     matrix:
       estimator: [ekf, ekf_tyre, ukf, ukf_tyre]
-    cmd: ops/python -m stages.tune ${item.estimator}
+    cmd: >-
+      ops/python -m stages.tune ${item.estimator} --data data/clean --split data/split.json
+      --vehicle models/vehicle.json --model models/filters/${item.estimator}.json
+      --report reports/tuning/${item.estimator}.json --study studies/tune/${item.estimator}.log
     deps:
       - data/clean
       - data/split.json

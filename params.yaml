@@ -78,8 +78,11 @@ identify:             # axle tyre parameters from the training set (pipeline/ide
   mu_bounds: [0.2, 2.0]
   c_bounds: [1.0e+4, 1.0e+6]   # N/rad per axle
 
-tune:                 # two-stage Bayesian optimisation of the filters (pipeline/tuning/tsbo.py)
-  storage: null       # null: a journal file per estimator under studies/tune; or postgresql://...
+tune:                 # two-stage Bayesian optimisation of the filters (pipeline/tuning/tune.py, tsbo.py)
+  # Sized for the 216-manoeuvre set on 2 cores: the four stages together within 5 minutes (a
+  # filter pass over the ~510k training samples takes 0.1-0.3 s, a GP proposal 0.3 s in 2-D
+  # and ~1 s in 6-D on a shared 2-core machine).
+  storage: null       # null: the stage's journal file (studies/tune/<estimator>.log); or postgresql://...
   backend: optuna     # optuna | skopt (gp_minimize)
   sampler: gp         # gp | tpe | random (optuna backend)
   n_stage1: 20        # evaluations in the global stage (Y1: sigma_vy, sigma_r)
@@ -87,16 +90,19 @@ tune:                 # two-stage Bayesian optimisation of the filters (pipeline
   n_stage1_tyre: 24   # Y2 adds Tr, the hysteresis lower threshold, r_max and the slope
   n_stage2_tyre: 24
   shrink: 0.25        # the focused box spans this share of each log-scaled range
-  n_startup: 8
-  n_startup_stage2: 3
-  cost_nl_weight: 0.5
+  n_startup: 8        # random evaluations before the GP takes over in stage 1
+  n_startup_stage2: 3 # counting the stage-1 evaluations inside the focused box
+  cost_nl_weight: 0.5 # cost = RMSE + this * non-linear RMSE (deg)
   top_k_validation: 5 # the best few by training cost are compared on the validation set
-  max_samples_per_manoeuvre: null
+  max_samples_per_manoeuvre: null  # decimation: keep only the first n samples of each
   bounds: {}          # overrides of pipeline.tuning.objective.DEFAULT_BOUNDS
-  noise: {cutoff_hz: 5.0, numtaps: 51}
-  initial: {p0_vy: 0.5, p0_r: 0.05}
+  noise: {cutoff_hz: 5.0, numtaps: 51}   # observation noise: what lies above this low-pass
+  initial: {p0_vy: 0.5, p0_r: 0.05}      # initial covariance
   ukf: {alpha: 1.0, beta: 2.0, kappa: 1.0}
-  log_trials: true
+  log_trials: true    # one nested MLflow run per evaluation
+  # shared (RDB) storage: a worker silent for grace_period_s is dead and its trial redone
+  heartbeat_interval_s: 5
+  grace_period_s: 20
 
 search:               # Bayesian hyper-parameter search of the networks (pipeline/tuning/search.py)
   storage: null       # null: a journal file per estimator under studies/search; or postgresql://...

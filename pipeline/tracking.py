@@ -117,10 +117,7 @@ def stage_run(
         tags["estimator"] = estimator
     name = run_name or (f"{stage}@{estimator}" if estimator else stage)
     with mlflow.start_run(run_name=name, tags=tags, experiment_id=experiment_id()) as run:
-        flat = {k: str(v)[:500] for k, v in flatten(params).items()}
-        items = list(flat.items())
-        for start in range(0, len(items), 100):  # MLflow caps a batch at 100 params
-            mlflow.log_params(dict(items[start : start + 100]))
+        log_params(params)
         yield run
 
 
@@ -158,3 +155,93 @@ def log_metrics(metrics: Mapping[str, float], step: int | None = None) -> None:
 
 def log_artifact(path: str | Path) -> None:
     _mlflow().log_artifact(str(path))
+
+
+def log_params(params: Mapping[str, Any]) -> None:
+    """Params of the active run (values as text, MLflow's 500-character cap)."""
+    flat = {k: str(v)[:500] for k, v in flatten(params).items()}
+    items = list(flat.items())
+    for start in range(0, len(items), 100):  # MLflow caps a batch at 100 params
+        _mlflow().log_params(dict(items[start : start + 100]))
+
+
+def log_artifacts(folder: str | Path, artifact_path: str | None = None) -> None:
+    _mlflow().log_artifacts(str(folder), artifact_path=artifact_path)
+
+
+def log_tuning_trials(stage: str, estimator: str, trials: Iterable[Mapping[str, Any]]) -> None:
+    """One nested run per filter-tuning evaluation (stage, number, params, train_cost,
+    val_cost), logged after the study rather than inside it: the objective loop never waits
+    on the tracking database, and one log_batch per trial keeps each to a few transactions."""
+    import math
+
+    from mlflow.entities import Metric, Param
+
+    mlflow = _mlflow()
+    client = mlflow.tracking.MlflowClient()
+    parent = mlflow.active_run()
+    now = int(time.time() * 1000)
+    for t in trials:
+        run = client.create_run(
+            parent.info.experiment_id,
+            tags={
+                "mlflow.parentRunId": parent.info.run_id,
+                "estimator": estimator,
+                "stage": stage,
+                "trial_state": "COMPLETE" if t["train_cost"] is not None else "FAIL",
+            },
+            run_name=f"{estimator}-s{t['stage']}-{t['number']:03d}",
+        )
+        metrics = [
+            Metric(k, float(t[k]), now, 0)
+            for k in ("train_cost", "val_cost")
+            if t[k] is not None and math.isfinite(t[k])
+        ]
+        params = [Param(k, repr(float(v))) for k, v in t["params"].items()]
+        params.append(Param("stage", str(t["stage"])))
+        client.log_batch(run.info.run_id, metrics=metrics, params=params)
+        client.set_terminated(run.info.run_id)
+
+
+class TrialRuns:
+    """One nested run per network-search trial, with the per-epoch losses as stepped metrics
+    (pipeline.tuning.search.TrialTracker)."""
+
+    def __init__(self, estimator: str) -> None:
+        self.estimator = estimator
+
+    def trial(self, number: int, params: dict[str, Any]) -> contextlib.AbstractContextManager:
+        return child_run(f"{self.estimator}-trial-{number:03d}", params)
+
+    def epoch(self, epoch: int, train_loss: float, val_loss: float) -> None:
+        _mlflow().log_metrics({"train_loss": train_loss, "val_loss": val_loss}, step=epoch)
+
+    def end(self, state: str, value: float | None, attrs: dict[str, Any]) -> None:
+        mlflow = _mlflow()
+        mlflow.set_tag("trial_state", state)
+        metrics = {k: float(v) for k, v in attrs.items() if isinstance(v, int | float)}
+        if value is not None:
+            metrics["best_val_loss"] = float(value)
+        mlflow.log_metrics(metrics)
+
+
+def log_torch_model(name: str, module: Any, example: Any, output: Any, folder: str | Path) -> None:
+    """A trained network on the active run: as an MLflow PyTorch model (`example` in, `output`
+    out, for its signature) and as the pipeline's own folder `folder` (which applies the
+    low-pass and normalisation itself), under `<name>_network`."""
+    import torch
+    from mlflow.models import infer_signature
+
+    mlflow = _mlflow()
+    with warnings.catch_warnings():
+        # torch.export's notice about nn.LSTM's flat weights; the pickled model is unaffected
+        warnings.simplefilter("ignore", UserWarning)
+        mlflow.pytorch.log_model(
+            module,
+            name=name,
+            input_example=example,
+            signature=infer_signature(example, output),
+            # pinned rather than inferred: inference re-imports the model in a subprocess
+            pip_requirements=[f"torch=={torch.__version__.split('+')[0]}", "numpy"],
+        )
+    mlflow.log_artifacts(str(folder), artifact_path=f"{name}_network")

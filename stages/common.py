@@ -15,6 +15,7 @@ from typing import Any
 import yaml
 
 from pipeline.schema import DataError
+from pipeline.settings import SettingsError
 
 PARAMS_FILE = Path("params.yaml")
 
@@ -34,13 +35,23 @@ def setup_logging(stage: str) -> logging.Logger:
     return logging.getLogger(stage)
 
 
-def run_stage(main: Callable[[], None]) -> None:
-    """Run a stage's main; bad input ends it with one clear line, not a traceback."""
+def run_stage(main: Callable[[], int | None]) -> None:
+    """Run a stage's main; bad input (data or params.yaml) ends it with one clear line and
+    exit code 2, not a traceback. A main that returns a non-zero code exits with it."""
     try:
-        main()
-    except DataError as err:
+        code = main()
+    except (DataError, SettingsError) as err:
         logging.getLogger("stage").error("bad input: %s", err)
         sys.exit(2)
+    if code:
+        sys.exit(code)
+
+
+def seed_of(params: Mapping[str, Any]) -> int:
+    """The pipeline's seed (params.yaml `seed:`)."""
+    if not isinstance(params.get("seed"), int):
+        raise SettingsError(f"params.yaml: 'seed' must be an integer, got {params.get('seed')!r}")
+    return int(params["seed"])
 
 
 def write_json(path: str | Path, payload: Any) -> None:
@@ -72,12 +83,20 @@ def deep_merge(
 
 
 def study_parser(
-    description: str | None, estimators: Iterable[str], section: str
+    description: str | None,
+    estimators: Iterable[str],
+    section: str,
+    paths: Mapping[str, tuple[str, str]],
 ) -> argparse.ArgumentParser:
-    """The command line of a stage that runs an Optuna study (tune, search): the estimator,
-    the params file, and --storage / --worker for processes that share one study."""
+    """The command line of a stage that runs an Optuna study (tune, search, hybrid): the
+    estimator, its input and output paths (dvc.yaml passes every one; `paths` maps each option
+    to its default, where "{estimator}" stands for the estimator, and its help), the params
+    file, and --storage / --worker for processes that share one study. Parse with
+    `parse_study_args`."""
     parser = argparse.ArgumentParser(description=description)
     parser.add_argument("estimator", choices=sorted(estimators))
+    for option, (default, help_text) in paths.items():
+        parser.add_argument(f"--{option}", default=default, help=f"{help_text} ({default})")
     parser.add_argument("--params", type=Path, default=PARAMS_FILE)
     parser.add_argument(
         "--storage",
@@ -90,7 +109,19 @@ def study_parser(
         help="join the study, work until it holds its budget, and exit without writing the "
         "stage outputs (the `dvc repro` run of the stage does that)",
     )
+    parser.set_defaults(_paths=tuple(paths))
     return parser
+
+
+def parse_study_args(
+    parser: argparse.ArgumentParser, argv: list[str] | None = None
+) -> argparse.Namespace:
+    """The parsed command line, every path a Path with its estimator filled in."""
+    args = parser.parse_args(argv)
+    for option in args._paths:
+        key = option.replace("-", "_")
+        setattr(args, key, Path(str(getattr(args, key)).format(estimator=args.estimator)))
+    return args
 
 
 def write_not_applicable(

@@ -17,6 +17,7 @@ import pytest
 import yaml
 
 from tests.pg import scratch_database
+from tests.repo_params import repo_section
 
 REPO = Path(__file__).resolve().parents[1]
 N1, N2 = 8, 6
@@ -44,21 +45,20 @@ def workdir(tmp_path):
     write_canonical(tmp_path, frames, {"train": ids[:5], "val": ids[5:7], "test": ids[7:]})
     (tmp_path / "models").mkdir()
     (tmp_path / "models/vehicle.json").write_text(json.dumps({"vehicle": MODEL.to_dict()}))
-    params = {
-        "seed": 3,
-        "tune": {
-            "n_stage1": N1,
-            "n_stage2": N2,
-            "n_stage1_tyre": N1,
-            "n_stage2_tyre": N2,
-            "n_startup": 3,
-            "n_startup_stage2": 2,
-            "sampler": "gp",
-            "log_trials": False,
-            "heartbeat_interval_s": 1,
-            "grace_period_s": 8,
-        },
-    }
+    tune = repo_section(
+        "tune",
+        n_stage1=N1,
+        n_stage2=N2,
+        n_stage1_tyre=N1,
+        n_stage2_tyre=N2,
+        n_startup=3,
+        n_startup_stage2=2,
+        sampler="gp",
+        log_trials=False,
+        heartbeat_interval_s=1,
+        grace_period_s=8,
+    )
+    params = {"seed": 3, "tune": tune}
     (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
     return tmp_path
 

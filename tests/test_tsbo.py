@@ -12,18 +12,25 @@ import yaml
 from pipeline.estimators.filters import FilterConfig, pack
 from pipeline.schema import WHEEL_FORCES
 from pipeline.tuning.objective import FilterObjective, search_space
+from pipeline.tuning.storage import make_storage
 from pipeline.tuning.tsbo import (
     TSBOSettings,
-    make_storage,
     narrowed_box,
     random_search,
     skopt_tsbo,
     tsbo,
 )
 from pipeline.vehicle import Vehicle, synthetic_frame
+from tests.repo_params import repo_section
 
 SPACE = {"a": (1e-3, 1e3), "b": (1e-4, 1e2)}
-FAST = TSBOSettings(n_stage1=8, n_stage2=6, n_startup=4, n_startup_stage2=2, seed=5)
+
+
+def bo(**kw) -> TSBOSettings:
+    return TSBOSettings(**{"shrink": 0.25, "sampler": "gp", **kw})
+
+
+FAST = bo(n_stage1=8, n_stage2=6, n_startup=4, n_startup_stage2=2, seed=5)
 
 
 def bowl(p: dict[str, float]) -> float:
@@ -111,7 +118,7 @@ def test_failed_evaluations_do_not_stop_the_study(tmp_path) -> None:
 
 def test_skopt_backend_two_stages_and_resume(tmp_path) -> None:
     log_path = tmp_path / "sk.jsonl"
-    s = TSBOSettings(n_stage1=6, n_stage2=5, n_startup=3, n_startup_stage2=1, seed=2)
+    s = bo(n_stage1=6, n_stage2=5, n_startup=3, n_startup_stage2=1, seed=2)
     calls = []
 
     def f(p):
@@ -154,12 +161,23 @@ def test_tuning_lowers_the_filter_cost(tmp_path) -> None:
     base = FilterConfig("ekf", vehicle=MODEL, sigma_ay=0.1, sigma_yaw_rate=0.003)
     objective = FilterObjective(base, pack(frames))
     default_cost = objective({"sigma_vy": base.sigma_vy, "sigma_r": base.sigma_r})
-    s = TSBOSettings(n_stage1=10, n_stage2=6, n_startup=5, seed=1)
+    s = bo(n_stage1=10, n_stage2=6, n_startup=5, n_startup_stage2=3, seed=1)
     result = tsbo(objective, search_space(base), s, make_storage(None, tmp_path / "e.log"), "e")
     assert result.best.value < 0.8 * default_cost
 
 
 # ------------------------------------------------------------------ the stage
+
+TINY_TUNE = {
+    "n_stage1": 5,
+    "n_stage2": 4,
+    "n_stage1_tyre": 5,
+    "n_stage2_tyre": 4,
+    "n_startup": 3,
+    "n_startup_stage2": 2,
+    "sampler": "tpe",
+    "log_trials": True,
+}
 
 
 @pytest.fixture()
@@ -179,19 +197,7 @@ def workdir(tmp_path, monkeypatch):
     write_canonical(tmp_path, frames, {"train": ids[:5], "val": ids[5:7], "test": ids[7:]})
     (tmp_path / "models").mkdir()
     (tmp_path / "models" / "vehicle.json").write_text(json.dumps({"vehicle": MODEL.to_dict()}))
-    params = {
-        "seed": 3,
-        "tune": {
-            "n_stage1": 5,
-            "n_stage2": 4,
-            "n_stage1_tyre": 5,
-            "n_stage2_tyre": 4,
-            "n_startup": 3,
-            "n_startup_stage2": 2,
-            "sampler": "tpe",
-            "log_trials": True,
-        },
-    }
+    params = {"seed": 3, "tune": repo_section("tune", **TINY_TUNE)}
     (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
     monkeypatch.chdir(tmp_path)
     monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{tmp_path / 'mlflow.db'}")
@@ -257,3 +263,96 @@ def test_default_bounds_and_optional_observation_noise() -> None:
     tuned = c.with_tuned({"sigma_fy": 500.0, "sigma_ay": 0.4})
     assert (tuned.sigma_fy_front, tuned.sigma_fy_rear, tuned.sigma_ay) == (500.0, 500.0, 0.4)
     assert tuned.with_tuned({"sigma_fy": 500.0, "sigma_ay": 0.4}) == tuned  # idempotent
+
+
+# ------------------------------------------------------------------ the library entry point
+
+
+def _frames(n: int, first_seed: int, tyre: bool = True) -> dict:
+    frames = {
+        f"m{first_seed + i:02d}": synthetic_frame(
+            TRUTH, seed=first_seed + i, duration_s=10.0, delta_amplitude=0.02 + 0.015 * (i % 5)
+        )
+        for i in range(n)
+    }
+    return frames if tyre else {k: f.drop(columns=list(WHEEL_FORCES)) for k, f in frames.items()}
+
+
+def _settings(**kw):
+    from pipeline.settings import from_params
+    from pipeline.tuning.tune import TuneSettings
+
+    return from_params(TuneSettings, repo_section("tune", **{**TINY_TUNE, **kw}), "tune")
+
+
+def test_tune_filter_chooses_on_validation_among_the_top_k(tmp_path) -> None:
+    from pipeline.tuning.tune import tune_filter
+
+    train, val = _frames(4, 60), _frames(2, 70)
+    settings = _settings(top_k_validation=3)
+    tuning = tune_filter("ekf", train, val, MODEL, settings, 3, tmp_path / "ekf.log")
+    evaluated = tuning.result.evaluated
+    assert len(evaluated) == 9 and tuning.study.startswith("ekf-")
+    top = sorted((t for t in evaluated if t.value is not None), key=lambda t: t.value)[:3]
+    assert tuning.best in top
+    assert tuning.val_cost[tuning.chosen] == min(tuning.val_cost[evaluated.index(t)] for t in top)
+    assert tuning.config == tuning.base.with_tuned(tuning.best.params)
+    # observation noise from the training set only; the report and provenance say it all
+    report = tuning.report()
+    assert report["observation_noise"] == tuning.noise and "sigma_fy_front" in tuning.noise
+    assert tuning.config.sigma_fy_front == FilterConfig("ekf").sigma_fy_front  # Y1: unused
+    assert report["best"]["val_cost"] == tuning.val_cost[tuning.chosen]
+    assert report["validation"] == pytest.approx(tuning.provenance()["validation"], nan_ok=True)
+    assert tuning.metrics()["val_rmse"] == report["validation"]["rmse"]
+    assert json.loads(json.dumps(tuning.params(3)))["bo"]["seed"] == 3
+
+    # the same settings and data resume the same study; other data is another study
+    again = tune_filter("ekf", train, val, MODEL, settings, 3, tmp_path / "ekf.log")
+    assert again.study == tuning.study and again.result.n_evaluations == 0
+    assert again.best.params == tuning.best.params
+    other = tune_filter("ekf", _frames(4, 61), val, MODEL, settings, 3, tmp_path / "ekf.log")
+    assert other.study != tuning.study and other.result.n_evaluations == 9
+    # a worker evaluates and chooses nothing
+    worker = tune_filter(
+        "ekf", train, val, MODEL, _settings(n_stage2=5), 3, tmp_path / "w.log", worker=True
+    )
+    assert worker is None
+
+
+def test_tune_settings_are_read_strictly() -> None:
+    from pipeline.settings import SettingsError
+
+    with pytest.raises(SettingsError, match=r"unknown key 'tune\.n_stage_1'"):
+        _settings(n_stage_1=3)
+    section = repo_section("tune")
+    del section["grace_period_s"]
+    from pipeline.settings import from_params
+    from pipeline.tuning.tune import TuneSettings
+
+    with pytest.raises(SettingsError, match=r"'tune\.grace_period_s' is missing"):
+        from_params(TuneSettings, section, "tune")
+    with pytest.raises(SettingsError, match="backend 'hyperopt'"):
+        _settings(backend="hyperopt")
+    with pytest.raises(SettingsError, match="sampler 'cmaes'"):
+        _settings(sampler="cmaes")
+
+
+def test_the_tune_stage_says_a_typo_in_one_line_and_exits_2(workdir) -> None:
+    params = yaml.safe_load((workdir / "params.yaml").read_text())
+    params["tune"]["n_stage_1"] = 3
+    (workdir / "params.yaml").write_text(yaml.safe_dump(params))
+    import subprocess
+    import sys
+
+    from tests.repo_params import REPO
+
+    proc = subprocess.run(
+        [sys.executable, "-m", "stages.tune", "ekf"],
+        cwd=workdir,
+        env={"PYTHONPATH": str(REPO), "PATH": "/usr/bin:/bin"},
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    assert "unknown key 'tune.n_stage_1'" in proc.stderr and "Traceback" not in proc.stderr

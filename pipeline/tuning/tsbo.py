@@ -34,6 +34,8 @@ from typing import Any
 
 import numpy as np
 
+from pipeline.settings import SettingsError
+
 log = logging.getLogger(__name__)
 
 Space = Mapping[str, tuple[float, float]]  # name -> (low, high), searched on a log scale
@@ -49,19 +51,53 @@ DIVERGED = "diverged"  # user attr of an evaluation that failed because the filt
 
 @dataclass(frozen=True)
 class TSBOSettings:
-    n_stage1: int = 30
-    n_stage2: int = 30
-    shrink: float = 0.25  # stage-2 log-width / stage-1 log-width, per dimension
-    n_startup: int = 8  # random evaluations before the surrogate takes over in stage 1
-    n_startup_stage2: int = 3  # counting the warm-start evaluations
-    sampler: str = "gp"
-    seed: int = 0
+    n_stage1: int
+    n_stage2: int
+    shrink: float  # stage-2 log-width / stage-1 log-width, per dimension
+    n_startup: int  # random evaluations before the surrogate takes over in stage 1
+    n_startup_stage2: int  # counting the warm-start evaluations
+    sampler: str
+    seed: int
 
     def __post_init__(self) -> None:
         if self.sampler not in SAMPLERS:
             raise ValueError(f"sampler '{self.sampler}' not one of {SAMPLERS}")
         if not 0 < self.shrink <= 1:
             raise ValueError("shrink must lie in (0, 1]")
+
+
+@dataclass(frozen=True)
+class TwoStageBO:
+    """A two-stage BO as a params.yaml section writes it (tune, hybrid.fusion): budgets, the
+    sampler, and the weight of the non-linear RMSE in the cost. The seed is the pipeline's."""
+
+    n_stage1: int
+    n_stage2: int
+    shrink: float
+    n_startup: int
+    n_startup_stage2: int
+    sampler: str
+    cost_nl_weight: float
+
+    def __post_init__(self) -> None:
+        if self.sampler not in SAMPLERS:
+            raise SettingsError(f"params.yaml: sampler '{self.sampler}' is not one of {SAMPLERS}")
+        if not 0 < self.shrink <= 1:
+            raise SettingsError(f"params.yaml: shrink {self.shrink} must lie in (0, 1]")
+
+    def tsbo(
+        self, seed: int, n_stage1: int | None = None, n_stage2: int | None = None
+    ) -> TSBOSettings:
+        """The optimiser's settings (with other budgets when given: the tyre filters')."""
+        return TSBOSettings(
+            n_stage1=int(self.n_stage1 if n_stage1 is None else n_stage1),
+            n_stage2=int(self.n_stage2 if n_stage2 is None else n_stage2),
+            shrink=float(self.shrink),
+            n_startup=int(self.n_startup),
+            n_startup_stage2=int(self.n_startup_stage2),
+            sampler=self.sampler,
+            seed=int(seed),
+        )
 
 
 @dataclass
@@ -119,14 +155,6 @@ def _finite(value: float | None) -> bool:
 
 
 # ----------------------------------------------------------------------------- optuna
-
-
-def make_storage(storage: str | Path | None, default_path: str | Path):
-    """An Optuna storage: see pipeline.tuning.storage (journal file, or an RDB URL with
-    heartbeats for workers on several machines)."""
-    from pipeline.tuning.storage import make_storage as _make
-
-    return _make(storage, default_path)
 
 
 def _sampler(kind: str, seed: int, n_startup: int):

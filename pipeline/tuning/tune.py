@@ -1,0 +1,348 @@
+"""Tuning one filter (ekf, ekf_tyre, ukf, ukf_tyre): the tune stage's whole recipe.
+
+Observation noise from sensor statistics (pipeline.estimators.filters.sensor_noise: robust std
+of each signal above the noise cut-off on the training set); the process noise (sigma_vy,
+sigma_r) and, for the *_tyre filters, the Eq. 6 adaptation (tr, tr_low_ratio, r_max, slope)
+tuned by two-stage BO on log-scaled bounds against the training cost; then every evaluated
+candidate scored on the validation set, and the best of the top-k by training cost chosen
+there, so that the validation set chooses but does not drive the search.
+
+`tune_filter` is the entry point; `TuneSettings` is params.yaml's `tune:` section.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+import warnings
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from tqdm import tqdm
+
+from pipeline.estimators.filters import FilterConfig, kind_of, pack, sensor_noise
+from pipeline.settings import SettingsError, to_params
+from pipeline.tuning.objective import FilterObjective, cost_of, search_space
+from pipeline.tuning.storage import make_storage, study_name
+from pipeline.tuning.tsbo import (
+    BACKENDS,
+    OnTrial,
+    TrialRecord,
+    TSBOResult,
+    TSBOSettings,
+    TwoStageBO,
+    skopt_tsbo,
+    tsbo,
+)
+from pipeline.vehicle import Vehicle
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class NoiseSettings:
+    """The low-pass whose residual is sensor noise."""
+
+    cutoff_hz: float
+    numtaps: int
+
+
+@dataclass(frozen=True)
+class InitialCovariance:
+    p0_vy: float  # m/s
+    p0_r: float  # rad/s
+
+
+@dataclass(frozen=True)
+class SigmaPoints:
+    """The UKF's Merwe sigma-point parameters."""
+
+    alpha: float
+    beta: float
+    kappa: float
+
+
+@dataclass(frozen=True)
+class TuneSettings(TwoStageBO):
+    """params.yaml `tune:`. n_stage1/n_stage2 are the Y1 filters' budgets, the *_tyre ones the
+    Y2 filters' (six tuned parameters instead of two)."""
+
+    storage: str | None  # None: the journal file the caller names; or an RDB URL
+    backend: str  # optuna | skopt
+    n_stage1_tyre: int
+    n_stage2_tyre: int
+    top_k_validation: int
+    max_samples_per_manoeuvre: int | None  # keep only the first n samples of each manoeuvre
+    bounds: Mapping[str, Sequence[float]]  # overrides of objective.DEFAULT_BOUNDS
+    noise: NoiseSettings
+    initial: InitialCovariance
+    ukf: SigmaPoints
+    log_trials: bool  # one nested tracking run per evaluation (the stage's business)
+    heartbeat_interval_s: int  # shared (RDB) storage: a worker silent for grace_period_s
+    grace_period_s: int  # is dead and its trial redone
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.backend not in BACKENDS:
+            raise SettingsError(f"params.yaml: tune.backend '{self.backend}' not one of {BACKENDS}")
+
+    def bo(self, tyre: bool, seed: int) -> TSBOSettings:
+        if tyre:
+            return self.tsbo(seed, self.n_stage1_tyre, self.n_stage2_tyre)
+        return self.tsbo(seed)
+
+
+@dataclass
+class FilterTuning:
+    """A tuned filter and how it was found: the study, every evaluation with its training and
+    validation cost, the chosen one."""
+
+    name: str
+    study: str
+    settings: TuneSettings
+    bo: TSBOSettings
+    noise: dict[str, float]
+    space: dict[str, tuple[float, float]]
+    base: FilterConfig
+    result: TSBOResult
+    val_kpis: dict[str, np.ndarray]  # per evaluated candidate, in result.evaluated order
+    val_cost: np.ndarray
+    chosen: int  # index into result.evaluated
+    bo_s: float
+    seconds: float
+
+    @property
+    def best(self) -> TrialRecord:
+        return self.result.evaluated[self.chosen]
+
+    @property
+    def config(self) -> FilterConfig:
+        """The chosen filter."""
+        return self.base.with_tuned(self.best.params)
+
+    @property
+    def validation(self) -> dict[str, float]:
+        return {k: float(v[self.chosen]) for k, v in self.val_kpis.items()}
+
+    def trials(self) -> list[dict[str, Any]]:
+        return [
+            {
+                "stage": t.stage,
+                "number": t.number,
+                "params": t.params,
+                "train_cost": t.value,
+                "val_cost": float(self.val_cost[i]) if np.isfinite(self.val_cost[i]) else None,
+            }
+            for i, t in enumerate(self.result.evaluated)
+        ]
+
+    def provenance(self) -> dict[str, Any]:
+        """What the saved filter says of its tuning."""
+        return {
+            "study": self.study,
+            "backend": self.settings.backend,
+            "sampler": self.settings.sampler,
+            "tuned": self.best.params,
+            "train_cost": self.best.value,
+            "validation": self.validation,
+            "noise_method": "1.4826 MAD of signal minus zero-phase "
+            f"{self.settings.noise.cutoff_hz:g} Hz FIR, train set",
+        }
+
+    def params(self, seed: int) -> dict[str, Any]:
+        """The run's parameters for a tracking server (not the storage: workers reach one
+        database by different URLs, and a URL may hold a password)."""
+        settings = {
+            k: v for k, v in to_params(self.settings).items() if k not in ("bounds", "storage")
+        }
+        return {
+            "estimator": self.name,
+            "seed": seed,
+            "vehicle": self.base.vehicle.to_dict(),
+            "noise": self.noise,
+            "space": self.space,
+            "bo": asdict(self.bo),
+            **settings,
+        }
+
+    def metrics(self) -> dict[str, float]:
+        return {
+            **{f"val_{k}": v for k, v in self.validation.items() if math.isfinite(v)},
+            "train_cost": float(self.best.value),
+            "val_cost": float(self.val_cost[self.chosen]),
+            "n_evaluations": len(self.result.evaluated),
+            "tune_s": self.seconds,
+        }
+
+    def report(self) -> dict[str, Any]:
+        best = self.best
+        return {
+            "estimator": self.name,
+            "study": self.study,
+            "space": self.space,
+            "box_stage2": self.result.box_stage2,
+            "settings": asdict(self.bo),
+            "observation_noise": self.noise,
+            "n_evaluations": len(self.result.evaluated),
+            "n_new_evaluations": self.result.n_evaluations,
+            "bo_s": self.bo_s,
+            "elapsed_s": self.seconds,
+            "best": {
+                "stage": best.stage,
+                "number": best.number,
+                "params": best.params,
+                "train_cost": best.value,
+                "val_cost": float(self.val_cost[self.chosen]),
+            },
+            "validation": self.validation,
+            "trials": self.trials(),
+        }
+
+
+def base_config(
+    name: str, vehicle: Vehicle, noise: Mapping[str, float], settings: TuneSettings
+) -> FilterConfig:
+    """The untuned filter: the vehicle, the measured observation noise (the force noise only
+    for the *_tyre filters), the initial covariance and the UKF's sigma points."""
+    tyre = kind_of(name).tyre
+    return FilterConfig(
+        name,
+        vehicle=vehicle,
+        **{k: v for k, v in noise.items() if tyre or not k.startswith("sigma_fy")},
+        p0_vy=float(settings.initial.p0_vy),
+        p0_r=float(settings.initial.p0_r),
+        ukf_alpha=float(settings.ukf.alpha),
+        ukf_beta=float(settings.ukf.beta),
+        ukf_kappa=float(settings.ukf.kappa),
+    )
+
+
+def tune_filter(
+    name: str,
+    train: Mapping[str, pd.DataFrame],
+    val: Mapping[str, pd.DataFrame],
+    vehicle: Vehicle,
+    settings: TuneSettings,
+    seed: int,
+    study: str | Path,
+    on_trial: OnTrial | None = None,
+    worker: bool = False,
+) -> FilterTuning | None:
+    """Tune filter `name` on the `train` manoeuvres (id -> cleaned frame), choose on `val`.
+
+    The study lives in `settings.storage`, or (None) in the journal file `study`; the skopt
+    backend logs next to it. The study is named by what its evaluations depend on, so a rerun
+    resumes it and other settings or data start a fresh one. A `worker` evaluates until the
+    study holds its budget and returns None (the run that writes the outputs chooses)."""
+    start = time.perf_counter()
+    kind = kind_of(name)
+    noise = sensor_noise(train.values(), settings.noise.cutoff_hz, settings.noise.numtaps)
+    log.info(
+        "observation noise from sensor statistics: %s",
+        ", ".join(f"{k} {v:.4g}" for k, v in noise.items()),
+    )
+    base = base_config(name, vehicle, noise, settings)
+    max_n = settings.max_samples_per_manoeuvre
+    train_data = pack(train, tyre=kind.tyre, max_samples=max_n)
+    val_data = pack(val, tyre=kind.tyre, max_samples=max_n)
+    space = search_space(base, settings.bounds)
+    w_nl = float(settings.cost_nl_weight)
+    objective = FilterObjective(base, train_data, w_nl=w_nl)
+    bo = settings.bo(kind.tyre, seed)
+    log.info(
+        "%s: %d train manoeuvres (%d samples), %d val; %d + %d evaluations over %s",
+        name,
+        len(train_data.ids),
+        train_data.n_samples,
+        len(val_data.ids),
+        bo.n_stage1,
+        bo.n_stage2,
+        list(space),
+    )
+    identity = {
+        "base": base.to_dict(),
+        "space": space,
+        "bo": asdict(bo),
+        "cost_nl_weight": w_nl,
+        "backend": settings.backend,
+        "train": train_data,
+    }
+    name_of_study = study_name(name, identity)
+    progress = tqdm(total=bo.n_stage1 + bo.n_stage2, desc=f"tune@{name}", unit="eval", leave=False)
+
+    def each(rec: TrialRecord) -> None:
+        progress.update(1)
+        if rec.value is None:
+            log.info("stage %d trial %d diverged: %s", rec.stage, rec.number, rec.params)
+        if on_trial is not None:
+            on_trial(rec)
+
+    t_bo = time.perf_counter()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # optuna's experimental/greenlet notices, once per ask
+        if settings.backend == "skopt":
+            log_path = Path(study).with_name(f"{name_of_study}.skopt.jsonl")
+            result = skopt_tsbo(objective, space, bo, log_path, each)
+        else:
+            storage = make_storage(
+                settings.storage,
+                study,
+                heartbeat_interval=int(settings.heartbeat_interval_s),
+                grace_period=int(settings.grace_period_s),
+            )
+            result = tsbo(objective, space, bo, storage, name_of_study, each)
+    progress.close()
+    bo_s = time.perf_counter() - t_bo
+    log.info(
+        "%s: %d new evaluations in %.1f s; best train cost %.4f deg",
+        name,
+        result.n_evaluations,
+        bo_s,
+        result.best.value,
+    )
+    if worker:
+        log.info("%s: worker done, the study %s is complete", name, name_of_study)
+        return None
+
+    # every evaluated candidate on validation (for the history); the choice among the top-k
+    evaluated = result.evaluated
+    val_kpis = FilterObjective(base, val_data).kpis([t.params for t in evaluated])
+    val_cost = cost_of(val_kpis, w_nl)
+    top = {id(t) for t in result.top(int(settings.top_k_validation))}
+    candidates = [i for i, t in enumerate(evaluated) if id(t) in top and np.isfinite(val_cost[i])]
+    if not candidates:
+        raise RuntimeError(f"{name}: every top candidate diverged on the validation set")
+    chosen = min(candidates, key=lambda i: val_cost[i])
+    tuning = FilterTuning(
+        name,
+        name_of_study,
+        settings,
+        bo,
+        noise,
+        space,
+        base,
+        result,
+        val_kpis,
+        val_cost,
+        chosen,
+        bo_s,
+        time.perf_counter() - start,
+    )
+    v = tuning.validation
+    log.info(
+        "%s: selected stage-%d trial %d; validation rmse %.3f, rmse_nl %.3f, me %.3f, "
+        "me_nl %.3f deg",
+        name,
+        tuning.best.stage,
+        tuning.best.number,
+        v["rmse"],
+        v["rmse_nl"],
+        v["me"],
+        v["me_nl"],
+    )
+    return tuning
