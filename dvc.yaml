@@ -131,7 +131,10 @@ stages:
   search:
     matrix:
       estimator: [ffnn, ffnn_tyre, rnn, rnn_tyre]
-    cmd: ops/python -m stages.search ${item.estimator}
+    cmd: >-
+      ops/python -m stages.search ${item.estimator} --data data/filtered --split data/split.json
+      --model models/networks/${item.estimator} --report reports/search/${item.estimator}.json
+      --study studies/search/${item.estimator}
     deps:
       - data/filtered
       - data/split.json

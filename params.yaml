@@ -105,10 +105,43 @@ tune:                 # two-stage Bayesian optimisation of the filters (pipeline
   grace_period_s: 20
 
 search:               # Bayesian hyper-parameter search of the networks (pipeline/tuning/search.py)
-  storage: null       # null: a journal file per estimator under studies/search; or postgresql://...
-  sampler: tpe
+  storage: null       # null: the stage's journal file (studies/search/<estimator>/); or postgresql://...
+  sampler: tpe        # tpe | gp
   device: auto        # auto: CUDA when present, else the CPU
-  profile: default    # default (fits 12 min on 2 cores) | tiny (smoke test) | paper (full budgets)
+  threads: null       # null: all cores this process may use
+  budget: default     # one of the budgets below: default | tiny | paper
+  # shared (RDB) storage: a worker silent for grace_period_s is dead and its trial redone
+  heartbeat_interval_s: 5
+  grace_period_s: 20
+  # MC-dropout passes of the beta_std calibration (docs/networks.md, "Uncertainty"): sized so
+  # that evaluate's 23 test manoeuvres with the four networks take <= ~30 s on 2 cores. Not
+  # part of the study's identity: it acts on the best network after the search.
+  uncertainty: {passes_ffnn: 50, passes_lstm: 20, stride: 10, seed: 0}
+  # per network kind: trials, epochs per trial, random training windows per epoch (null: all),
+  # every val_stride-th validation sample in the per-epoch loss, early-stopping patience
+  # (null: the paper's, 20 FFNN / 4 LSTM), the sampler's random start-up trials, the median
+  # pruner's start-up trials and warm-up epochs
+  budgets:
+    # <= 12 min for the four searches on a 2-core CPU with the 216-manoeuvre dataset (~540k
+    # training samples): random windows per epoch instead of all of them
+    default:
+      ffnn: {n_trials: 6, max_epochs: 12, epoch_samples: 100000, val_stride: 4, patience: null,
+             n_startup_trials: 3, pruner_startup_trials: 2, pruner_warmup_epochs: 3}
+      lstm: {n_trials: 4, max_epochs: 6, epoch_samples: 20000, val_stride: 20, patience: null,
+             n_startup_trials: 2, pruner_startup_trials: 2, pruner_warmup_epochs: 2}
+    # the end-to-end smoke test (profiles/tiny.yaml sets search.budget: tiny)
+    tiny:
+      ffnn: {n_trials: 2, max_epochs: 2, epoch_samples: 5000, val_stride: 10, patience: null,
+             n_startup_trials: 1, pruner_startup_trials: 1, pruner_warmup_epochs: 1}
+      lstm: {n_trials: 1, max_epochs: 1, epoch_samples: 2000, val_stride: 20, patience: null,
+             n_startup_trials: 1, pruner_startup_trials: 1, pruner_warmup_epochs: 1}
+    # the paper's training (every window, every epoch, patience-driven stop) with a real
+    # search: hours on a CPU, minutes per trial on a GPU
+    paper:
+      ffnn: {n_trials: 60, max_epochs: 400, epoch_samples: null, val_stride: 1, patience: null,
+             n_startup_trials: 10, pruner_startup_trials: 5, pruner_warmup_epochs: 20}
+      lstm: {n_trials: 40, max_epochs: 100, epoch_samples: null, val_stride: 1, patience: null,
+             n_startup_trials: 10, pruner_startup_trials: 5, pruner_warmup_epochs: 5}
 
 hybrid:               # the hybrid estimators (pipeline/estimators/hybrids.py, stages/hybrid.py)
   storage: null       # the UKF-informed network's search study: null = a journal file; or postgresql://...

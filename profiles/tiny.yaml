@@ -22,7 +22,7 @@ tune:
   top_k_validation: 2
   log_trials: true
 search:
-  profile: tiny
+  budget: tiny
 evaluate:
   bootstrap_resamples: 200
 hybrid:

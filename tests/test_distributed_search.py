@@ -48,7 +48,7 @@ def test_two_search_workers_share_the_budget(tmp_path):
 
     _dataset(tmp_path, tyre_forces=False)
     params = yaml.safe_load((tmp_path / "params.yaml").read_text())
-    params["search"]["profiles"]["default"]["ffnn"].update(n_trials=BUDGET, n_startup_trials=2)
+    params["search"]["budgets"]["default"]["ffnn"].update(n_trials=BUDGET, n_startup_trials=2)
     (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
     with scratch_database() as url:
         # each worker logs to its own SQLite file: one SQLite file has one writer at a time

@@ -192,9 +192,9 @@ def test_a_hybrid_worker_joins_the_finished_study_and_writes_nothing(project):
     journal = project / "studies/hybrid/hybrid/study.journal"
 
     def n_trials() -> int:
-        from pipeline.tuning.search import open_storage
+        from pipeline.tuning.storage import make_storage
 
-        storage = open_storage(str(journal))
+        storage = make_storage(journal, journal)
         return sum(len(storage.get_all_trials(s._study_id)) for s in storage.get_all_studies())
 
     trials = n_trials()

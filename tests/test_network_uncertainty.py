@@ -291,6 +291,7 @@ def test_the_search_stage_calibrates_the_best_network(tmp_path, monkeypatch) -> 
     import yaml
 
     from stages import search as stage
+    from tests.repo_params import repo_section
     from tests.test_search import _dataset
 
     _dataset(tmp_path, tyre_forces=False)
@@ -300,7 +301,7 @@ def test_the_search_stage_calibrates_the_best_network(tmp_path, monkeypatch) -> 
     report = json.loads((tmp_path / "reports" / "search" / "ffnn.json").read_text())
     block = report["uncertainty"]
     assert block["method"] == "mc_dropout" and block["fitted_on"] == "validation"
-    assert block["passes"] == stage.DEFAULTS["uncertainty"]["passes_ffnn"]
+    assert block["passes"] == repo_section("search")["uncertainty"]["passes_ffnn"]
     assert 0 < block["fit_interval"]["coverage"] <= 1 and block["seconds"] > 0
     network = nets.load_network(tmp_path / "models" / "networks" / "ffnn")
     assert network.spec.uncertainty == {k: v for k, v in block.items() if k != "seconds"}
@@ -311,7 +312,7 @@ def test_the_search_stage_calibrates_the_best_network(tmp_path, monkeypatch) -> 
 
     # other passes: the same study goes on (no new trials), only the calibration changes
     params = yaml.safe_load((tmp_path / "params.yaml").read_text())
-    params["search"]["uncertainty"] = {"passes_ffnn": 4}
+    params["search"]["uncertainty"]["passes_ffnn"] = 4
     (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
     assert stage.main(["ffnn"]) == 0
     again = json.loads((tmp_path / "reports" / "search" / "ffnn.json").read_text())

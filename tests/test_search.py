@@ -22,9 +22,19 @@ from pipeline.io.canonical import content_hash, write_dataset
 from pipeline.schema import NO_TYRE_FORCES, WHEEL_FORCES
 from pipeline.signal import LowPass
 from pipeline.tuning import search
+from pipeline.tuning.storage import make_storage
+from tests.repo_params import repo_section
 
 REPO = Path(__file__).resolve().parents[1]
-TINY = search.SearchBudget(
+
+
+def budget(**kw) -> search.SearchBudget:
+    fields = {"val_stride": 1, "patience": None, "n_startup_trials": 10}
+    fields |= {"pruner_startup_trials": 5, "pruner_warmup_epochs": 5}
+    return search.SearchBudget(**{**fields, **kw})
+
+
+TINY = budget(
     n_trials=3,
     max_epochs=3,
     epoch_samples=800,
@@ -47,16 +57,18 @@ def frames() -> list[pd.DataFrame]:
 
 
 def _run(frames, tmp_path: Path, name: str = "ffnn", budget=TINY, seed: int = 0, **kw):
+    journal = tmp_path / "studies" / f"{name}.journal"
     return search.run_search(
         name,
         frames[:6],
         frames[6:],
         LowPass(),
         budget,
-        storage_url=str(tmp_path / "studies" / f"{name}.journal"),
+        make_storage(None, journal),
+        f"{name}-fp0123456789",
         trials_dir=tmp_path / "studies" / "trials",
-        fingerprint="fp0123456789ab",
         seed=seed,
+        sampler="tpe",
         progress=False,
         **kw,
     )
@@ -64,8 +76,12 @@ def _run(frames, tmp_path: Path, name: str = "ffnn", budget=TINY, seed: int = 0,
 
 def test_the_paper_configuration_is_the_first_trial(frames, tmp_path: Path) -> None:
     for name in ("ffnn_tyre", "rnn"):
-        budget = search.SearchBudget(n_trials=1, max_epochs=1, epoch_samples=300, val_stride=3)
-        result = _run(frames, tmp_path, name, budget)
+        result = _run(
+            frames,
+            tmp_path,
+            name,
+            budget(n_trials=1, max_epochs=1, epoch_samples=300, val_stride=3),
+        )
         first = result.trials[0]
         assert first["paper"] and first["state"] == "COMPLETE"
         assert first["params"] == search.paper_params(name)
@@ -85,7 +101,7 @@ def test_more_trials_resume_the_study_without_redoing_finished_ones(frames, tmp_
     first = _run(frames, tmp_path, budget=TINY)
     again = _run(frames, tmp_path, budget=TINY)  # nothing left to do
     assert [t["value"] for t in again.trials] == [t["value"] for t in first.trials]
-    more = _run(frames, tmp_path, budget=search.SearchBudget(**{**vars(TINY), "n_trials": 4}))
+    more = _run(frames, tmp_path, budget=budget(**{**vars(TINY), "n_trials": 4}))
     assert len(more.trials) == 4
     assert [t["value"] for t in more.trials[:3]] == [t["value"] for t in first.trials]
     # a different fingerprint (other data or settings) is a different study
@@ -95,9 +111,11 @@ def test_more_trials_resume_the_study_without_redoing_finished_ones(frames, tmp_
         frames[6:],
         LowPass(),
         TINY,
-        storage_url=str(tmp_path / "studies" / "ffnn.journal"),
+        make_storage(None, tmp_path / "studies" / "ffnn.journal"),
+        "ffnn-another",
         trials_dir=tmp_path / "studies" / "trials",
-        fingerprint="another-fingerprint",
+        seed=0,
+        sampler="tpe",
         progress=False,
     )
     assert other.study_name != first.study_name and len(other.trials) == 3
@@ -113,6 +131,7 @@ def test_a_killed_search_resumes_and_retries_the_interrupted_trial(frames, tmp_p
         import torch
         from pipeline.signal import LowPass
         from pipeline.tuning import search
+        from pipeline.tuning.storage import make_storage
         from tests.test_search import TINY
 
         class Killer(search.NullTracker):
@@ -128,14 +147,14 @@ def test_a_killed_search_resumes_and_retries_the_interrupted_trial(frames, tmp_p
         torch.set_num_threads(1)
         frames = pd.read_pickle({str(data)!r})
         search.run_search("ffnn", frames[:6], frames[6:], LowPass(), TINY,
-            storage_url={str(tmp_path / "studies" / "ffnn.journal")!r},
-            trials_dir={str(tmp_path / "studies" / "trials")!r},
-            fingerprint="fp0123456789ab", progress=False, tracker=Killer())
+            make_storage(None, {str(tmp_path / "studies" / "ffnn.journal")!r}),
+            "ffnn-fp0123456789", trials_dir={str(tmp_path / "studies" / "trials")!r},
+            seed=0, sampler="tpe", progress=False, tracker=Killer())
         """
     )
     proc = subprocess.run([sys.executable, "-c", script], cwd=REPO, timeout=120)
     assert proc.returncode == -9
-    storage = search.open_storage(str(tmp_path / "studies" / "ffnn.journal"))
+    storage = make_storage(None, tmp_path / "studies" / "ffnn.journal")
     before = optuna.load_study(study_name="ffnn-fp0123456789", storage=storage).get_trials()
     assert [t.state.name for t in before] == ["COMPLETE", "RUNNING"]
 
@@ -150,7 +169,7 @@ def test_a_killed_search_resumes_and_retries_the_interrupted_trial(frames, tmp_p
 
 
 def test_the_median_pruner_stops_trials_that_fall_behind(frames, tmp_path) -> None:
-    budget = search.SearchBudget(
+    pruning = budget(
         n_trials=6,
         max_epochs=4,
         epoch_samples=600,
@@ -159,10 +178,10 @@ def test_the_median_pruner_stops_trials_that_fall_behind(frames, tmp_path) -> No
         pruner_startup_trials=1,
         pruner_warmup_epochs=0,
     )
-    result = _run(frames, tmp_path, budget=budget, seed=3)
+    result = _run(frames, tmp_path, budget=pruning, seed=3)
     pruned = [t for t in result.trials if t["state"] == "PRUNED"]
     assert pruned, [t["state"] for t in result.trials]
-    assert all(t["epochs"] < budget.max_epochs for t in pruned)
+    assert all(t["epochs"] < pruning.max_epochs for t in pruned)
     best = min(t["value"] for t in result.trials if t["state"] == "COMPLETE")
     assert result.best_value == best
 
@@ -176,6 +195,15 @@ def test_the_search_is_deterministic(frames, tmp_path) -> None:
 
 
 # --- the stage ------------------------------------------------------------------------------
+
+
+def small_search(**overrides) -> dict:
+    """params.yaml's search section with a small `default` budget (the rest as given)."""
+    section = repo_section("search", **overrides)
+    default = section["budgets"]["default"]
+    default["ffnn"].update(n_trials=2, max_epochs=2, epoch_samples=500)
+    default["lstm"].update(n_trials=1, max_epochs=1, epoch_samples=200)
+    return section
 
 
 def _dataset(root: Path, tyre_forces: bool) -> None:
@@ -200,15 +228,7 @@ def _dataset(root: Path, tyre_forces: bool) -> None:
     params = {
         "seed": 1,
         "filter": {"mode": "zero_phase", "cutoff_hz": 5.0, "numtaps": 51, "window": "hamming"},
-        "search": {
-            "threads": 1,
-            "profiles": {
-                "default": {
-                    "ffnn": {"n_trials": 2, "max_epochs": 2, "epoch_samples": 500},
-                    "lstm": {"n_trials": 1, "max_epochs": 1, "epoch_samples": 200},
-                }
-            },
-        },
+        "search": small_search(threads=1),
     }
     (root / "params.yaml").write_text(yaml.safe_dump(params))
 
@@ -273,3 +293,66 @@ def test_the_stage_skips_tyre_variants_without_forces(tmp_path, monkeypatch) -> 
     runs = mlflow.search_runs(experiment_names=["sideslip-pipeline"])
     assert list(runs["tags.not_applicable"]) == [NO_TYRE_FORCES]
     assert list(runs["tags.stage"]) == ["search"]
+
+
+# --- the library entry point -----------------------------------------------------------------
+
+
+def _settings(**overrides):
+    from pipeline.settings import from_params
+
+    return from_params(search.SearchSettings, small_search(threads=1, **overrides), "search")
+
+
+def test_search_network_records_the_validation_kpis_in_the_spec(frames, tmp_path) -> None:
+    lowpass = LowPass()
+    settings = _settings()
+    found = search.search_network(
+        "ffnn", frames[:6], frames[6:], lowpass, settings, 2, tmp_path / "study", progress=False
+    )
+    assert len(found.study.trials) == 2 and found.study.trials[0]["paper"]
+    assert found.val_kpis == search.network_kpis(found.network, frames[6:])
+    assert search.validation_kpis(found.network) == found.val_kpis
+    assert found.network.spec.uncertainty["passes"] == settings.uncertainty.passes_ffnn
+    folder = found.save(tmp_path / "model")
+    saved = nets.load_network(folder)
+    assert search.validation_kpis(saved) == pytest.approx(found.val_kpis)
+    assert saved.spec.uncertainty == found.network.spec.uncertainty
+    report = found.report()
+    assert report["budget_name"] == "default" and report["storage"] == "journal"
+    assert report["budget"]["n_trials"] == 2 and report["val_kpis_deg"] == found.val_kpis
+    assert found.metrics()["val_rmse"] == found.val_kpis["rmse"]
+
+    # the same inputs resume the study; other data is another study
+    again = search.search_network(
+        "ffnn", frames[:6], frames[6:], lowpass, settings, 2, tmp_path / "study", progress=False
+    )
+    assert again.study.study_name == found.study.study_name
+    assert again.study.trials == found.study.trials
+    other = search.search_network(
+        "ffnn", frames[1:7], frames[7:], lowpass, settings, 2, tmp_path / "study", worker=True
+    )
+    assert other is None  # a worker trains and writes nothing else
+    names = {
+        s.study_name
+        for s in optuna.get_all_study_summaries(
+            make_storage(None, tmp_path / "study/study.journal")
+        )
+    }
+    assert len(names) == 2 and found.study.study_name in names
+
+
+def test_search_settings_are_read_strictly() -> None:
+    from pipeline.settings import SettingsError
+
+    with pytest.raises(SettingsError, match="search.budget 'huge' is not one of"):
+        _settings(budget="huge")
+    with pytest.raises(SettingsError, match=r"unknown key 'search\.profile'"):
+        _settings(profile="tiny")
+    section = small_search()
+    section["budgets"]["tiny"]["ffnn"]["n_trails"] = 3
+    from pipeline.settings import from_params
+
+    with pytest.raises(SettingsError, match=r"unknown key 'search\.budgets\.tiny\.ffnn\.n_trails'"):
+        from_params(search.SearchSettings, section, "search")
+    assert _settings(budget="paper").budget_for("rnn_tyre").n_trials == 40

@@ -10,7 +10,10 @@ trials are kept, the one that was running is failed and queued again with the sa
 parameters. Every finished trial's network is saved next to the study, so the best one can be
 taken without retraining.
 
-Library code: no params.yaml, no MLflow. A stage passes a TrialTracker to log trials.
+`search_network` is the search stage's whole recipe (the study, then the best network's
+validation KPIs and its MC-dropout calibration on the validation set); `SearchSettings` is
+params.yaml's `search:` section, whose `budgets` hold every budget and `budget` names the one
+in use. Library code: no params.yaml, no MLflow. A stage passes a TrialTracker to log trials.
 """
 
 from __future__ import annotations
@@ -18,9 +21,10 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
+import shutil
 import time
 import warnings
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, Protocol
@@ -37,10 +41,16 @@ from pipeline.estimators.networks import (
     NetworkSpec,
     TrainedNetwork,
     build_module,
+    configure_torch,
+    default_device,
+    frame_inputs,
     load_network,
     n_parameters,
+    normalise,
+    padded_windows,
     paper_spec,
     save_network,
+    save_spec,
     variant,
 )
 from pipeline.estimators.training import (
@@ -51,31 +61,97 @@ from pipeline.estimators.training import (
     fit_spec,
     train_network,
 )
+from pipeline.estimators.uncertainty import calibrate_uncertainty
 from pipeline.kpi import KPIS, manoeuvre_kpis
+from pipeline.settings import SettingsError, from_params
 from pipeline.signal import LowPass
-from pipeline.tuning.storage import is_shared, make_storage
+from pipeline.tuning.storage import is_shared, make_storage, storage_kind
+from pipeline.tuning.storage import study_name as make_study_name
 
 log = logging.getLogger(__name__)
 
 SAMPLERS = ("tpe", "gp")
+# the key of a searched network's spec.training that holds its validation KPIs (deg): what
+# the hybrids choose their pseudo-measurement network by
+VALIDATION_KPIS = "validation_kpis_deg"
 
 
 @dataclass(frozen=True)
 class SearchBudget:
     """How much search: trials, epochs per trial, training windows per epoch."""
 
-    n_trials: int = 50
-    max_epochs: int = 200
-    epoch_samples: int | None = None  # random training windows per epoch; None: all
-    val_stride: int = 1  # every k-th validation sample in the per-epoch loss
-    patience: int | None = None  # None: the paper's (20 FFNN, 4 LSTM)
-    n_startup_trials: int = 10  # random trials before the sampler models the objective
-    pruner_startup_trials: int = 5
-    pruner_warmup_epochs: int = 5
+    n_trials: int
+    max_epochs: int
+    epoch_samples: int | None  # random training windows per epoch; None: all
+    val_stride: int  # every k-th validation sample in the per-epoch loss
+    patience: int | None  # None: the paper's (20 FFNN, 4 LSTM)
+    n_startup_trials: int  # random trials before the sampler models the objective
+    pruner_startup_trials: int
+    pruner_warmup_epochs: int
 
     def __post_init__(self) -> None:
         if self.n_trials < 1 or self.max_epochs < 1 or self.val_stride < 1:
             raise ValueError(f"invalid search budget {self}")
+
+
+@dataclass(frozen=True)
+class KindBudgets:
+    """One budget per network kind."""
+
+    ffnn: SearchBudget
+    lstm: SearchBudget
+
+
+@dataclass(frozen=True)
+class UncertaintySettings:
+    """The best network's MC-dropout calibration (docs/networks.md, "Uncertainty"). Not part
+    of the study's identity: it acts on the best network after the search."""
+
+    passes_ffnn: int
+    passes_lstm: int
+    stride: int
+    seed: int
+
+    def passes(self, kind: str) -> int:
+        return int(self.passes_ffnn if kind == "ffnn" else self.passes_lstm)
+
+
+@dataclass(frozen=True)
+class SearchSettings:
+    """params.yaml `search:`."""
+
+    storage: str | None  # None: the journal file in the caller's study folder; or an RDB URL
+    sampler: str  # tpe | gp
+    device: str  # auto (CUDA when present, else the CPU) or a torch device
+    threads: int | None  # None: all cores this process may use
+    budget: str  # the name of the budget in use
+    budgets: Mapping[str, KindBudgets]
+    uncertainty: UncertaintySettings
+    heartbeat_interval_s: int  # shared (RDB) storage: a worker silent for grace_period_s
+    grace_period_s: int  # is dead and its trial redone
+
+    def __post_init__(self) -> None:
+        if self.sampler not in SAMPLERS:
+            raise SettingsError(f"params.yaml: search.sampler '{self.sampler}' not in {SAMPLERS}")
+        budgets = {
+            key: value
+            if isinstance(value, KindBudgets)
+            else from_params(KindBudgets, value, f"search.budgets.{key}")
+            for key, value in self.budgets.items()
+        }
+        object.__setattr__(self, "budgets", budgets)
+        if self.budget not in budgets:
+            raise SettingsError(
+                f"params.yaml: search.budget '{self.budget}' is not one of search.budgets "
+                f"({', '.join(budgets)})"
+            )
+
+    def budget_for(self, name: str) -> SearchBudget:
+        """The budget in use for network `name` (its kind's)."""
+        return getattr(self.budgets[self.budget], variant(name).kind)
+
+    def torch_device(self) -> torch.device:
+        return default_device() if self.device == "auto" else torch.device(self.device)
 
 
 @dataclass(frozen=True)
@@ -186,12 +262,6 @@ class NullTracker:
         pass
 
 
-def open_storage(url: str) -> optuna.storages.BaseStorage:
-    """A journal file for a path (``studies/x.journal`` or ``journal:///abs/path``), an RDB
-    storage with heartbeats for a database URL (pipeline.tuning.storage)."""
-    return make_storage(url, url)
-
-
 def make_sampler(kind: str, seed: int, n_startup_trials: int) -> optuna.samplers.BaseSampler:
     if kind not in SAMPLERS:
         raise ValueError(f"sampler '{kind}' is not one of {SAMPLERS}")
@@ -265,24 +335,23 @@ def run_search(
     val_frames: Sequence[pd.DataFrame],
     lowpass: LowPass,
     budget: SearchBudget,
-    storage_url: str,
+    storage: optuna.storages.BaseStorage,
+    study_name: str,
     trials_dir: str | Path,
-    fingerprint: str,
-    seed: int = 0,
+    seed: int,
+    sampler: str,
     space: SearchSpace | None = None,
-    sampler: str = "tpe",
     tracker: TrialTracker | None = None,
     device: torch.device | str = "cpu",
     progress: bool = True,
 ) -> SearchResult:
-    """Search `name`'s hyper-parameters: train on `train_frames` (low-passed inputs), select
-    on `val_frames`. `fingerprint` identifies the data and settings: a different one starts a
-    new study, the same one resumes."""
+    """The study `study_name` in `storage` of `name`'s hyper-parameters: train on
+    `train_frames` (low-passed inputs), select on `val_frames`; each finished trial's network
+    is saved under `trials_dir`/`study_name`. The same name resumes, another starts anew."""
     start = time.perf_counter()
     space = space or default_space(name)
     check_space(name, space)
     tracker = tracker or NullTracker()
-    study_name = f"{name}-{fingerprint[:12]}"
     trials_dir = Path(trials_dir) / study_name
     base = fit_spec(paper_spec(name, lowpass), train_frames)
     max_window = max(space.windows) if base.kind == "lstm" else 1
@@ -298,7 +367,7 @@ def run_search(
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     study = optuna.create_study(
-        storage=open_storage(storage_url),
+        storage=storage,
         study_name=study_name,
         direction="minimize",
         sampler=make_sampler(sampler, seed, budget.n_startup_trials),
@@ -397,3 +466,211 @@ def network_kpis(
 
 def load_best(result: SearchResult, device: torch.device | str = "cpu") -> TrainedNetwork:
     return load_network(result.best_model_dir, device)
+
+
+def validation_kpis(network: TrainedNetwork) -> dict[str, float] | None:
+    """The validation KPIs (deg) the search recorded in a network's spec, or None."""
+    return network.spec.training.get(VALIDATION_KPIS)
+
+
+def model_example(
+    network: TrainedNetwork, frame: pd.DataFrame, n: int = 64
+) -> tuple[np.ndarray, np.ndarray]:
+    """An input example of the bare module (normalised inputs, windows for an LSTM) from the
+    first `n` samples of a low-passed frame, and the module's output on it (standardised
+    beta): what a model registry needs for a signature."""
+    x = normalise(frame_inputs(frame.iloc[:n], network.spec.inputs), network.spec)
+    example = padded_windows(torch.from_numpy(x), network.spec.window).numpy()
+    if network.spec.kind == "ffnn":
+        example = example[:, 0]
+    with torch.no_grad():
+        output = network.module(torch.from_numpy(example)).numpy()
+    return example, output
+
+
+@dataclass
+class NetworkSearch:
+    """A searched network: the study, the best network with its MC-dropout calibration and
+    its validation KPIs (also in its spec.training, under VALIDATION_KPIS)."""
+
+    name: str
+    settings: SearchSettings
+    budget: SearchBudget
+    study: SearchResult
+    network: TrainedNetwork
+    val_kpis: dict[str, float]
+    calibration_s: float
+    device: torch.device
+    threads: int
+    n_train: int
+    n_val: int
+    seconds: float
+
+    def save(self, folder: str | Path) -> Path:
+        """The network folder (the best trial's weights, the calibrated spec), replacing any."""
+        folder = Path(folder)
+        if folder.exists():
+            shutil.rmtree(folder)
+        shutil.copytree(self.study.best_model_dir, folder)
+        save_spec(self.network.spec, folder)
+        return folder
+
+    def metrics(self) -> dict[str, float]:
+        calibration = self.network.spec.uncertainty
+        states = [t["state"] for t in self.study.trials]
+        return {
+            **{f"val_{k}": v for k, v in self.val_kpis.items() if np.isfinite(v)},
+            "best_val_loss": self.study.best_value,
+            "best_trial": self.study.best_number,
+            "n_complete": states.count("COMPLETE"),
+            "n_pruned": states.count("PRUNED"),
+            "search_seconds": self.seconds,
+            "uncertainty_scale": calibration["scale"],
+            "uncertainty_floor_deg": float(np.degrees(calibration["floor"])),
+            "val_coverage": calibration["fit_interval"]["coverage"],
+            "val_mean_width_deg": calibration["fit_interval"]["mean_width_deg"],
+            "val_anees": calibration["fit_interval"]["anees"],
+            "uncertainty_seconds": self.calibration_s,
+        }
+
+    def report(self) -> dict[str, Any]:
+        return {
+            "estimator": self.name,
+            "budget_name": self.settings.budget,
+            "study": self.study.study_name,
+            "storage": storage_kind(self.settings.storage),
+            "device": str(self.device),
+            "threads": self.threads,
+            "budget": asdict(self.budget),
+            "best": {
+                "trial": self.study.best_number,
+                "val_loss": self.study.best_value,
+                "params": self.study.best_params,
+                "n_parameters": n_parameters(self.network.module),
+            },
+            "val_kpis_deg": self.val_kpis,
+            "uncertainty": {**self.network.spec.uncertainty, "seconds": self.calibration_s},
+            "n_train_manoeuvres": self.n_train,
+            "n_val_manoeuvres": self.n_val,
+            "resumed_trials": self.study.resumed_trials,
+            "seconds": self.seconds,
+            "trials": self.study.trials,
+        }
+
+
+def search_network(
+    name: str,
+    train: Sequence[pd.DataFrame],
+    val: Sequence[pd.DataFrame],
+    lowpass: LowPass,
+    settings: SearchSettings,
+    seed: int,
+    study_dir: str | Path,
+    tracker: TrialTracker | None = None,
+    worker: bool = False,
+    progress: bool = True,
+) -> NetworkSearch | None:
+    """Search network `name` on low-passed `train` frames, select on `val`; then the best
+    network's validation KPIs and its MC-dropout calibration on `val`.
+
+    The study lives in `settings.storage`, or (None) in `study_dir`/study.journal; every
+    trial's network under `study_dir`/trials. It is named by what its trials depend on (the
+    budget, sampler, seed, low-pass, device type and the frames themselves; not the thread
+    count, which changes the last bits only, nor the calibration), so a rerun resumes it. A
+    `worker` runs trials until the study holds its budget and returns None."""
+    start = time.perf_counter()
+    threads = configure_torch(settings.threads)
+    device = settings.torch_device()
+    budget = settings.budget_for(name)
+    study_dir = Path(study_dir)
+    identity = {
+        "budget": asdict(budget),
+        "sampler": settings.sampler,
+        "seed": seed,
+        "lowpass": lowpass.to_dict(),
+        "device": device.type,
+        "train": list(train),
+        "val": list(val),
+    }
+    storage = make_storage(
+        settings.storage,
+        study_dir / "study.journal",
+        heartbeat_interval=int(settings.heartbeat_interval_s),
+        grace_period=int(settings.grace_period_s),
+    )
+    log.info(
+        "%s: budget %s, %d trials, %d threads on %s, storage %s",
+        name,
+        settings.budget,
+        budget.n_trials,
+        threads,
+        device,
+        storage_kind(settings.storage),
+    )
+    result = run_search(
+        name,
+        train,
+        val,
+        lowpass,
+        budget,
+        storage,
+        make_study_name(name, identity),
+        study_dir / "trials",
+        seed=seed,
+        sampler=settings.sampler,
+        tracker=tracker,
+        device=device,
+        progress=progress,
+    )
+    if worker:
+        log.info("%s: worker done, the study %s holds its budget", name, result.study_name)
+        return None
+    network = load_network(result.best_model_dir)
+    kpis = network_kpis(network, val)
+    passes = settings.uncertainty.passes(network.spec.kind)
+    log.info("%s: calibrating beta_std, MC dropout with %d passes", name, passes)
+    calibration_start = time.perf_counter()
+    network = calibrate_uncertainty(
+        network,
+        val,
+        prefiltered=True,
+        passes=passes,
+        seed=int(settings.uncertainty.seed),
+        stride=int(settings.uncertainty.stride),
+        fitted_on="validation",
+    )
+    calibration_s = time.perf_counter() - calibration_start
+    network.spec.training = {**network.spec.training, VALIDATION_KPIS: kpis}
+    search = NetworkSearch(
+        name,
+        settings,
+        budget,
+        result,
+        network,
+        kpis,
+        calibration_s,
+        device,
+        threads,
+        len(train),
+        len(val),
+        time.perf_counter() - start,
+    )
+    calibration = network.spec.uncertainty
+    log.info(
+        "%s: val 95 %% interval coverage %.3f, mean width %.3f deg (scale %.3f, floor %.3f deg)",
+        name,
+        calibration["fit_interval"]["coverage"],
+        calibration["fit_interval"]["mean_width_deg"],
+        calibration["scale"],
+        np.degrees(calibration["floor"]),
+    )
+    log.info(
+        "%s: best trial %d (val loss %.4f), val rmse %.3f deg, rmse_nl %.3f deg, %.0f s",
+        name,
+        result.best_number,
+        result.best_value,
+        kpis["rmse"],
+        kpis["rmse_nl"],
+        search.seconds,
+    )
+    return search
