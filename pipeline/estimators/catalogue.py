@@ -68,3 +68,17 @@ def names(family: str | None = None, measurements: str | None = None) -> tuple[s
         if (family is None or e.family == family)
         and (measurements is None or e.measurements == measurements)
     )
+
+
+def label(name: str) -> str:
+    """The name as the paper's tables write it (the name itself for one not catalogued)."""
+    return CATALOGUE[name].label if name in CATALOGUE else name
+
+
+def tyre_variant(name: str) -> str | None:
+    """The estimator that adds tyre forces to `name` (ekf -> ekf_tyre), or None: by DESIGN.md,
+    `<name>_tyre` is the same estimator on measurement set Y2 / input set I2."""
+    variant = f"{name}_tyre"
+    if name in CATALOGUE and CATALOGUE[name].measurements == IMU and variant in CATALOGUE:
+        return variant
+    return None
