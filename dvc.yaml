@@ -184,7 +184,7 @@ stages:
           cache: false
 
   evaluate:
-    cmd: ops/python -m stages.evaluate
+    cmd: ops/python -m stages.evaluate --data data/clean --split data/split.json --models models --reports reports
     deps:
       - data/clean
       - data/split.json

@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+import yaml
 
 from pipeline.estimators.registry import (
     ESTIMATORS,
@@ -232,26 +233,22 @@ def step_latency(estimator: Any, frame: pd.DataFrame, repeats: int = 3) -> dict[
 
 
 def evaluate_seconds(
-    data_dir: Path, split: Path, models_dir: Path, repeats: int, n_resamples: int = 2000
+    data_dir: Path, split: Path, models_dir: Path, repeats: int, params: Path = Path("params.yaml")
 ) -> float:
-    from pipeline import kpi, report
-    from pipeline.evaluate import evaluate, load_available
+    from pipeline.evaluate import EvaluateSettings, evaluate_estimators
     from pipeline.io.canonical import read_dataset, read_split
-    from pipeline.schema import tyre_forces_missing
+    from pipeline.reporting.write import write_reports
+    from pipeline.settings import from_params
 
+    blob = yaml.safe_load(params.read_text())
+    settings = from_params(EvaluateSettings, blob["evaluate"], "evaluate")
     times = []
     for _ in range(repeats):
         start = time.perf_counter()
         manoeuvres = read_dataset(data_dir, read_split(split)["test"])
-        estimators, skipped = load_available(
-            ESTIMATORS, models_dir, tyre_forces_missing({"test": [m.data for m in manoeuvres]})
-        )
-        result = evaluate(estimators, manoeuvres, progress=False)
-        summary = kpi.summarise(result.per_manoeuvre, n_resamples=n_resamples, seed=0)
-        report.kpi_tables_markdown(summary, skipped)
-        report.findings_markdown(summary, skipped)
+        result = evaluate_estimators(manoeuvres, models_dir, settings, blob["seed"], False)
         with tempfile.TemporaryDirectory() as tmp:
-            report.write_plots(result.predictions, manoeuvres, tmp)
+            write_reports(result, tmp)
         times.append(time.perf_counter() - start)
     return statistics.median(times)
 

@@ -4,6 +4,7 @@ import math
 import numpy as np
 import pandas as pd
 import pytest
+import yaml
 
 from pipeline import evaluate, kpi
 from pipeline.estimators.registry import NOT_APPLICABLE_FILE, NotApplicableError, load_estimator
@@ -43,7 +44,7 @@ def manoeuvre(manoeuvre_id: str, type_: str, n: int = 300, ay_peak: float = 6.0)
 def test_evaluate_scores_every_estimator_on_every_manoeuvre():
     manoeuvres = [manoeuvre("a", "j_turn"), manoeuvre("b", "slalom", ay_peak=2.0)]
     estimators = {"ekf": OffsetEstimator("ekf", 0.5), "ukf": OffsetEstimator("ukf", -0.25)}
-    result = evaluate.evaluate(estimators, manoeuvres, progress=False)
+    result = evaluate.run_estimators(estimators, manoeuvres, progress=False)
     table = result.per_manoeuvre
     assert list(table["estimator"]) == ["ekf", "ekf", "ukf", "ukf"]
     assert list(table["manoeuvre_id"]) == ["a", "b", "a", "b"]
@@ -65,7 +66,9 @@ def test_a_wrong_length_prediction_is_refused():
             return super().predict(frame).iloc[:-1]
 
     with pytest.raises(ValueError, match="expected 300 rows"):
-        evaluate.evaluate({"ekf": Short("ekf", 0.1)}, [manoeuvre("a", "j_turn")], progress=False)
+        evaluate.run_estimators(
+            {"ekf": Short("ekf", 0.1)}, [manoeuvre("a", "j_turn")], progress=False
+        )
 
 
 def test_an_estimator_failure_names_the_manoeuvre():
@@ -74,7 +77,9 @@ def test_an_estimator_failure_names_the_manoeuvre():
             raise RuntimeError("diverged")
 
     with pytest.raises(RuntimeError, match="diverged") as info:
-        evaluate.evaluate({"ukf": Broken("ukf", 0.0)}, [manoeuvre("m7", "j_turn")], progress=False)
+        evaluate.run_estimators(
+            {"ukf": Broken("ukf", 0.0)}, [manoeuvre("m7", "j_turn")], progress=False
+        )
     assert any("m7" in note for note in info.value.__notes__)
 
 
@@ -124,7 +129,6 @@ def test_stage_writes_every_report_and_one_mlflow_run_per_estimator(tmp_path, mo
     from pipeline.estimators.registry import model_path
     from pipeline.io.canonical import content_hash, write_dataset
     from stages import evaluate as stage
-    from stages.common import setup_logging
 
     monkeypatch.chdir(tmp_path)
     monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{tmp_path / 'mlflow.db'}")
@@ -164,9 +168,13 @@ def test_stage_writes_every_report_and_one_mlflow_run_per_estimator(tmp_path, mo
             "bootstrap_resamples": 100,
             "confidence": 0.95,
             "hist_bin_deg": 0.25,
+            "interval_confidence": 0.95,
+            "min_test_manoeuvres": 10,
         },
     }
-    stage.run(params, setup_logging("evaluate"))
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
+    paths = ["--data", "data/clean", "--split", "data/split.json", "--models", "models"]
+    stage.main([*paths, "--reports", "reports", "--params", "params.yaml"])
 
     metrics = json.loads((tmp_path / "reports" / "metrics.json").read_text())
     assert set(metrics) == {"ekf", "ukf", "ffnn"}
@@ -185,7 +193,7 @@ def test_stage_writes_every_report_and_one_mlflow_run_per_estimator(tmp_path, mo
     assert "## Table 1" in tables and "## Table 2" in tables
     findings = (tmp_path / "reports" / "findings.md").read_text()
     assert "UKF outperforms EKF" in findings
-    # 6 test manoeuvres, fewer than the default evaluate.min_test_manoeuvres (10)
+    # 6 test manoeuvres, fewer than evaluate.min_test_manoeuvres (10)
     assert "too few test manoeuvres to decide" in findings.lower()
     verdicts = [line for line in findings.splitlines() if line.startswith(("## ", "- "))]
     assert not any(v.endswith(("holds", "holds**", "reversed")) for v in verdicts), verdicts

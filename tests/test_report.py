@@ -2,7 +2,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline import evaluate, kpi, report
+from pipeline import evaluate, kpi
+from pipeline.reporting import claims, figures, findings, tables
+from pipeline.reporting.write import write_figures
 from pipeline.schema import DT, WHEEL_FORCES, Manoeuvre
 
 # per-estimator error scale: the paper's ordering within each table (ukf_tyre, ffnn_tyre best)
@@ -67,14 +69,14 @@ def evaluated():
         manoeuvre("lap", "track_lap", 4.0, n=400),
     ]
     estimators = {n: ScaledErrorEstimator(n, s) for n, s in SCALE.items()}
-    result = evaluate.evaluate(estimators, manoeuvres, progress=False)
+    result = evaluate.run_estimators(estimators, manoeuvres, progress=False)
     summary = kpi.summarise(result.per_manoeuvre, n_resamples=200, seed=0)
     return manoeuvres, result, summary
 
 
 def test_tables_bold_the_best_of_each_row_and_show_intervals(evaluated):
     _, _, summary = evaluated
-    text = report.kpi_tables_markdown(summary, skipped={})
+    text = tables.kpi_tables_markdown(summary, skipped={})
     table1 = text.split("## Table 1")[1].split("## Table 2")[0]
     rmse_row = next(line for line in table1.splitlines() if line.startswith("| RMSE |"))
     cells = [c.strip() for c in rmse_row.strip("|").split("|")][1:]
@@ -93,15 +95,15 @@ def test_a_skipped_estimator_shows_as_not_available(evaluated):
     table = result.per_manoeuvre[~result.per_manoeuvre["estimator"].str.endswith("_tyre")]
     summary = kpi.summarise(table, n_resamples=50, seed=0)
     skipped = {n: "the test data has no tyre forces" for n in SCALE if n.endswith("_tyre")}
-    text = report.kpi_tables_markdown(summary, skipped=skipped)
+    text = tables.kpi_tables_markdown(summary, skipped=skipped)
     assert "n/a*" in text and "EKF Tyre: the test data has no tyre forces" in text
-    findings = report.findings_markdown(summary, skipped)
-    assert "Tyre forces improve the EKF: **not evaluated**" in findings
+    text = findings.findings_markdown(summary, skipped)
+    assert "Tyre forces improve the EKF: **not evaluated**" in text
 
 
 def test_findings_verdicts_follow_the_sign_and_the_interval(evaluated):
     _, _, summary = evaluated
-    results = {(r["claim"], r["source"]): r for r in report.check_claims(summary)}
+    results = {(r["claim"], r["source"]): r for r in claims.check_claims(summary)}
     ukf = results[("UKF outperforms EKF on all four KPIs", "ukf vs ekf")]
     # ukf's error is exactly 0.92 x ekf's on every sample: an 8 % gain in every resample
     assert ukf["overall"] == "holds"
@@ -115,24 +117,24 @@ def test_findings_verdicts_follow_the_sign_and_the_interval(evaluated):
     # the paper's own figures, recomputed from its Tables: UKF vs EKF RMSE_nl is 12.1 %
     nl = next(r for r in ukf["kpis"] if r["kpi"] == "rmse_nl")
     assert nl["paper_pct"] == pytest.approx(100 * (0.563 - 0.490) / 0.563)
-    text = report.findings_markdown(summary)
+    text = findings.findings_markdown(summary)
     assert "## 1. UKF outperforms EKF on all four KPIs: **holds**" in text
 
 
 def test_verdict_close_and_not_significant():
-    close = report.Claim("c", "x", ("rmse",), "close")
-    assert report.verdict(close, {"value": 1.0, "lo": -2.0, "hi": 3.0}) == "holds"
-    assert report.verdict(close, {"value": 1.0, "lo": -9.0, "hi": 9.0}).startswith("consistent")
-    assert report.verdict(close, {"value": 9.0, "lo": 6.0, "hi": 12.0}) == "does not hold"
-    better = report.Claim("b", "x", ("rmse",), "better")
-    assert report.verdict(better, {"value": 2.0, "lo": -1.0, "hi": 4.0}) == "holds, not significant"
-    worse = report.Claim("w", "x", ("rmse",), "worse")
-    assert report.verdict(worse, {"value": -2.0, "lo": -4.0, "hi": -1.0}) == "holds"
+    close = claims.Claim("c", "x", ("rmse",), "close")
+    assert claims.verdict(close, {"value": 1.0, "lo": -2.0, "hi": 3.0}) == "holds"
+    assert claims.verdict(close, {"value": 1.0, "lo": -9.0, "hi": 9.0}).startswith("consistent")
+    assert claims.verdict(close, {"value": 9.0, "lo": 6.0, "hi": 12.0}) == "does not hold"
+    better = claims.Claim("b", "x", ("rmse",), "better")
+    assert claims.verdict(better, {"value": 2.0, "lo": -1.0, "hi": 4.0}) == "holds, not significant"
+    worse = claims.Claim("w", "x", ("rmse",), "worse")
+    assert claims.verdict(worse, {"value": -2.0, "lo": -4.0, "hi": -1.0}) == "holds"
 
 
 def test_error_histogram_has_quarter_degree_bins_with_an_edge_at_zero():
     p = pd.DataFrame({"beta": np.zeros(5), "beta_hat": np.radians([-0.3, -0.1, 0.1, 0.2, 0.6])})
-    hist = report.error_histogram({"ekf": {"m": p}}, bin_width=0.25)
+    hist = figures.error_histogram({"ekf": {"m": p}}, bin_width=0.25)
     assert np.allclose(hist["bin_hi"] - hist["bin_lo"], 0.25)
     assert hist["bin_lo"].iloc[0] == pytest.approx(-0.5)
     assert 0.0 in set(np.round(hist["bin_lo"], 12))
@@ -142,8 +144,9 @@ def test_error_histogram_has_quarter_degree_bins_with_an_edge_at_zero():
 
 def test_write_plots_picks_the_limit_j_turn_and_writes_every_figure(evaluated, tmp_path):
     manoeuvres, result, _ = evaluated
-    written = report.write_plots(result.predictions, manoeuvres, tmp_path)
-    assert written["manoeuvres"] == {
+    plots = figures.plot_set(result.predictions, manoeuvres)
+    write_figures(plots.outputs, tmp_path)
+    assert plots.manoeuvres == {
         "jturn": "jt_limit",
         "slalom": "sl",
         "track_lap": "lap",
@@ -160,15 +163,16 @@ def test_write_plots_picks_the_limit_j_turn_and_writes_every_figure(evaluated, t
     assert {"fy_front", "fy_front_ekf", "adapt_front_ekf_tyre", "ay"} <= set(force.columns)
     # the estimate is (1 - 0.1 scale) x measured: its RMS mismatch is 0.1 scale x RMS force
     rms = np.sqrt(np.mean(force["fy_front"] ** 2))
-    assert written["front_force_rms_n"]["ekf"] == pytest.approx(0.1 * rms)
+    assert plots.front_force_rms_n["ekf"] == pytest.approx(0.1 * rms)
 
 
 def test_write_plots_without_such_manoeuvres_reports_what_is_missing(evaluated, tmp_path):
     manoeuvres, result, _ = evaluated
     only = [m for m in manoeuvres if m.type == "slalom"]
     predictions = {n: {"sl": by_id["sl"]} for n, by_id in result.predictions.items()}
-    written = report.write_plots(predictions, only, tmp_path)
-    assert set(written["missing"]) == {"jturn", "track_lap", "skidpad"}
+    plots = figures.plot_set(predictions, only)
+    write_figures(plots.outputs, tmp_path)
+    assert set(plots.missing) == {"jturn", "track_lap", "skidpad"}
     assert not (tmp_path / "fig5.png").exists()
     assert (tmp_path / "fig10.png").exists()
 
@@ -192,10 +196,10 @@ def test_table3_sets_each_hybrid_against_the_best_others_and_the_interval_table(
     # hybrid: clearly the best IMU-only estimator; hybrid_tyre: worse than FFNN Tyre
     estimators["hybrid"] = WithStd("hybrid", 0.3, std_deg=1.0)
     estimators["hybrid_tyre"] = WithStd("hybrid_tyre", 0.6, std_deg=0.01)
-    result = evaluate.evaluate(estimators, manoeuvres, progress=False)
+    result = evaluate.run_estimators(estimators, manoeuvres, progress=False)
     summary = kpi.summarise(result.per_manoeuvre, n_resamples=200, seed=0)
     uncertainty = kpi.summarise_uncertainty(result.per_manoeuvre, n_resamples=200, seed=0)
-    text = report.kpi_tables_markdown(summary, {}, None, uncertainty)
+    text = tables.kpi_tables_markdown(summary, {}, None, uncertainty)
     table3 = text.split("## Table 3")[1].split("## Uncertainty")[0]
     rmse_row = next(line for line in table3.splitlines() if line.startswith("| RMSE |"))
     cells = [c.strip() for c in rmse_row.strip("|").split("|")][1:]
@@ -213,7 +217,7 @@ def test_table3_sets_each_hybrid_against_the_best_others_and_the_interval_table(
     hybrid_row = next(line for line in table_u.splitlines() if line.startswith("| Hybrid |"))
     tyre_row = next(line for line in table_u.splitlines() if line.startswith("| Hybrid Tyre |"))
     assert hybrid_row.endswith("underconfident |") and tyre_row.endswith("overconfident |")
-    findings = report.findings_markdown(summary, {}, (), uncertainty)
-    assert "Hybrid beats every other estimator on all four KPIs: **holds**" in findings
-    assert "Hybrid Tyre beats every other estimator on all four KPIs: **does not hold**" in findings
-    assert "# Uncertainty" in findings and "Hybrid Tyre (construction)" in findings
+    text = findings.findings_markdown(summary, {}, (), uncertainty)
+    assert "Hybrid beats every other estimator on all four KPIs: **holds**" in text
+    assert "Hybrid Tyre beats every other estimator on all four KPIs: **does not hold**" in text
+    assert "# Uncertainty" in text and "Hybrid Tyre (construction)" in text

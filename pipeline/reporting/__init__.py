@@ -1,0 +1,3 @@
+"""What a reader sees of the evaluation: the paper's numbers and estimator groups (paper), the
+markdown tables (tables), the paper's claims and their verdicts (claims, findings), the figures
+and their data (figures), and the one module that writes them to disk (write)."""

@@ -1,0 +1,129 @@
+"""reports/findings.md: each conclusion of the paper, whether it holds on this data, with
+numbers; the hybrids' goal and how honest every estimator's uncertainty is."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+
+from pipeline.kpi import KpiSummary
+from pipeline.reporting.claims import CLAIMS, CLOSE_PCT, HYBRID_CLAIMS, TOO_FEW, check_claims
+from pipeline.reporting.paper import KPI_LABELS, label, uncertainty_source
+
+
+def _fmt_pct(interval: Mapping[str, float]) -> str:
+    if not math.isfinite(interval["lo"]):
+        return f"{interval['value']:+.1f} %"
+    return f"{interval['value']:+.1f} % [{interval['lo']:+.1f}, {interval['hi']:+.1f}]"
+
+
+def _claim_lines(n: int, result: Mapping[str, object]) -> list[str]:
+    lines: list[str] = []
+    lines.append(f"## {n}. {result['claim']}: **{result['overall']}**")
+    lines.append("")
+    if "kpis" not in result:
+        why = "; ".join(result.get("reasons") or ()) or "they did not run"
+        lines += [f"The estimators of '{result['source']}' did not all run: {why}.", ""]
+        return lines
+    for row in result["kpis"]:
+        paper = row["paper_pct"]
+        paper_txt = f"; paper's tables {paper:+.1f} %" if paper is not None else ""
+        kpi_label = KPI_LABELS[row["kpi"]]
+        if "candidate" in row:
+            cand, base = label(row["candidate"]), label(row["baseline"])
+            lines.append(
+                f"- {kpi_label}: {cand} {row['candidate_value']:.3f} vs {base} "
+                f"{row['baseline_value']:.3f} deg, improvement {_fmt_pct(row['pct'])}"
+                f"{paper_txt}: {row['verdict']}"
+            )
+        else:
+            lines.append(
+                f"- {kpi_label}: {row['first_pct']:+.1f} % vs {row['second_pct']:+.1f} %, "
+                f"difference {_fmt_pct(row['pct']).replace('%', 'points', 1)}"
+                f"{paper_txt.replace('%', 'points')}: {row['verdict']}"
+            )
+    lines.append("")
+    return lines
+
+
+def uncertainty_findings(uncertainty: Mapping[str, Mapping[str, object]]) -> list[str]:
+    """One line per estimator: how honest its stated standard deviation is on the test set."""
+    out = []
+    for name, entry in uncertainty.items():
+        if not entry.get("available"):
+            out.append(f"- {label(name)}: no uncertainty")
+            continue
+        cov = entry["coverage"]
+        lo, hi = entry["anees_bounds"]
+        out.append(
+            f"- {label(name)} ({uncertainty_source(name)}): its 95 % interval covers "
+            f"{100 * cov['value']:.1f} % of the test samples "
+            f"[{100 * cov['lo']:.1f}, {100 * cov['hi']:.1f}], mean width "
+            f"{entry['mean_width']['value']:.3f} deg; ANEES {entry['anees']['value']:.3g} "
+            f"(bounds [{lo:.2f}, {hi:.2f}]): {entry['consistency']}"
+        )
+    return out
+
+
+def findings_markdown(
+    summary: KpiSummary,
+    skipped: Mapping[str, str] | None = None,
+    extra: Sequence[str] = (),
+    uncertainty: Mapping[str, Mapping[str, object]] | None = None,
+    min_manoeuvres: int = 0,
+) -> str:
+    """reports/findings.md: each conclusion of the paper, whether it holds here, with numbers;
+    the hybrids' goal and the honesty of every estimator's uncertainty when available."""
+    conf = int(round(100 * summary.confidence))
+    lines = [
+        "# Findings: do the paper's conclusions hold on this data?",
+        "",
+        f"Test set of {len(summary.manoeuvres)} manoeuvres, KPIs as the mean over manoeuvres "
+        f"(deg). Improvement = (baseline - candidate) / baseline, positive when the candidate "
+        f"is better, the form of the paper's percentages; [{conf} % paired bootstrap interval "
+        f"over manoeuvres]. 'holds' means the interval excludes zero in the paper's direction; "
+        f"'not significant' means the point estimate agrees but the interval includes zero. A "
+        f"group (data-driven, model-based) is represented by its best estimator on each KPI, "
+        f"chosen anew in every resample. 'Close' means within +-{CLOSE_PCT:.0f} %. The paper's "
+        f"figures are recomputed from its Tables 1 and 2; its text quotes a few that differ "
+        f"(UKF vs EKF: 12.1 % on RMSE_nl and 21.8 % on ME_nl, where the tables give 13.0 % and "
+        f"16.0 %).",
+        "",
+    ]
+    if len(summary.manoeuvres) < min_manoeuvres:
+        lines += [
+            f"**{TOO_FEW.capitalize()}**: {len(summary.manoeuvres)} test manoeuvres, fewer than "
+            f"the {min_manoeuvres} (evaluate.min_test_manoeuvres) below which a bootstrap over "
+            f"manoeuvres cannot bound a difference. The numbers are shown; no claim is decided.",
+            "",
+        ]
+    for n, result in enumerate(
+        check_claims(summary, min_manoeuvres=min_manoeuvres, skipped=skipped), start=1
+    ):
+        lines += _claim_lines(n, result)
+    hybrid_results = [
+        r
+        for r in check_claims(
+            summary, claims=HYBRID_CLAIMS, min_manoeuvres=min_manoeuvres, skipped=skipped
+        )
+        if r["overall"] not in ("not evaluated", "not applicable")
+    ]
+    if hybrid_results:
+        lines += [
+            "# Beyond the paper: hybrid estimators",
+            "",
+            "The goal: a hybrid better than every other estimator on all four KPIs, the interval "
+            "of the difference excluding zero.",
+            "",
+        ]
+        for n, result in enumerate(hybrid_results, start=len(CLAIMS) + 1):
+            lines += _claim_lines(n, result)
+    if uncertainty:
+        lines += ["# Uncertainty", "", *uncertainty_findings(uncertainty), ""]
+    if extra:
+        lines += ["## Other observations", "", *[f"- {e}" for e in extra], ""]
+    if skipped:
+        lines += ["## Estimators not evaluated", ""]
+        lines += [f"- {label(n)}: {why}" for n, why in skipped.items()]
+        lines.append("")
+    return "\n".join(lines)

@@ -1,0 +1,243 @@
+"""The markdown tables of reports/kpi_tables.md, from a pipeline.kpi.KpiSummary.
+
+Table 1 (model-based) and Table 2 (data-driven) in the paper's layout, Table 3 (each hybrid
+against the best of the others, beyond the paper), the interval table of the estimators'
+uncertainties, and the pooled tables. Strings only: pipeline.reporting.write writes them.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+
+from pipeline.estimators import catalogue
+from pipeline.kpi import KPIS, KpiSummary
+from pipeline.reporting.paper import (
+    DATA_DRIVEN,
+    HYBRID,
+    KPI_LABELS,
+    MODEL_BASED,
+    label,
+    uncertainty_source,
+)
+
+
+def _cell(interval: Mapping[str, float], bold: bool) -> str:
+    value = f"{interval['value']:.3f}"
+    if bold:
+        value = f"**{value}**"
+    if math.isfinite(interval["lo"]):
+        return f"{value} [{interval['lo']:.3f}, {interval['hi']:.3f}]"
+    return value
+
+
+def kpi_table(
+    summary: KpiSummary,
+    columns: Sequence[str],
+    aggregate: str = "mean",
+    skipped: Mapping[str, str] | None = None,
+) -> str:
+    """One table in the paper's layout: KPIs as rows, estimators as columns, the best of each
+    row in bold and the bootstrap interval beside each value."""
+    skipped = skipped or {}
+    header = "| KPIs [deg] | " + " | ".join(label(c) for c in columns) + " |"
+    lines = [header, "|---" * (len(columns) + 1) + "|"]
+    for kpi in KPIS:
+        values = {
+            c: summary.aggregates[c][aggregate][kpi].as_dict()
+            for c in columns
+            if c in summary.aggregates
+        }
+        finite = [v["value"] for v in values.values() if math.isfinite(v["value"])]
+        best = min(finite) if finite else None
+        cells = []
+        for c in columns:
+            if c not in values:
+                cells.append("n/a" + ("*" if c in skipped else ""))
+            elif not math.isfinite(values[c]["value"]):
+                cells.append("n/a")
+            else:
+                cells.append(_cell(values[c], values[c]["value"] == best))
+        lines.append(f"| {KPI_LABELS[kpi]} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def kpi_tables_markdown(
+    summary: KpiSummary,
+    skipped: Mapping[str, str] | None = None,
+    n_nl: int | None = None,
+    uncertainty: Mapping[str, Mapping[str, object]] | None = None,
+    interval_confidence: float = 0.95,
+) -> str:
+    """reports/kpi_tables.md: Table 1 (model-based) and Table 2 (data-driven), mean over
+    manoeuvres as in the paper, Table 3 (hybrids) and the interval table when there are
+    hybrids and uncertainties, then the KPIs pooled over all samples."""
+    skipped = skipped or {}
+    interval_pct = int(round(100 * interval_confidence))
+    conf = int(round(100 * summary.confidence))
+    m = len(summary.manoeuvres)
+    parts = [
+        "# Sideslip estimation KPIs on the test set",
+        "",
+        f"Test set: {m} manoeuvres"
+        + (f", {n_nl} of them with samples at |ay| >= 4 m/s^2" if n_nl is not None else "")
+        + ". Values in degrees; mean over manoeuvres (the paper's layout), the best of each "
+        f"row in bold, [{conf} % bootstrap interval over manoeuvres, "
+        f"{summary.n_resamples} resamples, seed {summary.seed}] beside each value. Manoeuvres "
+        "without non-linear samples are left out of the _nl means.",
+        "",
+        "## Table 1: model-based approaches",
+        "",
+        kpi_table(summary, MODEL_BASED, "mean", skipped),
+        "",
+        "## Table 2: data-driven approaches",
+        "",
+        kpi_table(summary, DATA_DRIVEN, "mean", skipped),
+        "",
+    ]
+    if any(h in summary.aggregates for h in HYBRID):
+        parts += [
+            "## Table 3 (beyond the paper): hybrid against the best of the others",
+            "",
+            "Each hybrid beside the best model-based and the best data-driven estimator of its "
+            "measurement set (the best per KPI, named in the cell), then the difference hybrid "
+            "minus the best of all eight others (negative: the hybrid is better) with its paired "
+            f"{conf} % bootstrap interval; the best of the others is chosen anew in every resample.",
+            "",
+            hybrid_table(summary),
+            "",
+            hybrid_difference_table(summary),
+            "",
+        ]
+    if uncertainty:
+        parts += [
+            f"## Uncertainty: the {interval_pct} % intervals on the test set",
+            "",
+            uncertainty_table(uncertainty, interval_pct),
+            "",
+        ]
+    parts += [
+        "## Pooled over all test samples",
+        "",
+        "Every sample weighs the same (long manoeuvres count more); ME is the largest error of "
+        "the whole test set.",
+        "",
+        kpi_table(summary, MODEL_BASED, "pooled", skipped),
+        "",
+        kpi_table(summary, DATA_DRIVEN, "pooled", skipped),
+        "",
+    ]
+    if skipped:
+        parts += ["\\* not evaluated:", ""]
+        parts += [f"- {label(n)}: {why}" for n, why in skipped.items()]
+        parts.append("")
+    return "\n".join(parts)
+
+
+# the groups a hybrid is set against, each on the hybrid's own measurement set
+HYBRID_BASELINES = (
+    ("best model-based", catalogue.MODEL_BASED),
+    ("best data-driven", catalogue.DATA_DRIVEN),
+)
+
+
+def _best_of(summary: KpiSummary, group: Sequence[str], kpi: str) -> tuple[str, float] | None:
+    values = [
+        (name, summary.aggregates[name]["mean"][kpi].value)
+        for name in group
+        if name in summary.aggregates and math.isfinite(summary.aggregates[name]["mean"][kpi].value)
+    ]
+    return min(values, key=lambda item: item[1]) if values else None
+
+
+def hybrid_table(summary: KpiSummary) -> str:
+    """Table 3: each hybrid next to the best model-based and best data-driven estimator of its
+    measurement set, mean over manoeuvres."""
+    columns: list[tuple[str, Sequence[str]]] = []
+    for hybrid in HYBRID:
+        if hybrid not in summary.aggregates:
+            continue
+        measurements = catalogue.entry(hybrid).measurements
+        tyre = measurements == catalogue.IMU_TYRE
+        columns.append((label(hybrid), (hybrid,)))
+        for title, family in HYBRID_BASELINES:
+            group = catalogue.names(family, measurements)
+            columns.append((f"{title}{' (tyre)' if tyre else ''}", group))
+    lines = [
+        "| KPIs [deg] | " + " | ".join(title for title, _ in columns) + " |",
+        "|---" * (len(columns) + 1) + "|",
+    ]
+    for kpi in KPIS:
+        cells = []
+        for _, group in columns:
+            best = _best_of(summary, group, kpi)
+            if best is None:
+                cells.append("n/a")
+                continue
+            name, _ = best
+            cell = _cell(summary.aggregates[name]["mean"][kpi].as_dict(), False)
+            cells.append(cell if len(group) == 1 else f"{cell} ({label(name)})")
+        lines.append(f"| {KPI_LABELS[kpi]} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def hybrid_difference_table(summary: KpiSummary) -> str:
+    """Hybrid minus the best of the eight others per KPI (deg), with the paired interval."""
+    lines = [
+        "| Difference [deg] | " + " | ".join(KPI_LABELS[k] for k in KPIS) + " |",
+        "|---" * (len(KPIS) + 1) + "|",
+    ]
+    for hybrid in HYBRID:
+        contrast = summary.contrasts.get(f"{hybrid} vs all others")
+        if contrast is None:
+            continue
+        cells = []
+        for kpi in KPIS:
+            entry = contrast["mean"][kpi]
+            diff = entry["diff"]
+            if not math.isfinite(diff["value"]):
+                cells.append("n/a")
+                continue
+            mark = "**" if math.isfinite(diff["hi"]) and diff["hi"] < 0 else ""
+            cells.append(
+                f"{mark}{diff['value']:+.3f}{mark} [{diff['lo']:+.3f}, {diff['hi']:+.3f}] "
+                f"vs {label(entry['baseline'])}"
+            )
+        lines.append(f"| {label(hybrid)} - best other | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def _interval_cell(entry: Mapping[str, float], fmt: str, scale: float = 1.0) -> str:
+    value = format(scale * entry["value"], fmt)
+    if not math.isfinite(entry["lo"]):
+        return value
+    return f"{value} [{format(scale * entry['lo'], fmt)}, {format(scale * entry['hi'], fmt)}]"
+
+
+def uncertainty_table(uncertainty: Mapping[str, Mapping[str, object]], interval_pct: int) -> str:
+    """Coverage of the intervals, their mean width and the filters' NEES consistency test."""
+    lines = [
+        f"Coverage: share of test samples whose reference beta lies inside beta_hat +- "
+        f"z std ({interval_pct} % Gaussian interval; a calibrated estimator covers "
+        f"{interval_pct} %). Width: the mean full width 2 z std. ANEES: the mean over "
+        "manoeuvres of the time-averaged e^2 / std^2 (1 for a consistent estimator), against "
+        "the two-sided chi-square bounds with one run per manoeuvre (pipeline.kpi.nees_bounds)"
+        "; ANEES above the bounds: the stated std is too small (overconfident). "
+        "[bootstrap interval over manoeuvres].",
+        "",
+        "| Estimator | std from | Coverage [%] | Width [deg] | ANEES | chi-square bounds | |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name, entry in uncertainty.items():
+        source = uncertainty_source(name)
+        if not entry.get("available"):
+            lines.append(f"| {label(name)} | none | n/a | n/a | n/a | n/a | |")
+            continue
+        lo, hi = entry["anees_bounds"]
+        lines.append(
+            f"| {label(name)} | {source} | {_interval_cell(entry['coverage'], '.1f', 100.0)} | "
+            f"{_interval_cell(entry['mean_width'], '.3f')} | "
+            f"{_interval_cell(entry['anees'], '.3g')} | [{lo:.2f}, {hi:.2f}] | "
+            f"{entry['consistency']} |"
+        )
+    return "\n".join(lines)
