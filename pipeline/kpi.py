@@ -24,6 +24,8 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from pipeline.estimators import catalogue
+
 NL_AY_THRESHOLD = 4.0  # m/s^2, paper section 4.2
 KPIS = ("rmse", "rmse_nl", "me", "me_nl")
 AGGREGATES = ("mean", "pooled")
@@ -180,30 +182,45 @@ class Contrast:
 
 
 def paper_contrasts(available: Iterable[str]) -> list[Contrast]:
-    """The comparisons of section 4.3 whose estimators are all available."""
+    """The comparisons of section 4.3 (and the hybrids' goals) whose estimators are all
+    available; the groups are the estimator catalogue's families and measurement sets."""
     have = set(available)
+    mb, dd = catalogue.MODEL_BASED, catalogue.DATA_DRIVEN
+    imu, tyre = catalogue.IMU, catalogue.IMU_TYRE
     pairs = [
         ("ukf vs ekf", ("ukf",), ("ekf",)),
         ("ekf_tyre vs ukf", ("ekf_tyre",), ("ukf",)),
-        ("ukf_tyre vs other model-based", ("ukf_tyre",), ("ekf", "ekf_tyre", "ukf")),
+        (
+            "ukf_tyre vs other model-based",
+            ("ukf_tyre",),
+            tuple(n for n in catalogue.names(mb) if n != "ukf_tyre"),
+        ),
         ("ukf_tyre vs ekf_tyre", ("ukf_tyre",), ("ekf_tyre",)),
         ("rnn vs ffnn", ("rnn",), ("ffnn",)),
         ("rnn_tyre vs ffnn_tyre", ("rnn_tyre",), ("ffnn_tyre",)),
     ]
-    for base in ("ekf", "ukf", "ffnn", "rnn", "hybrid"):
-        pairs.append((f"{base}_tyre vs {base}", (f"{base}_tyre",), (base,)))
-    others = ("ekf", "ekf_tyre", "ukf", "ukf_tyre", "ffnn", "ffnn_tyre", "rnn", "rnn_tyre")
-    for hybrid, suffix in (("hybrid", ""), ("hybrid_tyre", "_tyre")):
+    # what tyre forces do to each estimator
+    for base in catalogue.names(measurements=imu):
+        with_tyre = catalogue.tyre_variant(base)
+        if with_tyre:
+            pairs.append((f"{with_tyre} vs {base}", (with_tyre,), (base,)))
+    others = (*catalogue.names(mb), *catalogue.names(dd))
+    for hybrid in catalogue.names(catalogue.HYBRID):
+        measurements = catalogue.entry(hybrid).measurements
         pairs += [
             (f"{hybrid} vs all others", (hybrid,), others),
-            (f"{hybrid} vs model-based", (hybrid,), (f"ekf{suffix}", f"ukf{suffix}")),
-            (f"{hybrid} vs data-driven", (hybrid,), (f"ffnn{suffix}", f"rnn{suffix}")),
+            (f"{hybrid} vs model-based", (hybrid,), catalogue.names(mb, measurements)),
+            (f"{hybrid} vs data-driven", (hybrid,), catalogue.names(dd, measurements)),
         ]
     pairs += [
-        ("data-driven vs model-based (IMU)", ("ffnn", "rnn"), ("ekf", "ukf")),
-        ("data-driven vs model-based (tyre)", ("ffnn_tyre", "rnn_tyre"), ("ekf_tyre", "ukf_tyre")),
-        ("data-driven tyre vs IMU", ("ffnn_tyre", "rnn_tyre"), ("ffnn", "rnn")),
-        ("model-based tyre vs IMU", ("ekf_tyre", "ukf_tyre"), ("ekf", "ukf")),
+        ("data-driven vs model-based (IMU)", catalogue.names(dd, imu), catalogue.names(mb, imu)),
+        (
+            "data-driven vs model-based (tyre)",
+            catalogue.names(dd, tyre),
+            catalogue.names(mb, tyre),
+        ),
+        ("data-driven tyre vs IMU", catalogue.names(dd, tyre), catalogue.names(dd, imu)),
+        ("model-based tyre vs IMU", catalogue.names(mb, tyre), catalogue.names(mb, imu)),
     ]
     out = []
     for name, candidate, baseline in pairs:
