@@ -5,7 +5,7 @@
   single-track model functions, noise and inputs, over the per-step time of the compiled
   filter on one core (numba single thread, one manoeuvre). Target >= 100.
 - `filter_parallel_speedup`: many candidates x many manoeuvres through the batch kernel
-  (`pipeline.estimators.filters.evaluate`) on two threads against one. Target >= 1.7.
+  (`pipeline.estimators.filters.candidate_errors`) on two threads against one. Target >= 1.7.
 Medians of repeats (one and two threads alternating), in one process; the *_tyre variants are
 reported alongside, and `filter_bench_loadavg` says how busy the machine was.
 """
@@ -21,7 +21,7 @@ import numba
 import numpy as np
 
 from pipeline.estimators import _kernels as K
-from pipeline.estimators.filters import KINDS, FilterConfig, evaluate, pack
+from pipeline.estimators.filters import KINDS, FilterConfig, candidate_errors, pack
 from pipeline.vehicle import Vehicle, synthetic_frame
 
 TRUTH = Vehicle(c_front=1.05e5, c_rear=1.45e5, mu=0.8)
@@ -96,7 +96,7 @@ def _parallel_speedup(repeats: int) -> tuple[float, float]:
     thetas = np.stack(
         [c.with_tuned({"sigma_vy": float(rng.uniform(0.01, 0.1))}).theta() for _ in range(8)]
     )
-    evaluate("ukf", c.vehicle, thetas, data)
+    candidate_errors("ukf", c.vehicle, thetas, data)
     before = numba.get_num_threads()
     times: dict[int, list[float]] = {1: [], 2: []}
     try:
@@ -105,7 +105,7 @@ def _parallel_speedup(repeats: int) -> tuple[float, float]:
             for threads in (1, 2):
                 numba.set_num_threads(threads)
                 t = time.perf_counter()
-                evaluate("ukf", c.vehicle, thetas, data)
+                candidate_errors("ukf", c.vehicle, thetas, data)
                 times[threads].append(time.perf_counter() - t)
     finally:
         numba.set_num_threads(before)

@@ -13,8 +13,8 @@ from pipeline.estimators.filters import (
     KINDS,
     FilterConfig,
     SideslipFilter,
-    evaluate,
-    kpis,
+    candidate_errors,
+    candidate_kpis,
     load_filter,
     pack,
     save_filter,
@@ -256,16 +256,48 @@ def test_batch_evaluation_equals_one_by_one() -> None:
     data = pack(frames)
     base = _config("ukf_tyre")
     thetas = np.stack([base.theta(), base.with_tuned({"sigma_vy": 0.2}).theta()])
-    errors = evaluate("ukf_tyre", MODEL, thetas, data)
+    errors = candidate_errors("ukf_tyre", MODEL, thetas, data)
     for s, theta_cfg in enumerate([base, base.with_tuned({"sigma_vy": 0.2})]):
         flt = SideslipFilter(theta_cfg)
         for m, frame in enumerate(frames.values()):
             e = flt.predict(frame)["beta_hat"] - frame["beta"]
             assert errors[s, m, 0] == pytest.approx(float((e**2).sum()), rel=1e-12)
             assert errors[s, m, 4] == pytest.approx(float(np.abs(e).max()), rel=1e-12)
-    k = kpis(errors)
+    k = candidate_kpis(errors)
     assert k["rmse"][0] != k["rmse"][1]
-    assert np.all(k["me"] >= k["rmse"])
+    assert np.all(k["pooled_me"] >= k["rmse"])
+
+
+def test_candidate_kpis_are_pipeline_kpis_mean_and_pooled_aggregates() -> None:
+    """rmse and rmse_nl are kpi's mean over manoeuvres, pooled_me(_nl) its pooled maximum."""
+    from pipeline import kpi
+
+    frames = {
+        f"m{i}": synthetic_frame(
+            TRUTH, seed=30 + i, duration_s=6.0, delta_amplitude=0.02 + 0.03 * i
+        )
+        for i in range(3)
+    }
+    config = _config("ekf")
+    k = candidate_kpis(candidate_errors("ekf", MODEL, config.theta()[None], pack(frames)))
+    rows = [
+        kpi.manoeuvre_kpis(
+            f["beta"].to_numpy(),
+            SideslipFilter(config).predict(f)["beta_hat"].to_numpy(),
+            f["ay"].to_numpy(),
+            kpi.NL_AY_THRESHOLD,
+        )
+        for f in frames.values()
+    ]
+    assert sum(r["n_nl"] > 0 for r in rows) in (1, 2)  # some manoeuvres have no _nl KPIs
+    table = pd.DataFrame(
+        [{"estimator": "ekf", "manoeuvre_id": m, **r} for m, r in zip(frames, rows, strict=True)]
+    )
+    summary = kpi.summarise(table, n_resamples=1, seed=0).aggregates["ekf"]
+    assert k["rmse"][0] == pytest.approx(summary["mean"]["rmse"].value, rel=1e-12)
+    assert k["rmse_nl"][0] == pytest.approx(summary["mean"]["rmse_nl"].value, rel=1e-12)
+    assert k["pooled_me"][0] == pytest.approx(summary["pooled"]["me"].value, rel=1e-12)
+    assert k["pooled_me_nl"][0] == pytest.approx(summary["pooled"]["me_nl"].value, rel=1e-12)
 
 
 def test_divergence_is_reported_as_nan() -> None:
@@ -273,9 +305,9 @@ def test_divergence_is_reported_as_nan() -> None:
     data = pack({"a": frame})
     bad = _config("ekf").theta()
     bad[0] = np.nan  # a NaN process noise makes the covariance non-finite at the first predict
-    errors = evaluate("ekf", MODEL, np.stack([_config("ekf").theta(), bad]), data)
+    errors = candidate_errors("ekf", MODEL, np.stack([_config("ekf").theta(), bad]), data)
     assert np.isfinite(errors[0]).all() and np.isnan(errors[1]).all()
-    assert np.isnan(kpis(errors)["rmse"][1])
+    assert np.isnan(candidate_kpis(errors)["rmse"][1])
 
 
 def test_tyre_filter_refuses_data_without_forces() -> None:

@@ -9,7 +9,7 @@ The four estimators are one implementation in four configurations:
 
 `FilterConfig` holds everything a tuned filter needs and round-trips through JSON
 (models/filters/<name>.json). `SideslipFilter.predict` runs a whole manoeuvre; `FilterStep` is
-the causal one-sample-at-a-time form of a deployed 100 Hz filter; `evaluate` runs many
+the causal one-sample-at-a-time form of a deployed 100 Hz filter; `candidate_errors` runs many
 candidate parameter sets on many manoeuvres at once on all cores (the tuning inner loop).
 
 Each of them optionally fuses a pseudo-measurement of sideslip per sample (beta_pseudo and its
@@ -499,11 +499,12 @@ def pack(
     )
 
 
-def evaluate(
+def candidate_errors(
     name: str, vehicle: Vehicle, thetas: np.ndarray, data: PackedData, dt: float = DT
 ) -> np.ndarray:
-    """Error statistics (n_sets, n_manoeuvres, 6) of each theta row on each manoeuvre,
-    columns E_* of _kernels (sums of squared beta error, counts, maxima; all and |ay| >= 4);
+    """Error statistics (n_sets, n_manoeuvres, 6) of each candidate (theta row) on each
+    manoeuvre, columns E_* of _kernels (sums of squared beta error, counts, maxima; all and in
+    the non-linear range the data were packed with);
     NaN rows where a filter diverged. Runs on all numba threads. Data packed with `pseudo`
     are filtered with the pseudo update, its noise scaled by each theta's T_PSEUDO_SCALE."""
     kind = kind_of(name)
@@ -541,10 +542,13 @@ def evaluate(
     return out
 
 
-def kpis(errors: np.ndarray) -> dict[str, np.ndarray]:
-    """The paper's KPIs in degrees per candidate (rows of `errors`), means over manoeuvres:
-    rmse, rmse_nl (|ay| >= 4 m/s^2, over manoeuvres that reach it), me, me_nl (largest
-    absolute error over the set). NaN for a candidate that diverged on any manoeuvre."""
+def candidate_kpis(errors: np.ndarray) -> dict[str, np.ndarray]:
+    """The tuning's KPIs in degrees per candidate (rows of `errors`): rmse and rmse_nl, the
+    means over manoeuvres (rmse_nl over those that reach the non-linear range), as
+    pipeline.kpi's "mean" aggregate; pooled_me and pooled_me_nl, the largest absolute error
+    over the whole set, as pipeline.kpi's "pooled" aggregate of me and me_nl (not the mean of
+    the per-manoeuvre maxima that Tables 1 and 2 call ME). NaN for a candidate that diverged
+    on any manoeuvre."""
     errors = np.atleast_3d(errors)
     with np.errstate(invalid="ignore", divide="ignore"):
         rmse = np.sqrt(errors[..., K.E_SSE] / errors[..., K.E_N])
@@ -561,8 +565,8 @@ def kpis(errors: np.ndarray) -> dict[str, np.ndarray]:
             ]
         )
         * deg,
-        "me": errors[..., K.E_MAX].max(axis=1) * deg,
-        "me_nl": np.where(
+        "pooled_me": errors[..., K.E_MAX].max(axis=1) * deg,
+        "pooled_me_nl": np.where(
             has_nl.any(axis=1), np.where(has_nl, errors[..., K.E_MAX_NL], 0.0).max(axis=1), np.nan
         )
         * deg,
@@ -570,6 +574,23 @@ def kpis(errors: np.ndarray) -> dict[str, np.ndarray]:
     for key in out:
         out[key] = np.where(diverged, np.nan, out[key])
     return out
+
+
+# transitional, for pipeline/tuning (objective, tune) and bench_tuning until they read
+# candidate_errors / candidate_kpis: the old names, with the old keys "me" and "me_nl" for what
+# candidate_kpis calls pooled_me and pooled_me_nl
+evaluate = candidate_errors
+
+
+def kpis(errors: np.ndarray) -> dict[str, np.ndarray]:
+    """candidate_kpis under the old keys (me = pooled_me, me_nl = pooled_me_nl)."""
+    out = candidate_kpis(errors)
+    return {
+        "rmse": out["rmse"],
+        "rmse_nl": out["rmse_nl"],
+        "me": out["pooled_me"],
+        "me_nl": out["pooled_me_nl"],
+    }
 
 
 # ---------------------------------------------------------------- observation noise
