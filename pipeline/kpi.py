@@ -26,7 +26,9 @@ import pandas as pd
 
 from pipeline.estimators import catalogue
 
-NL_AY_THRESHOLD = 4.0  # m/s^2, paper section 4.2
+# m/s^2, the paper's non-linear range |ay| >= 4 (section 4.2): the library's default only; the
+# pipeline's value is params.yaml evaluate.ay_nl, which the stages pass on
+NL_AY_THRESHOLD = 4.0
 KPIS = ("rmse", "rmse_nl", "me", "me_nl")
 AGGREGATES = ("mean", "pooled")
 

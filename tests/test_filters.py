@@ -329,3 +329,11 @@ def test_sensor_noise_recovers_the_simulated_noise() -> None:
     assert sig["sigma_ay"] == pytest.approx(0.15, rel=0.1)
     assert sig["sigma_yaw_rate"] == pytest.approx(0.004, rel=0.1)
     assert sig["sigma_fy_front"] == pytest.approx(100.0, rel=0.1)
+
+
+def test_pack_takes_the_non_linear_threshold() -> None:
+    """The _nl errors are over |ay| >= the given threshold (params.yaml evaluate.ay_nl)."""
+    frame = synthetic_frame(TRUTH, seed=2, duration_s=4.0, delta_amplitude=0.06)
+    ay = np.abs(frame["ay"].to_numpy())
+    assert (pack({"a": frame}).nonlinear == (ay >= 4.0)).all()  # the paper's, by default
+    assert (pack({"a": frame}, ay_threshold=2.5).nonlinear == (ay >= 2.5)).all()

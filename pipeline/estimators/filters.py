@@ -33,10 +33,9 @@ import pandas as pd
 
 from pipeline.estimators import _kernels as K
 from pipeline.estimators.registry import NotApplicableError
+from pipeline.kpi import NL_AY_THRESHOLD
 from pipeline.schema import DT, DataError, axle_lateral_forces, has_tyre_forces
 from pipeline.vehicle import Vehicle
-
-NONLINEAR_AY = 4.0  # m/s^2: the paper's non-linear region, |ay| >= 4 (section 4.2)
 
 
 @dataclass(frozen=True)
@@ -442,8 +441,11 @@ def pack(
     tyre: bool = True,
     max_samples: int | None = None,
     pseudo: Mapping[str, tuple[np.ndarray, np.ndarray]] | None = None,
+    ay_threshold: float = NL_AY_THRESHOLD,
 ) -> PackedData:
     """Concatenate manoeuvres; `tyre` keeps the axle forces when every frame has them.
+    Samples with |ay| >= `ay_threshold` [m/s^2] are the non-linear range of the _nl errors
+    (params.yaml evaluate.ay_nl; the default is the paper's value).
     `max_samples` keeps only the first samples of each manoeuvre (tuning-time decimation:
     the filter must run at its own sample rate, so data are shortened, never resampled).
     `pseudo` maps every manoeuvre id to its (beta_pseudo, beta_pseudo_std) arrays, one value
@@ -491,7 +493,7 @@ def pack(
         fy_front=cat["fyf"],
         fy_rear=cat["fyr"],
         beta=cat["beta"],
-        nonlinear=np.abs(cat["ay"]) >= NONLINEAR_AY,
+        nonlinear=np.abs(cat["ay"]) >= ay_threshold,
         has_forces=with_forces,
         beta_pseudo=cat["bp"],
         beta_pseudo_std=cat["bps"],
