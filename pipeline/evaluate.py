@@ -308,6 +308,7 @@ class EvaluationResult:
             self.n_manoeuvres_nl,
             self.uncertainty,
             self.settings.interval_confidence,
+            self.settings.ay_nl,
         )
 
     def findings_markdown(self) -> str:
@@ -318,6 +319,7 @@ class EvaluationResult:
             self.plots.observations(),
             self.uncertainty,
             min_manoeuvres=self.settings.min_test_manoeuvres,
+            interval_confidence=self.settings.interval_confidence,
         )
 
     def estimator_metrics(self, name: str) -> dict[str, float]:

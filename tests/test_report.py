@@ -221,3 +221,17 @@ def test_table3_sets_each_hybrid_against_the_best_others_and_the_interval_table(
     assert "Hybrid beats every other estimator on all four KPIs: **holds**" in text
     assert "Hybrid Tyre beats every other estimator on all four KPIs: **does not hold**" in text
     assert "# Uncertainty" in text and "Hybrid Tyre (construction)" in text
+
+
+def test_the_texts_say_the_threshold_and_confidence_they_were_given(evaluated):
+    """kpi_tables.md names evaluate.ay_nl, findings.md evaluate.interval_confidence."""
+    _, _, summary = evaluated
+    text = tables.kpi_tables_markdown(summary, {}, 4, None, 0.95, ay_nl=3.5)
+    assert "4 of them with samples at |ay| >= 3.5 m/s^2" in text
+    assert "|ay| >= 4 m/s^2" in tables.kpi_tables_markdown(summary, {}, 4)
+    interval = {"value": 0.9, "lo": 0.8, "hi": 1.0}
+    entry = dict.fromkeys(("coverage", "mean_width", "anees"), interval)
+    entry |= {"available": True, "anees_bounds": [0.5, 1.5], "consistency": "consistent"}
+    uncertainty = {"ekf": entry}
+    text = findings.findings_markdown(summary, {}, (), uncertainty, interval_confidence=0.9)
+    assert "EKF (covariance): its 90 % interval covers 90.0 %" in text

@@ -46,7 +46,9 @@ def _claim_lines(n: int, result: Mapping[str, object]) -> list[str]:
     return lines
 
 
-def uncertainty_findings(uncertainty: Mapping[str, Mapping[str, object]]) -> list[str]:
+def uncertainty_findings(
+    uncertainty: Mapping[str, Mapping[str, object]], interval_pct: int = 95
+) -> list[str]:
     """One line per estimator: how honest its stated standard deviation is on the test set."""
     out = []
     for name, entry in uncertainty.items():
@@ -56,7 +58,7 @@ def uncertainty_findings(uncertainty: Mapping[str, Mapping[str, object]]) -> lis
         cov = entry["coverage"]
         lo, hi = entry["anees_bounds"]
         out.append(
-            f"- {label(name)} ({uncertainty_source(name)}): its 95 % interval covers "
+            f"- {label(name)} ({uncertainty_source(name)}): its {interval_pct} % interval covers "
             f"{100 * cov['value']:.1f} % of the test samples "
             f"[{100 * cov['lo']:.1f}, {100 * cov['hi']:.1f}], mean width "
             f"{entry['mean_width']['value']:.3f} deg; ANEES {entry['anees']['value']:.3g} "
@@ -71,6 +73,7 @@ def findings_markdown(
     extra: Sequence[str] = (),
     uncertainty: Mapping[str, Mapping[str, object]] | None = None,
     min_manoeuvres: int = 0,
+    interval_confidence: float = 0.95,
 ) -> str:
     """reports/findings.md: each conclusion of the paper, whether it holds here, with numbers;
     the hybrids' goal and the honesty of every estimator's uncertainty when available."""
@@ -119,7 +122,8 @@ def findings_markdown(
         for n, result in enumerate(hybrid_results, start=len(CLAIMS) + 1):
             lines += _claim_lines(n, result)
     if uncertainty:
-        lines += ["# Uncertainty", "", *uncertainty_findings(uncertainty), ""]
+        interval_pct = int(round(100 * interval_confidence))
+        lines += ["# Uncertainty", "", *uncertainty_findings(uncertainty, interval_pct), ""]
     if extra:
         lines += ["## Other observations", "", *[f"- {e}" for e in extra], ""]
     if skipped:

@@ -11,7 +11,7 @@ import math
 from collections.abc import Mapping, Sequence
 
 from pipeline.estimators import catalogue
-from pipeline.kpi import KPIS, KpiSummary
+from pipeline.kpi import KPIS, NL_AY_THRESHOLD, KpiSummary
 from pipeline.reporting.paper import (
     DATA_DRIVEN,
     HYBRID,
@@ -68,6 +68,7 @@ def kpi_tables_markdown(
     n_nl: int | None = None,
     uncertainty: Mapping[str, Mapping[str, object]] | None = None,
     interval_confidence: float = 0.95,
+    ay_nl: float = NL_AY_THRESHOLD,
 ) -> str:
     """reports/kpi_tables.md: Table 1 (model-based) and Table 2 (data-driven), mean over
     manoeuvres as in the paper, Table 3 (hybrids) and the interval table when there are
@@ -80,7 +81,7 @@ def kpi_tables_markdown(
         "# Sideslip estimation KPIs on the test set",
         "",
         f"Test set: {m} manoeuvres"
-        + (f", {n_nl} of them with samples at |ay| >= 4 m/s^2" if n_nl is not None else "")
+        + (f", {n_nl} of them with samples at |ay| >= {ay_nl:g} m/s^2" if n_nl is not None else "")
         + ". Values in degrees; mean over manoeuvres (the paper's layout), the best of each "
         f"row in bold, [{conf} % bootstrap interval over manoeuvres, "
         f"{summary.n_resamples} resamples, seed {summary.seed}] beside each value. Manoeuvres "
