@@ -157,7 +157,11 @@ stages:
   hybrid:
     matrix:
       estimator: [hybrid, hybrid_tyre]
-    cmd: ops/python -m stages.hybrid ${item.estimator}
+    cmd: >-
+      ops/python -m stages.hybrid ${item.estimator} --clean data/clean --filtered data/filtered
+      --split data/split.json --filters models/filters --networks models/networks
+      --model models/hybrids/${item.estimator} --report reports/hybrid/${item.estimator}.json
+      --study studies/hybrid/${item.estimator}
     deps:
       - data/clean
       - data/filtered

@@ -143,11 +143,16 @@ search:               # Bayesian hyper-parameter search of the networks (pipelin
       lstm: {n_trials: 40, max_epochs: 100, epoch_samples: null, val_stride: 1, patience: null,
              n_startup_trials: 10, pruner_startup_trials: 5, pruner_warmup_epochs: 5}
 
-hybrid:               # the hybrid estimators (pipeline/estimators/hybrids.py, stages/hybrid.py)
-  storage: null       # the UKF-informed network's search study: null = a journal file; or postgresql://...
+hybrid:               # the hybrid estimators (pipeline/tuning/hybrid.py, pipeline/estimators/hybrids.py)
+  # the UKF-informed network is searched with the search section's settings and budget
+  storage: null       # its study: null = the stage's journal file (studies/hybrid/<name>/); or postgresql://...
   fusion:             # the network-informed UKF: two-stage BO of its noise on the validation set
     n_stage1: 14
     n_stage2: 10
+    n_startup: 6
+    n_startup_stage2: 3
+    shrink: 0.25
+    sampler: gp
     cost_nl_weight: 0.5
     bounds:
       sigma_vy: [1.0e-7, 0.1]          # m/s per step

@@ -157,6 +157,15 @@ def log_artifact(path: str | Path) -> None:
     _mlflow().log_artifact(str(path))
 
 
+def settings_params(settings: Any, drop: Iterable[str] = ()) -> dict[str, Any]:
+    """A settings dataclass as run params, without its `storage` (workers reach one database
+    by different URLs, and a URL may hold a password, which has no place here) and `drop`."""
+    from pipeline.settings import to_params
+
+    skip = {"storage", *drop}
+    return {k: v for k, v in to_params(settings).items() if k not in skip}
+
+
 def log_params(params: Mapping[str, Any]) -> None:
     """Params of the active run (values as text, MLflow's 500-character cap)."""
     flat = {k: str(v)[:500] for k, v in flatten(params).items()}

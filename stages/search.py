@@ -16,7 +16,7 @@ from pipeline import tracking
 from pipeline.estimators.networks import VARIANTS, variant
 from pipeline.io.canonical import read_dataset, read_split
 from pipeline.schema import tyre_forces_missing
-from pipeline.settings import from_params, to_params
+from pipeline.settings import from_params
 from pipeline.signal import LowPass
 from pipeline.tuning.search import SearchSettings, model_example, search_network
 from stages.common import (
@@ -59,12 +59,12 @@ def main(argv: list[str] | None = None) -> int:
             "search", name, missing, args.model, args.report, args.study, log
         )
 
-    # not the storage: processes reach one database by different URLs, and a URL may hold a
-    # password, which has no place in MLflow; of the budgets only the one in use
-    public = {k: v for k, v in to_params(settings).items() if k not in ("budgets", "storage")}
-    budget = {"name": settings.budget, **dataclasses.asdict(settings.budget_for(name))}
-    run_params = {"estimator": name, "seed": seed, "filter": lowpass.to_dict(), **public}
-    run_params["budget"] = budget
+    run_params = {"estimator": name, "seed": seed, "filter": lowpass.to_dict()}
+    run_params |= tracking.settings_params(settings, drop=("budgets",))  # only the one in use
+    run_params["budget"] = {
+        "name": settings.budget,
+        **dataclasses.asdict(settings.budget_for(name)),
+    }
     with tracking.stage_run("search", run_params, [args.split, args.data], estimator=name):
         search = search_network(
             name,

@@ -74,8 +74,9 @@ def main(argv: list[str] | None = None) -> int:
     save_filter(tuning.config, args.model, provenance)
     write_json(args.report, tuning.report())
 
+    run_params = tuning.params(seed) | tracking.settings_params(settings, drop=("bounds",))
     inputs = [args.data, args.split, args.vehicle]
-    with tracking.stage_run("tune", tuning.params(seed), inputs, estimator=name):
+    with tracking.stage_run("tune", run_params, inputs, estimator=name):
         tracking.log_params({f"best.{k}": repr(v) for k, v in tuning.best.params.items()})
         tracking.log_metrics(tuning.metrics())
         tracking.log_artifact(args.model)

@@ -200,3 +200,183 @@ def test_selection_score_is_the_geometric_mean_of_the_finite_kpis():
     partial = {"rmse": 1.0, "rmse_nl": math.nan, "me": 4.0, "me_nl": math.nan}
     assert hybrids.selection_score(partial, names) == pytest.approx(2.0)
     assert math.isnan(hybrids.selection_score({}, names))
+
+
+# ---------------------------------------------------------------- building a hybrid
+
+
+def _with_kpis(network, **kpis):
+    """A copy of a network whose spec records validation KPIs, as the search writes them."""
+    import copy
+
+    from pipeline.tuning.search import VALIDATION_KPIS
+
+    out = copy.deepcopy(network)
+    out.spec.training = {**out.spec.training, VALIDATION_KPIS: kpis}
+    return out
+
+
+GOOD = {"rmse": 0.2, "rmse_nl": 0.5, "me": 0.6, "me_nl": 0.7}
+BAD = {"rmse": 0.4, "rmse_nl": 0.9, "me": 1.2, "me_nl": 1.5}
+
+
+def test_the_pseudo_network_is_chosen_by_the_kpis_its_search_recorded(trained):
+    from pipeline.tuning.hybrid import choose_network
+
+    plain = trained[2]
+    nets = {"ffnn": _with_kpis(plain, **BAD), "rnn": _with_kpis(plain, **GOOD)}
+    name, scores = choose_network(nets)
+    assert name == "rnn" and scores["ffnn"] > scores["rnn"]
+    assert scores["rnn"] == pytest.approx(hybrids.selection_score(GOOD, tuple(GOOD)))
+    with pytest.raises(DataError, match="network 'ffnn'.*no validation KPIs"):
+        choose_network({"ffnn": plain})
+    with pytest.raises(DataError, match="no searched network"):
+        choose_network({})
+
+
+def _small_settings():
+    from pipeline.settings import from_params
+    from pipeline.tuning.hybrid import HybridSettings
+    from pipeline.tuning.search import SearchSettings
+    from tests.repo_params import repo_section
+
+    hybrid = repo_section("hybrid")
+    hybrid["fusion"].update(n_stage1=4, n_stage2=3, n_startup=3, n_startup_stage2=2)
+    search = repo_section("search", threads=1, budget="tiny")
+    return (
+        from_params(HybridSettings, hybrid, "hybrid"),
+        from_params(SearchSettings, search, "search"),
+    )
+
+
+def _manoeuvres(frames, lp):
+    from pipeline.schema import Manoeuvre
+
+    clean = [Manoeuvre(f"m{i}", "slalom", True, f) for i, f in enumerate(frames)]
+    filtered = [Manoeuvre(m.manoeuvre_id, m.type, m.esc, lowpass_frame(m.data, lp)) for m in clean]
+    return clean, filtered
+
+
+def test_build_hybrid_builds_both_candidates_and_chooses_on_validation(tmp_path, frames, trained):
+    from pipeline.tuning.hybrid import build_hybrid
+
+    ukf, _, plain = trained
+    lp = LowPass()
+    clean, filtered = _manoeuvres(frames, lp)
+    nets = {"ffnn": _with_kpis(plain, **GOOD), "rnn": _with_kpis(plain, **BAD)}
+    settings, search = _small_settings()
+    args = (clean[:4], clean[4:], filtered[:4], filtered[4:], ukf, nets, lp, settings, search, 1)
+    build = build_hybrid("hybrid", *args, tmp_path / "study")
+    assert build.pseudo_network == "ffnn" and build.choice in hybrids.CANDIDATES
+    assert build.ranking[build.choice] == min(build.ranking.values())
+    assert set(build.scores) == set(hybrids.CANDIDATES)
+    assert len(build.fusion.evaluated) == 7 and build.network_search.network.spec.uncertainty
+    report = build.report()
+    assert report["choice"] == build.choice and report["pseudo_network"] == "ffnn"
+    assert report["network_informed_ukf"]["tuned"] == build.fusion.best.params
+    assert build.metrics()["best_val_loss"] == build.network_search.study.best_value
+    folder = build.save(tmp_path / "hybrids" / "hybrid")
+    loaded = hybrids.load_hybrid(folder, "network_informed_ukf")
+    assert loaded.std_calibration == build.fused.std_calibration
+    pd.testing.assert_frame_equal(
+        loaded.predict(frames[5]), build.candidates["network_informed_ukf"].predict(frames[5])
+    )
+    # the studies resume: the same inputs evaluate nothing new
+    again = build_hybrid("hybrid", *args, tmp_path / "study")
+    assert again.fusion.n_evaluations == 0 and again.fusion.best.params == build.fusion.best.params
+    assert again.network_search.study.trials == build.network_search.study.trials
+    # an explicit network overrides the recorded KPIs; a worker only searches
+    other = build_hybrid("hybrid", *args, tmp_path / "study", pseudo_network="rnn")
+    assert other.pseudo_network == "rnn" and other.fusion.n_evaluations == 7
+    assert build_hybrid("hybrid", *args, tmp_path / "study", worker=True) is None
+
+
+def _stage_dir(root, frames, trained, tyre_forces=True):
+    import json
+
+    import yaml
+
+    from pipeline.estimators.filters import save_filter
+    from pipeline.estimators.networks import save_network
+    from pipeline.io.canonical import content_hash, write_dataset
+    from pipeline.schema import WHEEL_FORCES
+    from tests.repo_params import repo_params
+
+    lp = LowPass()
+    clean = {f"m{i}": f for i, f in enumerate(frames)}
+    if not tyre_forces:
+        clean = {k: f.drop(columns=list(WHEEL_FORCES)) for k, f in clean.items()}
+    ids = list(clean)
+    manifest = pd.DataFrame(
+        {
+            "manoeuvre_id": ids,
+            "type": "slalom",
+            "esc": True,
+            "source_file": ids,
+            "n_samples": [len(f) for f in clean.values()],
+            "duration_s": [len(f) / 100 for f in clean.values()],
+            "content_hash": [content_hash(f) for f in clean.values()],
+        }
+    )
+    write_dataset(root / "data/clean", manifest, clean)
+    filtered = {k: lowpass_frame(f, lp) for k, f in clean.items()}
+    write_dataset(root / "data/filtered", manifest, filtered)
+    (root / "data/split.json").write_text(
+        json.dumps({"train": ids[:4], "val": ids[4:], "test": []})
+    )
+    ukf, _, plain = trained
+    save_filter(ukf.config, root / "models/filters/ukf.json")
+    save_network(_with_kpis(plain, **GOOD), root / "models/networks/ffnn")
+    save_network(_with_kpis(plain, **BAD), root / "models/networks/rnn")
+    params = repo_params()
+    settings, search = _small_settings()
+    from pipeline.settings import to_params
+
+    params.update(seed=1, hybrid=to_params(settings), search=to_params(search))
+    (root / "params.yaml").write_text(yaml.safe_dump(params))
+
+
+def test_the_hybrid_stage_writes_the_model_report_and_mlflow_run(
+    tmp_path, monkeypatch, frames, trained
+):
+    import json
+
+    import mlflow
+
+    from stages import hybrid as stage
+
+    _stage_dir(tmp_path, frames, trained)
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{tmp_path / 'mlflow.db'}")
+    assert stage.main(["hybrid"]) == 0
+    report = json.loads((tmp_path / "reports/hybrid/hybrid.json").read_text())
+    assert report["pseudo_network"] == "ffnn"
+    assert isinstance(
+        load_estimator("hybrid", tmp_path / "models"),
+        hybrids.UKFInformedNetwork | hybrids.NetworkInformedFilter,
+    )
+    mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    runs = mlflow.search_runs(experiment_names=["sideslip-pipeline"])
+    parent = runs[runs["tags.mlflow.parentRunId"].isna()].iloc[0]
+    assert parent["tags.hybrid_choice"] == report["choice"]
+    assert parent["params.budget.name"] == "tiny" and parent["params.fusion.n_stage1"] == "4"
+    assert len(runs) == 1 + 2  # one nested run per network-search trial (tiny: 2)
+
+
+def test_the_hybrid_stage_writes_every_output_not_applicable_without_forces(
+    tmp_path, monkeypatch, frames, trained
+):
+    import json
+
+    from pipeline.estimators.registry import NOT_APPLICABLE_FILE
+    from pipeline.schema import NO_TYRE_FORCES
+    from stages import hybrid as stage
+
+    _stage_dir(tmp_path, frames, trained, tyre_forces=False)
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{tmp_path / 'mlflow.db'}")
+    assert stage.main(["hybrid_tyre"]) == 0
+    report = json.loads((tmp_path / "reports/hybrid/hybrid_tyre.json").read_text())
+    assert report == {"estimator": "hybrid_tyre", "not_applicable": NO_TYRE_FORCES}
+    for folder in ("models/hybrids/hybrid_tyre", "studies/hybrid/hybrid_tyre"):
+        assert json.loads((tmp_path / folder / NOT_APPLICABLE_FILE).read_text()) == report

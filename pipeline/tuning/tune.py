@@ -26,7 +26,7 @@ import pandas as pd
 from tqdm import tqdm
 
 from pipeline.estimators.filters import FilterConfig, kind_of, pack, sensor_noise
-from pipeline.settings import SettingsError, to_params
+from pipeline.settings import SettingsError
 from pipeline.tuning.objective import FilterObjective, cost_of, search_space
 from pipeline.tuning.storage import make_storage, study_name
 from pipeline.tuning.tsbo import (
@@ -155,11 +155,7 @@ class FilterTuning:
         }
 
     def params(self, seed: int) -> dict[str, Any]:
-        """The run's parameters for a tracking server (not the storage: workers reach one
-        database by different URLs, and a URL may hold a password)."""
-        settings = {
-            k: v for k, v in to_params(self.settings).items() if k not in ("bounds", "storage")
-        }
+        """What the tuning ran with, beyond its settings: for a tracking server."""
         return {
             "estimator": self.name,
             "seed": seed,
@@ -167,7 +163,6 @@ class FilterTuning:
             "noise": self.noise,
             "space": self.space,
             "bo": asdict(self.bo),
-            **settings,
         }
 
     def metrics(self) -> dict[str, float]:
