@@ -159,7 +159,7 @@ def test_tuning_lowers_the_filter_cost(tmp_path) -> None:
         for i in range(3)
     }
     base = FilterConfig("ekf", vehicle=MODEL, sigma_ay=0.1, sigma_yaw_rate=0.003)
-    objective = FilterObjective(base, pack(frames))
+    objective = FilterObjective(base, pack(frames), w_nl=0.5)
     default_cost = objective({"sigma_vy": base.sigma_vy, "sigma_r": base.sigma_r})
     s = bo(n_stage1=10, n_stage2=6, n_startup=5, n_startup_stage2=3, seed=1)
     result = tsbo(objective, search_space(base), s, make_storage(None, tmp_path / "e.log"), "e")

@@ -18,8 +18,8 @@ from pipeline.estimators.filters import (
     PROCESS_NOISE,
     FilterConfig,
     PackedData,
-    evaluate,
-    kpis,
+    candidate_errors,
+    candidate_kpis,
 )
 from pipeline.vehicle import REFERENCE_MASS
 
@@ -94,21 +94,25 @@ def cost_of(k: Mapping[str, np.ndarray], w_nl: float) -> np.ndarray:
 
 @dataclass
 class FilterObjective:
-    """Callable cost of a parameter dict on `data`; `batch` scores many candidates at once."""
+    """Callable cost of a parameter dict on `data`; `batch` scores many candidates at once.
+    `w_nl` weighs the non-linear RMSE (params.yaml tune.cost_nl_weight)."""
 
     base: FilterConfig
     data: PackedData
-    w_nl: float = 0.5
+    w_nl: float
     n_calls: int = 0
 
     def config(self, params: Mapping[str, float]) -> FilterConfig:
         return self.base.with_tuned(params)
 
     def kpis(self, params_list: Sequence[Mapping[str, float]]) -> dict[str, np.ndarray]:
+        """rmse, rmse_nl, pooled_me, pooled_me_nl (deg) per candidate (filters.candidate_kpis)."""
         thetas = np.stack([self.config(p).theta() for p in params_list])
-        errors = evaluate(self.base.name, self.base.vehicle, thetas, self.data, self.base.dt)
+        errors = candidate_errors(
+            self.base.name, self.base.vehicle, thetas, self.data, self.base.dt
+        )
         self.n_calls += len(params_list)
-        return kpis(errors)
+        return candidate_kpis(errors)
 
     def batch(self, params_list: Sequence[Mapping[str, float]]) -> np.ndarray:
         return cost_of(self.kpis(params_list), self.w_nl)

@@ -306,7 +306,7 @@ def tune_filter(
 
     # every evaluated candidate on validation (for the history); the choice among the top-k
     evaluated = result.evaluated
-    val_kpis = FilterObjective(base, val_data).kpis([t.params for t in evaluated])
+    val_kpis = FilterObjective(base, val_data, w_nl).kpis([t.params for t in evaluated])
     val_cost = cost_of(val_kpis, w_nl)
     top = {id(t) for t in result.top(int(settings.top_k_validation))}
     candidates = [i for i, t in enumerate(evaluated) if id(t) in top and np.isfinite(val_cost[i])]
@@ -330,14 +330,14 @@ def tune_filter(
     )
     v = tuning.validation
     log.info(
-        "%s: selected stage-%d trial %d; validation rmse %.3f, rmse_nl %.3f, me %.3f, "
-        "me_nl %.3f deg",
+        "%s: selected stage-%d trial %d; validation rmse %.3f, rmse_nl %.3f, pooled me %.3f, "
+        "pooled me_nl %.3f deg",
         name,
         tuning.best.stage,
         tuning.best.number,
         v["rmse"],
         v["rmse_nl"],
-        v["me"],
-        v["me_nl"],
+        v["pooled_me"],
+        v["pooled_me_nl"],
     )
     return tuning
