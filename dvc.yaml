@@ -84,7 +84,7 @@ stages:
           cache: false
 
   identify:
-    cmd: ops/python -m stages.identify
+    cmd: ops/python -m stages.identify --data data/clean --split data/split.json --out models/vehicle.json
     deps:
       - data/clean
       - data/split.json

@@ -20,9 +20,12 @@ soft-L1 loss keeps kerb strikes and sensor spikes from pulling the fit.
 
 from __future__ import annotations
 
+import json
+import logging
 import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -30,8 +33,11 @@ import pandas as pd
 from scipy.optimize import least_squares
 
 from pipeline.schema import DataError, axle_lateral_forces, has_tyre_forces
+from pipeline.settings import SettingsError
 from pipeline.signal import LowPass, lowpass
-from pipeline.vehicle import Vehicle
+from pipeline.vehicle import Vehicle, VehicleParams, dugoff_array, dugoff_saturated
+
+log = logging.getLogger(__name__)
 
 METHODS = ("auto", "forces", "imu")
 TYRE_FIELDS = ("c_front", "c_rear", "mu")  # the identified Vehicle fields
@@ -39,18 +45,34 @@ TYRE_FIELDS = ("c_front", "c_rear", "mu")  # the identified Vehicle fields
 
 @dataclass(frozen=True)
 class IdentifySettings:
-    method: str = "auto"  # auto: forces when every training manoeuvre has them, else imu
-    vx_min: float = 5.0  # m/s; slip angles from vy / vx are unreliable at walking speed
-    ax_max: float = 3.0  # m/s^2; Dugoff pure lateral slip: leave hard braking/traction out
-    decimate: int = 5  # every n-th sample: neighbours at 100 Hz carry little new information
-    yaw_acc_max: float = 0.1  # rad/s^2, quasi-steady threshold of the imu method
-    lowpass_hz: float = 5.0  # smoothing of ay and yaw rate before the imu reconstruction
-    mu_bounds: tuple[float, float] = (0.2, 2.0)
-    c_bounds: tuple[float, float] = (1.0e4, 1.0e6)  # N/rad per axle
+    """params.yaml `identify:` (read with pipeline.settings.from_params)."""
+
+    method: str  # auto: forces when every training manoeuvre has them, else imu
+    vx_min: float  # m/s; slip angles from vy / vx are unreliable at walking speed
+    ax_max: float  # m/s^2; Dugoff pure lateral slip: leave hard braking/traction out
+    decimate: int  # every n-th sample: neighbours at 100 Hz carry little new information
+    yaw_acc_max: float  # rad/s^2, quasi-steady threshold of the imu method
+    lowpass_hz: float  # smoothing of ay and yaw rate before the imu reconstruction
+    mu_bounds: tuple[float, float]
+    c_bounds: tuple[float, float]  # N/rad per axle
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
-            raise ValueError(f"identify method '{self.method}' not one of {METHODS}")
+            raise SettingsError(
+                f"params.yaml: identify.method '{self.method}' is not one of {METHODS}"
+            )
+        for key in ("vx_min", "ax_max", "yaw_acc_max", "lowpass_hz"):
+            object.__setattr__(self, key, float(getattr(self, key)))
+        object.__setattr__(self, "decimate", int(self.decimate))
+        if self.decimate < 1:
+            raise SettingsError("params.yaml: identify.decimate must be >= 1")
+        for key in ("mu_bounds", "c_bounds"):
+            bounds = tuple(float(v) for v in getattr(self, key))
+            if len(bounds) != 2 or not 0 < bounds[0] < bounds[1]:
+                raise SettingsError(
+                    f"params.yaml: identify.{key} must be [low, high], 0 < low < high"
+                )
+            object.__setattr__(self, key, bounds)
 
 
 @dataclass
@@ -129,21 +151,14 @@ def collect(
     return samples, counts
 
 
-def dugoff_vec(t: np.ndarray, c: float, mu_fz: float) -> np.ndarray:
-    """Vectorised `pipeline.vehicle.dugoff_t` (same formula; tested equal)."""
-    linear = 2.0 * c * np.abs(t) <= mu_fz
-    safe_t = np.where(linear, 1.0, t)
-    return np.where(linear, c * t, np.sign(t) * mu_fz - mu_fz**2 / (4.0 * c * safe_t))
-
-
 def _axle_stats(t: np.ndarray, f: np.ndarray, c: float, mu_fz: float) -> dict[str, float]:
-    pred = dugoff_vec(t, c, mu_fz)
+    pred = dugoff_array(t, c, mu_fz)
     err = pred - f
     ss_tot = float(np.sum((f - f.mean()) ** 2))
     return {
         "rmse_n": float(np.sqrt(np.mean(err**2))),
         "r2": float(1.0 - np.sum(err**2) / ss_tot) if ss_tot > 0 else math.nan,
-        "saturated_fraction": float(np.mean(2.0 * c * np.abs(t) > mu_fz)),
+        "saturated_fraction": float(np.mean(dugoff_saturated(t, c, mu_fz))),
         "max_abs_slip_deg": float(np.degrees(np.arctan(np.max(np.abs(t))))),
     }
 
@@ -205,8 +220,8 @@ def fit(
         c_f, c_r, mu = unpack(z)
         return np.concatenate(
             [
-                (dugoff_vec(tan_f, c_f, mu * fz_f) - fy_f) / fz_f,
-                (dugoff_vec(tan_r, c_r, mu * fz_r) - fy_r) / fz_r,
+                (dugoff_array(tan_f, c_f, mu * fz_f) - fy_f) / fz_f,
+                (dugoff_array(tan_r, c_r, mu * fz_r) - fy_r) / fz_r,
             ]
         )
 
@@ -248,7 +263,7 @@ def fit(
 def identify(
     frames: Iterable[tuple[str, pd.DataFrame]],
     vehicle: Vehicle,
-    settings: IdentifySettings | None = None,
+    settings: IdentifySettings,
     overrides: Mapping[str, float] | None = None,
 ) -> tuple[Vehicle, dict[str, Any]]:
     """Identify (C_front, C_rear, mu) on training manoeuvres; returns the vehicle with them and
@@ -259,7 +274,6 @@ def identify(
     stays the report's top level; report["overrides"] has the given, identified and used
     values, the parameters refitted with the overrides held (a friction given, the cornering
     stiffnesses are refitted for it) and the fit statistics of the used values."""
-    settings = settings or IdentifySettings()
     overrides = {k: float(v) for k, v in (overrides or {}).items()}
     frames = list(frames)
     if not frames:
@@ -301,3 +315,89 @@ def identify(
             **{k: used_stats[k] for k in ("converged", "front", "rear", "std")},
         }
     return used, report
+
+
+@dataclass(frozen=True)
+class Identification:
+    """The identify stage's result: the vehicle the filters use and how it was found."""
+
+    vehicle: Vehicle  # the chassis with the identified tyre, overrides applied
+    report: dict[str, Any]  # method, sample counts, fit statistics (and the overrides)
+    izz_approximated: bool
+    n_train: int  # training manoeuvres
+
+    @property
+    def identified(self) -> dict[str, float]:
+        """The freely identified tyre (before any override)."""
+        return self.report.get("overrides", {}).get("identified") or {
+            k: getattr(self.vehicle, k) for k in TYRE_FIELDS
+        }
+
+    def to_dict(self) -> dict[str, Any]:
+        """models/vehicle.json."""
+        return {
+            "vehicle": self.vehicle.to_dict(),
+            "izz_source": "approximation mass lf lr" if self.izz_approximated else "params",
+            "identification": self.report,
+            "train_manoeuvres": self.n_train,
+        }
+
+    def metrics(self) -> dict[str, float]:
+        """The MLflow metrics of the identify run."""
+        return {
+            **{k: getattr(self.vehicle, k) for k in TYRE_FIELDS},
+            **{f"identified_{k}": v for k, v in self.identified.items()},
+            "izz": self.vehicle.izz,
+            "r2_front": self.report["front"]["r2"],
+            "r2_rear": self.report["rear"]["r2"],
+            "rmse_front_n": self.report["front"]["rmse_n"],
+            "rmse_rear_n": self.report["rear"]["rmse_n"],
+            "n_samples": self.report["n_samples"],
+        }
+
+
+def identify_tyres(
+    frames: Mapping[str, pd.DataFrame], car: VehicleParams, settings: IdentifySettings
+) -> Identification:
+    """The identify stage's work: the tyre of `car` (params.yaml `vehicle:`) identified on the
+    training manoeuvres, its overrides applied, with what it did logged."""
+    if car.izz_approximated:
+        log.info(
+            "vehicle.izz is null: yaw inertia approximated as mass lf lr = %.0f kg m^2 "
+            "(dynamic index 1; docs/filters.md, 'Another car')",
+            car.chassis.izz,
+        )
+    log.info("identifying tyres on %d training manoeuvres", len(frames))
+    vehicle, report = identify(frames.items(), car.chassis, settings, car.overrides)
+    result = Identification(vehicle, report, car.izz_approximated, len(frames))
+    identified = result.identified
+    log.info(
+        "method %s on %d samples: C_front %.0f N/rad, C_rear %.0f N/rad, mu %.3f; "
+        "R2 front %.3f rear %.3f",
+        report["method"],
+        report["n_samples"],
+        identified["c_front"],
+        identified["c_rear"],
+        identified["mu"],
+        report["front"]["r2"],
+        report["rear"]["r2"],
+    )
+    if car.overrides:
+        used = report["overrides"]
+        log.info(
+            "params vehicle overrides %s: using C_front %.0f N/rad, C_rear %.0f N/rad, mu %.3f "
+            "(refitted: %s); R2 front %.3f rear %.3f",
+            ", ".join(f"{k} {v:g}" for k, v in car.overrides.items()),
+            vehicle.c_front,
+            vehicle.c_rear,
+            vehicle.mu,
+            ", ".join(used["refitted"]) or "none",
+            used["front"]["r2"],
+            used["rear"]["r2"],
+        )
+    return result
+
+
+def load_vehicle(path: str | Path) -> Vehicle:
+    """models/vehicle.json -> Vehicle (what the tune stage and the filters use)."""
+    return Vehicle.from_dict(json.loads(Path(path).read_text())["vehicle"])

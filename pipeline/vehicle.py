@@ -34,6 +34,8 @@ import numba as nb
 import numpy as np
 import pandas as pd
 
+from pipeline.settings import SettingsError
+
 GRAVITY = 9.80665
 VX_MIN = 1.0  # m/s; the data are cleaned to vx >= 2.5 m/s, this only guards the division
 # the paper's BMW 3 series (section 2.3): the car the defaults are for; tuning bounds in newtons
@@ -151,12 +153,12 @@ def vehicle_from_params(section: Mapping[str, object] | None) -> VehicleParams:
     for key in section:
         if key not in VEHICLE_PARAMS:
             hint = f": {_NOT_USED[key]}" if key in _NOT_USED else ""
-            raise ValueError(
+            raise SettingsError(
                 f"params vehicle: unknown key '{key}'{hint} (known: {', '.join(VEHICLE_PARAMS)})"
             )
     for key in REQUIRED_VEHICLE_PARAMS:
         if section.get(key) is None:
-            raise ValueError(f"params vehicle: '{key}' ({VEHICLE_PARAMS[key]}) must be set")
+            raise SettingsError(f"params vehicle: '{key}' ({VEHICLE_PARAMS[key]}) must be set")
     values: dict[str, float] = {}
     for key, value in section.items():
         if value is None:
@@ -164,9 +166,11 @@ def vehicle_from_params(section: Mapping[str, object] | None) -> VehicleParams:
         try:
             number = float(value)  # type: ignore[arg-type]
         except (TypeError, ValueError):
-            raise ValueError(f"params vehicle: '{key}' must be a number, got {value!r}") from None
+            raise SettingsError(
+                f"params vehicle: '{key}' must be a number, got {value!r}"
+            ) from None
         if not (math.isfinite(number) and number > 0):
-            raise ValueError(f"params vehicle: '{key}' must be finite and > 0, got {value!r}")
+            raise SettingsError(f"params vehicle: '{key}' must be finite and > 0, got {value!r}")
         values[key] = number
     approximated = "izz" not in values
     if approximated:
@@ -190,6 +194,21 @@ def dugoff_dt(t: float, c: float, mu_fz: float) -> float:
     if 2.0 * c * abs(t) <= mu_fz:
         return c
     return mu_fz * mu_fz / (4.0 * c * t * t)
+
+
+@nb.njit(cache=True)
+def dugoff_array(t: np.ndarray, c: float, mu_fz: float) -> np.ndarray:
+    """`dugoff_t` at every element of a 1-D array of tan(alpha): the same tyre for the
+    identification's least squares as for the filters."""
+    out = np.empty(t.shape[0])
+    for i in range(t.shape[0]):
+        out[i] = dugoff_t(t[i], c, mu_fz)
+    return out
+
+
+def dugoff_saturated(t: np.ndarray, c: float, mu_fz: float) -> np.ndarray:
+    """Where `dugoff_t` is past its linear region (lambda < 1), elementwise."""
+    return 2.0 * c * np.abs(np.asarray(t, dtype=float)) > mu_fz
 
 
 @nb.njit(cache=True)

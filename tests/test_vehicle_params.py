@@ -11,7 +11,7 @@ import pytest
 import yaml
 
 from pipeline.estimators.filters import FilterConfig
-from pipeline.identify import IdentifySettings, identify
+from pipeline.identify import identify, load_vehicle
 from pipeline.tuning.objective import DEFAULT_BOUNDS, FORCE_BOUNDS, default_bounds, search_space
 from pipeline.vehicle import (
     REFERENCE_MASS,
@@ -21,7 +21,7 @@ from pipeline.vehicle import (
     synthetic_frame,
     vehicle_from_params,
 )
-from tests.test_identify import write_canonical
+from tests.test_identify import run_stage, settings, write_canonical
 
 TRUTH = Vehicle(c_front=1.05e5, c_rear=1.45e5, mu=0.8)
 CHASSIS = Vehicle()
@@ -113,14 +113,8 @@ def test_izz_null_or_absent_takes_the_approximation() -> None:
 
 
 def test_stage_logs_and_records_the_approximated_izz(frames, tmp_path, monkeypatch, capsys):
-    from stages import identify as stage
-
     write_canonical(tmp_path, frames)
-    params = {"vehicle": {"mass": 1970.0, "izz": None, "lf": 1.47, "lr": 1.41}}
-    (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
-    monkeypatch.chdir(tmp_path)
-    monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{tmp_path / 'mlflow.db'}")
-    assert stage.main(["--params", "params.yaml"]) == 0
+    run_stage(tmp_path, monkeypatch, {"mass": 1970.0, "izz": None, "lf": 1.47, "lr": 1.41})
     assert "vehicle.izz is null" in capsys.readouterr().err
     blob = json.loads((tmp_path / "models" / "vehicle.json").read_text())
     assert blob["vehicle"]["izz"] == pytest.approx(1970.0 * 1.47 * 1.41)
@@ -131,10 +125,10 @@ def test_stage_logs_and_records_the_approximated_izz(frames, tmp_path, monkeypat
 
 
 def test_overrides_replace_the_identified_values(frames) -> None:
-    settings = IdentifySettings(method="forces")
-    free, free_report = identify(frames, CHASSIS, settings)
+    forces = settings(method="forces")
+    free, free_report = identify(frames, CHASSIS, forces)
     given = {"c_front": 9.0e4, "c_rear": 1.3e5, "mu": 1.1}
-    used, report = identify(frames, CHASSIS, settings, overrides=given)
+    used, report = identify(frames, CHASSIS, forces, overrides=given)
     assert (used.c_front, used.c_rear, used.mu) == (9.0e4, 1.3e5, 1.1)
     assert (used.mass, used.izz, used.lf, used.lr) == (CHASSIS.mass, CHASSIS.izz, 1.47, 1.41)
     # identification still ran: its values and fit statistics are reported as without overrides
@@ -150,8 +144,7 @@ def test_overrides_replace_the_identified_values(frames) -> None:
 
 
 def test_a_given_friction_refits_the_cornering_stiffnesses(frames) -> None:
-    settings = IdentifySettings(method="forces")
-    used, report = identify(frames, CHASSIS, settings, overrides={"mu": TRUTH.mu})
+    used, report = identify(frames, CHASSIS, settings(method="forces"), overrides={"mu": TRUTH.mu})
     assert used.mu == TRUTH.mu
     assert report["overrides"]["refitted"] == ["c_front", "c_rear"]
     assert set(report["overrides"]["std"]) == {"c_front", "c_rear"}
@@ -160,16 +153,10 @@ def test_a_given_friction_refits_the_cornering_stiffnesses(frames) -> None:
 
 
 def test_stage_honours_the_overrides(frames, tmp_path, monkeypatch) -> None:
-    from stages import identify as stage
-
     write_canonical(tmp_path, frames)
     vehicle = {"mass": 1970.0, "izz": 3498.0, "lf": 1.47, "lr": 1.41}
-    params = {"vehicle": {**vehicle, "cf": 1.0e5, "cr": 1.5e5, "mu": 0.9}}
-    (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
-    monkeypatch.chdir(tmp_path)
-    monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{tmp_path / 'mlflow.db'}")
-    assert stage.main(["--params", "params.yaml"]) == 0
-    loaded = stage.load_vehicle(tmp_path / "models" / "vehicle.json")
+    run_stage(tmp_path, monkeypatch, {**vehicle, "cf": 1.0e5, "cr": 1.5e5, "mu": 0.9})
+    loaded = load_vehicle(tmp_path / "models" / "vehicle.json")
     assert (loaded.c_front, loaded.c_rear, loaded.mu) == (1.0e5, 1.5e5, 0.9)
     blob = json.loads((tmp_path / "models" / "vehicle.json").read_text())
     assert blob["izz_source"] == "params"
