@@ -464,10 +464,6 @@ def network_kpis(
         return {kpi: float(np.nanmean(table[kpi])) for kpi in KPIS}
 
 
-def load_best(result: SearchResult, device: torch.device | str = "cpu") -> TrainedNetwork:
-    return load_network(result.best_model_dir, device)
-
-
 def validation_kpis(network: TrainedNetwork) -> dict[str, float] | None:
     """The validation KPIs (deg) the search recorded in a network's spec, or None."""
     return network.spec.training.get(VALIDATION_KPIS)
