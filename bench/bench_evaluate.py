@@ -1,10 +1,10 @@
 """Real-time figures of the estimators, and the evaluate stage's work on the test set.
 
 ``<estimator>_step_us``: median wall time of one causal step, one 100 Hz sample at a time, as a
-deployed estimator runs: the filters through their step API; a network through a step that
-keeps the causal low-pass FIR state and a rolling window of the last ``window`` normalised
-inputs, and runs the module on that window alone (one thread, no batching; beta only); a
-hybrid as both chained, including the network's MC-dropout passes for its std (the
+deployed estimator runs, through the library's steppers: the filters' FilterStep; a network's
+NetworkStep, which keeps the causal low-pass FIR state and a rolling window of the last
+``window`` normalised inputs, and runs the module on that window alone (one thread, no
+batching; beta only); a hybrid's HybridStep (pipeline.estimators.steppers), both chained, including the network's MC-dropout passes for its std (the
 UKF-informed network's output std, the network-informed UKF's pseudo-measurement noise), so
 ``hybrid_step_us`` is the cost of beta with its uncertainty. Also
 ``<estimator>_step_p99_us`` and ``<estimator>_budget_fraction`` = p99 step / the 10 ms a 100 Hz
@@ -27,7 +27,6 @@ import json
 import statistics
 import tempfile
 import time
-from collections import deque
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +34,8 @@ import numpy as np
 import pandas as pd
 import yaml
 
+from pipeline.estimators.catalogue import entry
+from pipeline.estimators.networks import NetworkStep
 from pipeline.estimators.registry import (
     ESTIMATORS,
     FILTERS,
@@ -42,90 +43,10 @@ from pipeline.estimators.registry import (
     load_estimator,
     model_path,
 )
+from pipeline.estimators.steppers import HybridStep
 from pipeline.schema import DT, WHEEL_FORCES, axle_lateral_forces
 
 BUDGET_US = 1e6 * DT  # one 100 Hz sample
-
-
-class NetworkStep:
-    """The causal, sample-at-a-time form of a trained network (pipeline.estimators.networks)."""
-
-    def __init__(self, network: Any) -> None:
-        import torch
-
-        from pipeline.signal import fir_taps
-
-        self.torch = torch
-        self.network = network
-        self.spec = network.spec
-        self.taps = fir_taps(network.lowpass)[::-1].copy()  # newest sample last
-        self.x_min = np.asarray(self.spec.x_min)
-        span = np.asarray(self.spec.x_max) - self.x_min
-        self.span = np.where(span > 0, span, 1.0)
-        self.raw: deque[np.ndarray] | None = None
-        self.window: deque[np.ndarray] | None = None
-
-    def step(self, x: np.ndarray) -> float:
-        """One sample of the inputs in spec order -> beta_hat [rad]."""
-        return self.step_with_std(x, with_std=False)[0]
-
-    def step_with_std(self, x: np.ndarray, with_std: bool = True) -> tuple[float, float]:
-        """One sample -> (beta_hat, beta_std) [rad]; the std from the network's calibrated MC
-        dropout passes on this sample's window (NaN without a calibration)."""
-        torch = self.torch
-        if self.raw is None:
-            # start from the first sample, as signal.lowpass and padded_windows do
-            self.raw = deque([x] * len(self.taps), maxlen=len(self.taps))
-        self.raw.append(x)
-        filtered = self.taps @ np.asarray(self.raw)
-        z = ((filtered - self.x_min) / self.span).astype(np.float32)
-        if self.window is None:
-            self.window = deque([z] * self.spec.window, maxlen=self.spec.window)
-        self.window.append(z)
-        with torch.no_grad():
-            if self.spec.kind == "ffnn":
-                out = self.network.module(torch.from_numpy(z)[None])
-            else:
-                out = self.network.module(torch.from_numpy(np.stack(self.window))[None])
-        beta = float(out.reshape(-1)[0]) * self.spec.y_std + self.spec.y_mean
-        if not with_std:
-            return beta, float("nan")
-        if self.spec.kind != "ffnn":
-            raise NotImplementedError("MC std per step is timed for feed-forward networks only")
-        return beta, float(self.network.beta_std(torch.from_numpy(z)[None])[0])
-
-
-class HybridStep:
-    """The causal form of a hybrid (pipeline.estimators.hybrids): the UKF's step and the
-    network's step (with its MC-dropout std) in the order the candidate chains them."""
-
-    def __init__(self, hybrid: Any) -> None:
-        from pipeline.estimators.networks import UKF_FEATURES_Y2
-
-        self.filter = hybrid.ukf.stepper()
-        self.network = NetworkStep(hybrid.network)
-        self.informed = hybrid.candidate == "ukf_informed_network"
-        self.features = [c for c in hybrid.network.spec.inputs if c in UKF_FEATURES_Y2]
-
-    def step(self, delta, vx, ay, yaw_rate, fy_front, fy_rear, measured) -> tuple[float, float]:
-        if self.informed:
-            beta, std = self.filter.step(delta, vx, ay, yaw_rate, fy_front, fy_rear)
-            innovations = self.filter.innovations
-            values = {"ukf_beta": beta, "ukf_beta_std": std}
-            values.update({f"ukf_{k}": v for k, v in innovations.items()})
-            x = np.concatenate([measured, [values[c] for c in self.features]])
-            return self.network.step_with_std(x)
-        beta_net, std_net = self.network.step_with_std(measured)
-        return self.filter.step(
-            delta,
-            vx,
-            ay,
-            yaw_rate,
-            fy_front,
-            fy_rear,
-            beta_pseudo=beta_net,
-            beta_pseudo_std=std_net,
-        )
 
 
 def _synthetic_manoeuvre(n: int = 3000) -> pd.DataFrame:
@@ -185,14 +106,11 @@ def _time_steps(step, rows: list[tuple], repeats: int) -> tuple[float, float]:
 def step_latency(estimator: Any, frame: pd.DataFrame, repeats: int = 3) -> dict[str, float]:
     n = len(frame)
     if hasattr(estimator, "candidate"):  # a hybrid: filter inputs and the measured channels
-        from pipeline.estimators.networks import UKF_FEATURES_Y2
-
         fy_front, fy_rear = (
             axle_lateral_forces(frame) if estimator.needs_tyre_forces else (np.zeros(n),) * 2
         )
         cols = [frame[c].to_numpy() for c in ("delta", "vx", "ay", "yaw_rate")]
-        measured_cols = [c for c in estimator.network.spec.inputs if c not in UKF_FEATURES_Y2]
-        measured = frame.loc[:, measured_cols].to_numpy(dtype=float)
+        measured = frame.loc[:, HybridStep(estimator).measured].to_numpy(dtype=float)
         rows = list(zip(*cols, fy_front, fy_rear, measured, strict=True))
 
         def make():
@@ -288,7 +206,7 @@ def run(
                 _stand_in(name, Path(tmp), frame)
                 source = Path(tmp)
                 out[f"{name}_note"] = "untrained stand-in of the same architecture"
-            if name.endswith("_tyre") and not all(c in frame for c in WHEEL_FORCES):
+            if entry(name).needs_tyre_forces and not all(c in frame for c in WHEEL_FORCES):
                 out[f"{name}_note"] = "skipped: the input stream has no tyre forces"
                 continue
             figures = step_latency(load_estimator(name, source), frame, repeats)

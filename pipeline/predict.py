@@ -115,8 +115,11 @@ def predict_log(
     channel_map_path: str | Path,
     models_dir: str | Path = "models",
     clean: CleanConfig | None = None,
+    causal: bool = False,
 ) -> Prediction:
-    """The estimate for one log, cleaned with ``clean`` (default: the paper's thresholds)."""
+    """The estimate for one log, cleaned with ``clean`` (default: the paper's thresholds).
+    ``causal`` runs the estimator one sample at a time, as it would run in a car
+    (pipeline.estimators.steppers; the same as the batch where the estimator is causal)."""
     source = str(log_path)
     if not Path(log_path).exists():
         raise DataError(source, None, "log file not found")
@@ -153,7 +156,12 @@ def predict_log(
         )
     check_inputs(frame, required_inputs(estimator), channel_map, source, estimator_name)
     t_log = frame.pop(_LOG_TIME).to_numpy()
-    out = estimator.predict(frame)
+    if causal:
+        from pipeline.estimators.steppers import predict_causal  # torch: only when asked
+
+        out = predict_causal(estimator, frame)
+    else:
+        out = estimator.predict(frame)
     result = pd.DataFrame(
         {
             TIME: t_log,

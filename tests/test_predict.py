@@ -86,6 +86,14 @@ def test_predict_matches_the_filter_on_the_cleaned_log_and_keeps_log_time(tmp_pa
     assert out["beta"].iloc[-1] == pytest.approx(np.radians(-0.2))
 
 
+def test_predict_can_run_the_estimator_step_by_step(tmp_path, models):
+    """causal=True runs the library's stepper; for a filter it is the batch, bit for bit."""
+    log, cmap = _write_log(tmp_path / "run.csv"), _write_map(tmp_path / "map.yaml")
+    batch = predict.predict_log("ekf_tyre", log, cmap, models).frame
+    steps = predict.predict_log("ekf_tyre", log, cmap, models, causal=True).frame
+    pd.testing.assert_frame_equal(steps, batch)
+
+
 def test_a_tyre_estimator_names_the_channel_the_log_lacks(tmp_path, models):
     log = _write_log(tmp_path / "run.csv", with_forces=False)
     with pytest.raises(DataError) as info:

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 import os
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -422,8 +423,7 @@ class TrainedNetwork:
         calibration = self.spec.uncertainty
         if not calibration:
             return np.full(len(x), np.nan)
-        scale, floor = float(calibration["scale"]), float(calibration["floor"])
-        if scale > 0:
+        if float(calibration["scale"]) > 0:
             var = self.mc_variance(
                 x,
                 int(calibration["passes"]),
@@ -433,6 +433,12 @@ class TrainedNetwork:
         else:
             # nothing for the passes to add (dropout 0): the floor is the whole std
             var = np.zeros(len(x))
+        return self.calibrated_std(var)
+
+    def calibrated_std(self, var: np.ndarray) -> np.ndarray:
+        """sqrt(scale^2 var + floor^2) of the spec's calibration for MC variances (rad^2)."""
+        scale = float(self.spec.uncertainty["scale"])
+        floor = float(self.spec.uncertainty["floor"])
         return np.sqrt(scale**2 * var + floor**2)
 
     @torch.no_grad()
@@ -486,6 +492,76 @@ class TrainedNetwork:
         # exactly across processes
         out = [self.module(windows[s : s + PREDICT_CHUNK]) for s in range(0, len(x), PREDICT_CHUNK)]
         return torch.cat(out).double().cpu().numpy() if out else np.empty(0)
+
+
+class NetworkStep:
+    """The causal, sample-at-a-time form of a trained network, as it would run in a car.
+
+    Per sample: the stored low-pass FIR run forward (its state is the last numtaps raw
+    samples, started from the first sample, as signal.lowpass starts a causal filter), the
+    training normalisation, a rolling window of the last `window` inputs (started by repeating
+    the first, as padded_windows does), and the module on that window alone; the std from the
+    calibrated MC-dropout passes on that window (the same thinned networks, drawn once from the
+    calibration's seed, as `mc_variance` uses).
+
+    On a network whose low-pass is causal, the steps equal `predict` within float32 rounding
+    (tests/test_steppers.py), the std too where the calibration's stride is 1 (a stride
+    interpolates the batch std between computed samples). A zero-phase low-pass uses future
+    samples: there the step is the deployable approximation, not `predict`.
+    """
+
+    def __init__(self, network: TrainedNetwork) -> None:
+        from pipeline.signal import fir_taps
+
+        self.network = network
+        self.spec = network.spec
+        # the FIR forward only (all a car can run of a zero-phase filter); newest sample last
+        self.taps = fir_taps(network.lowpass)[::-1].copy()
+        self.x_min = np.asarray(self.spec.x_min)
+        span = np.asarray(self.spec.x_max) - self.x_min
+        self.span = np.where(span > 0, span, 1.0)
+        calibration = self.spec.uncertainty
+        self.passes: DropoutPasses | None = None
+        if calibration and float(calibration["scale"]) > 0:
+            self.passes = DropoutPasses(
+                network.module, int(calibration["passes"]), int(calibration["seed"]), network.device
+            )
+        self.reset()
+
+    def reset(self) -> None:
+        self.raw: deque[np.ndarray] | None = None
+        self.window: deque[np.ndarray] | None = None
+
+    def step(self, x: np.ndarray) -> float:
+        """One sample of the inputs in spec order -> beta_hat [rad]."""
+        return self.step_with_std(x, with_std=False)[0]
+
+    @torch.no_grad()
+    def step_with_std(self, x: np.ndarray, with_std: bool = True) -> tuple[float, float]:
+        """One sample of the inputs in spec order -> (beta_hat, beta_std) [rad]; the std is
+        NaN without a calibration (or when `with_std` is False)."""
+        if self.raw is None:
+            self.raw = deque([x] * len(self.taps), maxlen=len(self.taps))
+        self.raw.append(x)
+        filtered = self.taps @ np.asarray(self.raw)
+        z = ((filtered - self.x_min) / self.span).astype(np.float32)
+        if self.window is None:
+            self.window = deque([z] * self.spec.window, maxlen=self.spec.window)
+        self.window.append(z)
+        if self.spec.kind == "ffnn":
+            batch = torch.from_numpy(z)[None]
+        else:
+            batch = torch.from_numpy(np.stack(self.window))[None]
+        batch = batch.to(self.network.device)
+        out = self.network.module(batch)
+        beta = float(out.reshape(-1)[0]) * self.spec.y_std + self.spec.y_mean
+        if not with_std or not self.spec.uncertainty:
+            return beta, float("nan")
+        var = np.zeros(1)
+        if self.passes is not None:
+            with self.passes as dropout:
+                var = dropout.run(batch).double().var(dim=0).cpu().numpy() * self.spec.y_std**2
+        return beta, float(self.network.calibrated_std(var)[0])
 
 
 def save_network(network: TrainedNetwork, path: str | Path) -> Path:
@@ -569,6 +645,7 @@ __all__ = [
     "INPUT_SETS",
     "LSTMNet",
     "ActivationLSTM",
+    "NetworkStep",
     "NetworkSpec",
     "TrainedNetwork",
     "VARIANTS",
