@@ -11,13 +11,24 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
+from pipeline.settings import SettingsError
+
 Metrics = Mapping[str, Mapping[str, float]]
 
 
 @dataclass(frozen=True)
 class Tolerance:
-    relative: float = 0.05
-    absolute: float = 0.01  # deg: below this, differences are noise of the bootstrap class
+    """params.yaml `gate:` (read with pipeline.settings.from_params)."""
+
+    relative: float
+    absolute: float  # deg: below this, differences are noise of the bootstrap class
+
+    def __post_init__(self) -> None:
+        for key in ("relative", "absolute"):
+            value = float(getattr(self, key))
+            if not (math.isfinite(value) and value >= 0):
+                raise SettingsError(f"params.yaml: gate.{key} must be finite and >= 0")
+            object.__setattr__(self, key, value)
 
 
 @dataclass(frozen=True)

@@ -17,6 +17,7 @@ from pathlib import Path
 
 from pipeline.gate import Tolerance, compare, markdown_table
 from pipeline.schema import DataError
+from pipeline.settings import from_params
 from stages.common import load_params, run_stage, setup_logging
 
 METRICS = Path("reports/metrics.json")
@@ -47,10 +48,7 @@ def main() -> None:
     parser.add_argument("--baseline", required=True, help="a metrics JSON file or a git revision")
     parser.add_argument("--metrics", default=str(METRICS), help="the metrics to judge")
     args = parser.parse_args()
-    cfg = load_params().get("gate", {})
-    tolerance = Tolerance(
-        relative=float(cfg.get("relative", 0.05)), absolute=float(cfg.get("absolute", 0.01))
-    )
+    tolerance = from_params(Tolerance, load_params().get("gate"), "gate")
     current_path = Path(args.metrics)
     if not current_path.exists():
         raise DataError(str(current_path), None, "no metrics to judge: run dvc repro first")

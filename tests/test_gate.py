@@ -31,15 +31,27 @@ def test_worse_beyond_tolerance_fails_and_table_says_which():
 
 
 def test_missing_estimator_or_nan_is_a_regression():
-    rows = compare({"ekf": {"rmse": float("nan"), "me": 1.3}}, BASE, Tolerance())
+    rows = compare(
+        {"ekf": {"rmse": float("nan"), "me": 1.3}}, BASE, Tolerance(relative=0.05, absolute=0.01)
+    )
     regressed = {(r.estimator, r.kpi) for r in rows if r.regressed}
     assert regressed == {("ekf", "rmse"), ("ukf", "rmse"), ("ukf", "me")}
 
 
 def test_new_estimator_is_not_a_regression():
-    rows = compare({**BASE, "rnn": {"rmse": 0.3}}, BASE, Tolerance())
+    rows = compare({**BASE, "rnn": {"rmse": 0.3}}, BASE, Tolerance(relative=0.05, absolute=0.01))
     assert not any(r.regressed for r in rows)
     assert any(r.estimator == "rnn" and r.baseline is None for r in rows)
+
+
+def test_tolerance_is_read_strictly():
+    from pipeline.settings import SettingsError, from_params
+
+    assert from_params(Tolerance, {"relative": 0.05, "absolute": 0.01}, "gate").absolute == 0.01
+    with pytest.raises(SettingsError, match="gate.absolute"):
+        from_params(Tolerance, {"relative": 0.05}, "gate")
+    with pytest.raises(SettingsError, match="gate.relative"):
+        Tolerance(relative=-1.0, absolute=0.0)
 
 
 @pytest.mark.parametrize("worse,code", [(False, 0), (True, 1)])
