@@ -120,10 +120,9 @@ def run(repeats: int = 7) -> dict[str, float]:
     for name in KINDS:
         ours = _compiled_step_s(name, frame, repeats)
         theirs = _filterpy_step_s(name, short, max(1, repeats // 2))
-        prefix = name.replace("_tyre", "_tyre")
-        figures[f"{prefix}_kernel_step_us"] = ours * 1e6  # not the causal latency: bench_evaluate
-        figures[f"{prefix}_filterpy_step_us"] = theirs * 1e6
-        figures[f"{prefix}_speedup_vs_filterpy"] = theirs / ours
+        figures[f"{name}_kernel_step_us"] = ours * 1e6  # not the causal latency: bench_evaluate
+        figures[f"{name}_filterpy_step_us"] = theirs * 1e6
+        figures[f"{name}_speedup_vs_filterpy"] = theirs / ours
     speedup, batch_step = _parallel_speedup(repeats)
     figures["filter_parallel_speedup"] = speedup
     figures["filter_batch_step_us_one_core"] = batch_step * 1e6

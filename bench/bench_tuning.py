@@ -28,10 +28,13 @@ import warnings
 from pathlib import Path
 
 import numpy as np
+import yaml
 
+from pipeline.estimators.catalogue import entry
 from pipeline.estimators.filters import FilterConfig, pack, sensor_noise
 from pipeline.tuning.objective import FilterObjective, cost_of, search_space
-from pipeline.tuning.tsbo import TSBOSettings, make_storage, random_search, skopt_tsbo, tsbo
+from pipeline.tuning.storage import make_storage
+from pipeline.tuning.tsbo import TSBOSettings, random_search, skopt_tsbo, tsbo
 from pipeline.vehicle import Vehicle, synthetic_frame
 
 TRUTH = Vehicle(c_front=1.05e5, c_rear=1.45e5, mu=0.8)
@@ -41,6 +44,20 @@ PLOT = Path("reports/tuning_benchmark.png")
 DATA = Path("data/clean")
 SPLIT = Path("data/split.json")
 VEHICLE = Path("models/vehicle.json")
+PARAMS = Path("params.yaml")
+
+
+def _params() -> dict:
+    """What the tune stage takes from params.yaml: the shrink, sampler and cost weight of its
+    BO (tune:) and the non-linear threshold (evaluate.ay_nl)."""
+    params = yaml.safe_load(PARAMS.read_text())
+    tune = params["tune"]
+    return {
+        "shrink": float(tune["shrink"]),
+        "sampler": tune["sampler"],
+        "w_nl": float(tune["cost_nl_weight"]),
+        "ay_nl": float(params["evaluate"]["ay_nl"]),
+    }
 
 
 def _synthetic(seed: int, n: int):
@@ -52,9 +69,9 @@ def _synthetic(seed: int, n: int):
     }
 
 
-def _problem(estimator: str, max_samples: int | None):
+def _problem(estimator: str, max_samples: int | None, ay_nl: float):
     """(base config, packed train, packed val, source) as the tune stage would build them."""
-    tyre = estimator.endswith("_tyre")
+    tyre = entry(estimator).needs_tyre_forces
     if DATA.is_dir() and SPLIT.exists() and VEHICLE.exists():
         from pipeline.io.canonical import read_frames, read_split
 
@@ -73,8 +90,8 @@ def _problem(estimator: str, max_samples: int | None):
         vehicle=vehicle,
         **{k: v for k, v in noise.items() if tyre or not k.startswith("sigma_fy")},
     )
-    train = pack(train_frames, tyre=tyre, max_samples=max_samples)
-    val = pack(val_frames, tyre=tyre)
+    train = pack(train_frames, tyre=tyre, max_samples=max_samples, ay_threshold=ay_nl)
+    val = pack(val_frames, tyre=tyre, ay_threshold=ay_nl)
     return base, train, val, source
 
 
@@ -100,7 +117,8 @@ def run(
     max_samples: int | None = 1500,
     log_mlflow: bool = True,
 ) -> dict:
-    base, train, val, source = _problem(estimator, max_samples)
+    cfg = _params()
+    base, train, val, source = _problem(estimator, max_samples, cfg["ay_nl"])
     space = search_space(base)
     n_total = n_stage1 + n_stage2
     train_curves: dict[str, list[list[float]]] = {m: [] for m in METHODS}
@@ -110,10 +128,16 @@ def run(
         warnings.simplefilter("ignore")
         for seed in seeds:
             s = TSBOSettings(
-                n_stage1=n_stage1, n_stage2=n_stage2, n_startup=8, n_startup_stage2=3, seed=seed
+                n_stage1=n_stage1,
+                n_stage2=n_stage2,
+                shrink=cfg["shrink"],
+                n_startup=8,
+                n_startup_stage2=3,
+                sampler=cfg["sampler"],
+                seed=seed,
             )
             for method in METHODS:
-                objective = FilterObjective(base, train)
+                objective = FilterObjective(base, train, cfg["w_nl"])
                 t0 = time.perf_counter()
                 if method == "tsbo":
                     storage = make_storage(None, Path(tmp) / f"t{seed}.log")
@@ -127,7 +151,7 @@ def run(
                     result = skopt_tsbo(objective, space, s, None, two_stage=False)
                 seconds[method].append(time.perf_counter() - t0)
                 assert objective.n_calls == n_total, (method, objective.n_calls)
-                tc, vc = _curves(result, FilterObjective(base, val), n_total)
+                tc, vc = _curves(result, FilterObjective(base, val, cfg["w_nl"]), n_total)
                 train_curves[method].append(tc)
                 val_curves[method].append(vc)
 
