@@ -224,11 +224,6 @@ def run_estimators(
     return ScoredPredictions(predictions, pd.DataFrame(rows, columns=columns), seconds)
 
 
-# the hybrid stage's validation choice still imports the old name (stages/hybrid.py, not part
-# of the evaluate redesign); `run_estimators` is the name
-evaluate = run_estimators
-
-
 def _finite(metrics: Mapping[str, float]) -> dict[str, float]:
     # MLflow's compare view and SQLite store cope badly with NaN (a test set without
     # non-linear samples has no _nl KPIs)

@@ -13,7 +13,7 @@ from pipeline.estimators.filters import (
     INNOVATION_COLUMNS,
     KINDS,
     SideslipFilter,
-    evaluate,
+    candidate_errors,
     load_filter,
     pack,
     save_filter,
@@ -161,7 +161,7 @@ def test_batch_evaluate_with_pseudo_equals_one_by_one(name: str) -> None:
     for max_samples in (None, 300):
         data = pack(frames, max_samples=max_samples, pseudo=pseudo)
         assert data.has_pseudo
-        errors = evaluate(name, MODEL, thetas, data)
+        errors = candidate_errors(name, MODEL, thetas, data)
         for s, cfg in enumerate(configs):
             flt = SideslipFilter(cfg)
             for m, (mid, frame) in enumerate(frames.items()):
@@ -175,7 +175,8 @@ def test_batch_evaluate_with_pseudo_equals_one_by_one(name: str) -> None:
     plain = pack(frames)
     assert not plain.has_pseudo and np.isnan(plain.beta_pseudo).all()
     np.testing.assert_array_equal(
-        evaluate(name, MODEL, thetas, plain), evaluate(name, MODEL, thetas[:1].repeat(2, 0), plain)
+        candidate_errors(name, MODEL, thetas, plain),
+        candidate_errors(name, MODEL, thetas[:1].repeat(2, 0), plain),
     )
 
 

@@ -578,23 +578,6 @@ def candidate_kpis(errors: np.ndarray) -> dict[str, np.ndarray]:
     return out
 
 
-# transitional, for pipeline/tuning (objective, tune) and bench_tuning until they read
-# candidate_errors / candidate_kpis: the old names, with the old keys "me" and "me_nl" for what
-# candidate_kpis calls pooled_me and pooled_me_nl
-evaluate = candidate_errors
-
-
-def kpis(errors: np.ndarray) -> dict[str, np.ndarray]:
-    """candidate_kpis under the old keys (me = pooled_me, me_nl = pooled_me_nl)."""
-    out = candidate_kpis(errors)
-    return {
-        "rmse": out["rmse"],
-        "rmse_nl": out["rmse_nl"],
-        "me": out["pooled_me"],
-        "me_nl": out["pooled_me_nl"],
-    }
-
-
 # ---------------------------------------------------------------- observation noise
 
 
