@@ -25,7 +25,7 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from pipeline import kpi
+from pipeline import kpi, schema
 from pipeline.estimators import catalogue
 from pipeline.estimators.registry import (
     Estimator,
@@ -34,7 +34,7 @@ from pipeline.estimators.registry import (
     not_applicable_reason,
 )
 from pipeline.reporting import claims, figures, findings, tables
-from pipeline.schema import REFERENCE, TIME, DataError, Manoeuvre, tyre_forces_missing
+from pipeline.schema import REFERENCE, TIME, DataError, Manoeuvre
 from pipeline.settings import SettingsError
 
 log = logging.getLogger(__name__)
@@ -345,7 +345,7 @@ def evaluate_estimators(
     """The selected estimators that can run on these (test) manoeuvres, scored, summarised
     with bootstrap intervals over manoeuvres (seeded), their claims decided and their figures
     drawn. No trained estimator at all is bad input (DataError)."""
-    missing = tyre_forces_missing({"test": [m.data for m in manoeuvres]})
+    missing = schema.tyre_forces_missing({"test": [m.data for m in manoeuvres]})
     log.info("test set: %d manoeuvres, tyre forces: %s", len(manoeuvres), missing or "all")
     estimators, skipped = load_available(settings.estimators, models_dir, missing)
     for name, why in skipped.items():

@@ -9,6 +9,7 @@ import yaml
 from pipeline import evaluate, kpi
 from pipeline.estimators.registry import NOT_APPLICABLE_FILE, NotApplicableError, load_estimator
 from pipeline.schema import DT, NO_TYRE_FORCES, WHEEL_FORCES, Manoeuvre, tyre_forces_missing
+from pipeline.settings import SettingsError, from_params
 
 
 class OffsetEstimator:
@@ -217,3 +218,64 @@ def test_stage_writes_every_report_and_one_mlflow_run_per_estimator(tmp_path, mo
     ukf = per_estimator[per_estimator["tags.estimator"] == "ukf"].iloc[0]
     assert ukf["metrics.rmse"] == pytest.approx(metrics["ukf"]["rmse"])
     assert ukf["metrics.rmse_lo"] <= ukf["metrics.rmse"] <= ukf["metrics.rmse_hi"]
+
+
+def evaluate_settings(**changes) -> evaluate.EvaluateSettings:
+    values = {
+        "estimators": ["ekf", "ukf"],
+        "ay_nl": 4.0,
+        "bootstrap_resamples": 50,
+        "confidence": 0.95,
+        "hist_bin_deg": 0.25,
+        "interval_confidence": 0.95,
+        "min_test_manoeuvres": 10,
+    }
+    return from_params(evaluate.EvaluateSettings, {**values, **changes}, "evaluate")
+
+
+def test_evaluate_settings_are_read_strictly():
+    settings = evaluate_settings(bootstrap_resamples=50.0)
+    assert settings.estimators == ("ekf", "ukf") and settings.bootstrap_resamples == 50
+    with pytest.raises(SettingsError, match="unknown estimator 'kalman'"):
+        evaluate_settings(estimators=["ekf", "kalman"])
+    with pytest.raises(SettingsError, match="evaluate.confidence"):
+        evaluate_settings(confidence=95)
+    with pytest.raises(SettingsError, match="evaluate.ay_nl. is missing"):
+        from_params(evaluate.EvaluateSettings, {"estimators": ["ekf"]}, "evaluate")
+
+
+def test_evaluate_estimators_says_its_own_reports(tmp_path):
+    """The library entry point on in-memory manoeuvres: what is available is scored, the rest
+    is listed with its reason, and the result writes every report."""
+    from pipeline.estimators.filters import FilterConfig, save_filter
+    from pipeline.estimators.registry import model_path
+    from pipeline.reporting.write import write_reports
+
+    for name in ("ekf", "ukf"):
+        save_filter(FilterConfig(name=name), model_path(name, tmp_path / "models"))
+    manoeuvres = [manoeuvre(f"m{i}", t, ay_peak=3.0 + i) for i, t in enumerate(["j_turn"] * 3)]
+    settings = evaluate_settings(estimators=["ekf", "ukf", "rnn"], ay_nl=4.5)
+    result = evaluate.evaluate_estimators(manoeuvres, tmp_path / "models", settings, 7, False)
+    assert result.estimators == ("ekf", "ukf") and "no trained model" in result.skipped["rnn"]
+    assert result.n_manoeuvres_nl == 2  # ay peaks 3, 4, 5: one of them reaches 4.5
+    assert result.metrics() == result.summary.metrics()
+    details = result.details(["plots/x.csv"])
+    assert details["ay_nl"] == 4.5 and details["plots"]["files"] == ["plots/x.csv"]
+    assert details["findings"][0]["overall"] == "too few test manoeuvres to decide"
+    ekf = result.estimator_metrics("ekf")
+    assert ekf["rmse"] == result.metrics()["ekf"]["rmse"] and ekf["n_manoeuvres"] == 3
+    assert all(math.isfinite(v) for v in ekf.values())
+    assert "|ay| >= 4.5 m/s^2" in result.kpi_tables_markdown()
+    assert "UKF outperforms EKF" in result.findings_markdown()
+    written = write_reports(result, tmp_path / "reports")
+    assert {p.name for p in written} == {
+        "metrics.json",
+        "uncertainty.json",
+        "kpi_details.json",
+        "kpi_tables.md",
+        "findings.md",
+        "per_manoeuvre.csv",
+    }
+    blob = json.loads((tmp_path / "reports" / "kpi_details.json").read_text())
+    assert blob["plots"]["files"][0] == str(tmp_path / "reports/plots/evaluate/error_hist.csv")
+    assert (tmp_path / "reports/plots/evaluate/fig5.png").exists()
