@@ -253,11 +253,11 @@ def test_evaluate_estimators_says_its_own_reports(tmp_path):
 
     for name in ("ekf", "ukf"):
         save_filter(FilterConfig(name=name), model_path(name, tmp_path / "models"))
-    manoeuvres = [manoeuvre(f"m{i}", t, ay_peak=3.0 + i) for i, t in enumerate(["j_turn"] * 3)]
+    manoeuvres = [manoeuvre(f"m{i}", "j_turn", ay_peak=a) for i, a in enumerate((3, 4.2, 5))]
     settings = evaluate_settings(estimators=["ekf", "ukf", "rnn"], ay_nl=4.5)
     result = evaluate.evaluate_estimators(manoeuvres, tmp_path / "models", settings, 7, False)
     assert result.estimators == ("ekf", "ukf") and "no trained model" in result.skipped["rnn"]
-    assert result.n_manoeuvres_nl == 2  # ay peaks 3, 4, 5: one of them reaches 4.5
+    assert result.n_manoeuvres_nl == 1  # ay peaks 3, 4.2, 5: two reach 4, one reaches 4.5
     assert result.metrics() == result.summary.metrics()
     details = result.details(["plots/x.csv"])
     assert details["ay_nl"] == 4.5 and details["plots"]["files"] == ["plots/x.csv"]
