@@ -23,22 +23,9 @@ import yaml
 
 from pipeline.schema import NO_TYRE_FORCES
 from pipeline.sim.campaign import write_campaign
-from stages.profile import apply_profile
+from tests.scratch import scratch_project
 
 REPO = Path(__file__).resolve().parents[1]
-COPY = (
-    "pipeline",
-    "stages",
-    "config",
-    "profiles",
-    "ops",
-    "Makefile",
-    "README.md",
-    "dvc.yaml",
-    "params.yaml",
-    "pyproject.toml",
-    "constraints.txt",
-)
 TYRE_VARIANTS = ("ekf_tyre", "ukf_tyre", "ffnn_tyre", "rnn_tyre", "hybrid_tyre")
 
 
@@ -71,33 +58,6 @@ def shell(line: str, cwd: Path, timeout: int = 600) -> subprocess.CompletedProce
     )
 
 
-def fresh_project(root: Path) -> Path:
-    """A clone-like copy: tracked files only, the repository's .venv linked in (copy2 keeps the
-    modification times, so `make install` finds it up to date)."""
-    root.mkdir(parents=True)
-    for name in COPY:
-        src = REPO / name
-        if src.is_dir():
-            shutil.copytree(src, root / name, ignore=shutil.ignore_patterns("__pycache__"))
-        else:
-            shutil.copy2(src, root / name)
-    (root / ".venv").symlink_to(REPO / ".venv")
-    apply_profile(str(root / "profiles/tiny.yaml"), root / "params.yaml")
-    for cmd in (
-        ["git", "init", "-q", "-b", "main"],
-        [str(REPO / ".venv/bin/dvc"), "init", "-q"],
-    ):
-        subprocess.run(cmd, cwd=root, check=True)
-    (root / ".gitignore").write_text("mlflow.db\n__pycache__/\n/studies/\n/.venv\n/data/raw\n")
-    subprocess.run(["git", "add", "-A"], cwd=root, check=True)
-    subprocess.run(
-        ["git", "-c", "user.name=t", "-c", "user.email=t@t", "commit", "-q", "-m", "init"],
-        cwd=root,
-        check=True,
-    )
-    return root
-
-
 def merge_campaigns(target: Path, parts: list[Path]) -> None:
     """Logs of several generated campaigns in one folder, with one catalogue."""
     target.mkdir(parents=True, exist_ok=True)
@@ -115,7 +75,7 @@ def merge_campaigns(target: Path, parts: list[Path]) -> None:
 @pytest.fixture(scope="module")
 def project(tmp_path_factory) -> tuple[Path, dict[str, subprocess.CompletedProcess]]:
     base = tmp_path_factory.mktemp("byod")
-    root = fresh_project(base / "project")
+    root = scratch_project(base / "project", ignore="/data/raw\n", link_venv=True)
     campaign = yaml.safe_load(readme_block("byod-campaign", "yaml"))
     parts = []
     for k, (fmt, rate) in enumerate((("csv", 100.0), ("mat", 50.0))):

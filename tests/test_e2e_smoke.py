@@ -16,22 +16,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from stages.profile import apply_profile
-
-REPO = Path(__file__).resolve().parents[1]
-COPY = (
-    "pipeline",
-    "stages",
-    "config",
-    "profiles",
-    "ops",
-    "dvc.yaml",
-    "params.yaml",
-    "pyproject.toml",
-)
-DVC = (
-    str(Path(REPO / ".venv/bin/dvc")) if (REPO / ".venv/bin/dvc").exists() else shutil.which("dvc")
-)
+from tests.scratch import DVC, scratch_project
 
 
 def _run(
@@ -51,19 +36,7 @@ def _run(
 
 @pytest.fixture(scope="module")
 def project(tmp_path_factory) -> Path:
-    root = tmp_path_factory.mktemp("project")
-    for name in COPY:
-        src = REPO / name
-        if src.is_dir():
-            shutil.copytree(src, root / name, ignore=shutil.ignore_patterns("__pycache__"))
-        else:
-            shutil.copy(src, root / name)
-    apply_profile(str(root / "profiles/tiny.yaml"), root / "params.yaml")
-    _run(["git", "init", "-q", "-b", "main"], root)
-    _run([DVC, "init", "-q"], root)
-    (root / ".gitignore").write_text("mlflow.db\n__pycache__/\n/studies/\n")
-    _run(["git", "add", "-A"], root)
-    _run(["git", "-c", "user.name=t", "-c", "user.email=t@t", "commit", "-q", "-m", "init"], root)
+    root = scratch_project(tmp_path_factory.mktemp("project"))
     env = {
         "DVC_REMOTE": str(root.parent / "remote"),
         "DVC": DVC,
