@@ -1,6 +1,8 @@
 # The stage graph. Each stage is a thin script in stages/ over the library in pipeline/;
 # every tunable number lives in params.yaml. `dvc repro` runs what changed.
 # Commands run through ops/python, the project's interpreter whichever shell started dvc.
+# Deps list every module a stage imports within pipeline/ and stages/ (tests/test_dvc_deps.py
+# checks it), so editing one reruns exactly the stages that run it.
 stages:
   # one stage per simulated campaign in data.simulate; with your own logs the list is empty
   # and the simulator is not part of the DAG
@@ -9,7 +11,12 @@ stages:
     do:
       cmd: ops/python -m stages.simulate ${item}
       deps:
+        - pipeline/estimators/catalogue.py
+        - pipeline/schema.py
+        - pipeline/settings.py
         - pipeline/sim
+        - pipeline/tracking.py
+        - stages/common.py
         - stages/simulate.py
       params:
         - seed
@@ -22,11 +29,15 @@ stages:
     deps:
       - ${data.log_dir}
       - ${data.channel_map}
+      - pipeline/clean.py
+      - pipeline/estimators/catalogue.py
       - pipeline/ingest.py
       - pipeline/io
       - pipeline/schema.py
+      - pipeline/settings.py
+      - pipeline/tracking.py
+      - stages/common.py
       - stages/ingest.py
-      - pipeline/clean.py
     params:
       - data.log_dir
       - data.channel_map
@@ -44,7 +55,13 @@ stages:
       - data/canonical
       - pipeline/clean.py
       - pipeline/dataset.py
+      - pipeline/estimators/catalogue.py
+      - pipeline/io/canonical.py
+      - pipeline/schema.py
+      - pipeline/settings.py
+      - pipeline/tracking.py
       - stages/clean.py
+      - stages/common.py
     params:
       - clean
     outs:
@@ -61,7 +78,13 @@ stages:
     cmd: ops/python -m stages.filter
     deps:
       - data/clean
+      - pipeline/estimators/catalogue.py
+      - pipeline/io/canonical.py
+      - pipeline/schema.py
+      - pipeline/settings.py
       - pipeline/signal.py
+      - pipeline/tracking.py
+      - stages/common.py
       - stages/filter.py
     params:
       - filter
@@ -74,7 +97,13 @@ stages:
     cmd: ops/python -m stages.split
     deps:
       - data/clean
+      - pipeline/estimators/catalogue.py
+      - pipeline/io/canonical.py
+      - pipeline/schema.py
+      - pipeline/settings.py
       - pipeline/split.py
+      - pipeline/tracking.py
+      - stages/common.py
       - stages/split.py
     params:
       - seed
@@ -88,8 +117,15 @@ stages:
     deps:
       - data/clean
       - data/split.json
+      - pipeline/estimators/catalogue.py
       - pipeline/identify.py
+      - pipeline/io/canonical.py
+      - pipeline/schema.py
+      - pipeline/settings.py
+      - pipeline/signal.py
+      - pipeline/tracking.py
       - pipeline/vehicle.py
+      - stages/common.py
       - stages/identify.py
     params:
       - vehicle
@@ -109,11 +145,18 @@ stages:
       - data/clean
       - data/split.json
       - models/vehicle.json
-      - pipeline/vehicle.py
-      - pipeline/estimators/filters.py
       - pipeline/estimators/_kernels.py
-      - pipeline/tuning/tsbo.py
-      - pipeline/tuning/objective.py
+      - pipeline/estimators/catalogue.py
+      - pipeline/estimators/filters.py
+      - pipeline/io/canonical.py
+      - pipeline/kpi.py
+      - pipeline/schema.py
+      - pipeline/settings.py
+      - pipeline/signal.py
+      - pipeline/tracking.py
+      - pipeline/tuning
+      - pipeline/vehicle.py
+      - stages/common.py
       - stages/tune.py
     params:
       - seed
@@ -138,9 +181,18 @@ stages:
     deps:
       - data/filtered
       - data/split.json
+      - pipeline/estimators/catalogue.py
       - pipeline/estimators/networks.py
       - pipeline/estimators/training.py
-      - pipeline/tuning/search.py
+      - pipeline/estimators/uncertainty.py
+      - pipeline/io/canonical.py
+      - pipeline/kpi.py
+      - pipeline/schema.py
+      - pipeline/settings.py
+      - pipeline/signal.py
+      - pipeline/tracking.py
+      - pipeline/tuning
+      - stages/common.py
       - stages/search.py
     params:
       - seed
@@ -168,12 +220,19 @@ stages:
       - data/split.json
       - models/filters
       - models/networks
-      - reports/search
       - pipeline/estimators
-      - pipeline/tuning
+      - pipeline/estimators/catalogue.py
+      - pipeline/io/canonical.py
       - pipeline/kpi.py
+      - pipeline/schema.py
+      - pipeline/scoring.py
+      - pipeline/settings.py
+      - pipeline/signal.py
+      - pipeline/tracking.py
+      - pipeline/tuning
+      - pipeline/vehicle.py
+      - stages/common.py
       - stages/hybrid.py
-      - stages/search.py
     params:
       - seed
       - filter
@@ -195,10 +254,19 @@ stages:
       - models/filters
       - models/networks
       - models/hybrids
-      - pipeline/kpi.py
-      - pipeline/evaluate.py
-      - pipeline/report.py
       - pipeline/estimators
+      - pipeline/estimators/catalogue.py
+      - pipeline/evaluate.py
+      - pipeline/io/canonical.py
+      - pipeline/kpi.py
+      - pipeline/reporting
+      - pipeline/schema.py
+      - pipeline/scoring.py
+      - pipeline/settings.py
+      - pipeline/signal.py
+      - pipeline/tracking.py
+      - pipeline/vehicle.py
+      - stages/common.py
       - stages/evaluate.py
     params:
       - seed

@@ -1,13 +1,5 @@
-"""Run trained estimators over manoeuvres, score them against the reference sideslip, and
-build the evaluation's reports.
-
-Each estimator receives the cleaned canonical frame (unfiltered; it does its own
-preprocessing, e.g. the networks' low-pass) and is scored against that frame's ``beta``, the
-unfiltered optical reference, with the KPIs of pipeline.kpi.
-
-``run_estimators`` scores given estimators on given manoeuvres (also the hybrid stage's
-validation choice); ``evaluate_estimators`` is the evaluate stage's whole job on the test set:
-load what is available, score it, bootstrap the KPIs and uncertainties, decide the paper's
+"""The evaluate stage's library side. ``evaluate_estimators`` is its whole job on the test set:
+load what is available, score it (pipeline.scoring), bootstrap the KPIs and uncertainties, decide the paper's
 claims and draw the figures, as one ``EvaluationResult`` that says its own reports
 (pipeline.reporting.write writes them).
 """
@@ -15,31 +7,27 @@ claims and draw the figures, as one ``EvaluationResult`` that says its own repor
 from __future__ import annotations
 
 import logging
-import time
-from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
-from tqdm import tqdm
 
 from pipeline import kpi, schema
 from pipeline.estimators import catalogue
-from pipeline.estimators.registry import (
-    Estimator,
-    load_estimator,
-    model_path,
-    not_applicable_reason,
-)
 from pipeline.reporting import claims, figures, findings, tables
-from pipeline.schema import REFERENCE, TIME, DataError, Manoeuvre
+from pipeline.schema import DataError, Manoeuvre
+from pipeline.scoring import (  # re-exported: the evaluate stage's scoring
+    PREDICTION_COLUMNS as PREDICTION_COLUMNS,
+)
+from pipeline.scoring import ScoredPredictions, load_available, run_estimators
+from pipeline.scoring import predict_manoeuvre as predict_manoeuvre
+from pipeline.scoring import score as score
 from pipeline.settings import SettingsError
 
 log = logging.getLogger(__name__)
-
-PREDICTION_COLUMNS = ("beta_hat", "beta_std")
 
 
 @dataclass(frozen=True)
@@ -85,143 +73,6 @@ class EvaluateSettings:
         """The settings as MLflow params (the selection as one comma-separated string)."""
         values = {k: getattr(self, k) for k in self.__dataclass_fields__}
         return {**values, "seed": seed, "estimators": ",".join(self.estimators)}
-
-
-@dataclass
-class ScoredPredictions:
-    """Predictions per estimator and manoeuvre, and the per-manoeuvre KPI table."""
-
-    predictions: dict[str, dict[str, pd.DataFrame]]
-    per_manoeuvre: pd.DataFrame
-    seconds: dict[str, float] = field(default_factory=dict)
-
-
-def load_available(
-    names: Iterable[str], models_dir: str | Path, tyre_forces_missing: str | None
-) -> tuple[dict[str, Estimator], dict[str, str]]:
-    """The estimators that can run here, and for each one that cannot, the reason.
-
-    A tyre variant whose stage found no wheel forces (its model says "not applicable"), a test
-    set without them (`tyre_forces_missing`, the reason) or a missing model is an expected
-    situation (DESIGN.md: a dataset without tyre forces is valid): a reason, not an error.
-    """
-    loaded: dict[str, Estimator] = {}
-    skipped: dict[str, str] = {}
-    for name in names:
-        path = model_path(name, models_dir)
-        reason = not_applicable_reason(name, models_dir)
-        if reason:
-            skipped[name] = reason
-        elif catalogue.entry(name).needs_tyre_forces and tyre_forces_missing:
-            skipped[name] = f"{tyre_forces_missing} (test set)"
-        elif not path.exists():
-            skipped[name] = f"no trained model at {path}"
-        else:
-            loaded[name] = load_estimator(name, models_dir)
-            if loaded[name].needs_tyre_forces and tyre_forces_missing:
-                del loaded[name]
-                skipped[name] = f"{tyre_forces_missing} (test set)"
-    return loaded, skipped
-
-
-def predict_manoeuvre(estimator: Estimator, manoeuvre: Manoeuvre) -> pd.DataFrame:
-    """The estimator's output on one manoeuvre next to the reference and ay, one row a sample."""
-    frame = manoeuvre.data
-    try:
-        out = estimator.predict(frame)
-    except Exception as err:
-        err.add_note(f"while running '{estimator.name}' on manoeuvre '{manoeuvre.manoeuvre_id}'")
-        raise
-    missing = [c for c in PREDICTION_COLUMNS if c not in out.columns]
-    if missing or len(out) != len(frame):
-        raise ValueError(
-            f"estimator '{estimator.name}' on '{manoeuvre.manoeuvre_id}': expected {len(frame)} "
-            f"rows with {PREDICTION_COLUMNS}, got {len(out)} rows, missing {missing}"
-        )
-    result = pd.DataFrame(
-        {
-            TIME: frame[TIME].to_numpy(),
-            REFERENCE: frame[REFERENCE].to_numpy() if REFERENCE in frame else np.nan,
-            "ay": frame["ay"].to_numpy(),
-        }
-    )
-    extra = out.reset_index(drop=True)
-    for column in extra.columns:
-        if column not in result.columns:
-            result[column] = extra[column].to_numpy()
-    return result
-
-
-def score(
-    name: str,
-    manoeuvre: Manoeuvre,
-    prediction: pd.DataFrame,
-    ay_threshold: float = kpi.NL_AY_THRESHOLD,
-    interval_confidence: float = 0.95,
-) -> dict[str, object]:
-    """One row of the per-manoeuvre table: the KPIs and the sums of the interval KPIs."""
-    values = kpi.manoeuvre_kpis(
-        prediction[REFERENCE].to_numpy(),
-        prediction["beta_hat"].to_numpy(),
-        prediction["ay"].to_numpy(),
-        ay_threshold,
-    )
-    intervals = kpi.manoeuvre_uncertainty(
-        prediction[REFERENCE].to_numpy(),
-        prediction["beta_hat"].to_numpy(),
-        prediction["beta_std"].to_numpy(),
-        interval_confidence,
-    )
-    return {
-        "estimator": name,
-        "manoeuvre_id": manoeuvre.manoeuvre_id,
-        "type": manoeuvre.type,
-        "esc": manoeuvre.esc,
-        **values,
-        **intervals,
-    }
-
-
-def run_estimators(
-    estimators: Mapping[str, Estimator],
-    manoeuvres: Sequence[Manoeuvre],
-    ay_threshold: float = kpi.NL_AY_THRESHOLD,
-    progress: bool = True,
-    interval_confidence: float = 0.95,
-) -> ScoredPredictions:
-    """Every estimator on every manoeuvre: predictions and the per-manoeuvre KPI table."""
-    without_reference = [m.manoeuvre_id for m in manoeuvres if REFERENCE not in m.data]
-    if without_reference:
-        raise ValueError(f"manoeuvres without reference '{REFERENCE}': {without_reference[:5]}")
-    predictions: dict[str, dict[str, pd.DataFrame]] = {}
-    rows: list[dict[str, object]] = []
-    seconds: dict[str, float] = {}
-    for name, estimator in estimators.items():
-        start = time.perf_counter()
-        predictions[name] = {}
-        bar = tqdm(manoeuvres, desc=f"evaluate {name}", unit="manoeuvre", disable=not progress)
-        for manoeuvre in bar:
-            prediction = predict_manoeuvre(estimator, manoeuvre)
-            predictions[name][manoeuvre.manoeuvre_id] = prediction
-            rows.append(score(name, manoeuvre, prediction, ay_threshold, interval_confidence))
-        seconds[name] = time.perf_counter() - start
-        invalid = sum(int(r["n_invalid"]) for r in rows if r["estimator"] == name)
-        log.info(
-            "%s: %d manoeuvres in %.1f s%s",
-            name,
-            len(manoeuvres),
-            seconds[name],
-            f", {invalid} samples without an estimate (not scored)" if invalid else "",
-        )
-    columns = [
-        "estimator",
-        "manoeuvre_id",
-        "type",
-        "esc",
-        *kpi.PER_MANOEUVRE_COLUMNS,
-        *kpi.UNCERTAINTY_COLUMNS,
-    ]
-    return ScoredPredictions(predictions, pd.DataFrame(rows, columns=columns), seconds)
 
 
 def _finite(metrics: Mapping[str, float]) -> dict[str, float]:

@@ -139,7 +139,7 @@ def write_not_applicable(
     folder; `study` the study's journal file (*.log, left empty: a study without trials) or
     folder. Exit code 0."""
     from pipeline import tracking
-    from pipeline.estimators.registry import NOT_APPLICABLE_FILE
+    from pipeline.estimators.catalogue import NOT_APPLICABLE_FILE
 
     log.warning("%s: %s", name, reason)
     blob = json.dumps({"estimator": name, "not_applicable": reason}, indent=2) + "\n"

@@ -16,6 +16,14 @@ DATA_DRIVEN = "data-driven"
 HYBRID = "hybrid"
 IMU = "IMU"
 IMU_TYRE = "IMU + tyre forces"
+# what a stage writes instead of a model where its estimator cannot be built on this data (a
+# tyre variant without wheel forces): the model file itself for a filter, this file in the
+# model folder for a network or a hybrid; {"estimator": name, "not_applicable": reason}
+NOT_APPLICABLE_FILE = "not_applicable.json"
+
+
+class NotApplicableError(LookupError):
+    """The estimator was not built here, for a stated reason (see NOT_APPLICABLE_FILE)."""
 
 
 @dataclass(frozen=True)

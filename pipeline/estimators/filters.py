@@ -32,7 +32,7 @@ import numpy as np
 import pandas as pd
 
 from pipeline.estimators import _kernels as K
-from pipeline.estimators.registry import NotApplicableError
+from pipeline.estimators.catalogue import NotApplicableError
 from pipeline.kpi import NL_AY_THRESHOLD
 from pipeline.schema import DT, DataError, axle_lateral_forces, has_tyre_forces
 from pipeline.vehicle import Vehicle

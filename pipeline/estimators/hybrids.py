@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from pipeline.estimators.catalogue import NOT_APPLICABLE_FILE, NotApplicableError
 from pipeline.estimators.filters import SideslipFilter, load_filter, save_filter
 from pipeline.estimators.networks import (
     UKF_FEATURES_Y1,
@@ -44,7 +45,6 @@ from pipeline.estimators.networks import (
     load_network,
     save_network,
 )
-from pipeline.estimators.registry import NOT_APPLICABLE_FILE, NotApplicableError
 from pipeline.schema import DataError
 from pipeline.signal import LowPass, lowpass_frame
 

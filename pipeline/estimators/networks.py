@@ -31,7 +31,7 @@ import pandas as pd
 import torch
 from torch import nn
 
-from pipeline.estimators.registry import NOT_APPLICABLE_FILE, NotApplicableError
+from pipeline.estimators.catalogue import NOT_APPLICABLE_FILE, NotApplicableError
 from pipeline.schema import IMU, REFERENCE, SAMPLE_RATE_HZ, WHEEL_FORCES, DataError
 from pipeline.signal import LowPass, lowpass_frame
 

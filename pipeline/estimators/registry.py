@@ -10,18 +10,12 @@ import pandas as pd
 
 from pipeline.estimators.catalogue import DATA_DRIVEN, HYBRID, MODEL_BASED, entry, names
 from pipeline.estimators.catalogue import ESTIMATORS as ESTIMATORS  # re-exported
+from pipeline.estimators.catalogue import NOT_APPLICABLE_FILE as NOT_APPLICABLE_FILE
+from pipeline.estimators.catalogue import NotApplicableError as NotApplicableError
 
 FILTERS = names(MODEL_BASED)
 NETWORKS = names(DATA_DRIVEN)
 HYBRIDS = names(HYBRID)
-# what a stage writes instead of a model where its estimator cannot be built on this data (a
-# tyre variant without wheel forces): the model file itself for a filter, this file in the
-# model folder for a network or a hybrid; {"estimator": name, "not_applicable": reason}
-NOT_APPLICABLE_FILE = "not_applicable.json"
-
-
-class NotApplicableError(LookupError):
-    """The estimator was not built here, for a stated reason (see NOT_APPLICABLE_FILE)."""
 
 
 class Estimator(Protocol):

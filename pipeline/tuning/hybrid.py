@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from pipeline import kpi
+from pipeline.estimators.catalogue import NotApplicableError
 from pipeline.estimators.filters import SideslipFilter, pack
 from pipeline.estimators.hybrids import (
     Hybrid,
@@ -46,9 +47,8 @@ from pipeline.estimators.hybrids import (
     with_ukf_features,
 )
 from pipeline.estimators.networks import TrainedNetwork, load_network, n_parameters
-from pipeline.estimators.registry import NotApplicableError
-from pipeline.evaluate import run_estimators
 from pipeline.schema import DataError, Manoeuvre
+from pipeline.scoring import run_estimators
 from pipeline.settings import to_params
 from pipeline.signal import LowPass
 from pipeline.tuning.objective import FilterObjective
