@@ -29,9 +29,11 @@ install: $(STAMP)
 run: $(STAMP)
 	$(BIN)/dvc repro
 
-## make test: unit tests plus one end-to-end smoke run of the DAG on a tiny profile
+## make test: unit tests plus the end-to-end DAG runs on a tiny profile, a test file per
+## worker (PYTEST_WORKERS, one per core here)
+PYTEST_WORKERS ?= 2
 test: $(STAMP)
-	$(BIN)/pytest
+	$(BIN)/pytest -n $(PYTEST_WORKERS) --dist loadfile
 
 ## make bench: the benchmark scripts; figures in reports/bench.json
 bench: $(STAMP)
