@@ -7,33 +7,52 @@ FIR's group delay, (numtaps - 1) / 2 samples for a linear-phase design.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
-from dataclasses import asdict, dataclass
+from collections.abc import Iterable, Mapping
+from dataclasses import asdict, dataclass, field
+from typing import Any
 
 import numpy as np
 import pandas as pd
 from scipy import signal as sps
 
 from pipeline.schema import IMU, REFERENCE, SAMPLE_RATE_HZ, WHEEL_FORCES
+from pipeline.settings import SettingsError
 
 MODES = ("zero_phase", "causal")
 
 
 @dataclass(frozen=True)
 class LowPass:
+    """A FIR low-pass. The filter stage reads it from params.yaml `filter:` (with
+    pipeline.settings.from_params: every field, no default used); the defaults are the paper's
+    filter, for the library's other low-passes (identify's smoothing, the filters' observation
+    noise) and a network spec that names none. The canonical rate is not a setting."""
+
     cutoff_hz: float = 5.0
     numtaps: int = 51
     window: str = "hamming"
     mode: str = "zero_phase"
-    sample_rate_hz: float = SAMPLE_RATE_HZ
+    sample_rate_hz: float = field(default=SAMPLE_RATE_HZ, init=False)
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
-            raise ValueError(f"filter mode '{self.mode}' is not one of {MODES}")
+            raise SettingsError(f"filter mode '{self.mode}' is not one of {MODES}")
         if not 0 < self.cutoff_hz < self.sample_rate_hz / 2:
-            raise ValueError(f"cut-off {self.cutoff_hz} Hz must lie below Nyquist")
+            raise SettingsError(f"cut-off {self.cutoff_hz} Hz must lie below Nyquist")
         if self.numtaps < 3 or self.numtaps % 2 == 0:
-            raise ValueError("numtaps must be odd and at least 3 (a type I linear-phase FIR)")
+            raise SettingsError("numtaps must be odd and at least 3 (a type I linear-phase FIR)")
+
+    @classmethod
+    def from_dict(cls, blob: Mapping[str, Any]) -> LowPass:
+        """The spec `to_dict` wrote (a network's spec.json), sample rate included."""
+        fields = dict(blob)
+        rate = float(fields.pop("sample_rate_hz", SAMPLE_RATE_HZ))
+        spec = cls(**fields)
+        if rate != spec.sample_rate_hz:
+            raise ValueError(
+                f"a {rate} Hz low-pass, the canonical rate is {spec.sample_rate_hz} Hz"
+            )
+        return spec
 
     @property
     def group_delay_s(self) -> float:

@@ -54,7 +54,7 @@ def main(argv: list[str] | None = None) -> int:
         settings = dataclasses.replace(settings, storage=args.storage)
     search = from_params(SearchSettings, params.get("search"), "search")
     seed = seed_of(params)
-    lowpass = LowPass(**params["filter"])
+    lowpass = from_params(LowPass, params.get("filter"), "filter")
 
     split = read_split(args.split)
     clean = {k: read_dataset(args.clean, split[k]) for k in ("train", "val")}

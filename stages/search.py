@@ -48,7 +48,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.storage:
         settings = dataclasses.replace(settings, storage=args.storage)
     seed = seed_of(params)
-    lowpass = LowPass(**params["filter"])
+    lowpass = from_params(LowPass, params.get("filter"), "filter")
 
     split = read_split(args.split)
     train = [m.data for m in read_dataset(args.data, split["train"])]

@@ -174,7 +174,9 @@ def test_predict_applies_the_stored_lowpass(frames: list[pd.DataFrame]) -> None:
     assert list(out.columns) == ["beta_hat", "beta_std"]
     assert out.index.equals(clean.index)
     assert out["beta_std"].isna().all() and np.isfinite(out["beta_hat"]).all()
-    filtered = lowpass_frame(clean, LowPass(**network.spec.lowpass), columns=network.spec.inputs)
+    filtered = lowpass_frame(
+        clean, LowPass.from_dict(network.spec.lowpass), columns=network.spec.inputs
+    )
     np.testing.assert_array_equal(out["beta_hat"], network.predict_filtered(filtered)["beta_hat"])
     # and the filter made a difference, so the test could have failed
     assert not np.array_equal(out["beta_hat"], network.predict_filtered(clean)["beta_hat"])

@@ -392,7 +392,7 @@ class TrainedNetwork:
         self.module = module.eval()
         self.name = spec.name
         self.needs_tyre_forces = spec.input_set.startswith("I2")
-        self.lowpass = LowPass(**spec.lowpass)
+        self.lowpass = LowPass.from_dict(spec.lowpass)
 
     @property
     def device(self) -> torch.device:
