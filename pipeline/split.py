@@ -13,19 +13,24 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from pipeline.settings import SettingsError
+
 
 @dataclass(frozen=True)
 class SplitConfig:
-    train: float = 0.75
-    val: float = 0.15
-    test: float = 0.10
+    """The subsets' shares of each type's manoeuvres; params.yaml `split:` (read with
+    pipeline.settings.from_params)."""
+
+    train: float
+    val: float
+    test: float
 
     def __post_init__(self) -> None:
         if (
             min(self.train, self.val, self.test) < 0
             or abs(self.train + self.val + self.test - 1) > 1e-9
         ):
-            raise ValueError(f"split fractions must be non-negative and sum to 1: {self}")
+            raise SettingsError(f"split fractions must be non-negative and sum to 1: {self}")
 
 
 def _round_half_up(x: float) -> int:

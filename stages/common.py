@@ -82,6 +82,21 @@ def deep_merge(
     return out
 
 
+def stage_parser(
+    description: str | None, paths: Mapping[str, tuple[str, str]]
+) -> argparse.ArgumentParser:
+    """The command line of a stage: its input and output paths (dvc.yaml passes every one;
+    `paths` maps each option to its default, the path the stage writes in this project, and
+    its help; parsed as a Path) and the params file."""
+    parser = argparse.ArgumentParser(description=description)
+    for option, (default, help_text) in paths.items():
+        parser.add_argument(
+            f"--{option}", type=Path, default=Path(default), help=f"{help_text} ({default})"
+        )
+    parser.add_argument("--params", type=Path, default=PARAMS_FILE)
+    return parser
+
+
 def study_parser(
     description: str | None,
     estimators: Iterable[str],

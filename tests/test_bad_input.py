@@ -29,8 +29,9 @@ from pipeline.io.canonical import write_dataset
 from pipeline.io.channel_map import load_channel_map
 from pipeline.io.logs import read_log, time_gaps
 from pipeline.schema import DataError
-from pipeline.split import SplitConfig, split_manoeuvres
+from pipeline.split import split_manoeuvres
 from tests import logfactory
+from tests.test_split_signal import PAPER_SPLIT
 
 REPO = Path(__file__).resolve().parents[1]
 HEADER = "file,manoeuvre_id,type,esc\n"
@@ -335,7 +336,7 @@ def test_split_keeps_manoeuvres_without_esc(tmp_path, esc):
     manifest = _manifest(esc)
     manifest.to_parquet(tmp_path / "m.parquet")  # as the split stage reads it
     manifest = pd.read_parquet(tmp_path / "m.parquet")
-    split = split_manoeuvres(manifest, SplitConfig(), seed=3)
+    split = split_manoeuvres(manifest, PAPER_SPLIT, seed=3)
     _check_partition(split, manifest)
     assert all(split.values())
 
@@ -343,7 +344,7 @@ def test_split_keeps_manoeuvres_without_esc(tmp_path, esc):
 @pytest.mark.parametrize("n", [10, 11, 15, 20, 30])
 def test_small_single_type_campaign_gets_three_non_empty_sets(n):
     manifest = _manifest([i % 2 == 0 for i in range(n)])
-    split = split_manoeuvres(manifest, SplitConfig(), seed=0)
+    split = split_manoeuvres(manifest, PAPER_SPLIT, seed=0)
     _check_partition(split, manifest)
     assert all(split.values()), {k: len(v) for k, v in split.items()}
     if n == 10:  # 10 % test and 15 % val rounded half up: 1 and 2
@@ -353,7 +354,7 @@ def test_small_single_type_campaign_gets_three_non_empty_sets(n):
 def test_many_small_types_still_get_a_test_and_val_manoeuvre():
     # eight types of two: every type's 10 % and 15 % round to zero
     manifest = _manifest([True, False], n_types=8)
-    split = split_manoeuvres(manifest, SplitConfig(), seed=0)
+    split = split_manoeuvres(manifest, PAPER_SPLIT, seed=0)
     _check_partition(split, manifest)
     assert [len(split[k]) for k in ("train", "val", "test")] == [14, 1, 1]
 

@@ -12,6 +12,8 @@ from pipeline.split import SplitConfig, split_manoeuvres
 from tests import logfactory
 from tests.test_ingest_errors import REPO
 
+PAPER_SPLIT = SplitConfig(train=0.75, val=0.15, test=0.10)  # the paper's shares
+
 PAPER_TEST = {
     "braking_in_turn": 2,
     "skidpad": 2,
@@ -37,7 +39,7 @@ def _manifest() -> pd.DataFrame:
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_default_mix_gives_paper_test_composition(seed):
     manifest = _manifest()
-    split = split_manoeuvres(manifest, SplitConfig(), seed)
+    split = split_manoeuvres(manifest, PAPER_SPLIT, seed)
     types = manifest.set_index("manoeuvre_id")["type"]
     assert types.loc[split["test"]].value_counts().to_dict() == PAPER_TEST
     ids = split["train"] + split["val"] + split["test"]
@@ -47,9 +49,9 @@ def test_default_mix_gives_paper_test_composition(seed):
 
 def test_split_is_seeded_and_balances_esc():
     manifest = _manifest()
-    a = split_manoeuvres(manifest, SplitConfig(), 7)
-    assert a == split_manoeuvres(manifest, SplitConfig(), 7)
-    assert a != split_manoeuvres(manifest, SplitConfig(), 8)
+    a = split_manoeuvres(manifest, PAPER_SPLIT, 7)
+    assert a == split_manoeuvres(manifest, PAPER_SPLIT, 7)
+    assert a != split_manoeuvres(manifest, PAPER_SPLIT, 8)
     esc = manifest.set_index("manoeuvre_id")["esc"]
     assert 0.35 < esc.loc[a["test"]].mean() < 0.65
 
