@@ -6,6 +6,7 @@ Entry points: `build_catalogue`, `generate_dataset`, `simulate_manoeuvre`, `chan
 
 from pipeline.sim.catalogue import (
     ManoeuvreSpec,
+    SimulateSettings,
     build_catalogue,
     dataset_metrics,
     generate_dataset,
@@ -19,6 +20,7 @@ from pipeline.sim.vendor import channel_map, channel_map_yaml, write_mdf4
 
 __all__ = [
     "ManoeuvreSpec",
+    "SimulateSettings",
     "VehicleParams",
     "build_catalogue",
     "channel_map",

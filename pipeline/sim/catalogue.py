@@ -20,6 +20,7 @@ import numpy as np
 import pandas as pd
 
 from pipeline.schema import MANOEUVRE_TYPES, WHEEL_FORCES
+from pipeline.settings import SettingsError
 from pipeline.sim import drivers, model, sensors, vendor
 from pipeline.sim.esc import esc_params
 from pipeline.sim.tyre import FRONT_TYRE, REAR_TYRE, TyreParams
@@ -45,6 +46,42 @@ class ManoeuvreSpec:
     @property
     def file(self) -> str:
         return f"{self.manoeuvre_id}.mf4"
+
+
+@dataclass(frozen=True)
+class SimulateSettings:
+    """params.yaml `simulate:`, the built-in proving ground (read with
+    pipeline.settings.from_params)."""
+
+    n_manoeuvres: int
+    type_mix: Mapping[str, int]  # counts per type, scaled to n_manoeuvres (type_counts)
+    esc_on_fraction: float
+    mu_mean: float
+    mu_spread: float  # mu uniform in mu_mean +- mu_spread
+    step_s: float  # the RK4 step (model.DEFAULT_STEP outside the pipeline)
+    n_workers: int  # processes; the results do not depend on it
+
+    def __post_init__(self) -> None:
+        for key in ("n_manoeuvres", "n_workers"):
+            object.__setattr__(self, key, int(getattr(self, key)))
+        for key in ("esc_on_fraction", "mu_mean", "mu_spread", "step_s"):
+            object.__setattr__(self, key, float(getattr(self, key)))
+        if not isinstance(self.type_mix, Mapping):
+            raise SettingsError(
+                f"params.yaml: 'simulate.type_mix' must be a mapping, got {self.type_mix!r}"
+            )
+        if not self.step_s > 0:
+            raise SettingsError(f"params.yaml: simulate.step_s must be positive: {self.step_s}")
+
+    def catalogue(self, seed: int) -> list[ManoeuvreSpec]:
+        return build_catalogue(
+            self.n_manoeuvres,
+            self.type_mix,
+            self.esc_on_fraction,
+            self.mu_mean,
+            self.mu_spread,
+            seed,
+        )
 
 
 def type_counts(n_manoeuvres: int, type_mix: Mapping[str, int]) -> dict[str, int]:
@@ -211,9 +248,10 @@ def warm_up() -> None:
 def generate_dataset(
     specs: list[ManoeuvreSpec],
     out_dir: str | Path,
+    *,
+    n_workers: int,
     vehicle: VehicleParams = DEFAULT_VEHICLE,
     dt: float = model.DEFAULT_STEP,
-    n_workers: int = 2,
     progress: bool = True,
 ) -> pd.DataFrame:
     """Write every manoeuvre's log and truth plus catalogue.csv; return the summary table.
