@@ -14,6 +14,7 @@ and the lateral tyre forces together, a sensor spike in one channel only.
 
 from __future__ import annotations
 
+import logging
 from collections import Counter
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -21,8 +22,12 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 from scipy import ndimage
+from tqdm import tqdm
 
+from pipeline.io.canonical import content_hash
 from pipeline.schema import IMU, REFERENCE, SAMPLE_RATE_HZ, TIME, WHEEL_FORCES, WHEELS
+
+log = logging.getLogger(__name__)
 
 MAD_TO_SIGMA = 1.4826
 
@@ -39,6 +44,11 @@ def related_channels(channel: str) -> tuple[str, ...]:
 
 @dataclass(frozen=True)
 class CleanConfig:
+    """The cleaning thresholds. The ingest and clean stages read them from params.yaml
+    `clean:` (with pipeline.settings.from_params: every field, no default used); the defaults
+    are the paper's, for `sideslip predict` (pipeline.predict, pipeline.cli), which cleans a
+    log outside the pipeline. The canonical rate is not a setting."""
+
     vx_min: float = 2.5
     hampel_window_s: float = 0.03
     scale_window_s: float = 0.25
@@ -47,7 +57,7 @@ class CleanConfig:
     max_spike_s: float = 0.05
     max_gap_s: float = 0.05
     min_samples: int = 50
-    sample_rate_hz: float = SAMPLE_RATE_HZ
+    sample_rate_hz: float = field(default=SAMPLE_RATE_HZ, init=False)
 
 
 @dataclass
@@ -255,3 +265,79 @@ def exclusion_summary(excluded: Mapping[str, str | None]) -> str:
     reasons = Counter(r for r in excluded.values() if r)
     parts = [f"{n} {reason}" for reason, n in reasons.most_common()]
     return f"no manoeuvre left after cleaning: all {len(excluded)} excluded, " + "; ".join(parts)
+
+
+@dataclass
+class CleanResult:
+    """A campaign cleaned by `clean_dataset`: the manoeuvres kept and what cleaning did to
+    every one (CleanReport.to_dict, by id, in input order)."""
+
+    cleaned: dict[str, pd.DataFrame]
+    manoeuvres: dict[str, dict]
+    sample_rate_hz: float
+
+    @property
+    def excluded(self) -> dict[str, str]:
+        return {i: e["excluded"] for i, e in self.manoeuvres.items() if e["excluded"]}
+
+    def totals(self) -> dict[str, dict[str, int]]:
+        """Removed or replaced samples per channel and reason, over the campaign."""
+        totals: dict[str, dict[str, int]] = {}
+        for entry in self.manoeuvres.values():
+            for channel, reasons in entry["removed"].items():
+                for reason, n in reasons.items():
+                    totals.setdefault(channel, {}).setdefault(reason, 0)
+                    totals[channel][reason] += n
+        return totals
+
+    @property
+    def n_samples_in(self) -> int:
+        return sum(e["n_in"] for e in self.manoeuvres.values())
+
+    @property
+    def n_samples_out(self) -> int:
+        return sum(len(f) for f in self.cleaned.values())
+
+    def report(self) -> dict:
+        """reports/clean.json: every removed sample, per manoeuvre, channel and reason."""
+        return {
+            "n_manoeuvres_in": len(self.manoeuvres),
+            "n_manoeuvres_out": len(self.cleaned),
+            "excluded": self.excluded,
+            "n_samples_in": self.n_samples_in,
+            "n_samples_out": self.n_samples_out,
+            "totals": self.totals(),
+            "manoeuvres": self.manoeuvres,
+        }
+
+    def manifest(self, manifest: pd.DataFrame) -> pd.DataFrame:
+        """The input manifest's rows of the manoeuvres kept, with their new length and hash."""
+        kept = manifest[manifest["manoeuvre_id"].isin(self.cleaned)].copy()
+        kept["n_samples"] = [len(self.cleaned[i]) for i in kept["manoeuvre_id"]]
+        kept["duration_s"] = kept["n_samples"] / self.sample_rate_hz
+        kept["content_hash"] = [content_hash(self.cleaned[i]) for i in kept["manoeuvre_id"]]
+        return kept
+
+    def metrics(self) -> dict[str, float]:
+        spikes = sum(r.get("spike_interpolated", 0) for r in self.totals().values())
+        return {
+            "n_manoeuvres": len(self.cleaned),
+            "n_excluded": len(self.excluded),
+            "n_samples": self.n_samples_out,
+            "n_removed": self.n_samples_in - self.n_samples_out,
+            "n_spikes_interpolated": spikes,
+        }
+
+
+def clean_dataset(frames: Mapping[str, pd.DataFrame], cfg: CleanConfig) -> CleanResult:
+    """Every manoeuvre cleaned (`clean_manoeuvre`); an excluded one is logged and reported."""
+    cleaned: dict[str, pd.DataFrame] = {}
+    per_manoeuvre = {}
+    for manoeuvre_id, frame in tqdm(frames.items(), desc="clean"):
+        out, report = clean_manoeuvre(frame, cfg)
+        per_manoeuvre[manoeuvre_id] = report.to_dict()
+        if out is None:
+            log.warning("%s excluded: %s", manoeuvre_id, report.excluded)
+        else:
+            cleaned[manoeuvre_id] = out
+    return CleanResult(cleaned, per_manoeuvre, cfg.sample_rate_hz)
