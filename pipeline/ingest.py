@@ -4,20 +4,60 @@ from __future__ import annotations
 
 import csv
 import logging
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import pandas as pd
+from tqdm import tqdm
 
 from pipeline.clean import CleanConfig
 from pipeline.io.canonical import content_hash
-from pipeline.io.channel_map import ChannelMap
+from pipeline.io.channel_map import ChannelMap, load_channel_map
 from pipeline.io.logs import FORMATS, read_log
 from pipeline.schema import ALL_COLUMNS, TIME, DataError
+from pipeline.settings import SettingsError
 
 log = logging.getLogger(__name__)
 
 CATALOGUE_COLUMNS = ("file", "manoeuvre_id", "type", "esc")
+ON_ERROR = ("fail", "skip")
+
+
+@dataclass(frozen=True)
+class DataSettings:
+    """params.yaml `data:`, the campaign the pipeline runs on (README, "Bring your own logs";
+    read with pipeline.settings.from_params)."""
+
+    simulate: list[str]  # the simulated campaigns dvc.yaml writes; [] for your own logs
+    log_dir: str  # the folder ingest reads
+    channel_map: str  # the channel map file: vendor channel names and units -> canonical
+    catalogue: str  # the catalogue's file name, next to the logs
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.simulate, list):
+            raise SettingsError(
+                f"params.yaml: 'data.simulate' must be a list of campaign names ([] for your "
+                f"own logs), got {self.simulate!r}"
+            )
+
+
+@dataclass(frozen=True)
+class IngestSettings:
+    """params.yaml `ingest:` (read with pipeline.settings.from_params)."""
+
+    sample_rate_hz: float  # the canonical grid
+    despike_fast_channels: bool  # despike channels faster than the grid first (clean's rules)
+    on_error: str  # fail, or skip an unreadable log with a counted warning
+    workers: int  # processes reading logs
+
+    def __post_init__(self) -> None:
+        if self.on_error not in ON_ERROR:
+            raise SettingsError(
+                f"params.yaml: ingest.on_error is '{self.on_error}', not fail or skip"
+            )
+        object.__setattr__(self, "sample_rate_hz", float(self.sample_rate_hz))
+        object.__setattr__(self, "workers", int(self.workers))
 
 
 @dataclass
@@ -259,3 +299,113 @@ def manifest_row(row: pd.Series, frame: pd.DataFrame, rate_hz: float) -> dict:
         "duration_s": len(frame) / rate_hz,
         "content_hash": content_hash(frame),
     }
+
+
+def _ingest_one(job: tuple) -> tuple[str, pd.DataFrame | None, dict, DataError | None]:
+    path, channel_map, rate_hz, despike, max_gap_s, lenient = job
+    try:
+        frame, entry = ingest_file(path, channel_map, rate_hz, despike, max_gap_s, lenient)
+        return path.name, frame, entry, None
+    except DataError as err:  # comes back whole (DataError pickles its fields)
+        return path.name, None, {"error": str(err)}, err
+
+
+@dataclass
+class IngestResult:
+    """What `ingest_campaign` made of a folder of logs: the canonical frames by manoeuvre id,
+    their manifest, and the report (per log, and the warnings)."""
+
+    log_dir: Path
+    n_logs: int
+    frames: dict[str, pd.DataFrame]
+    manifest: pd.DataFrame
+    log_report: IngestReport
+    errors: list[DataError]  # the logs skipped (ingest.on_error: skip)
+
+    @property
+    def n_skipped(self) -> int:
+        return self.n_logs - len(self.frames)
+
+    @property
+    def duration_min(self) -> float:
+        return float(self.manifest["duration_s"].sum() / 60) if self.frames else 0.0
+
+    def spikes(self) -> dict[str, int]:
+        """Samples despiked before resampling, per channel, over every log."""
+        spikes: dict[str, int] = {}
+        for entry in self.log_report.files.values():
+            for column, n in entry.get("spikes_before_resampling", {}).items():
+                spikes[column] = spikes.get(column, 0) + n
+        return spikes
+
+    def report(self) -> dict:
+        """reports/ingest.json."""
+        return {
+            "n_logs": self.n_logs,
+            "n_ingested": len(self.frames),
+            "n_skipped": self.n_skipped,
+            "spikes_before_resampling": self.spikes(),
+            "warnings": self.log_report.warnings,
+            "files": self.log_report.files,
+        }
+
+    def nothing_ingested(self, report_path: str | Path) -> DataError:
+        """The error for a campaign whose every log was skipped."""
+        return DataError(
+            str(self.log_dir),
+            None,
+            f"nothing ingested: all {self.n_logs} logs skipped (ingest.on_error: skip), e.g. "
+            f"{self.errors[0]}; every reason is in {report_path}",
+        )
+
+    def metrics(self) -> dict[str, float]:
+        return {
+            "n_manoeuvres": len(self.frames),
+            "n_skipped": self.n_skipped,
+            "n_spikes_before_resampling": sum(self.spikes().values()),
+            "duration_min": self.duration_min,
+            "n_warnings": len(self.log_report.warnings),
+        }
+
+
+def ingest_campaign(
+    data: DataSettings, settings: IngestSettings, clean: CleanConfig
+) -> IngestResult:
+    """Every log of `data.log_dir` that its catalogue lists (or not: type 'unknown'), mapped by
+    `data.channel_map`, on the canonical grid, read by `settings.workers` processes. A log that
+    cannot be read is an error (`settings.on_error: fail`) or skipped with a warning (`skip`,
+    which also repairs what it can, each repair a warning). Channels logged faster than the
+    grid are despiked at their own rate with `clean`'s thresholds (`despike_fast_channels`); a
+    hole in time longer than `clean.max_gap_s` is left invalid, never interpolated."""
+    log_dir = Path(data.log_dir)
+    channel_map = load_channel_map(data.channel_map)
+    catalogue_path = log_dir / data.catalogue
+    catalogue = read_catalogue(catalogue_path)
+    logs = list_logs(log_dir, data.catalogue)
+    report = IngestReport()
+    rows = match_catalogue(logs, catalogue, str(catalogue_path), report)
+    log.info("ingesting %d logs from %s with %s", len(rows), log_dir, data.channel_map)
+    despike = clean if settings.despike_fast_channels else None
+    rate_hz, lenient = settings.sample_rate_hz, settings.on_error == "skip"
+    max_gap_s = float(clean.max_gap_s)
+    jobs = [(log_dir / f, channel_map, rate_hz, despike, max_gap_s, lenient) for f in rows["file"]]
+    with ProcessPoolExecutor(max_workers=settings.workers) as pool:
+        results = list(
+            tqdm(pool.map(_ingest_one, jobs, chunksize=4), total=len(jobs), desc="ingest")
+        )
+    frames: dict[str, pd.DataFrame] = {}
+    manifest = []
+    errors = []
+    for (_, row), (name, frame, entry, error) in zip(rows.iterrows(), results, strict=True):
+        report.files[name] = entry
+        if error is not None:
+            if settings.on_error == "fail":
+                raise error
+            errors.append(error)
+            report.warn(f"skipped: {error}")
+            continue
+        for message in file_warnings(log_dir / name, entry):
+            report.warn(message)
+        frames[row["manoeuvre_id"]] = frame
+        manifest.append(manifest_row(row, frame, rate_hz))
+    return IngestResult(log_dir, len(rows), frames, pd.DataFrame(manifest), report, errors)
