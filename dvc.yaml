@@ -9,7 +9,7 @@ stages:
   simulate:
     foreach: ${data.simulate}
     do:
-      cmd: ops/python -m stages.simulate ${item}
+      cmd: ops/python -m stages.simulate ${item} --out data/raw/${item}
       deps:
         - pipeline/estimators/catalogue.py
         - pipeline/schema.py
@@ -25,7 +25,7 @@ stages:
         - data/raw/${item}
 
   ingest:
-    cmd: ops/python -m stages.ingest
+    cmd: ops/python -m stages.ingest --out data/canonical --report reports/ingest.json
     deps:
       - ${data.log_dir}
       - ${data.channel_map}
@@ -50,7 +50,10 @@ stages:
           cache: false
 
   clean:
-    cmd: ops/python -m stages.clean
+    cmd: >-
+      ops/python -m stages.clean --canonical data/canonical --out data/clean
+      --report reports/clean.json --dataset reports/dataset.json
+      --plot reports/plots/dataset_beta_ay.png
     deps:
       - data/canonical
       - pipeline/clean.py
@@ -75,7 +78,7 @@ stages:
           cache: false
 
   filter:
-    cmd: ops/python -m stages.filter
+    cmd: ops/python -m stages.filter --clean data/clean --out data/filtered --report reports/filter.json
     deps:
       - data/clean
       - pipeline/estimators/catalogue.py
@@ -94,7 +97,7 @@ stages:
           cache: false
 
   split:
-    cmd: ops/python -m stages.split
+    cmd: ops/python -m stages.split --clean data/clean --out data/split.json
     deps:
       - data/clean
       - pipeline/estimators/catalogue.py
