@@ -14,14 +14,12 @@ from __future__ import annotations
 
 import json
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import pandas as pd
 
 from bench.bench_pipeline import _repro
-from bench.project import scratch_project
+from bench.project import init_repos, scratch_project
 from pipeline.sim.campaign import USER_MIX, write_campaign
 
 CAMPAIGN = Path("data/raw/my_campaign")
@@ -42,9 +40,7 @@ def run() -> dict[str, float]:
         files = write_campaign(
             root / CAMPAIGN, types=USER_MIX, seed=7, forces=False, esc_column="empty", n_workers=2
         )
-        dvc = str(Path(sys.executable).parent / "dvc")
-        subprocess.run(["git", "init", "-q"], cwd=root, check=True)
-        subprocess.run([dvc, "init", "-q"], cwd=root, check=True)
+        init_repos(root)
         total, log = _repro(root)
         manifest = pd.read_parquet(root / "data/clean/manifest.parquet")
         driving = float(manifest["duration_s"].sum())

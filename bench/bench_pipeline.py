@@ -24,7 +24,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from bench.project import scratch_project
+from bench.project import init_repos, scratch_project
 
 
 def _repro(root: Path) -> tuple[float, str]:
@@ -49,10 +49,7 @@ def _repro(root: Path) -> tuple[float, str]:
 def run(noop_repeats: int = 3) -> dict[str, float]:
     root = scratch_project()
     try:
-        subprocess.run(["git", "init", "-q"], cwd=root, check=True)
-        subprocess.run(
-            [str(Path(sys.executable).parent / "dvc"), "init", "-q"], cwd=root, check=True
-        )
+        init_repos(root)
         total, log = _repro(root)
         noop = statistics.median(_repro(root)[0] for _ in range(noop_repeats))
         tune = sum(

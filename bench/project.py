@@ -32,6 +32,15 @@ def scratch_project(overrides: dict | None = None) -> Path:
     return root
 
 
+def init_repos(root: Path) -> None:
+    """git and DVC in a scratch project, with the project's .dvcignore (bytecode and numba's
+    cache stay out of the folder deps, or a second repro would rerun the stages)."""
+    dvc = str(Path(sys.executable).parent / "dvc")
+    subprocess.run(["git", "init", "-q"], cwd=root, check=True)
+    subprocess.run([dvc, "init", "-q"], cwd=root, check=True)
+    shutil.copy2(REPO / ".dvcignore", root / ".dvcignore")
+
+
 def run_stage(root: Path, stage: str, *args: str) -> float:
     """Wall seconds of one stage script run in the scratch project."""
     env = {

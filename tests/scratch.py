@@ -41,9 +41,12 @@ def scratch_project(root: Path, ignore: str = "", link_venv: bool = False) -> Pa
         (root / ".venv").symlink_to(REPO / ".venv")
     apply_profile(str(root / "profiles/tiny.yaml"), root / "params.yaml")
     (root / ".gitignore").write_text("mlflow.db\n__pycache__/\n/studies/\n/.venv\n" + ignore)
+    for cmd in (["git", "init", "-q", "-b", "main"], [DVC, "init", "-q"]):
+        subprocess.run(cmd, cwd=root, check=True, capture_output=True)
+    # after `dvc init`, which writes its own: the project's keeps bytecode and numba's cache out
+    # of the folder deps, which the stages write into while they run
+    shutil.copy2(REPO / ".dvcignore", root / ".dvcignore")
     for cmd in (
-        ["git", "init", "-q", "-b", "main"],
-        [DVC, "init", "-q"],
         ["git", "add", "-A"],
         ["git", "-c", "user.name=t", "-c", "user.email=t@t", "commit", "-q", "-m", "init"],
     ):
