@@ -30,10 +30,12 @@ run: $(STAMP)
 	$(BIN)/dvc repro
 
 ## make test: unit tests plus the end-to-end DAG runs on a tiny profile, a test file per
-## worker (PYTEST_WORKERS, one per core here)
+## worker (PYTEST_WORKERS, one per core here); then, alone, the PostgreSQL tests, whose kill of
+## a worker inside a trial must not race the other worker's load
 PYTEST_WORKERS ?= 2
 test: $(STAMP)
-	$(BIN)/pytest -n $(PYTEST_WORKERS) --dist loadfile
+	$(BIN)/pytest -n $(PYTEST_WORKERS) --dist loadfile -m "not postgres"
+	$(BIN)/pytest -m postgres
 
 ## make bench: the benchmark scripts; figures in reports/bench.json
 bench: $(STAMP)
