@@ -8,7 +8,7 @@ import json
 import logging
 import shutil
 import sys
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -177,3 +177,25 @@ def write_not_applicable(
     with tracking.stage_run(stage, {"estimator": name}, estimator=name):
         tracking.set_tag("not_applicable", reason)
     return 0
+
+
+def not_applicable_here(
+    stage: str,
+    name: str,
+    subsets: Mapping[str, Sequence[Any]],
+    args: argparse.Namespace,
+    log: logging.Logger,
+) -> int | None:
+    """The one check of a study stage before its work: None when `name` can be built on these
+    subsets (frames per subset), else its outputs (args.model, args.report, args.study) say why
+    it cannot (write_not_applicable) and the stage's exit code is returned. The catalogue says
+    which estimators need the wheel forces."""
+    from pipeline.estimators.catalogue import entry
+    from pipeline.schema import tyre_forces_missing
+
+    if not entry(name).needs_tyre_forces:
+        return None
+    reason = tyre_forces_missing(subsets)
+    if reason is None:
+        return None
+    return write_not_applicable(stage, name, reason, args.model, args.report, args.study, log)

@@ -15,20 +15,20 @@ from pipeline import tracking
 from pipeline.estimators.filters import load_filter
 from pipeline.estimators.hybrids import COMBINATIONS, hybrid_variant
 from pipeline.io.canonical import read_dataset, read_split
-from pipeline.schema import DataError, tyre_forces_missing
+from pipeline.schema import DataError
 from pipeline.settings import from_params
 from pipeline.signal import LowPass
 from pipeline.tuning.hybrid import HybridSettings, build_hybrid, searched_networks
 from pipeline.tuning.search import SearchSettings
 from stages.common import (
     load_params,
+    not_applicable_here,
     parse_study_args,
     run_stage,
     seed_of,
     setup_logging,
     study_parser,
     write_json,
-    write_not_applicable,
 )
 
 PATHS = {
@@ -58,11 +58,9 @@ def main(argv: list[str] | None = None) -> int:
 
     split = read_split(args.split)
     clean = {k: read_dataset(args.clean, split[k]) for k in ("train", "val")}
-    missing = tyre_forces_missing({k: [m.data for m in v] for k, v in clean.items()})
-    if combo.tyre and missing:
-        return write_not_applicable(
-            "hybrid", name, missing, args.model, args.report, args.study, log
-        )
+    subsets = {k: [m.data for m in v] for k, v in clean.items()}
+    if (code := not_applicable_here("hybrid", name, subsets, args, log)) is not None:
+        return code
     filter_path = args.filters / f"{combo.filter_name}.json"
     if not filter_path.exists():
         raise DataError(

@@ -13,21 +13,20 @@ from __future__ import annotations
 import dataclasses
 
 from pipeline import tracking
-from pipeline.estimators.networks import VARIANTS, variant
+from pipeline.estimators.networks import VARIANTS
 from pipeline.io.canonical import read_dataset, read_split
-from pipeline.schema import tyre_forces_missing
 from pipeline.settings import from_params
 from pipeline.signal import LowPass
 from pipeline.tuning.search import SearchSettings, model_example, search_network
 from stages.common import (
     load_params,
+    not_applicable_here,
     parse_study_args,
     run_stage,
     seed_of,
     setup_logging,
     study_parser,
     write_json,
-    write_not_applicable,
 )
 
 PATHS = {
@@ -53,11 +52,10 @@ def main(argv: list[str] | None = None) -> int:
     split = read_split(args.split)
     train = [m.data for m in read_dataset(args.data, split["train"])]
     val = [m.data for m in read_dataset(args.data, split["val"])]
-    missing = tyre_forces_missing({"train": train, "val": val})
-    if variant(name).needs_tyre_forces and missing:
-        return write_not_applicable(
-            "search", name, missing, args.model, args.report, args.study, log
-        )
+    if (
+        code := not_applicable_here("search", name, {"train": train, "val": val}, args, log)
+    ) is not None:
+        return code
 
     run_params = {"estimator": name, "seed": seed, "filter": lowpass.to_dict()}
     run_params |= tracking.settings_params(settings, drop=("budgets",))  # only the one in use

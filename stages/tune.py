@@ -16,19 +16,19 @@ import time
 from pipeline import tracking
 from pipeline.estimators.filters import KINDS, save_filter
 from pipeline.io.canonical import read_frames, read_split
-from pipeline.schema import DataError, tyre_forces_missing
+from pipeline.schema import DataError
 from pipeline.settings import from_params
 from pipeline.tuning.tune import TuneSettings, tune_filter
 from pipeline.vehicle import Vehicle
 from stages.common import (
     load_params,
+    not_applicable_here,
     parse_study_args,
     run_stage,
     seed_of,
     setup_logging,
     study_parser,
     write_json,
-    write_not_applicable,
 )
 
 PATHS = {
@@ -55,9 +55,9 @@ def main(argv: list[str] | None = None) -> int:
     split = read_split(args.split)
     train = read_frames(args.data, split["train"])
     val = read_frames(args.data, split["val"])
-    missing = tyre_forces_missing({"train": [*train.values()], "val": [*val.values()]})
-    if KINDS[name].tyre and missing:
-        return write_not_applicable("tune", name, missing, args.model, args.report, args.study, log)
+    subsets = {"train": [*train.values()], "val": [*val.values()]}
+    if (code := not_applicable_here("tune", name, subsets, args, log)) is not None:
+        return code
     if not args.vehicle.exists():
         raise DataError(str(args.vehicle), None, "no identified tyre (run the identify stage)")
     vehicle_blob = json.loads(args.vehicle.read_text())
