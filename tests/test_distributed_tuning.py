@@ -108,10 +108,12 @@ def test_three_workers_one_killed_share_one_study(workdir):
 
     with scratch_database() as url:
         workers = [_tune(workdir, "--storage", url, "--worker") for _ in range(3)]
-        # kill one worker while it is inside a trial: each trial names the process running it
+        # kill one worker while it is inside a trial: each trial names the process running it.
+        # A trial seen RUNNING may be told before a signal lands, so the victim is stopped
+        # first and the trial checked again while it cannot move
         victim = f"{socket.gethostname()}:{workers[0].pid}"
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline:
+
+        def victim_in_trial() -> bool:
             studies = _studies(url) if _has_tables(url) else {}
             running = [
                 t
@@ -119,8 +121,20 @@ def test_three_workers_one_killed_share_one_study(workdir):
                 for t in s.get_trials(states=(TrialState.RUNNING,))
                 if t.user_attrs.get("worker") == victim
             ]
-            if running and sum(is_evaluation(t) for s in studies.values() for t in s.trials) >= 4:
-                break
+            return bool(running) and (
+                sum(is_evaluation(t) for s in studies.values() for t in s.trials) >= 4
+            )
+
+        deadline = time.monotonic() + 120
+        while True:
+            assert time.monotonic() < deadline, "the victim was never caught inside a trial"
+            assert workers[0].poll() is None, "the victim finished before it was caught"
+            if victim_in_trial():
+                workers[0].send_signal(signal.SIGSTOP)
+                time.sleep(0.5)  # statements it had already sent land first
+                if victim_in_trial():
+                    break
+                workers[0].send_signal(signal.SIGCONT)
             time.sleep(0.05)
         workers[0].send_signal(signal.SIGKILL)
         workers[0].wait()
