@@ -263,6 +263,7 @@ stages:
       - pipeline/io/canonical.py
       - pipeline/kpi.py
       - pipeline/reporting
+      - pipeline/robust.py
       - pipeline/schema.py
       - pipeline/scoring.py
       - pipeline/settings.py
@@ -280,6 +281,8 @@ stages:
       - reports/findings.md:
           cache: false
       - reports/kpi_details.json:
+          cache: false
+      - reports/power.json:
           cache: false
       - reports/per_manoeuvre.csv:
           cache: false

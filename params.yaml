@@ -168,3 +168,5 @@ evaluate:
   hist_bin_deg: 0.25          # Fig. 6 and 8
   interval_confidence: 0.95   # the Gaussian interval whose coverage and width are reported
   min_test_manoeuvres: 10     # below this, findings.md decides no claim (the tables still show the values)
+  equivalence_pct: 5.0        # an improvement interval within +- this is "equivalent" (findings.md)
+  power: 0.8                  # reports/power.json: the smallest difference found with this power

@@ -8,8 +8,10 @@ kept. Every removed or replaced sample is counted per channel and reason.
 
 A spike is a sample whose deviation from a moving median exceeds n_sigma robust standard
 deviations (Hampel rule, MAD scaled by 1.4826) in a run no longer than `max_spike_s`, and that
-no physically related channel confirms: a limit-handling peak shows in ay, yaw rate, sideslip
-and the lateral tyre forces together, a sensor spike in one channel only.
+no physically related channel confirms: a limit-handling peak shows in ay, yaw rate, steering
+and the lateral tyre forces together, a sensor spike in one channel only. Only input channels
+confirm an input's peak: the reference sideslip, which a deployed estimator never has, may be
+confirmed by the inputs but never confirms them.
 """
 
 from __future__ import annotations
@@ -38,8 +40,13 @@ _VERTICAL = (*(f"fz_{w}" for w in WHEELS), "ay", "ax")
 
 
 def related_channels(channel: str) -> tuple[str, ...]:
+    """The channels whose deviations confirm `channel`'s as real dynamics."""
     groups = [g for g in (_LATERAL, _LONGITUDINAL, _VERTICAL) if channel in g]
-    return tuple(dict.fromkeys(c for g in groups for c in g if c != channel))
+    return tuple(
+        dict.fromkeys(c for g in groups for c in g if c not in (channel, REFERENCE))
+        if channel != REFERENCE
+        else dict.fromkeys(c for g in groups for c in g if c != channel)
+    )
 
 
 @dataclass(frozen=True)

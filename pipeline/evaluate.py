@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from pipeline import kpi, schema
+from pipeline import kpi, robust, schema
 from pipeline.estimators import catalogue
 from pipeline.reporting import claims, figures, findings, tables
 from pipeline.schema import DataError, Manoeuvre
@@ -41,6 +41,8 @@ class EvaluateSettings:
     hist_bin_deg: float  # Figs. 6 and 8
     interval_confidence: float  # the Gaussian interval whose coverage and width are reported
     min_test_manoeuvres: int  # below it findings.md decides no claim
+    equivalence_pct: float  # an interval of the improvement within +- this: "equivalent"
+    power: float  # of the minimum detectable differences in reports/power.json
 
     def __post_init__(self) -> None:
         unknown = [name for name in self.estimators if name not in catalogue.CATALOGUE]
@@ -57,15 +59,17 @@ class EvaluateSettings:
             "hist_bin_deg": float(self.hist_bin_deg),
             "interval_confidence": float(self.interval_confidence),
             "min_test_manoeuvres": int(self.min_test_manoeuvres),
+            "equivalence_pct": float(self.equivalence_pct),
+            "power": float(self.power),
         }
         for key, value in coerced.items():
             object.__setattr__(self, key, value)
-        for key in ("confidence", "interval_confidence"):
+        for key in ("confidence", "interval_confidence", "power"):
             if not 0.0 < getattr(self, key) < 1.0:
                 raise SettingsError(
                     f"params.yaml: evaluate.{key} must lie in (0, 1), got {getattr(self, key)}"
                 )
-        for key in ("ay_nl", "hist_bin_deg", "bootstrap_resamples"):
+        for key in ("ay_nl", "hist_bin_deg", "bootstrap_resamples", "equivalence_pct"):
             if not getattr(self, key) > 0:
                 raise SettingsError(f"params.yaml: evaluate.{key} must be > 0")
 
@@ -129,7 +133,13 @@ class EvaluationResult:
             claims=which,
             min_manoeuvres=self.settings.min_test_manoeuvres,
             skipped=self.skipped,
+            margin_pct=self.settings.equivalence_pct,
         )
+
+    def power(self) -> dict[str, Any]:
+        """reports/power.json: per contrast (and interaction) of the paper, the test set's
+        size and the minimum improvement detectable at `power` (mean over manoeuvres, %)."""
+        return kpi.power_table(self.summary, self.settings.power)
 
     def details(self, plot_files: Sequence[str]) -> dict[str, Any]:
         """reports/kpi_details.json, given where the figures were written."""
@@ -140,6 +150,7 @@ class EvaluationResult:
             "uncertainty": self.uncertainty,
             "interval_confidence": self.settings.interval_confidence,
             "skipped": self.skipped,
+            "robust": robust.robust_summary(self.per_manoeuvre, self.summary),
             "plots": self.plots.summary(plot_files),
             "ay_nl": self.settings.ay_nl,
             "n_manoeuvres_nl": self.n_manoeuvres_nl,
@@ -148,13 +159,17 @@ class EvaluationResult:
 
     def kpi_tables_markdown(self) -> str:
         """reports/kpi_tables.md."""
-        return tables.kpi_tables_markdown(
-            self.summary,
-            self.skipped,
-            self.n_manoeuvres_nl,
-            self.uncertainty,
-            self.settings.interval_confidence,
-            self.settings.ay_nl,
+        return (
+            tables.kpi_tables_markdown(
+                self.summary,
+                self.skipped,
+                self.n_manoeuvres_nl,
+                self.uncertainty,
+                self.settings.interval_confidence,
+                self.settings.ay_nl,
+            )
+            + "\n"
+            + tables.robust_tables_markdown(self.per_manoeuvre, self.summary)
         )
 
     def findings_markdown(self) -> str:
@@ -166,6 +181,8 @@ class EvaluationResult:
             self.uncertainty,
             min_manoeuvres=self.settings.min_test_manoeuvres,
             interval_confidence=self.settings.interval_confidence,
+            margin_pct=self.settings.equivalence_pct,
+            power=self.settings.power,
         )
 
     def estimator_metrics(self, name: str) -> dict[str, float]:
@@ -223,7 +240,7 @@ def evaluate_estimators(
         "confidence": settings.confidence,
         "seed": seed,
     }
-    summary = kpi.summarise(scored.per_manoeuvre, **bootstrap)
+    summary = kpi.summarise(scored.per_manoeuvre, **bootstrap, power=settings.power)
     uncertainty = kpi.summarise_uncertainty(scored.per_manoeuvre, **bootstrap)
     n_nl = int((scored.per_manoeuvre.groupby("manoeuvre_id")["n_nl"].max() > 0).sum())
     plots = figures.plot_set(scored.predictions, manoeuvres, settings.hist_bin_deg)

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -159,6 +160,13 @@ class Interval:
 
     def as_dict(self) -> dict[str, float]:
         return {"value": self.value, "lo": self.lo, "hi": self.hi}
+
+
+def minimum_detectable(replicates: np.ndarray, z_sum: float) -> float:
+    """The minimum detectable effect: z_sum (= z of the two-sided confidence + z of the power)
+    times the standard error, here the spread of the paired bootstrap replicates."""
+    finite = replicates[np.isfinite(replicates)]
+    return float(z_sum * np.std(finite, ddof=1)) if finite.size > 1 else float("nan")
 
 
 def _interval(point: float, replicates: np.ndarray, confidence: float) -> Interval:
@@ -315,6 +323,7 @@ def summarise(
     n_resamples: int = 2000,
     confidence: float = 0.95,
     seed: int = 0,
+    power: float = 0.8,
 ) -> KpiSummary:
     """Aggregates, bootstrap intervals and paired contrasts from the per-manoeuvre table.
 
@@ -322,11 +331,14 @@ def summarise(
     is better) and ``improvement_pct`` = (baseline - candidate) / baseline * 100, the form of
     the percentages in the paper's section 4.3. Interactions are differences of two contrasts'
     improvement_pct, in percentage points, e.g. how much more tyre forces help the EKF than
-    the UKF.
+    the UKF. Each contrast and interaction also carries ``mde_pct``: the smallest true
+    improvement (or difference, in points) that this test set detects with probability
+    ``power`` at the intervals' confidence, (z_conf + z_power) * the bootstrap standard error.
     """
     arrays = KpiArrays.from_table(per_manoeuvre)
     if contrasts is None:
         contrasts = paper_contrasts(arrays.estimators)
+    detectable = z_value(confidence) + z_value(2.0 * power - 1.0)
     point = _aggregate(arrays.values, np.ones((1, len(arrays.manoeuvres))))
     counts = bootstrap_counts(len(arrays.manoeuvres), n_resamples, seed)
     reps = _aggregate(arrays.values, counts)
@@ -375,6 +387,7 @@ def summarise(
                     "baseline_value": float(base_pt[0]),
                     "diff": diff.as_dict(),
                     "improvement_pct": _interval(pct_pt, pct_rep, confidence).as_dict(),
+                    "mde_pct": minimum_detectable(pct_rep, detectable),
                 }
             entry[agg] = by_kpi
         contrast_out[contrast.name] = entry
@@ -391,9 +404,10 @@ def summarise(
             for kpi in KPIS:
                 first_pt, first_rep = pct_replicates[(interaction.first, agg, kpi)]
                 second_pt, second_rep = pct_replicates[(interaction.second, agg, kpi)]
-                by_kpi[kpi] = _interval(
-                    first_pt - second_pt, first_rep - second_rep, confidence
-                ).as_dict()
+                by_kpi[kpi] = {
+                    **_interval(first_pt - second_pt, first_rep - second_rep, confidence).as_dict(),
+                    "mde_pct": minimum_detectable(first_rep - second_rep, detectable),
+                }
             entry[agg] = by_kpi
         interaction_out[interaction.name] = entry
 
@@ -407,6 +421,26 @@ def summarise(
         confidence,
         seed,
     )
+
+
+def power_table(summary: KpiSummary, power: float) -> dict[str, Any]:
+    """Per contrast and interaction: n test manoeuvres and the minimum detectable improvement
+    (%, or points for interactions) of each KPI's mean over manoeuvres, at `power`."""
+    n = len(summary.manoeuvres)
+
+    def entry(by_kpi: Mapping[str, Mapping[str, float]]) -> dict[str, Any]:
+        return {
+            "n": n,
+            "mde_pct": {k: by_kpi[k].get("mde_pct", float("nan")) for k in KPIS},
+        }
+
+    return {
+        "power": power,
+        "confidence": summary.confidence,
+        "unit": "percent of the baseline's KPI (interactions: percentage points)",
+        "contrasts": {name: entry(c["mean"]) for name, c in summary.contrasts.items()},
+        "interactions": {name: entry(c["mean"]) for name, c in summary.interactions.items()},
+    }
 
 
 # --------------------------------------------------------------------------------------------

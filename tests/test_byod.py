@@ -148,7 +148,7 @@ def test_tyre_variants_are_not_applicable_everywhere(project):
     assert NO_TYRE_FORCES in tables and NO_TYRE_FORCES in findings
     assert "**not applicable**" in findings  # the tyre-force claims
     # 12 manoeuvres of one type: a test set of 1-2, below evaluate.min_test_manoeuvres
-    assert "too few test manoeuvres to decide" in findings
+    assert "too few test manoeuvres" in findings
 
 
 @pytest.mark.slow

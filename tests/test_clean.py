@@ -94,3 +94,30 @@ def test_clean_data_passes_unchanged():
     out, report = clean_manoeuvre(frame, CleanConfig())
     assert report.removed == {}
     pd.testing.assert_frame_equal(out, frame)
+
+
+def test_the_reference_never_confirms_an_input_spike():
+    from pipeline.clean import CleanConfig, find_spikes, related_channels
+    from pipeline.schema import REFERENCE
+
+    assert REFERENCE not in related_channels("ay")
+    assert REFERENCE not in related_channels("yaw_rate")
+    assert "ay" in related_channels(REFERENCE)
+    # a one-sample ay glitch that coincides with a reference glitch: still a spike of ay
+    n = 400
+    t = np.arange(n) / 100.0
+    frame = pd.DataFrame(
+        {
+            "t": t,
+            "vx": np.full(n, 20.0),
+            "ax": np.zeros(n),
+            "ay": np.sin(t),
+            "yaw_rate": 0.05 * np.sin(t),
+            "delta": 0.02 * np.sin(t),
+            REFERENCE: 0.01 * np.sin(t),
+        }
+    )
+    frame.loc[200, "ay"] += 8.0
+    frame.loc[200, REFERENCE] += 0.2
+    spikes = find_spikes(frame, CleanConfig())
+    assert spikes["ay"][200] and spikes["ay"].sum() == 1

@@ -171,6 +171,8 @@ def test_stage_writes_every_report_and_one_mlflow_run_per_estimator(tmp_path, mo
             "hist_bin_deg": 0.25,
             "interval_confidence": 0.95,
             "min_test_manoeuvres": 10,
+            "equivalence_pct": 5.0,
+            "power": 0.8,
         },
     }
     (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
@@ -195,11 +197,11 @@ def test_stage_writes_every_report_and_one_mlflow_run_per_estimator(tmp_path, mo
     findings = (tmp_path / "reports" / "findings.md").read_text()
     assert "UKF outperforms EKF" in findings
     # 6 test manoeuvres, fewer than evaluate.min_test_manoeuvres (10)
-    assert "too few test manoeuvres to decide" in findings.lower()
+    assert "too few test manoeuvres" in findings.lower()
     verdicts = [line for line in findings.splitlines() if line.startswith(("## ", "- "))]
     assert not any(v.endswith(("holds", "holds**", "reversed")) for v in verdicts), verdicts
     assert all(
-        r["overall"] in ("too few test manoeuvres to decide", "not applicable", "not evaluated")
+        r["overall"] in ("too few test manoeuvres", "not applicable", "not evaluated")
         for r in details["findings"]
     )
     for name in ("error_hist.csv", "jturn_limit.csv", "fig5.png", "fig8.png", "fig10.png"):
@@ -229,6 +231,8 @@ def evaluate_settings(**changes) -> evaluate.EvaluateSettings:
         "hist_bin_deg": 0.25,
         "interval_confidence": 0.95,
         "min_test_manoeuvres": 10,
+        "equivalence_pct": 5.0,
+        "power": 0.8,
     }
     return from_params(evaluate.EvaluateSettings, {**values, **changes}, "evaluate")
 
@@ -261,7 +265,7 @@ def test_evaluate_estimators_says_its_own_reports(tmp_path):
     assert result.metrics() == result.summary.metrics()
     details = result.details(["plots/x.csv"])
     assert details["ay_nl"] == 4.5 and details["plots"]["files"] == ["plots/x.csv"]
-    assert details["findings"][0]["overall"] == "too few test manoeuvres to decide"
+    assert details["findings"][0]["overall"] == "too few test manoeuvres"
     ekf = result.estimator_metrics("ekf")
     assert ekf["rmse"] == result.metrics()["ekf"]["rmse"] and ekf["n_manoeuvres"] == 3
     assert all(math.isfinite(v) for v in ekf.values())
@@ -271,6 +275,7 @@ def test_evaluate_estimators_says_its_own_reports(tmp_path):
     assert {p.name for p in written} == {
         "metrics.json",
         "uncertainty.json",
+        "power.json",
         "kpi_details.json",
         "kpi_tables.md",
         "findings.md",

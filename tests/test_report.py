@@ -112,7 +112,11 @@ def test_findings_verdicts_follow_the_sign_and_the_interval(evaluated):
     rnn = results[
         ("IMU only: the RNN is better than the FFNN in the non-linear range", "rnn vs ffnn")
     ]
-    assert rnn["overall"] == "does not hold"  # rnn's errors are larger here
+    # rnn's errors are 0.88 / 0.85 of ffnn's: 3.5 % larger, inside the 5 % margin ...
+    assert rnn["overall"] == "equivalent"
+    # ... and outside a 1 % one
+    strict = claims.check_claims(summary, margin_pct=1.0)
+    rnn = next(r for r in strict if r["source"] == "rnn vs ffnn" and "non-linear" in r["claim"])
     assert all(r["verdict"] == "reversed" for r in rnn["kpis"])
     # the paper's own figures, recomputed from its Tables: UKF vs EKF RMSE_nl is 12.1 %
     nl = next(r for r in ukf["kpis"] if r["kpi"] == "rmse_nl")
@@ -121,15 +125,56 @@ def test_findings_verdicts_follow_the_sign_and_the_interval(evaluated):
     assert "## 1. UKF outperforms EKF on all four KPIs: **holds**" in text
 
 
-def test_verdict_close_and_not_significant():
+def test_verdicts_need_an_interval_that_decides():
     close = claims.Claim("c", "x", ("rmse",), "close")
     assert claims.verdict(close, {"value": 1.0, "lo": -2.0, "hi": 3.0}) == "holds"
-    assert claims.verdict(close, {"value": 1.0, "lo": -9.0, "hi": 9.0}).startswith("consistent")
-    assert claims.verdict(close, {"value": 9.0, "lo": 6.0, "hi": 12.0}) == "does not hold"
+    assert claims.verdict(close, {"value": 1.0, "lo": -9.0, "hi": 9.0}) == (
+        "not decided (point estimate within +-5 %)"
+    )
+    assert claims.verdict(close, {"value": 9.0, "lo": 6.0, "hi": 12.0}) == "reversed"
     better = claims.Claim("b", "x", ("rmse",), "better")
-    assert claims.verdict(better, {"value": 2.0, "lo": -1.0, "hi": 4.0}) == "holds, not significant"
+    # the point estimate alone decides nothing
+    assert claims.verdict(better, {"value": 2.0, "lo": -9.0, "hi": 14.0}) == (
+        "not decided (leans the paper's direction)"
+    )
+    assert claims.verdict(better, {"value": -6.0, "lo": -12.0, "hi": 1.0}) == (
+        "not decided (leans against the paper)"
+    )
+    assert claims.verdict(better, {"value": 8.0, "lo": 6.0, "hi": 10.0}) == "holds"
+    assert claims.verdict(better, {"value": -8.0, "lo": -10.0, "hi": -6.0}) == "reversed"
+    # within the margin: equivalent, even when the interval excludes zero (UKF vs EKF, +0.0 %)
+    assert claims.verdict(better, {"value": 0.01, "lo": 0.001, "hi": 0.02}) == "equivalent"
+    assert claims.verdict(better, {"value": 2.0, "lo": -1.0, "hi": 4.0}) == "equivalent"
+    assert claims.verdict(better, {"value": 2.0, "lo": -1.0, "hi": 4.0}, margin_pct=1.0) == (
+        "not decided (leans the paper's direction)"
+    )
     worse = claims.Claim("w", "x", ("rmse",), "worse")
-    assert claims.verdict(worse, {"value": -2.0, "lo": -4.0, "hi": -1.0}) == "holds"
+    assert claims.verdict(worse, {"value": -8.0, "lo": -10.0, "hi": -6.0}) == "holds"
+    nan = {"value": float("nan"), "lo": float("nan"), "hi": float("nan")}
+    assert claims.verdict(better, nan).startswith("not decided")
+
+
+def test_overall_verdict_names_the_kpis_of_each_word():
+    assert claims._overall(["holds", "holds"], ("rmse", "me")) == "holds"
+    mixed = claims._overall(
+        ["holds", "not decided (leans against the paper)", "equivalent", "holds"],
+        ("rmse", "rmse_nl", "me", "me_nl"),
+    )
+    assert mixed == "holds on rmse, me_nl; equivalent on me; not decided on rmse_nl"
+
+
+def test_minimum_detectable_difference_scales_with_the_spread(evaluated):
+    _, _, summary = evaluated
+    power = kpi.power_table(summary, 0.8)
+    ukf = power["contrasts"]["ukf vs ekf"]
+    assert ukf["n"] == len(summary.manoeuvres)
+    # ukf is 0.92 x ekf on every sample: every resample gives 8 %, nothing to detect
+    assert ukf["mde_pct"]["rmse"] == pytest.approx(0.0, abs=1e-9)
+    # the oracle: (z_0.975 + z_0.8) x the bootstrap standard error
+    reps = np.array([1.0, 3.0, 5.0, 7.0])
+    assert kpi.minimum_detectable(reps, 1.959964 + 0.841621) == pytest.approx(
+        2.801585 * np.std(reps, ddof=1), rel=1e-6
+    )
 
 
 def test_error_histogram_has_quarter_degree_bins_with_an_edge_at_zero():
@@ -219,7 +264,7 @@ def test_table3_sets_each_hybrid_against_the_best_others_and_the_interval_table(
     assert hybrid_row.endswith("underconfident |") and tyre_row.endswith("overconfident |")
     text = findings.findings_markdown(summary, {}, (), uncertainty)
     assert "Hybrid beats every other estimator on all four KPIs: **holds**" in text
-    assert "Hybrid Tyre beats every other estimator on all four KPIs: **does not hold**" in text
+    assert "Hybrid Tyre beats every other estimator on all four KPIs: **reversed**" in text
     assert "# Uncertainty" in text and "Hybrid Tyre (construction)" in text
 
 

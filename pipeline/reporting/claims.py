@@ -134,39 +134,62 @@ HYBRID_CLAIMS = (
 )
 
 
-def verdict(claim: Claim, interval: Mapping[str, float]) -> str:
-    """holds / holds, not significant / reversed / reversed, not significant (for "close":
-    holds / consistent / does not hold)."""
+# the verdict words: an interval over manoeuvres decides, the point estimate alone never does
+HOLDS = "holds"
+REVERSED = "reversed"
+EQUIVALENT = "equivalent"
+NOT_DECIDED = "not decided"
+TOO_FEW = "too few test manoeuvres"
+VERDICTS = (HOLDS, REVERSED, EQUIVALENT, NOT_DECIDED, TOO_FEW)
+
+
+def verdict(claim: Claim, interval: Mapping[str, float], margin_pct: float = CLOSE_PCT) -> str:
+    """One of VERDICTS for one KPI, from the paired bootstrap interval of the improvement.
+
+    Contrasts and interactions: "equivalent" when the whole interval lies within +-margin_pct
+    (a difference too small to matter, significant or not); else "holds" / "reversed" when it
+    excludes zero in / against the paper's direction; else "not decided", with the direction
+    the point estimate leans to. A "close" claim holds when the interval lies within the
+    margin and is reversed when it lies wholly outside it."""
     value, lo, hi = interval["value"], interval["lo"], interval["hi"]
-    if not math.isfinite(value):
-        return "not measurable"
+    if not (math.isfinite(value) and math.isfinite(lo) and math.isfinite(hi)):
+        return f"{NOT_DECIDED} (not measurable)"
+    within = -margin_pct <= lo and hi <= margin_pct
     if claim.direction == "close":
-        if -CLOSE_PCT <= lo and hi <= CLOSE_PCT:
-            return "holds"
-        return "consistent, not significant" if abs(value) <= CLOSE_PCT else "does not hold"
+        if within:
+            return HOLDS
+        if lo > margin_pct or hi < -margin_pct:
+            return REVERSED
+        lean = "within" if abs(value) <= margin_pct else "outside"
+        return f"{NOT_DECIDED} (point estimate {lean} +-{margin_pct:g} %)"
+    if within:
+        return EQUIVALENT
     # on improvement_pct (contrasts) or its difference (interactions): > 0 is "candidate better"
     sign = -1.0 if claim.direction == "worse" else 1.0
     value, lo, hi = sign * value, *sorted((sign * lo, sign * hi))
-    if value > 0:
-        return "holds" if lo > 0 else "holds, not significant"
-    return "reversed" if hi < 0 else "reversed, not significant"
+    if lo > 0:
+        return HOLDS
+    if hi < 0:
+        return REVERSED
+    lean = "the paper's direction" if value > 0 else "against the paper"
+    return f"{NOT_DECIDED} (leans {lean})"
 
 
-def _overall(verdicts: Sequence[str]) -> str:
+def _word(v: str) -> str:
+    return NOT_DECIDED if v.startswith(NOT_DECIDED) else v
+
+
+def _overall(verdicts: Sequence[str], kpis: Sequence[str] = ()) -> str:
+    """One verdict word when every KPI has it; else each word with the KPIs it holds for."""
     if not verdicts:
         return "not evaluated"
-    if all(v == TOO_FEW for v in verdicts):
-        return TOO_FEW
-    if all(v == "holds" for v in verdicts):
-        return "holds"
-    if all(v.startswith(("holds", "consistent")) for v in verdicts):
-        return "same direction, not significant on every KPI"
-    if any(v.startswith(("holds", "consistent")) for v in verdicts):
-        return "partly holds"
-    return "does not hold"
-
-
-TOO_FEW = "too few test manoeuvres to decide"
+    words = [_word(v) for v in verdicts]
+    if len(set(words)) == 1:
+        return words[0]
+    by_word: dict[str, list[str]] = {}
+    for i, w in enumerate(words):
+        by_word.setdefault(w, []).append(kpis[i] if i < len(kpis) else str(i))
+    return "; ".join(f"{w} on {', '.join(by_word[w])}" for w in VERDICTS if w in by_word)
 
 
 def _not_run(claim: Claim, skipped: Mapping[str, str]) -> dict[str, object]:
@@ -188,10 +211,11 @@ def check_claims(
     claims: Sequence[Claim] = CLAIMS,
     min_manoeuvres: int = 0,
     skipped: Mapping[str, str] | None = None,
+    margin_pct: float = CLOSE_PCT,
 ) -> list[dict[str, object]]:
     """Each claim with per-KPI numbers, the paper's own figure, and a verdict. Below
     `min_manoeuvres` test manoeuvres the bootstrap interval means little: the numbers stay,
-    the verdict is TOO_FEW."""
+    the verdict is TOO_FEW. `margin_pct` is the equivalence margin (evaluate.equivalence_pct)."""
     too_few = len(summary.manoeuvres) < min_manoeuvres
     out = []
     for claim in claims:
@@ -227,7 +251,7 @@ def check_claims(
                     "kpi": kpi,
                     "pct": interval,
                     "paper_pct": paper,
-                    "verdict": TOO_FEW if too_few else verdict(claim, interval),
+                    "verdict": TOO_FEW if too_few else verdict(claim, interval, margin_pct),
                     **detail,
                 }
             )
@@ -237,7 +261,7 @@ def check_claims(
                 "source": claim.source,
                 "direction": claim.direction,
                 "kpis": rows,
-                "overall": _overall([r["verdict"] for r in rows]),
+                "overall": _overall([r["verdict"] for r in rows], claim.kpis),
             }
         )
     return out

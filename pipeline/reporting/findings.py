@@ -14,7 +14,11 @@ from pipeline.reporting.paper import KPI_LABELS, label, uncertainty_source
 def _fmt_pct(interval: Mapping[str, float]) -> str:
     if not math.isfinite(interval["lo"]):
         return f"{interval['value']:+.1f} %"
-    return f"{interval['value']:+.1f} % [{interval['lo']:+.1f}, {interval['hi']:+.1f}]"
+    text = f"{interval['value']:+.1f} % [{interval['lo']:+.1f}, {interval['hi']:+.1f}]"
+    mde = interval.get("mde_pct")
+    if mde is not None and math.isfinite(mde):
+        text += f", detectable {mde:.1f} %"
+    return text
 
 
 def _claim_lines(n: int, result: Mapping[str, object]) -> list[str]:
@@ -39,7 +43,7 @@ def _claim_lines(n: int, result: Mapping[str, object]) -> list[str]:
         else:
             lines.append(
                 f"- {kpi_label}: {row['first_pct']:+.1f} % vs {row['second_pct']:+.1f} %, "
-                f"difference {_fmt_pct(row['pct']).replace('%', 'points', 1)}"
+                f"difference {_fmt_pct(row['pct']).replace(' %', ' points')}"
                 f"{paper_txt.replace('%', 'points')}: {row['verdict']}"
             )
     lines.append("")
@@ -74,6 +78,9 @@ def findings_markdown(
     uncertainty: Mapping[str, Mapping[str, object]] | None = None,
     min_manoeuvres: int = 0,
     interval_confidence: float = 0.95,
+    margin_pct: float = CLOSE_PCT,
+    power: float = 0.8,
+    budget: Sequence[str] = (),
 ) -> str:
     """reports/findings.md: each conclusion of the paper, whether it holds here, with numbers;
     the hybrids' goal and the honesty of every estimator's uncertainty when available."""
@@ -84,15 +91,23 @@ def findings_markdown(
         f"Test set of {len(summary.manoeuvres)} manoeuvres, KPIs as the mean over manoeuvres "
         f"(deg). Improvement = (baseline - candidate) / baseline, positive when the candidate "
         f"is better, the form of the paper's percentages; [{conf} % paired bootstrap interval "
-        f"over manoeuvres]. 'holds' means the interval excludes zero in the paper's direction; "
-        f"'not significant' means the point estimate agrees but the interval includes zero. A "
-        f"group (data-driven, model-based) is represented by its best estimator on each KPI, "
-        f"chosen anew in every resample. 'Close' means within +-{CLOSE_PCT:.0f} %. The paper's "
+        f"over manoeuvres]. Verdicts: 'holds' / 'reversed' when the interval excludes zero in "
+        f"/ against the paper's direction; 'equivalent' when the whole interval lies within "
+        f"+-{margin_pct:g} % (evaluate.equivalence_pct); 'not decided' otherwise, with the "
+        f"direction the point estimate leans to; '{TOO_FEW}' below {min_manoeuvres} "
+        f"(evaluate.min_test_manoeuvres). 'Detectable' is the smallest true improvement this "
+        f"test set finds with {100 * power:.0f} % power (reports/power.json): a 'not decided' "
+        f"with a large detectable difference says the test set is too small, not that the "
+        f"estimators are alike. A group (data-driven, model-based) is represented by its best "
+        f"estimator on each KPI, chosen anew in every resample. 'Close' claims hold when the "
+        f"interval lies within +-{margin_pct:g} %. The paper's "
         f"figures are recomputed from its Tables 1 and 2; its text quotes a few that differ "
         f"(UKF vs EKF: 12.1 % on RMSE_nl and 21.8 % on ME_nl, where the tables give 13.0 % and "
         f"16.0 %).",
         "",
     ]
+    if budget:
+        lines += ["What these numbers rest on:", "", *[f"- {b}" for b in budget], ""]
     if len(summary.manoeuvres) < min_manoeuvres:
         lines += [
             f"**{TOO_FEW.capitalize()}**: {len(summary.manoeuvres)} test manoeuvres, fewer than "
@@ -101,13 +116,20 @@ def findings_markdown(
             "",
         ]
     for n, result in enumerate(
-        check_claims(summary, min_manoeuvres=min_manoeuvres, skipped=skipped), start=1
+        check_claims(
+            summary, min_manoeuvres=min_manoeuvres, skipped=skipped, margin_pct=margin_pct
+        ),
+        start=1,
     ):
         lines += _claim_lines(n, result)
     hybrid_results = [
         r
         for r in check_claims(
-            summary, claims=HYBRID_CLAIMS, min_manoeuvres=min_manoeuvres, skipped=skipped
+            summary,
+            claims=HYBRID_CLAIMS,
+            min_manoeuvres=min_manoeuvres,
+            skipped=skipped,
+            margin_pct=margin_pct,
         )
         if r["overall"] not in ("not evaluated", "not applicable")
     ]
