@@ -293,6 +293,8 @@ stages:
           cache: false
       - reports/uncertainty.json:
           cache: false
+      - reports/metrics_powered.json:
+          cache: false
 
 plots:
   - Fig6/8 sideslip error distribution:

@@ -36,6 +36,9 @@ simulate:             # the built-in synthetic proving ground (pipeline/sim)
   mu_spread: 0.05                 # mu uniform in mu_mean +- mu_spread
   step_s: 0.0025                  # RK4 step; halving it changes beta by < 1e-6 deg
   n_workers: 2
+  # an independent test campaign (same vehicle, sensors and type mix, its own seed) that only
+  # evaluate reads: 5x the paper's 23-manoeuvre test composition; 0: none
+  powered_test_manoeuvres: 115
 
 ingest:
   sample_rate_hz: 100.0

@@ -97,6 +97,8 @@ class EvaluationResult:
     uncertainty: dict[str, dict[str, Any]]
     n_manoeuvres_nl: int  # test manoeuvres with samples in the non-linear range
     plots: figures.PlotSet
+    # the same estimators on the held-out powered test campaign, where the data has one
+    powered: EvaluationResult | None = None
 
     @property
     def estimators(self) -> tuple[str, ...]:
@@ -137,9 +139,21 @@ class EvaluationResult:
         )
 
     def power(self) -> dict[str, Any]:
-        """reports/power.json: per contrast (and interaction) of the paper, the test set's
-        size and the minimum improvement detectable at `power` (mean over manoeuvres, %)."""
-        return kpi.power_table(self.summary, self.settings.power)
+        """reports/power.json: per test set (the split's test set; the powered test campaign,
+        null without one) and contrast (and interaction) of the paper, the set's size and the
+        minimum improvement detectable at `power` (mean over manoeuvres, %)."""
+        powered = self.powered
+        return {
+            "test": kpi.power_table(self.summary, self.settings.power),
+            schema.POWERED_TEST: (
+                kpi.power_table(powered.summary, self.settings.power) if powered else None
+            ),
+        }
+
+    def metrics_powered(self) -> dict[str, dict[str, float]]:
+        """reports/metrics_powered.json: metrics.json's schema on the powered test campaign
+        (empty without one)."""
+        return self.powered.metrics() if self.powered else {}
 
     def details(self, plot_files: Sequence[str]) -> dict[str, Any]:
         """reports/kpi_details.json, given where the figures were written."""
@@ -158,19 +172,19 @@ class EvaluationResult:
         }
 
     def kpi_tables_markdown(self) -> str:
-        """reports/kpi_tables.md."""
-        return (
-            tables.kpi_tables_markdown(
-                self.summary,
-                self.skipped,
-                self.n_manoeuvres_nl,
-                self.uncertainty,
-                self.settings.interval_confidence,
-                self.settings.ay_nl,
-            )
-            + "\n"
-            + tables.robust_tables_markdown(self.per_manoeuvre, self.summary)
+        """reports/kpi_tables.md: the paper's tables, the powered test campaign's beside them
+        where there is one, then the robust summaries."""
+        text = tables.kpi_tables_markdown(
+            self.summary,
+            self.skipped,
+            self.n_manoeuvres_nl,
+            self.uncertainty,
+            self.settings.interval_confidence,
+            self.settings.ay_nl,
         )
+        if self.powered:
+            text += "\n" + tables.side_by_side_markdown(self.summary, self.powered.summary)
+        return text + "\n" + tables.robust_tables_markdown(self.per_manoeuvre, self.summary)
 
     def findings_markdown(self) -> str:
         """reports/findings.md."""
@@ -183,6 +197,7 @@ class EvaluationResult:
             interval_confidence=self.settings.interval_confidence,
             margin_pct=self.settings.equivalence_pct,
             power=self.settings.power,
+            powered=self.powered.summary if self.powered else None,
         )
 
     def estimator_metrics(self, name: str) -> dict[str, float]:
@@ -209,6 +224,7 @@ def evaluate_estimators(
     settings: EvaluateSettings,
     seed: int,
     progress: bool = True,
+    draw_plots: bool = True,
 ) -> EvaluationResult:
     """The selected estimators that can run on these (test) manoeuvres, scored, summarised
     with bootstrap intervals over manoeuvres (seeded), their claims decided and their figures
@@ -243,5 +259,9 @@ def evaluate_estimators(
     summary = kpi.summarise(scored.per_manoeuvre, **bootstrap, power=settings.power)
     uncertainty = kpi.summarise_uncertainty(scored.per_manoeuvre, **bootstrap)
     n_nl = int((scored.per_manoeuvre.groupby("manoeuvre_id")["n_nl"].max() > 0).sum())
-    plots = figures.plot_set(scored.predictions, manoeuvres, settings.hist_bin_deg)
+    plots = (
+        figures.plot_set(scored.predictions, manoeuvres, settings.hist_bin_deg)
+        if draw_plots
+        else figures.PlotSet()
+    )
     return EvaluationResult(settings, seed, skipped, scored, summary, uncertainty, n_nl, plots)

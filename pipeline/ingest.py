@@ -15,12 +15,12 @@ from pipeline.clean import CleanConfig
 from pipeline.io.canonical import content_hash
 from pipeline.io.channel_map import ChannelMap, load_channel_map
 from pipeline.io.logs import FORMATS, read_log
-from pipeline.schema import ALL_COLUMNS, TIME, DataError
+from pipeline.schema import ALL_COLUMNS, MANOEUVRE_SETS, POWERED_TEST, TIME, DataError
 from pipeline.settings import SettingsError
 
 log = logging.getLogger(__name__)
 
-CATALOGUE_COLUMNS = ("file", "manoeuvre_id", "type", "esc")
+CATALOGUE_COLUMNS = ("file", "manoeuvre_id", "type", "esc", "set")
 ON_ERROR = ("fail", "skip")
 
 
@@ -85,6 +85,20 @@ def _parse_esc(value: str, source: str, line: int) -> bool | None:
     )
 
 
+def _parse_set(value: str, source: str, line: int) -> str:
+    value = value.strip()
+    if value not in MANOEUVRE_SETS:
+        raise DataError(
+            source,
+            None,
+            f"'{value}' is not a manoeuvre set (empty, or '{POWERED_TEST}': held out for "
+            f"evaluate only)",
+            line=line,
+            column="set",
+        )
+    return value
+
+
 def _catalogue_lines(path: Path) -> tuple[list[str], list[tuple[int, list[str]]]]:
     """The header and the (line number, stripped cells) of each non-blank row. Read with the
     csv module rather than pandas, which neither keeps line numbers nor rejects a row with
@@ -115,12 +129,13 @@ def read_catalogue(path: str | Path) -> pd.DataFrame:
     if not path.exists():
         raise DataError(source, None, "catalogue file not found next to the logs")
     header, rows = _catalogue_lines(path)
-    missing = [c for c in CATALOGUE_COLUMNS if c not in header and c != "esc"]
+    missing = [c for c in CATALOGUE_COLUMNS[:3] if c not in header]
     if missing:
         raise DataError(
             source,
             None,
-            f"catalogue column missing (needed: {list(CATALOGUE_COLUMNS[:3])}, esc optional; "
+            f"catalogue column missing (needed: {list(CATALOGUE_COLUMNS[:3])}, esc and set "
+            f"optional; "
             f"the header has {header})",
             line=1,
             column=missing[0],
@@ -146,6 +161,7 @@ def read_catalogue(path: str | Path) -> pd.DataFrame:
                 "manoeuvre_id": record["manoeuvre_id"],
                 "type": record["type"],  # any name, kept as given
                 "esc": _parse_esc(record.get("esc", ""), source, line),
+                "set": _parse_set(record.get("set", ""), source, line),
             }
         )
     table = pd.DataFrame(
@@ -281,6 +297,7 @@ def match_catalogue(
                         "manoeuvre_id": [Path(e).stem for e in extra],
                         "type": "unknown",
                         "esc": None,
+                        "set": "",
                     }
                 ),
             ],
@@ -294,6 +311,7 @@ def manifest_row(row: pd.Series, frame: pd.DataFrame, rate_hz: float) -> dict:
         "manoeuvre_id": row["manoeuvre_id"],
         "type": row["type"],
         "esc": row["esc"],
+        "set": row["set"],
         "source_file": row["file"],
         "n_samples": len(frame),
         "duration_s": len(frame) / rate_hz,

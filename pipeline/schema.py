@@ -47,10 +47,16 @@ MANOEUVRE_TYPES = (
     "track_lap",
 )
 
+# a manoeuvre of this set is never trained, tuned, calibrated or selected on: split puts it in
+# its own subset, which only evaluate reads (the built-in powered test campaign)
+POWERED_TEST = "powered_test"
+MANOEUVRE_SETS = ("", POWERED_TEST)
+
 MANIFEST_COLUMNS = (
     "manoeuvre_id",
     "type",
     "esc",
+    "set",  # "" or POWERED_TEST: held out for evaluate only (catalogue column `set`)
     "source_file",
     "n_samples",
     "duration_s",

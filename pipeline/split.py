@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from pipeline.schema import POWERED_TEST
 from pipeline.settings import SettingsError
 
 
@@ -66,7 +67,17 @@ def _fill_empty_subsets(plan: list[list], cfg: SplitConfig) -> None:
 
 
 def split_manoeuvres(manifest: pd.DataFrame, cfg: SplitConfig, seed: int) -> dict[str, list[str]]:
-    """{"train", "val", "test"}: sorted manoeuvre ids, disjoint, covering the manifest."""
+    """{"train", "val", "test"}: sorted manoeuvre ids, disjoint, covering the manifest; and
+    "powered_test" when the manifest marks some manoeuvres as that set (held out whole, for
+    evaluate only: they are taken out before the draw, so the other subsets are what the
+    manifest without them gives)."""
+    held_out = (
+        manifest["set"].fillna("").eq(POWERED_TEST)
+        if "set" in manifest.columns
+        else pd.Series(False, index=manifest.index)
+    )
+    powered = sorted(manifest.loc[held_out, "manoeuvre_id"])
+    manifest = manifest.loc[~held_out]
     rng = np.random.default_rng(seed)
     plan: list[list] = []  # per type: [order, n_test, n_val]
     manifest = manifest.sort_values("manoeuvre_id")
@@ -86,4 +97,7 @@ def split_manoeuvres(manifest: pd.DataFrame, cfg: SplitConfig, seed: int) -> dic
         out["test"] += order[:n_test]
         out["val"] += order[n_test : n_test + n_val]
         out["train"] += order[n_test + n_val :]
-    return {k: sorted(v) for k, v in out.items()}
+    split = {k: sorted(v) for k, v in out.items()}
+    if powered:
+        split[POWERED_TEST] = powered
+    return split

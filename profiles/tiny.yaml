@@ -12,6 +12,7 @@ simulate:
     braking_in_turn: 2
     skidpad: 2
     track_lap: 1
+  powered_test_manoeuvres: 6   # the held-out powered campaign's path, not its power
 tune:
   n_stage1: 5
   n_stage2: 4

@@ -19,7 +19,7 @@ from pathlib import Path
 from pipeline import tracking
 from pipeline.estimators.registry import model_path
 from pipeline.evaluate import EvaluateSettings, EvaluationResult, evaluate_estimators
-from pipeline.io.canonical import read_dataset, read_split
+from pipeline.io.canonical import read_dataset, read_powered_test, read_split
 from pipeline.reporting.write import write_reports
 from pipeline.settings import from_params
 from stages.common import PARAMS_FILE, load_params, run_stage, seed_of, setup_logging
@@ -61,6 +61,16 @@ def main(argv: list[str] | None = None) -> int:
     start = time.perf_counter()
     manoeuvres = read_dataset(args.data, read_split(args.split)["test"])
     result = evaluate_estimators(manoeuvres, args.models, settings, seed_of(params))
+    powered_ids = read_powered_test(args.split)
+    if powered_ids:
+        log.info("the powered test campaign: %d manoeuvres", len(powered_ids))
+        result.powered = evaluate_estimators(
+            read_dataset(args.data, powered_ids),
+            args.models,
+            settings,
+            seed_of(params),
+            draw_plots=False,
+        )
     write_reports(result, args.reports)
     seconds = time.perf_counter() - start
     log_runs(result, args, seconds)

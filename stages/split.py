@@ -31,7 +31,7 @@ def main(argv: list[str] | None = None) -> int:
         raise DataError(str(args.clean), None, "no manoeuvres to split (the clean stage kept none)")
     split = split_manoeuvres(manifest, cfg, seed=seed)
     # tuning needs a validation set and evaluate a test set wherever the fractions ask for one
-    empty = [k for k, v in split.items() if not v and getattr(cfg, k) > 0]
+    empty = [k for k, v in split.items() if not v and getattr(cfg, k, 0) > 0]
     if empty:
         raise DataError(
             str(args.clean),

@@ -276,6 +276,7 @@ def test_evaluate_estimators_says_its_own_reports(tmp_path):
         "metrics.json",
         "uncertainty.json",
         "power.json",
+        "metrics_powered.json",
         "kpi_details.json",
         "kpi_tables.md",
         "findings.md",
@@ -284,3 +285,23 @@ def test_evaluate_estimators_says_its_own_reports(tmp_path):
     blob = json.loads((tmp_path / "reports" / "kpi_details.json").read_text())
     assert blob["plots"]["files"][0] == str(tmp_path / "reports/plots/evaluate/error_hist.csv")
     assert (tmp_path / "reports/plots/evaluate/fig5.png").exists()
+    assert json.loads((tmp_path / "reports/metrics_powered.json").read_text()) == {}
+    assert json.loads((tmp_path / "reports/power.json").read_text())["powered_test"] is None
+
+    # a held-out powered campaign: its own metrics, power and verdicts beside the test set's
+    powered = [manoeuvre(f"pt_m{i}", "j_turn", ay_peak=a) for i, a in enumerate((3.5, 5, 6, 4.8))]
+    result.powered = evaluate.evaluate_estimators(
+        powered, tmp_path / "models", settings, 7, False, draw_plots=False
+    )
+    assert result.powered.plots.outputs == {}
+    write_reports(result, tmp_path / "reports")
+    metrics_powered = json.loads((tmp_path / "reports/metrics_powered.json").read_text())
+    assert metrics_powered == json.loads(json.dumps(result.powered.metrics()))
+    assert metrics_powered["ekf"]["rmse"] != result.metrics()["ekf"]["rmse"]
+    power = json.loads((tmp_path / "reports/power.json").read_text())
+    assert power["powered_test"]["contrasts"]["ukf vs ekf"]["n"] == 4
+    assert power["test"]["contrasts"]["ukf vs ekf"]["n"] == 3
+    tables_md = (tmp_path / "reports/kpi_tables.md").read_text()
+    assert "## The powered test campaign: 4 manoeuvres beside the test set's 3" in tables_md
+    findings_md = (tmp_path / "reports/findings.md").read_text()
+    assert "| claim | test set (3) | powered (4) |" in findings_md

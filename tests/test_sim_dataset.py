@@ -83,7 +83,7 @@ def small_dataset(tmp_path_factory) -> tuple[Path, list, pd.DataFrame]:
 def test_dataset_files_and_catalogue(small_dataset) -> None:
     out, specs, summary = small_dataset
     catalogue = pd.read_csv(out / CATALOGUE_FILE, dtype=str)
-    assert list(catalogue.columns) == ["file", "manoeuvre_id", "type", "esc"]
+    assert list(catalogue.columns) == ["file", "manoeuvre_id", "type", "esc", "set"]
     assert list(catalogue["manoeuvre_id"]) == [s.manoeuvre_id for s in specs]
     assert set(catalogue["esc"]) <= {"true", "false"}
     for spec in specs:
@@ -158,3 +158,49 @@ def _first_timestamps(path: Path, names: list[str]) -> list[np.ndarray]:
 
     with MDF(path) as mdf:
         return [mdf.get(n).timestamps[:1] for n in names]
+
+
+def test_the_powered_test_campaign_is_independent_and_held_out() -> None:
+    from pipeline.schema import POWERED_TEST
+    from pipeline.settings import from_params
+    from pipeline.sim import SimulateSettings
+    from pipeline.split import SplitConfig, split_manoeuvres
+
+    values = {
+        "n_manoeuvres": 40,
+        "type_mix": {"lane_change": 20, "j_turn": 20},
+        "esc_on_fraction": 0.5,
+        "mu_mean": 1.0,
+        "mu_spread": 0.05,
+        "step_s": 0.0025,
+        "n_workers": 1,
+        "powered_test_manoeuvres": 0,
+    }
+    plain = from_params(SimulateSettings, values, "simulate").catalogue(5)
+    values["powered_test_manoeuvres"] = 12
+    both = from_params(SimulateSettings, values, "simulate").catalogue(5)
+    # the campaign itself does not change; the powered one has its own draws
+    assert both[: len(plain)] == plain
+    powered = both[len(plain) :]
+    assert len(powered) == 12 and all(s.set == POWERED_TEST for s in powered)
+    assert all(s.manoeuvre_id.startswith("pt_") for s in powered)
+    assert {s.type for s in powered} == {"lane_change", "j_turn"}
+    assert not {s.seed for s in powered} & {s.seed for s in plain}
+
+    def manifest(specs):
+        return pd.DataFrame(
+            {
+                "manoeuvre_id": [s.manoeuvre_id for s in specs],
+                "type": [s.type for s in specs],
+                "esc": [s.esc for s in specs],
+                "set": [s.set for s in specs],
+            }
+        )
+
+    cfg = SplitConfig(0.7, 0.15, 0.15)
+    split = split_manoeuvres(manifest(both), cfg, seed=3)
+    assert split[POWERED_TEST] == sorted(s.manoeuvre_id for s in powered)
+    # train / val / test are what the campaign without the powered set gives
+    assert {k: split[k] for k in ("train", "val", "test")} == split_manoeuvres(
+        manifest(plain), cfg, seed=3
+    )

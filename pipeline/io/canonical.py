@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from pipeline.schema import MANIFEST_COLUMNS, DataError, Manoeuvre
+from pipeline.schema import MANIFEST_COLUMNS, POWERED_TEST, DataError, Manoeuvre
 
 MANIFEST = "manifest.parquet"
 
@@ -76,3 +76,9 @@ def read_split(path: str | Path) -> dict[str, list[str]]:
         if subset not in split:
             raise DataError(str(path), None, f"subset '{subset}' missing")
     return {k: list(split[k]) for k in ("train", "val", "test")}
+
+
+def read_powered_test(path: str | Path) -> list[str]:
+    """data/split.json's held-out powered test set (empty when the campaign has none)."""
+    with Path(path).open() as handle:
+        return list(json.load(handle).get(POWERED_TEST, []))

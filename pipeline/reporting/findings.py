@@ -50,6 +50,39 @@ def _claim_lines(n: int, result: Mapping[str, object]) -> list[str]:
     return lines
 
 
+def _both_sets(
+    test: KpiSummary,
+    powered: KpiSummary,
+    min_manoeuvres: int,
+    skipped: Mapping[str, str] | None,
+    margin_pct: float,
+) -> list[str]:
+    """Each claim's verdict on the split's test set and on the powered test campaign."""
+    kwargs = {"min_manoeuvres": min_manoeuvres, "skipped": skipped, "margin_pct": margin_pct}
+    rows = []
+    for claims in (CLAIMS, HYBRID_CLAIMS):
+        on_test = check_claims(test, claims=claims, **kwargs)
+        on_powered = check_claims(powered, claims=claims, **kwargs)
+        rows += [
+            (a["claim"], a["overall"], b["overall"])
+            for a, b in zip(on_test, on_powered, strict=True)
+        ]
+    n_t, n_p = len(test.manoeuvres), len(powered.manoeuvres)
+    lines = [
+        "# Both test sets",
+        "",
+        f"Each claim's verdict on the test set ({n_t} manoeuvres, the paper's composition) and on "
+        f"the powered test campaign ({n_p}, simulated independently, used by nothing but "
+        f"evaluate); kpi_tables.md has the KPIs side by side, reports/power.json what each set "
+        f"can detect.",
+        "",
+        f"| claim | test set ({n_t}) | powered ({n_p}) |",
+        "|---|---|---|",
+    ]
+    lines += [f"| {claim} | {a} | {b} |" for claim, a, b in rows]
+    return [*lines, ""]
+
+
 def uncertainty_findings(
     uncertainty: Mapping[str, Mapping[str, object]], interval_pct: int = 95
 ) -> list[str]:
@@ -81,6 +114,7 @@ def findings_markdown(
     margin_pct: float = CLOSE_PCT,
     power: float = 0.8,
     budget: Sequence[str] = (),
+    powered: KpiSummary | None = None,
 ) -> str:
     """reports/findings.md: each conclusion of the paper, whether it holds here, with numbers;
     the hybrids' goal and the honesty of every estimator's uncertainty when available."""
@@ -143,6 +177,8 @@ def findings_markdown(
         ]
         for n, result in enumerate(hybrid_results, start=len(CLAIMS) + 1):
             lines += _claim_lines(n, result)
+    if powered is not None:
+        lines += _both_sets(summary, powered, min_manoeuvres, skipped, margin_pct)
     if uncertainty:
         interval_pct = int(round(100 * interval_confidence))
         lines += ["# Uncertainty", "", *uncertainty_findings(uncertainty, interval_pct), ""]

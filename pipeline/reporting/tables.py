@@ -292,3 +292,29 @@ def robust_tables_markdown(per_manoeuvre: pd.DataFrame, summary: KpiSummary) -> 
             cells = [f"{row[n]:.3f}" if n in row and math.isfinite(row[n]) else "-" for n in names]
             lines.append(f"| {kind} | {int(row['n'])} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
+
+
+def side_by_side_markdown(test: KpiSummary, powered: KpiSummary) -> str:
+    """Every estimator's four KPIs (mean over manoeuvres, with intervals) on the split's test
+    set and on the powered test campaign, side by side."""
+    n_t, n_p = len(test.manoeuvres), len(powered.manoeuvres)
+    header = " | ".join(f"{KPI_LABELS[k]} ({n_t}) | {KPI_LABELS[k]} ({n_p})" for k in KPIS)
+    lines = [
+        f"## The powered test campaign: {n_p} manoeuvres beside the test set's {n_t}",
+        "",
+        "An independent campaign (the same vehicle, sensors and type mix, its own seed) that "
+        "nothing was trained, tuned, calibrated or selected on. Mean over manoeuvres (deg) "
+        f"[{int(round(100 * powered.confidence))} % bootstrap interval over manoeuvres].",
+        "",
+        f"| estimator | {header} |",
+        "|---|" + "---:|" * (2 * len(KPIS)),
+    ]
+    for name in test.estimators:
+        if name not in powered.aggregates:
+            continue
+        cells = []
+        for k in KPIS:
+            for summary in (test, powered):
+                cells.append(_cell(summary.aggregates[name]["mean"][k].as_dict(), False))
+        lines.append(f"| {label(name)} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"

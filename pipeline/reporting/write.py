@@ -78,7 +78,8 @@ def write_figures(outputs: Mapping[str, pd.DataFrame | Figure], out_dir: str | P
 
 
 def write_reports(result: EvaluationResult, reports_dir: str | Path) -> list[Path]:
-    """reports/: metrics.json and uncertainty.json (the DVC metrics), power.json, kpi_details.json,
+    """reports/: metrics.json, metrics_powered.json and uncertainty.json (the DVC metrics),
+    power.json, kpi_details.json,
     kpi_tables.md, findings.md, per_manoeuvre.csv and plots/evaluate/ (emptied first: a figure
     this run cannot draw must not survive from the last one). Returns the report files (the
     figures not included)."""
@@ -95,6 +96,7 @@ def write_reports(result: EvaluationResult, reports_dir: str | Path) -> list[Pat
         # its own metrics file: the regression gate reads metrics.json as lower-is-better KPIs
         write_json(reports_dir / "uncertainty.json", result.uncertainty_metrics()),
         write_json(reports_dir / "power.json", result.power()),
+        write_json(reports_dir / "metrics_powered.json", result.metrics_powered()),
         write_json(reports_dir / "kpi_details.json", result.details([str(p) for p in figures])),
         write_text(reports_dir / "kpi_tables.md", result.kpi_tables_markdown()),
         write_text(reports_dir / "findings.md", result.findings_markdown()),

@@ -13,13 +13,13 @@ import json
 import logging
 import multiprocessing
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from pipeline.schema import MANOEUVRE_TYPES, WHEEL_FORCES
+from pipeline.schema import MANOEUVRE_TYPES, POWERED_TEST, WHEEL_FORCES
 from pipeline.settings import SettingsError
 from pipeline.sim import drivers, model, sensors, vendor
 from pipeline.sim.esc import esc_params
@@ -42,6 +42,7 @@ class ManoeuvreSpec:
     esc: bool
     mu: float
     seed: int
+    set: str = ""  # schema.POWERED_TEST: the held-out campaign that only evaluate reads
 
     @property
     def file(self) -> str:
@@ -60,9 +61,12 @@ class SimulateSettings:
     mu_spread: float  # mu uniform in mu_mean +- mu_spread
     step_s: float  # the RK4 step (model.DEFAULT_STEP outside the pipeline)
     n_workers: int  # processes; the results do not depend on it
+    # an independent campaign of this many manoeuvres (the same type mix, its own seed),
+    # held out for evaluate only; 0: none
+    powered_test_manoeuvres: int
 
     def __post_init__(self) -> None:
-        for key in ("n_manoeuvres", "n_workers"):
+        for key in ("n_manoeuvres", "n_workers", "powered_test_manoeuvres"):
             object.__setattr__(self, key, int(getattr(self, key)))
         for key in ("esc_on_fraction", "mu_mean", "mu_spread", "step_s"):
             object.__setattr__(self, key, float(getattr(self, key)))
@@ -74,14 +78,18 @@ class SimulateSettings:
             raise SettingsError(f"params.yaml: simulate.step_s must be positive: {self.step_s}")
 
     def catalogue(self, seed: int) -> list[ManoeuvreSpec]:
-        return build_catalogue(
-            self.n_manoeuvres,
-            self.type_mix,
-            self.esc_on_fraction,
-            self.mu_mean,
-            self.mu_spread,
-            seed,
-        )
+        """The campaign, then the powered test campaign: the same mix scaled to its size,
+        drawn from a seed of its own (so the first part does not depend on it), its ids
+        prefixed `pt_`."""
+        mix = (self.type_mix, self.esc_on_fraction, self.mu_mean, self.mu_spread)
+        specs = build_catalogue(self.n_manoeuvres, *mix, seed)
+        if self.powered_test_manoeuvres > 0:
+            powered_seed = int(np.random.SeedSequence([seed, 1]).generate_state(1)[0])
+            specs += [
+                replace(s, manoeuvre_id=f"pt_{s.manoeuvre_id}", set=POWERED_TEST)
+                for s in build_catalogue(self.powered_test_manoeuvres, *mix, powered_seed)
+            ]
+        return specs
 
 
 def type_counts(n_manoeuvres: int, type_mix: Mapping[str, int]) -> dict[str, int]:
@@ -283,7 +291,7 @@ def generate_dataset(
                 bar.update()
     bar.close()
     summary = pd.DataFrame(rows)
-    catalogue = summary[["file", "manoeuvre_id", "type", "esc"]].copy()
+    catalogue = summary[["file", "manoeuvre_id", "type", "esc", "set"]].copy()
     catalogue["esc"] = catalogue["esc"].map({True: "true", False: "false"})
     catalogue.to_csv(out_dir / CATALOGUE_FILE, index=False)
     summary.to_csv(out_dir / TRUTH_DIR / SUMMARY_FILE, index=False)
