@@ -275,6 +275,9 @@ stages:
     params:
       - seed
       - evaluate
+      - data.simulate
+      - data.log_dir
+      - search.budget
     outs:
       - reports/kpi_tables.md:
           cache: false

@@ -99,6 +99,7 @@ class EvaluationResult:
     plots: figures.PlotSet
     # the same estimators on the held-out powered test campaign, where the data has one
     powered: EvaluationResult | None = None
+    budget: tuple[str, ...] = ()  # what the numbers rest on, for findings.md (budget_lines)
 
     @property
     def estimators(self) -> tuple[str, ...]:
@@ -198,6 +199,7 @@ class EvaluationResult:
             margin_pct=self.settings.equivalence_pct,
             power=self.settings.power,
             powered=self.powered.summary if self.powered else None,
+            budget=self.budget,
         )
 
     def estimator_metrics(self, name: str) -> dict[str, float]:
@@ -216,6 +218,29 @@ class EvaluationResult:
             "n_manoeuvres": len(self.summary.manoeuvres),
             "n_manoeuvres_nl": self.n_manoeuvres_nl,
         }
+
+
+def budget_lines(params: Mapping[str, Any], n_test: int, n_powered: int) -> tuple[str, ...]:
+    """findings.md's statement of what its numbers rest on: the data source, the search
+    budget and seeds, the test set sizes (params: the whole params.yaml)."""
+    data = params.get("data") or {}
+    simulated = list(data.get("simulate") or [])
+    source = (
+        f"simulated campaign(s) {', '.join(simulated)} (pipeline/sim), read from {data.get('log_dir')}"
+        if simulated
+        else f"the logs in {data.get('log_dir')}"
+    )
+    search = params.get("search") or {}
+    seeds = search.get("seeds")
+    lines = [
+        f"data: {source}",
+        f"network search budget: '{search.get('budget')}' (params.yaml search.budgets)"
+        + (f", the champion retrained with {seeds} seeds" if seeds else ""),
+        f"seed: {params.get('seed')}",
+        f"test set: {n_test} manoeuvres"
+        + (f"; powered test campaign: {n_powered} manoeuvres" if n_powered else ""),
+    ]
+    return tuple(lines)
 
 
 def evaluate_estimators(

@@ -18,7 +18,12 @@ from pathlib import Path
 
 from pipeline import tracking
 from pipeline.estimators.registry import model_path
-from pipeline.evaluate import EvaluateSettings, EvaluationResult, evaluate_estimators
+from pipeline.evaluate import (
+    EvaluateSettings,
+    EvaluationResult,
+    budget_lines,
+    evaluate_estimators,
+)
 from pipeline.io.canonical import read_dataset, read_powered_test, read_split
 from pipeline.reporting.write import write_reports
 from pipeline.settings import from_params
@@ -71,6 +76,7 @@ def main(argv: list[str] | None = None) -> int:
             seed_of(params),
             draw_plots=False,
         )
+    result.budget = budget_lines(params, len(manoeuvres), len(powered_ids))
     write_reports(result, args.reports)
     seconds = time.perf_counter() - start
     log_runs(result, args, seconds)

@@ -196,6 +196,7 @@ def test_stage_writes_every_report_and_one_mlflow_run_per_estimator(tmp_path, mo
     assert "## Table 1" in tables and "## Table 2" in tables
     findings = (tmp_path / "reports" / "findings.md").read_text()
     assert "UKF outperforms EKF" in findings
+    assert "What these numbers rest on:" in findings and "- seed: 3" in findings
     # 6 test manoeuvres, fewer than evaluate.min_test_manoeuvres (10)
     assert "too few test manoeuvres" in findings.lower()
     verdicts = [line for line in findings.splitlines() if line.startswith(("## ", "- "))]
@@ -305,3 +306,23 @@ def test_evaluate_estimators_says_its_own_reports(tmp_path):
     assert "## The powered test campaign: 4 manoeuvres beside the test set's 3" in tables_md
     findings_md = (tmp_path / "reports/findings.md").read_text()
     assert "| claim | test set (3) | powered (4) |" in findings_md
+
+
+def test_findings_state_what_the_numbers_rest_on():
+    params = {
+        "seed": 5,
+        "data": {"simulate": ["proving_ground"], "log_dir": "data/raw/proving_ground"},
+        "search": {"budget": "default"},
+    }
+    lines = evaluate.budget_lines(params, 23, 115)
+    assert lines[0].startswith("data: simulated campaign(s) proving_ground")
+    assert "'default'" in lines[1] and "seed: 5" in lines
+    assert lines[-1] == "test set: 23 manoeuvres; powered test campaign: 115 manoeuvres"
+    own = {
+        **params,
+        "data": {"simulate": [], "log_dir": "logs/track"},
+        "search": {"budget": "tiny", "seeds": 3},
+    }
+    lines = evaluate.budget_lines(own, 12, 0)
+    assert lines[0] == "data: the logs in logs/track"
+    assert lines[1].endswith("retrained with 3 seeds") and lines[-1] == "test set: 12 manoeuvres"

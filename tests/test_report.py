@@ -265,7 +265,10 @@ def test_table3_sets_each_hybrid_against_the_best_others_and_the_interval_table(
     text = findings.findings_markdown(summary, {}, (), uncertainty)
     assert "Hybrid beats every other estimator on all four KPIs: **holds**" in text
     assert "Hybrid Tyre beats every other estimator on all four KPIs: **reversed**" in text
-    assert "# Uncertainty" in text and "Hybrid Tyre (construction)" in text
+    assert (
+        "# Uncertainty" in text
+        and "Hybrid Tyre (network or fused covariance, calibrated on val)" in text
+    )
 
 
 def test_the_texts_say_the_threshold_and_confidence_they_were_given(evaluated):

@@ -26,7 +26,8 @@ KPI_LABELS = {"rmse": "RMSE", "rmse_nl": "RMSE_nl", "me": "ME", "me_nl": "ME_nl"
 UNCERTAINTY_SOURCE_BY_FAMILY = {
     catalogue.MODEL_BASED: "covariance",
     catalogue.DATA_DRIVEN: "MC dropout, calibrated on val",
-    catalogue.HYBRID: "construction",
+    # both hybrids rescale their std on the validation set (the fused std by 191 for hybrid_tyre)
+    catalogue.HYBRID: "network or fused covariance, calibrated on val",
 }
 
 # Tables 1 and 2 of the paper (deg), to set this data's numbers against
