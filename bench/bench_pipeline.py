@@ -25,6 +25,7 @@ from pathlib import Path
 import pandas as pd
 
 from bench.project import init_repos, scratch_project
+from stages.common import read_timings
 
 
 def _repro(root: Path) -> tuple[float, str]:
@@ -52,16 +53,13 @@ def run(noop_repeats: int = 3) -> dict[str, float]:
         init_repos(root)
         total, log = _repro(root)
         noop = statistics.median(_repro(root)[0] for _ in range(noop_repeats))
-        tune = sum(
-            json.loads(p.read_text())["elapsed_s"] for p in (root / "reports/tuning").glob("*.json")
-        )
+        # the reports' wall-clock figures lie beside them (stages.common.write_json)
+        tune = sum(read_timings(p)["elapsed_s"] for p in (root / "reports/tuning").glob("*.json"))
         search = sum(
-            json.loads(p.read_text()).get("seconds", 0.0)
-            for p in (root / "reports/search").glob("*.json")
+            read_timings(p).get("seconds", 0.0) for p in (root / "reports/search").glob("*.json")
         )
         hybrid = sum(
-            json.loads(p.read_text()).get("seconds", 0.0)
-            for p in (root / "reports/hybrid").glob("*.json")
+            read_timings(p).get("seconds", 0.0) for p in (root / "reports/hybrid").glob("*.json")
         )
         evaluate = re.findall(r"wrote reports/ in ([0-9.]+) s", log)
         driving = float(

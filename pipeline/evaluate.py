@@ -143,7 +143,6 @@ class EvaluationResult:
             "plots": self.plots.summary(plot_files),
             "ay_nl": self.settings.ay_nl,
             "n_manoeuvres_nl": self.n_manoeuvres_nl,
-            "predict_seconds": self.scored.seconds,
         }
 
     def kpi_tables_markdown(self) -> str:

@@ -54,10 +54,63 @@ def seed_of(params: Mapping[str, Any]) -> int:
     return int(params["seed"])
 
 
-def write_json(path: str | Path, payload: Any) -> None:
-    path = Path(path)
+# Wall-clock figures in the stage reports. They differ on every run, so in a DVC-tracked report
+# they would change its hash (and dvc.lock, and open a retrain pull request) when nothing else
+# did: write_json moves them to timings_path(report), which neither git nor DVC tracks. The
+# stages also log them to MLflow (tune_s, search_seconds, hybrid_seconds) and print them.
+WALL_CLOCK_KEYS = frozenset({"seconds", "elapsed_s", "bo_s", "predict_seconds"})
+
+
+def split_wall_clock(payload: Any) -> tuple[Any, Any]:
+    """`payload` without the WALL_CLOCK_KEYS at any depth, and those figures in the same
+    nesting (a list keeps its positions, as an empty mapping where an item has none); None
+    when there are none."""
+    if isinstance(payload, Mapping):
+        kept: dict[str, Any] = {}
+        timings: dict[str, Any] = {}
+        for key, value in payload.items():
+            if key in WALL_CLOCK_KEYS:
+                timings[key] = value
+                continue
+            kept[key], inner = split_wall_clock(value)
+            if inner is not None:
+                timings[key] = inner
+        return kept, timings or None
+    if isinstance(payload, list | tuple):
+        pairs = [split_wall_clock(item) for item in payload]
+        kept_items = [k for k, _ in pairs]
+        if all(t is None for _, t in pairs):
+            return kept_items, None
+        return kept_items, [t if t is not None else {} for _, t in pairs]
+    return payload, None
+
+
+def timings_path(report: str | Path) -> Path:
+    """Where write_json puts a report's wall-clock figures: timings/<name> beside it (ignored by
+    git; reports/tuning/ekf.json -> reports/tuning/timings/ekf.json)."""
+    report = Path(report)
+    return report.parent / "timings" / report.name
+
+
+def _dump(path: Path, payload: Any) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(payload, indent=2, sort_keys=False, default=_json_default) + "\n")
+
+
+def write_json(path: str | Path, payload: Any) -> None:
+    """`payload` as JSON at `path`, its wall-clock figures (WALL_CLOCK_KEYS) at
+    timings_path(path) instead, so that the same inputs write the same bytes."""
+    path = Path(path)
+    kept, timings = split_wall_clock(payload)
+    _dump(path, kept)
+    if timings is not None:
+        _dump(timings_path(path), timings)
+
+
+def read_timings(report: str | Path) -> dict[str, Any]:
+    """The wall-clock figures write_json set aside for `report` ({} when it had none)."""
+    path = timings_path(report)
+    return json.loads(path.read_text()) if path.exists() else {}
 
 
 def _json_default(value: Any) -> Any:

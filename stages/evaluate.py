@@ -48,7 +48,7 @@ def log_runs(result: EvaluationResult, args: argparse.Namespace, seconds: float)
             tag = "not_applicable" if why.startswith("not applicable") else "not_evaluated"
             tracking.set_tag(tag, why)
     with tracking.stage_run("evaluate", params, inputs):
-        tracking.log_metrics({"evaluate_s": seconds})
+        tracking.log_metrics({"evaluate_s": seconds, "predict_s": result.scored.seconds})
         for name in ("kpi_tables.md", "findings.md", "per_manoeuvre.csv", "kpi_details.json"):
             tracking.log_artifact(args.reports / name)
 

@@ -16,6 +16,7 @@ from pipeline.estimators import networks as nets
 from pipeline.estimators import training
 from pipeline.estimators import uncertainty as unc
 from pipeline.schema import REFERENCE
+from stages.common import read_timings
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -302,9 +303,12 @@ def test_the_search_stage_calibrates_the_best_network(tmp_path, monkeypatch) -> 
     block = report["uncertainty"]
     assert block["method"] == "mc_dropout" and block["fitted_on"] == "validation"
     assert block["passes"] == repo_section("search")["uncertainty"]["passes_ffnn"]
-    assert 0 < block["fit_interval"]["coverage"] <= 1 and block["seconds"] > 0
+    assert 0 < block["fit_interval"]["coverage"] <= 1
+    # the calibration's wall-clock time is set aside, out of the DVC-tracked report
+    assert "seconds" not in block
+    assert read_timings(tmp_path / "reports/search/ffnn.json")["uncertainty"]["seconds"] > 0
     network = nets.load_network(tmp_path / "models" / "networks" / "ffnn")
-    assert network.spec.uncertainty == {k: v for k, v in block.items() if k != "seconds"}
+    assert network.spec.uncertainty == block
     runs = mlflow.search_runs(experiment_names=["sideslip-pipeline"])
     parent = runs[runs["tags.mlflow.parentRunId"].isna()].iloc[0]
     assert parent["metrics.uncertainty_scale"] == pytest.approx(block["scale"])
