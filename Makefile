@@ -45,8 +45,10 @@ lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 
-## make retrain: pull, repro, regression gate, push, commit on a branch (see ops/retrain.sh);
-## DVC_REMOTE=/some/dir uses a local directory as the remote
+## make retrain: pull (with the run cache), refresh the data, repro, regression gate, push,
+## commit on a branch (see ops/retrain.sh for its settings): DVC_REMOTE=s3://bucket/prefix
+## (DVC_REMOTE_ENDPOINT=http://... for an S3-compatible store) or DVC_REMOTE=/some/dir,
+## DATA_REFRESH='dvc update data/raw/fleet.dvc'
 retrain: $(STAMP)
 	DVC=$(BIN)/dvc bash ops/retrain.sh
 

@@ -164,15 +164,15 @@ stages:
     params:
       - seed
       - tune
+    # the model and the study are cached (pushed to the remote): the stage keeps a persisted
+    # study, so DVC has no run cache for it, and a fresh clone restores them with `dvc pull`
     outs:
-      - models/filters/${item.estimator}.json:
-          cache: false
+      - models/filters/${item.estimator}.json
       - reports/tuning/${item.estimator}.json:
           cache: false
       # the persisted study: a rerun after kill -9 resumes it instead of starting over
       - studies/tune/${item.estimator}.log:
           persist: true
-          cache: false
 
   search:
     matrix:
@@ -205,9 +205,9 @@ stages:
       - models/networks/${item.estimator}
       - reports/search/${item.estimator}.json:
           cache: false
+      # persisted for resumption, cached so that a fresh clone pulls it (see tune)
       - studies/search/${item.estimator}:
           persist: true
-          cache: false
 
   hybrid:
     matrix:
@@ -245,9 +245,9 @@ stages:
       - models/hybrids/${item.estimator}
       - reports/hybrid/${item.estimator}.json:
           cache: false
+      # persisted for resumption, cached so that a fresh clone pulls it (see tune)
       - studies/hybrid/${item.estimator}:
           persist: true
-          cache: false
 
   evaluate:
     cmd: ops/python -m stages.evaluate --data data/clean --split data/split.json --models models --reports reports

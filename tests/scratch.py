@@ -40,7 +40,11 @@ def scratch_project(root: Path, ignore: str = "", link_venv: bool = False) -> Pa
     if link_venv:
         (root / ".venv").symlink_to(REPO / ".venv")
     apply_profile(str(root / "profiles/tiny.yaml"), root / "params.yaml")
-    (root / ".gitignore").write_text("mlflow.db\n__pycache__/\n/studies/\n/.venv\n" + ignore)
+    # as the repository's: the reports' set-aside timings and ops/retrain.sh's per-run files
+    per_run = "/reports/**/timings/\nreports/gate.md\n/.retrain/\n"
+    (root / ".gitignore").write_text(
+        "mlflow.db\n__pycache__/\n/studies/\n/.venv\n" + per_run + ignore
+    )
     for cmd in (["git", "init", "-q", "-b", "main"], [DVC, "init", "-q"]):
         subprocess.run(cmd, cwd=root, check=True, capture_output=True)
     # after `dvc init`, which writes its own: the project's keeps bytecode and numba's cache out

@@ -1,22 +1,30 @@
 """One end-to-end run of the whole DAG on the tiny profile, in a fresh git copy of the project.
 
-The run goes through ops/retrain.sh (what `make retrain` and the scheduled workflow run) with a
-local directory as the DVC remote: pull, `dvc repro`, gate, push, commit on a branch. Then
-`dvc repro` again shows that nothing reruns, and the outputs each stage promises are checked.
+The run goes through ops/retrain.sh (what `make retrain` and the scheduled workflow run) with
+a real S3 API (moto's server on 127.0.0.1) as the DVC remote and as MLflow's artifact store:
+pull, `dvc repro`, gate, push, commit on a branch. A fresh clone of that branch then restores
+everything from S3 (pull + run cache) and reruns nothing; `dvc repro` again shows that nothing
+reruns, and the outputs each stage promises are checked.
 """
 
 from __future__ import annotations
 
 import json
 import os
-import shutil
 import subprocess
+from collections.abc import Iterator
 from pathlib import Path
 
 import pandas as pd
 import pytest
 
+from stages.common import WALL_CLOCK_KEYS, read_timings
+from tests.s3 import S3, s3_server
 from tests.scratch import DVC, scratch_project
+
+# the S3 environment of every command of this module (set by the s3 fixture): the MLflow
+# experiment's artifacts live in the bucket, so any stage that logs needs it
+ENV: dict[str, str] = {}
 
 
 def _run(
@@ -24,6 +32,7 @@ def _run(
 ) -> subprocess.CompletedProcess:
     env = {
         **os.environ,
+        **ENV,
         "PYTHONPATH": str(cwd),
         "MLFLOW_TRACKING_URI": f"sqlite:///{cwd}/mlflow.db",
         **(extra_env or {}),
@@ -35,15 +44,39 @@ def _run(
 
 
 @pytest.fixture(scope="module")
-def project(tmp_path_factory) -> Path:
-    root = scratch_project(tmp_path_factory.mktemp("project"))
-    env = {
-        "DVC_REMOTE": str(root.parent / "remote"),
+def s3() -> Iterator[S3]:
+    with s3_server() as server:
+        ENV.update(server.env)
+        yield server
+        ENV.clear()
+
+
+def _retrain_env(s3: S3, branch: str) -> dict[str, str]:
+    return {
+        "DVC_REMOTE": f"s3://{s3.bucket}/dvc",
+        "DVC_REMOTE_ENDPOINT": s3.endpoint,
         "DVC": DVC,
-        "RETRAIN_BRANCH": "retrain/test",
+        "RETRAIN_BRANCH": branch,
         "PYTHON": str(Path(DVC).parent / "python"),
     }
-    _run(["bash", "ops/retrain.sh"], root, timeout=560, extra_env=env)
+
+
+def _experiment_on_s3(root: Path, s3: S3) -> None:
+    """The pipeline's MLflow experiment, created ahead with its artifacts in the bucket (what a
+    team server's --default-artifact-root s3://... gives)."""
+    from mlflow import MlflowClient
+
+    from pipeline.tracking import EXPERIMENT
+
+    client = MlflowClient(tracking_uri=f"sqlite:///{root}/mlflow.db")
+    client.create_experiment(EXPERIMENT, artifact_location=f"s3://{s3.bucket}/mlflow")
+
+
+@pytest.fixture(scope="module")
+def project(tmp_path_factory, s3) -> Path:
+    root = scratch_project(tmp_path_factory.mktemp("project"))
+    _experiment_on_s3(root, s3)
+    _run(["bash", "ops/retrain.sh"], root, timeout=560, extra_env=_retrain_env(s3, "retrain/test"))
     return root
 
 
@@ -71,18 +104,61 @@ def test_second_repro_reruns_nothing(project):
 
 
 @pytest.mark.slow
-def test_retrain_pushed_to_the_remote_and_committed_on_a_branch(project):
-    remote = project.parent / "remote"
-    assert sum(1 for p in remote.rglob("*") if p.is_file()) > 10
+def test_retrain_pushed_to_s3_and_committed_on_a_branch(project, s3):
+    keys = s3.keys("dvc/")
+    assert sum(k.startswith("dvc/files/md5/") for k in keys) > 10
+    assert any(k.startswith("dvc/runs/") for k in keys)  # the run cache went too
+    assert s3.keys("mlflow/"), "MLflow's artifacts did not reach the bucket"
     branch = _run(["git", "branch", "--show-current"], project).stdout.strip()
     assert branch == "retrain/test"
+    assert (project / ".retrain/branch").read_text().strip() == "retrain/test"
     changed = _run(["git", "show", "--name-only", "--format=", "HEAD"], project).stdout.split()
-    assert "dvc.lock" in changed
-    assert (project / "reports/metrics_diff.md").exists()
-    # a fresh workspace restores the outputs from the remote instead of recomputing them
-    shutil.rmtree(project / "data/clean")
-    _run([DVC, "pull", "data/clean"], project)
-    assert (project / "data/clean/manifest.parquet").exists()
+    assert {"dvc.lock", "reports/metrics.json", "reports/tuning/ekf.json"} <= set(changed)
+    assert not [f for f in changed if "/timings/" in f or f.endswith("gate.md")], changed
+    body = (project / ".retrain/pr_body.md").read_text()
+    assert "## KPIs against HEAD" in body and "ukf_tyre.rmse" in body
+    assert "reports/plots/evaluate/fig6.png" in body
+
+
+@pytest.mark.slow
+def test_tracked_reports_hold_no_wall_clock_times(project):
+    for report in (
+        "reports/tuning/ekf.json",
+        "reports/search/rnn.json",
+        "reports/hybrid/hybrid.json",
+    ):
+        committed = _run(["git", "show", f"HEAD:{report}"], project).stdout
+
+        def keys(node) -> set[str]:
+            if isinstance(node, dict):
+                return set(node) | {k for v in node.values() for k in keys(v)}
+            return {k for v in node for k in keys(v)} if isinstance(node, list) else set()
+
+        assert not keys(json.loads(committed)) & WALL_CLOCK_KEYS, report
+    # set aside, still there for a person (and bench/bench_pipeline.py) to read
+    assert read_timings(project / "reports/tuning/ekf.json")["elapsed_s"] > 0
+    assert read_timings(project / "reports/search/rnn.json")["seconds"] > 0
+
+
+@pytest.mark.slow
+def test_a_fresh_clone_restores_everything_from_s3_and_reruns_nothing(project, s3, tmp_path):
+    clone = tmp_path / "clone"
+    _run(["git", "clone", "-q", "-b", "retrain/test", str(project), str(clone)], tmp_path)
+    # what the scheduled workflow does on its fresh runner, the week after
+    proc = _run(["bash", "ops/retrain.sh"], clone, extra_env=_retrain_env(s3, "retrain/again"))
+    log = proc.stdout + proc.stderr
+    assert "pulling data, models and the run cache" in log
+    assert "Running stage" not in log, log
+    # the uncached outputs of stages without a persisted study come from the run cache
+    assert "Stage 'identify' is cached - skipping run" in log, log
+    assert "regression gate against HEAD" in log
+    # nothing changed: no commit, so no branch and no pull request
+    assert "nothing changed: no commit, no branch" in log
+    assert not (clone / ".retrain/branch").exists()
+    assert _run(["git", "branch", "--show-current"], clone).stdout.strip() == "retrain/test"
+    assert _run(["git", "status", "--porcelain", "--untracked-files=no"], clone).stdout == ""
+    for restored in ("models/filters/ekf.json", "models/vehicle.json", "studies/tune/ekf.log"):
+        assert (clone / restored).exists(), restored
 
 
 @pytest.mark.slow
@@ -194,6 +270,7 @@ def test_kill_9_during_tune_then_repro_resumes_without_redoing_trials(project):
     before = _evaluations(journal)
     env = {
         **os.environ,
+        **ENV,
         "PYTHONPATH": str(project),
         "MLFLOW_TRACKING_URI": f"sqlite:///{project}/mlflow.db",
         "PATH": f"{Path(DVC).parent}:{os.environ['PATH']}",

@@ -1,16 +1,25 @@
-"""The retraining workflow is valid GitHub Actions, and calls the same make target as local runs."""
+"""The CI workflows are valid GitHub Actions and call the same make targets as local runs; the
+pieces of the retraining that run without the DAG (the remote's state, the reports' timings)."""
 
 from __future__ import annotations
 
+import importlib.util
+import json
 import shutil
 import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 import yaml
 
+from stages.common import read_timings, split_wall_clock, timings_path, write_json
+from tests.s3 import s3_server
+
 REPO = Path(__file__).resolve().parents[1]
-WORKFLOW = REPO / ".github/workflows/retrain.yml"
+WORKFLOWS = REPO / ".github/workflows"
+RETRAIN = WORKFLOWS / "retrain.yml"
+TEST = WORKFLOWS / "test.yml"
 
 
 def _actionlint() -> str:
@@ -20,8 +29,19 @@ def _actionlint() -> str:
     return found
 
 
-def test_actionlint_accepts_the_workflow():
-    proc = subprocess.run([_actionlint(), str(WORKFLOW)], capture_output=True, text=True)
+def _load(path: Path) -> dict:
+    workflow = yaml.safe_load(path.read_text())
+    workflow["on"] = workflow.pop(True, workflow.get("on"))  # YAML 1.1 reads `on` as True
+    return workflow
+
+
+def _steps(workflow: dict, job: str) -> list[dict]:
+    return workflow["jobs"][job]["steps"]
+
+
+@pytest.mark.parametrize("workflow", [RETRAIN, TEST], ids=lambda p: p.name)
+def test_actionlint_accepts_the_workflow(workflow):
+    proc = subprocess.run([_actionlint(), str(workflow)], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stdout + proc.stderr
 
 
@@ -34,11 +54,115 @@ def test_actionlint_is_not_vacuous(tmp_path):
     assert proc.returncode != 0
 
 
-def test_workflow_is_scheduled_and_runs_make_retrain():
-    workflow = yaml.safe_load(WORKFLOW.read_text())
-    triggers = workflow[True] if True in workflow else workflow["on"]  # YAML 1.1 reads `on` as True
-    assert "schedule" in triggers and "workflow_dispatch" in triggers
-    runs = [s.get("run", "") for s in workflow["jobs"]["retrain"]["steps"]]
-    assert any("make install" in r for r in runs)
-    assert any("make retrain" in r for r in runs)
-    assert any("gh pr create" in r and "metrics_diff.md" in r for r in runs)
+def _installs_cpu_torch_with_a_pip_cache(steps: list[dict]) -> None:
+    setup = next(s for s in steps if s.get("uses", "").startswith("actions/setup-python"))
+    assert setup["with"]["cache"] == "pip"
+    assert "constraints.txt" in setup["with"]["cache-dependency-path"]
+    runs = [s.get("run", "") for s in steps]
+    torch = next(i for i, r in enumerate(runs) if "download.pytorch.org/whl/cpu" in r)
+    # torch comes from the CPU index alone, at constraints.txt's pin, before `make install`
+    assert "--index-url https://download.pytorch.org/whl/cpu" in runs[torch]
+    assert "^torch==" in runs[torch] and "constraints.txt" in runs[torch]
+    install = next(i for i, r in enumerate(runs) if "make install" in r or "make test" in r)
+    assert torch < install
+
+
+def test_retrain_is_scheduled_and_runs_make_retrain_against_secrets():
+    workflow = _load(RETRAIN)
+    assert "schedule" in workflow["on"] and "workflow_dispatch" in workflow["on"]
+    assert "data_refresh" in workflow["on"]["workflow_dispatch"]["inputs"]
+    assert workflow["concurrency"]["cancel-in-progress"] is False
+    steps = _steps(workflow, "retrain")
+    _installs_cpu_torch_with_a_pip_cache(steps)
+    retrain = next(s for s in steps if "make retrain" in s.get("run", ""))
+    assert retrain["env"]["DVC_REMOTE"] == "${{ secrets.DVC_REMOTE }}"
+    assert "DATA_REFRESH" in retrain["env"]
+    job_env = workflow["jobs"]["retrain"]["env"]
+    assert job_env["AWS_SECRET_ACCESS_KEY"] == "${{ secrets.AWS_SECRET_ACCESS_KEY }}"
+    mlflow = next(s for s in steps if "MLFLOW_TRACKING_URI" in s.get("env", {}))
+    assert mlflow["env"]["MLFLOW_TRACKING_URI"] == "${{ secrets.MLFLOW_TRACKING_URI }}"
+    pr = next(s for s in steps if "gh pr create" in s.get("run", ""))
+    assert "--body-file .retrain/pr_body.md" in pr["run"]
+    assert pr["if"] == "steps.retrain.outputs.branch != ''"  # no branch, no pull request
+    kept = next(s for s in steps if s.get("uses", "").startswith("actions/upload-artifact"))
+    assert kept["if"] == "always()" and "mlflow.db" in kept["with"]["path"]
+    assert workflow["permissions"] == {"contents": "write", "pull-requests": "write"}
+
+
+def test_tests_run_on_push_and_pull_request_with_postgres():
+    workflow = _load(TEST)
+    assert "push" in workflow["on"] and "pull_request" in workflow["on"]
+    job = workflow["jobs"]["test"]
+    assert job["services"]["postgres"]["image"].startswith("postgres:")
+    assert job["services"]["postgres"]["env"]["POSTGRES_DB"] == "test"
+    assert job["env"]["REQUIRE_POSTGRES"] == "1"  # the postgres tests fail, never skip
+    _installs_cpu_torch_with_a_pip_cache(job["steps"])
+    assert any(s.get("run", "").strip() == "make test" for s in job["steps"])
+    # the README's test command is the one CI runs
+    assert "make test" in (REPO / "README.md").read_text()
+
+
+def test_wall_clock_figures_leave_the_report_at_any_depth(tmp_path):
+    def report(seconds: float) -> dict:
+        return {
+            "group_delay_s": 0.02,  # a filter's property, not a time: stays
+            "elapsed_s": seconds,
+            "uncertainty": {"scale": 1.5, "seconds": seconds / 2},
+            "trials": [{"number": 0, "seconds": seconds}, {"number": 1}],
+        }
+
+    path = tmp_path / "reports/tuning/ekf.json"
+    write_json(path, report(3.25))
+    first = path.read_bytes()
+    write_json(path, report(7.5))
+    assert path.read_bytes() == first  # same inputs, other times: the same bytes
+    assert json.loads(first) == {
+        "group_delay_s": 0.02,
+        "uncertainty": {"scale": 1.5},
+        "trials": [{"number": 0}, {"number": 1}],
+    }
+    assert timings_path(path) == tmp_path / "reports/tuning/timings/ekf.json"
+    assert read_timings(path) == {
+        "elapsed_s": 7.5,
+        "uncertainty": {"seconds": 3.75},
+        "trials": [{"seconds": 7.5}, {}],
+    }
+    assert split_wall_clock({"rmse": 1.0}) == ({"rmse": 1.0}, None)
+    write_json(tmp_path / "plain.json", {"rmse": 1.0})
+    assert read_timings(tmp_path / "plain.json") == {}
+
+
+def _remote_state_module():
+    spec = importlib.util.spec_from_file_location("remote_state", REPO / "ops/remote_state.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_remote_is_empty_only_when_its_bucket_lists_and_holds_nothing(tmp_path, monkeypatch):
+    import boto3
+
+    remote_state = _remote_state_module().remote_state
+    project = tmp_path / "project"
+    (project / ".dvc").mkdir(parents=True)
+
+    def state(url: str, endpoint: str) -> tuple[str | None, str]:
+        (project / ".dvc/config").write_text(
+            f"[core]\n    no_scm = true\n    remote = s3\n"
+            f"['remote \"s3\"']\n    url = {url}\n    endpointurl = {endpoint}\n"
+        )
+        return remote_state(str(project))
+
+    with s3_server() as s3:
+        for key, value in s3.env.items():
+            monkeypatch.setenv(key, value)
+        assert state(f"s3://{s3.bucket}/dvc", s3.endpoint)[0] == "empty"
+        boto3.client("s3", endpoint_url=s3.endpoint).put_object(
+            Bucket=s3.bucket, Key="dvc/files/md5/ab/cdef", Body=b"x"
+        )
+        assert state(f"s3://{s3.bucket}/dvc", s3.endpoint) == ("data", f"s3://{s3.bucket}/dvc")
+        # a misnamed bucket is an error, never "nothing to pull"
+        missing, why = state("s3://no-such-bucket/dvc", s3.endpoint)
+        assert missing is None and "bucket" in why.lower()
+    (project / ".dvc/config").write_text("[core]\n    no_scm = true\n")
+    assert remote_state(str(project))[0] == "none"
