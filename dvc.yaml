@@ -291,39 +291,67 @@ stages:
       - reports/uncertainty.json:
           cache: false
 
+# The evaluate stage's series, one colour per estimator: DVC's default template colours by
+# revision and tells the columns apart by dash pattern only (7 of them for 10 estimators).
+# config/plots/estimators.json fixes each estimator's colour in every plot (the reference beta
+# black; one hue per family, the tyre variant darker) and dashes by revision in `dvc plots diff`.
 plots:
   - Fig6/8 sideslip error distribution:
+      template: config/plots/estimators.json
       x: error_deg
       y:
         reports/plots/evaluate/error_hist.csv: [ekf, ekf_tyre, ukf, ukf_tyre, ffnn, ffnn_tyre, rnn, rnn_tyre, hybrid, hybrid_tyre]
+      x_label: sideslip error (deg)
+      y_label: test samples per bin
   - Fig5 model-based, limit j_turn:
+      template: config/plots/estimators.json
       x: t
       y:
         reports/plots/evaluate/jturn_limit.csv: [beta, ekf, ekf_tyre, ukf, ukf_tyre]
+      x_label: time (s)
+      y_label: sideslip angle beta (deg)
   - Fig7 data-driven, limit j_turn:
+      template: config/plots/estimators.json
       x: t
       y:
         reports/plots/evaluate/jturn_limit.csv: [beta, ffnn, ffnn_tyre, rnn, rnn_tyre]
+      x_label: time (s)
+      y_label: sideslip angle beta (deg)
   - Hybrids, limit j_turn:
+      template: config/plots/estimators.json
       x: t
       y:
         reports/plots/evaluate/jturn_limit.csv: [beta, ukf_tyre, ffnn_tyre, hybrid, hybrid_tyre]
+      x_label: time (s)
+      y_label: sideslip angle beta (deg)
   - Calibration of the intervals (observed coverage vs nominal):
+      template: config/plots/estimators.json
       x: nominal
       y:
         reports/plots/evaluate/calibration.csv: [ekf, ekf_tyre, ukf, ukf_tyre, ffnn, ffnn_tyre, rnn, rnn_tyre, hybrid, hybrid_tyre]
+      x_label: nominal coverage of the interval
+      y_label: observed coverage on the test set
   - Fig10 slalom:
+      template: config/plots/estimators.json
       x: t
       y:
         reports/plots/evaluate/slalom.csv: [beta, ekf_tyre, ukf_tyre, ffnn_tyre, rnn_tyre]
+      x_label: time (s)
+      y_label: sideslip angle beta (deg)
   - Fig10 track_lap:
+      template: config/plots/estimators.json
       x: t
       y:
         reports/plots/evaluate/track_lap.csv: [beta, ekf_tyre, ukf_tyre, ffnn_tyre, rnn_tyre]
+      x_label: time (s)
+      y_label: sideslip angle beta (deg)
   - Fig4 skidpad front axle force:
+      template: config/plots/series.json
       x: t
       y:
         reports/plots/evaluate/skidpad_front_force.csv: [fy_front, fy_front_ekf, fy_front_ekf_tyre]
+      x_label: time (s)
+      y_label: front axle lateral force (N)
   - reports/plots/evaluate/fig4.png
   - reports/plots/evaluate/fig5.png
   - reports/plots/evaluate/fig6.png

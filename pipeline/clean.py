@@ -333,7 +333,7 @@ def clean_dataset(frames: Mapping[str, pd.DataFrame], cfg: CleanConfig) -> Clean
     """Every manoeuvre cleaned (`clean_manoeuvre`); an excluded one is logged and reported."""
     cleaned: dict[str, pd.DataFrame] = {}
     per_manoeuvre = {}
-    for manoeuvre_id, frame in tqdm(frames.items(), desc="clean"):
+    for manoeuvre_id, frame in tqdm(frames.items(), desc="clean", disable=None):
         out, report = clean_manoeuvre(frame, cfg)
         per_manoeuvre[manoeuvre_id] = report.to_dict()
         if out is None:

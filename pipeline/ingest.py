@@ -391,7 +391,12 @@ def ingest_campaign(
     jobs = [(log_dir / f, channel_map, rate_hz, despike, max_gap_s, lenient) for f in rows["file"]]
     with ProcessPoolExecutor(max_workers=settings.workers) as pool:
         results = list(
-            tqdm(pool.map(_ingest_one, jobs, chunksize=4), total=len(jobs), desc="ingest")
+            tqdm(
+                pool.map(_ingest_one, jobs, chunksize=4),
+                total=len(jobs),
+                desc="ingest",
+                disable=None,
+            )
         )
     frames: dict[str, pd.DataFrame] = {}
     manifest = []

@@ -146,7 +146,12 @@ def run_estimators(
     for name, estimator in estimators.items():
         start = time.perf_counter()
         predictions[name] = {}
-        bar = tqdm(manoeuvres, desc=f"evaluate {name}", unit="manoeuvre", disable=not progress)
+        bar = tqdm(
+            manoeuvres,
+            desc=f"evaluate {name}",
+            unit="manoeuvre",
+            disable=None if progress else True,
+        )
         for manoeuvre in bar:
             prediction = predict_manoeuvre(estimator, manoeuvre)
             predictions[name][manoeuvre.manoeuvre_id] = prediction

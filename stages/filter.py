@@ -36,7 +36,8 @@ def main(argv: list[str] | None = None) -> int:
             str(args.clean), None, "no manoeuvres to filter (the clean stage kept none)"
         )
     frames = {
-        i: lowpass_frame(f, spec) for i, f in tqdm(read_frames(args.clean).items(), desc="filter")
+        i: lowpass_frame(f, spec)
+        for i, f in tqdm(read_frames(args.clean).items(), desc="filter", disable=None)
     }
     manifest["content_hash"] = [content_hash(frames[i]) for i in manifest["manoeuvre_id"]]
     write_dataset(args.out, manifest, frames)

@@ -307,4 +307,6 @@ def test_metrics_and_plots_diff_between_commits(project):
     assert "reports/metrics.json" in diff and "ukf_tyre.rmse" in diff
     out = project / "plots_diff"
     _run([DVC, "plots", "diff", "HEAD~1", "-o", str(out)], project)
-    assert (out / "index.html").stat().st_size > 1000
+    html = (out / "index.html").read_text()
+    # the series render through config/plots/estimators.json, with their axis labels
+    assert '"title": "sideslip error (deg)"' in html and '"title": "estimator"' in html

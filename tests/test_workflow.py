@@ -166,3 +166,44 @@ def test_the_remote_is_empty_only_when_its_bucket_lists_and_holds_nothing(tmp_pa
         assert missing is None and "bucket" in why.lower()
     (project / ".dvc/config").write_text("[core]\n    no_scm = true\n")
     assert remote_state(str(project))[0] == "none"
+
+
+def test_every_series_plot_has_axis_labels_and_one_colour_per_estimator():
+    plots = yaml.safe_load((REPO / "dvc.yaml").read_text())["plots"]
+    series = [next(iter(p.values())) for p in plots if isinstance(p, dict)]
+    assert len(series) >= 8
+    for spec in series:
+        assert spec["x_label"] and spec["y_label"] and spec["x_label"] != spec["x"]
+        template = json.loads((REPO / spec["template"]).read_text())
+        colour = template["encoding"]["color"]
+        # one colour per column (DVC's default template colours by revision only)
+        assert colour["field"] == "field"
+        assert template["encoding"]["x"]["title"] == "<DVC_METRIC_X_LABEL>"
+        assert template["encoding"]["y"]["title"] == "<DVC_METRIC_Y_LABEL>"
+        if "domain" in colour["scale"]:  # fixed: an estimator has its colour in every plot
+            columns = {c for ys in spec["y"].values() for c in ys}
+            assert columns <= set(colour["scale"]["domain"])
+            assert len(set(colour["scale"]["range"])) == len(colour["scale"]["domain"])
+
+
+def test_progress_bars_stay_off_a_log_file():
+    import ast
+    import io
+
+    from tqdm import tqdm
+
+    log = io.StringIO()  # not a terminal
+    for _ in tqdm(range(50), file=log, disable=None):
+        pass
+    assert log.getvalue() == ""  # no carriage returns or cursor codes in a CI log
+    # and every bar of the pipeline asks for that: disable=None, or True when told to be quiet
+    calls = []
+    for path in [*REPO.glob("pipeline/**/*.py"), *REPO.glob("stages/*.py")]:
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Call) and getattr(node.func, "id", None) == "tqdm":
+                disable = next((k.value for k in node.keywords if k.arg == "disable"), None)
+                ok = isinstance(disable, ast.Constant) and disable.value is None
+                ok |= isinstance(disable, ast.IfExp) and getattr(disable.body, "value", 0) is None
+                calls.append((path.name, node.lineno, ok))
+    assert len(calls) >= 8
+    assert all(ok for *_, ok in calls), [c for c in calls if not c[2]]

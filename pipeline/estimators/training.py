@@ -208,7 +208,10 @@ def train_network(
     stale = 0
     start_time = time.perf_counter()
     bar = tqdm(
-        total=config.max_epochs, desc=f"train {spec.name}", disable=not progress, leave=False
+        total=config.max_epochs,
+        desc=f"train {spec.name}",
+        disable=None if progress else True,
+        leave=False,
     )
     try:
         for epoch in range(config.max_epochs):

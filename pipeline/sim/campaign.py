@@ -415,7 +415,9 @@ def write_campaign(
 def _run(jobs: Sequence[_Job], n_workers: int, progress: bool) -> list[dict]:
     from tqdm import tqdm
 
-    bar = tqdm(total=len(jobs), desc="campaign", unit="manoeuvre", disable=not progress)
+    bar = tqdm(
+        total=len(jobs), desc="campaign", unit="manoeuvre", disable=None if progress else True
+    )
     rows: list[dict] = []
     try:
         if n_workers <= 1 or len(jobs) <= 1:

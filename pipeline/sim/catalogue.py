@@ -269,7 +269,9 @@ def generate_dataset(
     # longest first, so the last worker does not finish long after the others
     order = sorted(range(len(jobs)), key=lambda i: _expected_cost(specs[i].type), reverse=True)
     rows: list[dict | None] = [None] * len(jobs)
-    bar = tqdm(total=len(jobs), desc="simulate", unit="manoeuvre", disable=not progress)
+    bar = tqdm(
+        total=len(jobs), desc="simulate", unit="manoeuvre", disable=None if progress else True
+    )
     if n_workers <= 1:
         for i in order:
             rows[i] = generate_one(*jobs[i])

@@ -268,7 +268,9 @@ def tune_filter(
         "train": train_data,
     }
     name_of_study = study_name(name, identity)
-    progress = tqdm(total=bo.n_stage1 + bo.n_stage2, desc=f"tune@{name}", unit="eval", leave=False)
+    progress = tqdm(
+        total=bo.n_stage1 + bo.n_stage2, desc=f"tune@{name}", unit="eval", leave=False, disable=None
+    )
 
     def each(rec: TrialRecord) -> None:
         progress.update(1)
