@@ -291,6 +291,40 @@ stages:
       - reports/uncertainty.json:
           cache: false
 
+  # evaluate's results into MLflow (stages/log_results.py): runs on every `dvc repro`, since a
+  # fresh clone skips or restores every other stage and would otherwise log nothing; keyed on
+  # the content of its deps it logs nothing twice, and without outputs it leaves dvc.lock alone
+  log_results:
+    cmd: ops/python -m stages.log_results --reports reports --models models
+    always_changed: true
+    deps:
+      - reports/metrics.json
+      - reports/uncertainty.json
+      - reports/kpi_details.json
+      - reports/kpi_tables.md
+      - reports/findings.md
+      - reports/per_manoeuvre.csv
+      - reports/plots/evaluate
+      - models/filters
+      - models/networks
+      - models/hybrids
+      - pipeline/clean.py
+      - pipeline/estimators
+      - pipeline/io
+      - pipeline/kpi.py
+      - pipeline/mlflow_model.py
+      - pipeline/predict.py
+      - pipeline/results.py
+      - pipeline/schema.py
+      - pipeline/settings.py
+      - pipeline/signal.py
+      - pipeline/tracking.py
+      - pipeline/vehicle.py
+      - stages/common.py
+      - stages/log_results.py
+    params:
+      - data.log_dir
+
 plots:
   - Fig6/8 sideslip error distribution:
       x: error_deg

@@ -254,3 +254,170 @@ def log_torch_model(name: str, module: Any, example: Any, output: Any, folder: s
             pip_requirements=[f"torch=={torch.__version__.split('+')[0]}", "numpy"],
         )
     mlflow.log_artifacts(str(folder), artifact_path=f"{name}_network")
+
+
+# ------------------------------------------------------------------ evaluations and models
+
+EVALUATION_STAGE = "evaluation"  # the parent run of one evaluation
+RESULTS_STAGE = "evaluate"  # its children, one per estimator (the README's filter)
+REGISTERED_MODEL = "sideslip"  # one version per estimator per evaluation
+CHAMPION, CHALLENGER = "champion", "challenger"
+
+
+def short_commit() -> str:
+    return git_commit()[:7]
+
+
+def find_evaluation(digest: str) -> Any | None:
+    """The finished parent run logged for this results digest, or None."""
+    mlflow = _mlflow()
+    runs = mlflow.search_runs(
+        experiment_ids=[experiment_id()],
+        filter_string=(
+            f"tags.stage = '{EVALUATION_STAGE}' and tags.results_digest = '{digest}' "
+            "and attributes.status = 'FINISHED'"
+        ),
+        output_format="list",
+        max_results=1,
+    )
+    return runs[0] if runs else None
+
+
+def run_tags(run_id: str) -> dict[str, str]:
+    return dict(_mlflow().get_run(run_id).data.tags)
+
+
+def evaluation_children(parent_run_id: str) -> list[Any]:
+    """The per-estimator runs of an evaluation, in the order they were logged."""
+    mlflow = _mlflow()
+    runs = mlflow.search_runs(
+        experiment_ids=[experiment_id()],
+        filter_string=f"tags.mlflow.parentRunId = '{parent_run_id}'",
+        output_format="list",
+        order_by=["attributes.start_time ASC"],
+    )
+    return runs
+
+
+def log_evaluation(
+    evaluation: Any, models: Mapping[str, Any] | None = None, challenger: str | None = None
+) -> tuple[str, bool]:
+    """One evaluation (pipeline.results.Evaluation) as a parent run with its report files as
+    artifacts and one child per estimator (params, KPIs, tags); each estimator in `models`
+    (name -> pipeline.mlflow_model.PackagedModel) also as a pyfunc model registered as a
+    version of REGISTERED_MODEL, and `challenger` moved to the version of the estimator named.
+    Nothing is logged when a finished parent with the same digest exists. Returns (parent run
+    id, whether it was logged now)."""
+    found = find_evaluation(evaluation.digest)
+    if found is not None:
+        return found.info.run_id, False
+    mlflow = _mlflow()
+    models = models or {}
+    common = {
+        "results_digest": evaluation.digest,
+        "evaluation": evaluation.run_name,
+        "git_commit": evaluation.commit,
+        "data_source": evaluation.source,
+    }
+    versions = {}
+    with mlflow.start_run(
+        run_name=evaluation.run_name,
+        experiment_id=experiment_id(),
+        tags={"stage": EVALUATION_STAGE, **common},
+    ) as parent:
+        log_params(evaluation.params)
+        log_metrics(evaluation.metrics)
+        for path in evaluation.artifacts:
+            if Path(path).is_dir():
+                mlflow.log_artifacts(str(path), artifact_path=f"reports/{Path(path).name}")
+            else:
+                mlflow.log_artifact(str(path), artifact_path="reports")
+        for result in evaluation.estimators:
+            with mlflow.start_run(
+                run_name=f"{RESULTS_STAGE}@{result.name}",
+                nested=True,
+                experiment_id=parent.info.experiment_id,
+                tags={"stage": RESULTS_STAGE, **common, **result.tags},
+            ):
+                log_params(result.params)
+                log_metrics(result.metrics)
+                if result.name in models:
+                    versions[result.name] = log_estimator_model(
+                        result.name, models[result.name], result.params, common
+                    )
+    if challenger in versions:
+        set_alias(CHALLENGER, versions[challenger])
+    return parent.info.run_id, True
+
+
+def log_estimator_model(
+    name: str, model: Any, params: Mapping[str, Any], tags: Mapping[str, str]
+) -> str:
+    """A trained estimator packaged as a pyfunc model (pipeline.mlflow_model.PackagedModel) on
+    the active run, named `name`, registered as a new version of REGISTERED_MODEL with the tags
+    `estimator` and those given; its tuned parameters are the model's params. The signature
+    names the canonical input channels (SI units) and the outputs (rad). Returns the
+    version."""
+    from mlflow.models import ModelSignature
+    from mlflow.types import ColSpec, Schema
+
+    mlflow = _mlflow()
+    # MLflow draws a progress bar per artifact copied, cursor codes in a `dvc repro` log
+    os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
+    signature = ModelSignature(
+        inputs=Schema([ColSpec("double", c) for c in model.inputs]),
+        outputs=Schema([ColSpec("double", c) for c in model.outputs]),
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # pip-requirements hints about the local project
+        info = mlflow.pyfunc.log_model(
+            name=name,
+            python_model=model.python_model,
+            artifacts=dict(model.artifacts),
+            signature=signature,
+            # pinned rather than inferred (inference imports the model in a subprocess,
+            # seconds per model); the project itself must be installed where it loads
+            pip_requirements=_requirements(),
+            params={k: str(v)[:500] for k, v in params.items()},
+            tags={"estimator": name},
+            registered_model_name=REGISTERED_MODEL,
+        )
+    version = str(info.registered_model_version)
+    client = mlflow.MlflowClient()
+    for key, value in {"estimator": name, **tags}.items():
+        client.set_model_version_tag(REGISTERED_MODEL, version, key, str(value))
+    return version
+
+
+def _requirements() -> list[str]:
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = []
+    for package in ("numpy", "pandas", "scipy", "numba", "torch"):
+        try:
+            out.append(f"{package}=={version(package).split('+')[0]}")
+        except PackageNotFoundError:
+            out.append(package)
+    return out
+
+
+def set_alias(alias: str, version: str) -> None:
+    _mlflow().MlflowClient().set_registered_model_alias(REGISTERED_MODEL, alias, version)
+
+
+def promote(digest: str, best: str) -> str | None:
+    """After the gate passed: `champion` and `challenger` to the registered version of
+    estimator `best` (pipeline.results.best_estimator over the gate's metrics) of the
+    evaluation logged for `digest`. Returns that version, or None when the evaluation or that
+    estimator's model was not logged (nothing to move to)."""
+    client = _mlflow().MlflowClient()
+    versions = client.search_model_versions(
+        f"name = '{REGISTERED_MODEL}' and tags.results_digest = '{digest}'"
+    )
+    matching = [v.version for v in versions if v.tags.get("estimator") == best]
+    if not matching:
+        return None
+    version = str(max(int(v) for v in matching))
+    set_alias(CHAMPION, version)
+    set_alias(CHALLENGER, version)
+    return version

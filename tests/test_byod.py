@@ -156,8 +156,11 @@ def test_a_second_repro_is_a_no_op(project):
     root, _ = project
     proc = shell(".venv/bin/dvc repro", root)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    assert "Running stage" not in proc.stdout, proc.stdout
-    assert "changed" not in shell(".venv/bin/dvc status", root).stdout
+    # only the MLflow logging runs (always_changed in dvc.yaml), and it logs nothing new
+    assert re.findall(r"Running stage '([^']+)'", proc.stdout) == ["log_results"], proc.stdout
+    assert "already in the store" in proc.stdout + proc.stderr
+    status = shell(".venv/bin/dvc status", root).stdout
+    assert "changed" not in status.replace("log_results:\n\talways changed", ""), status
 
 
 @pytest.mark.slow

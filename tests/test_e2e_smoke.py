@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import subprocess
 from pathlib import Path
@@ -65,9 +66,11 @@ def test_repro_produces_every_stage_output(project):
 @pytest.mark.slow
 def test_second_repro_reruns_nothing(project):
     proc = _run([DVC, "repro"], project)
-    assert "Running stage" not in proc.stdout, proc.stdout
+    # only the MLflow logging runs (always_changed in dvc.yaml), and it logs nothing new
+    assert re.findall(r"Running stage '([^']+)'", proc.stdout) == ["log_results"], proc.stdout
+    assert "already in the store" in proc.stdout + proc.stderr
     status = _run([DVC, "status"], project)
-    assert "changed" not in status.stdout, status.stdout
+    assert "changed" not in status.stdout.replace("log_results:\n\talways changed", ""), status
 
 
 @pytest.mark.slow

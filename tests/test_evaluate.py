@@ -205,19 +205,42 @@ def test_stage_writes_every_report_and_one_mlflow_run_per_estimator(tmp_path, mo
     for name in ("error_hist.csv", "jturn_limit.csv", "fig5.png", "fig8.png", "fig10.png"):
         assert (tmp_path / "reports" / "plots" / "evaluate" / name).exists()
 
+    # MLflow: evaluate logs nothing itself; log_results logs its reports, and a rerun on the
+    # same files logs nothing new
     import mlflow
 
+    from stages import log_results
+
+    assert not mlflow.search_runs(experiment_names=["sideslip-pipeline"]).shape[0]
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump({**params, "data": {"log_dir": "x/c1"}}))
+    argv = ["--reports", "reports", "--models", "models", "--params", "params.yaml"]
+    log_results.main(argv)
     runs = mlflow.search_runs(experiment_names=["sideslip-pipeline"])
-    scored = runs["tags.estimator"].notna() & runs["tags.not_applicable"].isna()
-    scored &= runs["tags.not_evaluated"].isna()
-    per_estimator = runs[scored]
-    assert sorted(per_estimator["tags.estimator"]) == ["ekf", "ffnn", "ukf"]
-    not_applicable = runs[runs["tags.not_applicable"].notna()]
+    log_results.main(argv)
+    assert len(mlflow.search_runs(experiment_names=["sideslip-pipeline"])) == len(runs)
+    parent = runs[runs["tags.stage"] == "evaluation"]
+    assert len(parent) == 1 and parent["tags.mlflow.runName"].iloc[0].endswith(" c1")
+    children = runs[runs["tags.stage"] == "evaluate"]
+    assert (children["tags.mlflow.parentRunId"] == parent["run_id"].iloc[0]).all()
+    scored = children[
+        children["tags.not_applicable"].isna() & children["tags.not_evaluated"].isna()
+    ]
+    assert sorted(scored["tags.estimator"]) == ["ekf", "ffnn", "ukf"]
+    not_applicable = children[children["tags.not_applicable"].notna()]
     assert list(not_applicable["tags.estimator"]) == ["ekf_tyre"]
     assert not_applicable["tags.not_applicable"].iloc[0].startswith(NO_TYRE_FORCES)
-    ukf = per_estimator[per_estimator["tags.estimator"] == "ukf"].iloc[0]
+    assert list(children[children["tags.not_evaluated"].notna()]["tags.estimator"]) == ["rnn"]
+    ukf = scored[scored["tags.estimator"] == "ukf"].iloc[0]
     assert ukf["metrics.rmse"] == pytest.approx(metrics["ukf"]["rmse"])
     assert ukf["metrics.rmse_lo"] <= ukf["metrics.rmse"] <= ukf["metrics.rmse_hi"]
+    assert ukf["params.family"] == "model-based" and ukf["params.measurements"] == "IMU"
+    assert float(ukf["params.sigma_vy"]) == FilterConfig(name="ukf").sigma_vy
+    ffnn = scored[scored["tags.estimator"] == "ffnn"].iloc[0]
+    assert ffnn["params.family"] == "data-driven" and ffnn["params.n_layers"] == "2"
+    artifacts = {
+        a.path for a in mlflow.MlflowClient().list_artifacts(parent["run_id"].iloc[0], "reports")
+    }
+    assert {"reports/metrics.json", "reports/kpi_tables.md", "reports/evaluate"} <= artifacts
 
 
 def evaluate_settings(**changes) -> evaluate.EvaluateSettings:

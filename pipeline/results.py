@@ -1,0 +1,230 @@
+"""What the tracking store records of one evaluation, read from evaluate's outputs (no MLflow
+here, no recomputation): per estimator its place in the paper's 2 x 2 design, its tuned
+hyper-parameters (from its model files), its four KPIs with their bootstrap intervals and its
+interval metrics; for the evaluation its settings, size and report files.
+
+pipeline.tracking.log_evaluation writes an ``Evaluation`` as one parent run with one child
+per estimator; stages/log_results.py wires the files to it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from pipeline.estimators import catalogue
+from pipeline.kpi import KPIS
+
+# evaluate's outputs, relative to the reports folder; the parent run's artifacts
+REPORT_FILES = (
+    "metrics.json",
+    "uncertainty.json",
+    "kpi_details.json",
+    "kpi_tables.md",
+    "findings.md",
+    "per_manoeuvre.csv",
+)
+PLOTS_DIR = "plots/evaluate"
+UNCERTAINTY_METRICS = ("coverage", "mean_width_deg", "anees")
+
+
+@dataclass(frozen=True)
+class EstimatorResult:
+    """One estimator of one evaluation: a child run (params, metrics, tags) and, where it was
+    evaluated, its model (a file or folder under models/)."""
+
+    name: str
+    params: dict[str, Any]
+    metrics: dict[str, float]
+    tags: dict[str, str]
+    model_path: Path | None  # None: not evaluated (tags say why)
+
+    @property
+    def evaluated(self) -> bool:
+        return self.model_path is not None
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """One evaluation: the parent run and its estimators, keyed by `digest` (the content of
+    every file read, so the same dvc.lock gives the same digest)."""
+
+    digest: str
+    commit: str
+    source: str
+    params: dict[str, Any]
+    metrics: dict[str, float]
+    estimators: tuple[EstimatorResult, ...]
+    artifacts: tuple[Path, ...] = field(default=())
+
+    @property
+    def run_name(self) -> str:
+        return f"evaluation {self.commit[:7]} {self.source}"
+
+    def evaluated(self) -> tuple[EstimatorResult, ...]:
+        return tuple(e for e in self.estimators if e.evaluated)
+
+
+def _finite(values: Mapping[str, Any]) -> dict[str, float]:
+    # MLflow's compare view and SQLite store cope badly with NaN (a test set without
+    # non-linear samples has no _nl KPIs)
+    out = {}
+    for key, value in values.items():
+        if isinstance(value, int | float) and math.isfinite(value):
+            out[key] = float(value)
+    return out
+
+
+def tuned_params(name: str, models_dir: str | Path) -> dict[str, Any]:
+    """The tuned hyper-parameters of a trained estimator, from its model files: a filter's
+    tuned noise and adaptation (provenance.tuned, else the noise it holds), a network's
+    architecture, a hybrid's chosen candidate and the architecture of its network."""
+    path = catalogue.entry(name).model_path(models_dir)
+    kind = catalogue.entry(name).model_kind
+    if kind == "filters":
+        blob = json.loads(path.read_text())
+        tuned = (blob.get("provenance") or {}).get("tuned") or blob.get("process_noise", {})
+        return {k: float(v) for k, v in tuned.items()}
+    if kind == "networks":
+        return _network_params(path / "spec.json")
+    blob = json.loads((path / "hybrid.json").read_text())
+    out: dict[str, Any] = {"hybrid_choice": blob.get("choice")}
+    for key in ("pseudo_network", "ukf"):
+        if key in blob:
+            out[key] = blob[key]
+    out |= _network_params(path / str(blob.get("choice")) / "network" / "spec.json")
+    return {k: v for k, v in out.items() if v is not None}
+
+
+def _network_params(spec_path: Path) -> dict[str, Any]:
+    if not spec_path.is_file():
+        return {}
+    spec = json.loads(spec_path.read_text())
+    hidden = list(spec.get("hidden", []))
+    return {
+        "network": spec.get("kind"),
+        "n_layers": len(hidden),
+        "units": "-".join(str(u) for u in hidden),
+        "dropout": float(spec.get("dropout", math.nan)),
+        "window": int(spec.get("window", 1)),
+    }
+
+
+def estimator_metrics(details: Mapping[str, Any], uncertainty: Mapping[str, Any], name: str):
+    """The child's metrics: the four KPIs (mean over manoeuvres, deg) with their bootstrap
+    intervals (_lo, _hi), coverage, mean interval width and ANEES; finite values only."""
+    out: dict[str, float] = {}
+    means = details["estimators"][name]["mean"]
+    for kpi_name in KPIS:
+        interval = means[kpi_name]
+        out[kpi_name] = interval["value"]
+        out[f"{kpi_name}_lo"] = interval["lo"]
+        out[f"{kpi_name}_hi"] = interval["hi"]
+    out |= {k: v for k, v in uncertainty.get(name, {}).items() if k in UNCERTAINTY_METRICS}
+    seconds = details.get("predict_seconds", {}).get(name)
+    if seconds is not None:
+        out["predict_s"] = seconds
+    return _finite(out)
+
+
+def read_evaluation(
+    reports: str | Path,
+    models: str | Path,
+    digest: str,
+    commit: str,
+    source: str,
+) -> Evaluation:
+    """An Evaluation from evaluate's outputs in `reports` and the models it scored."""
+    reports, models = Path(reports), Path(models)
+    details = json.loads((reports / "kpi_details.json").read_text())
+    uncertainty = json.loads((reports / "uncertainty.json").read_text())
+    skipped: dict[str, str] = details.get("skipped", {})
+    results = []
+    for entry in catalogue.CATALOGUE.values():
+        name = entry.name
+        if name not in details["estimators"] and name not in skipped:
+            continue  # not selected in evaluate.estimators
+        tags = {"estimator": name, "family": entry.family, "measurements": entry.measurements}
+        params: dict[str, Any] = {
+            "estimator": entry.label,
+            "family": entry.family,
+            "measurements": entry.measurements,
+        }
+        if name in details["estimators"]:
+            params |= tuned_params(name, models)
+            metrics = estimator_metrics(details, uncertainty, name)
+            results.append(EstimatorResult(name, params, metrics, tags, entry.model_path(models)))
+        else:
+            why = skipped[name]
+            tag = "not_applicable" if why.startswith("not applicable") else "not_evaluated"
+            results.append(EstimatorResult(name, params, {}, {**tags, tag: why}, None))
+    bootstrap = details.get("bootstrap", {})
+    params = {
+        "data_source": source,
+        "n_resamples": bootstrap.get("n_resamples"),
+        "confidence": bootstrap.get("confidence"),
+        "seed": bootstrap.get("seed"),
+        "ay_nl": details.get("ay_nl"),
+        "interval_confidence": details.get("interval_confidence"),
+    }
+    metrics = _finite(
+        {
+            "n_manoeuvres": len(details.get("manoeuvres", [])),
+            "n_manoeuvres_nl": details.get("n_manoeuvres_nl"),
+        }
+    )
+    artifacts = [reports / f for f in REPORT_FILES if (reports / f).is_file()]
+    if (reports / PLOTS_DIR).is_dir():
+        artifacts.append(reports / PLOTS_DIR)
+    return Evaluation(
+        digest=digest,
+        commit=commit,
+        source=source,
+        params={k: v for k, v in params.items() if v is not None},
+        metrics=metrics,
+        estimators=tuple(results),
+        artifacts=tuple(artifacts),
+    )
+
+
+def kpi_table(evaluation: Evaluation) -> str:
+    """The evaluation's KPIs as a plain-text table (deg; the interval metrics alongside), the
+    estimators not evaluated listed below it with the reason."""
+    header = ["estimator", "family", "measurements", *KPIS, "coverage", "anees"]
+    rows, notes = [header], []
+    for result in evaluation.estimators:
+        cells = [result.name, result.params["family"], result.params["measurements"]]
+        if not result.evaluated:
+            why = result.tags.get("not_applicable") or result.tags.get("not_evaluated", "")
+            notes.append(f"{result.name}: {why}")
+            cells += ["n/a"] * (len(header) - len(cells))
+        else:
+            for key in (*KPIS, "coverage", "anees"):
+                value = result.metrics.get(key)
+                cells.append("-" if value is None else f"{value:.4g}")
+        rows.append(cells)
+    widths = [max(len(row[i]) for row in rows) for i in range(len(header))]
+    lines = [
+        "  ".join(cell.ljust(w) for cell, w in zip(row, widths, strict=True)).rstrip()
+        for row in rows
+    ]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join([*lines, *notes])
+
+
+def best_estimator(metrics: Mapping[str, Mapping[str, float]]) -> str:
+    """The estimator with the lowest geometric mean of the four KPIs (the gate's metrics,
+    reports/metrics.json; the hybrid stage's scale-free rule, so the maximum errors do not
+    decide alone); ties go to the first in catalogue order."""
+    from pipeline.estimators.hybrids import selection_score
+
+    scores = {name: selection_score(dict(kpis), KPIS) for name, kpis in metrics.items()}
+    finite = {k: v for k, v in scores.items() if math.isfinite(v)}
+    if not finite:
+        raise ValueError("no estimator with a finite KPI to rank")
+    order = {name: i for i, name in enumerate(catalogue.ESTIMATORS)}
+    return min(finite, key=lambda k: (finite[k], order.get(k, len(order))))

@@ -1,0 +1,105 @@
+"""log_results: evaluate's outputs into the MLflow tracking store, whatever DVC skipped.
+
+A DVC stage with `always_changed: true` and no outputs: it runs after every `dvc repro` (so a
+fresh clone whose stages were all skipped or restored from the run-cache still gets its
+results into the store) and leaves dvc.lock as it was. It never recomputes anything: it reads
+reports/ (metrics.json, uncertainty.json, kpi_details.json, the tables and plots) and the
+models/ that evaluate scored, and logs one parent run per evaluation with one child per
+estimator (pipeline.tracking.log_evaluation), each evaluated estimator also as a registered
+pyfunc model. Keyed on the digest of every file it reads, so a rerun on the same dvc.lock logs
+nothing. Ends by printing the KPI table and the link that compares the estimators.
+
+    python -m stages.log_results --reports reports --models models [--params params.yaml]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+from pathlib import Path
+
+from pipeline import mlflow_model, results, tracking
+from stages.common import PARAMS_FILE, load_params, run_stage, setup_logging
+
+MODEL_KINDS = ("filters", "networks", "hybrids")
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--reports", type=Path, default=Path("reports"))
+    parser.add_argument("--models", type=Path, default=Path("models"))
+    parser.add_argument("--params", type=Path, default=PARAMS_FILE)
+    return parser.parse_args(argv)
+
+
+def inputs(reports: Path, models: Path) -> list[Path]:
+    """Every file the stage reads (its deps in dvc.yaml)."""
+    paths = [reports / name for name in results.REPORT_FILES]
+    paths += [reports / results.PLOTS_DIR, *(models / kind for kind in MODEL_KINDS)]
+    return [p for p in paths if p.exists()]
+
+
+def results_digest(reports: Path, models: Path) -> str:
+    """The key of an evaluation in the store: the content of what this stage reads, which is
+    what dvc.lock records of it."""
+    return tracking.files_digest(inputs(reports, models))
+
+
+def ui_base() -> str:
+    uri = tracking.tracking_uri()
+    if uri.startswith(("http://", "https://")):
+        return uri.rstrip("/")
+    host = os.environ.get("MLFLOW_HOST", "127.0.0.1")
+    return f"http://{host}:{os.environ.get('MLFLOW_PORT', '5000')}"
+
+
+def instructions(parent_run_id: str) -> str:
+    """How to see the estimators side by side in the MLflow UI (`make ui` first)."""
+    experiment = tracking.experiment_id()
+    name = tracking.run_tags(parent_run_id)["evaluation"]
+    children = tracking.evaluation_children(parent_run_id)
+    ids = ",".join(f'"{run.info.run_id}"' for run in children)
+    compare = f'{ui_base()}/#/compare-runs?runs=[{ids}]&experiments=["{experiment}"]'
+    return "\n".join(
+        [
+            f"MLflow: evaluation '{name}' (run {parent_run_id}), "
+            f"{len(children)} estimator runs. Start the UI with `make ui`, then",
+            f"  compare them on one page: {compare}",
+            f"  or in experiment '{tracking.EXPERIMENT}' filter the runs with",
+            f"    tags.stage = '{tracking.RESULTS_STAGE}' and tags.evaluation = '{name}'",
+            "  and pick Chart view (the four KPIs per estimator), or select all and Compare.",
+        ]
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    log = setup_logging("log_results")
+    params = load_params(args.params)
+    source = Path(str(params.get("data", {}).get("log_dir", "unknown"))).name
+    evaluation = results.read_evaluation(
+        args.reports,
+        args.models,
+        digest=results_digest(args.reports, args.models),
+        commit=tracking.short_commit(),
+        source=source,
+    )
+    with tempfile.TemporaryDirectory() as workdir:
+        models = {
+            r.name: mlflow_model.package(r.name, r.model_path, workdir)
+            for r in evaluation.evaluated()
+        }
+        best = results.best_estimator({r.name: r.metrics for r in evaluation.evaluated()})
+        parent, logged = tracking.log_evaluation(evaluation, models, challenger=best)
+    if logged:
+        log.info("logged evaluation %s as run %s", evaluation.digest[:12], parent)
+    else:
+        log.info("evaluation %s already in the store (run %s)", evaluation.digest[:12], parent)
+    print(results.kpi_table(evaluation))
+    print(instructions(parent))
+    return 0
+
+
+if __name__ == "__main__":
+    run_stage(main)
