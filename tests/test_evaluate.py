@@ -1,5 +1,6 @@
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -241,6 +242,17 @@ def test_stage_writes_every_report_and_one_mlflow_run_per_estimator(tmp_path, mo
         a.path for a in mlflow.MlflowClient().list_artifacts(parent["run_id"].iloc[0], "reports")
     }
     assert {"reports/metrics.json", "reports/kpi_tables.md", "reports/evaluate"} <= artifacts
+    # the gate, passing, moves champion to the best estimator's version of this evaluation
+    import logging
+
+    from pipeline.results import best_estimator
+    from stages import gate
+
+    version = gate.promote(metrics, Path("reports"), Path("models"), logging.getLogger("t"))
+    champion = mlflow.MlflowClient().get_model_version_by_alias("sideslip", "champion")
+    assert str(champion.version) == version
+    assert champion.tags["estimator"] == best_estimator(metrics)
+    assert champion.run_id in set(scored["run_id"])
 
 
 def evaluate_settings(**changes) -> evaluate.EvaluateSettings:
