@@ -123,11 +123,16 @@ def stage_run(
 
 @contextlib.contextmanager
 def child_run(name: str, params: Mapping[str, Any] | None = None) -> Iterator[Any]:
-    """A nested run under the active one (one per tuning trial or search trial)."""
+    """A nested run under the active one (one per tuning trial or search trial), with the
+    parent's `stage` and `estimator` tags, so the README's tag filters find the trials too."""
     mlflow = _mlflow()
     parent = mlflow.active_run()
     experiment = parent.info.experiment_id if parent else experiment_id()
-    with mlflow.start_run(run_name=name, nested=True, experiment_id=experiment) as run:
+    tags = {}
+    if parent is not None:
+        parent_tags = mlflow.get_run(parent.info.run_id).data.tags
+        tags = {k: parent_tags[k] for k in ("stage", "estimator") if k in parent_tags}
+    with mlflow.start_run(run_name=name, nested=True, experiment_id=experiment, tags=tags) as run:
         if params:
             mlflow.log_params({k: str(v)[:500] for k, v in flatten(params).items()})
         yield run
@@ -153,8 +158,10 @@ def log_metrics(metrics: Mapping[str, float], step: int | None = None) -> None:
     mlflow.log_metrics({k: float(v) for k, v in metrics.items()}, step=step)
 
 
-def log_artifact(path: str | Path) -> None:
-    _mlflow().log_artifact(str(path))
+def log_artifact(path: str | Path, artifact_path: str | None = None) -> None:
+    """A file on the active run, under `artifact_path` (a model and a report of the same name
+    must not share one: the second would replace the first)."""
+    _mlflow().log_artifact(str(path), artifact_path=artifact_path)
 
 
 def settings_params(settings: Any, drop: Iterable[str] = ()) -> dict[str, Any]:

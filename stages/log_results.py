@@ -15,9 +15,11 @@ nothing. Ends by printing the KPI table and the link that compares the estimator
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import tempfile
 from pathlib import Path
+from urllib.parse import quote
 
 from pipeline import mlflow_model, results, tracking
 from stages.common import PARAMS_FILE, load_params, run_stage, setup_logging
@@ -54,13 +56,20 @@ def ui_base() -> str:
     return f"http://{host}:{os.environ.get('MLFLOW_PORT', '5000')}"
 
 
+def compare_url(base: str, experiment: str, run_ids: list[str]) -> str:
+    """The MLflow UI's compare page of these runs (its route: runs and experiments as JSON
+    lists in the query)."""
+    runs = quote(json.dumps(run_ids, separators=(",", ":")))
+    experiments = quote(json.dumps([experiment]))
+    return f"{base}/#/compare-runs?runs={runs}&experiments={experiments}"
+
+
 def instructions(parent_run_id: str) -> str:
     """How to see the estimators side by side in the MLflow UI (`make ui` first)."""
     experiment = tracking.experiment_id()
     name = tracking.run_tags(parent_run_id)["evaluation"]
     children = tracking.evaluation_children(parent_run_id)
-    ids = ",".join(f'"{run.info.run_id}"' for run in children)
-    compare = f'{ui_base()}/#/compare-runs?runs=[{ids}]&experiments=["{experiment}"]'
+    compare = compare_url(ui_base(), experiment, [run.info.run_id for run in children])
     return "\n".join(
         [
             f"MLflow: evaluation '{name}' (run {parent_run_id}), "

@@ -79,8 +79,8 @@ def main(argv: list[str] | None = None) -> int:
     with tracking.stage_run("tune", run_params, inputs, estimator=name):
         tracking.log_params({f"best.{k}": repr(v) for k, v in tuning.best.params.items()})
         tracking.log_metrics(tuning.metrics())
-        tracking.log_artifact(args.model)
-        tracking.log_artifact(args.report)
+        tracking.log_artifact(args.model, "model")
+        tracking.log_artifact(args.report, "report")
         if settings.log_trials:
             tracking.log_tuning_trials("tune", name, tuning.trials())
     log.info("%s: done in %.1f s -> %s", name, time.perf_counter() - started, args.model)
