@@ -149,6 +149,7 @@ stages:
       - data/split.json
       - models/vehicle.json
       - pipeline/estimators/_kernels.py
+      - pipeline/estimators/calibration.py
       - pipeline/estimators/catalogue.py
       - pipeline/estimators/filters.py
       - pipeline/io/canonical.py
@@ -184,6 +185,7 @@ stages:
     deps:
       - data/filtered
       - data/split.json
+      - pipeline/estimators/calibration.py
       - pipeline/estimators/catalogue.py
       - pipeline/estimators/networks.py
       - pipeline/estimators/training.py

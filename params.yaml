@@ -92,7 +92,15 @@ tune:                 # two-stage Bayesian optimisation of the filters (pipeline
   shrink: 0.25        # the focused box spans this share of each log-scaled range
   n_startup: 8        # random evaluations before the GP takes over in stage 1
   n_startup_stage2: 3 # counting the stage-1 evaluations inside the focused box
-  cost_nl_weight: 0.5 # cost = RMSE + this * non-linear RMSE (deg)
+  cost_nl_weight: 0.5 # beta term = RMSE + this * non-linear RMSE (deg)
+  # beta: the beta term only; beta_innovation: the TSBO paper's "average sum of the states' and
+  # measurements' estimation error", the beta term and each measurement's RMS innovation, each
+  # divided by its signal's std on the training set (docs/filters.md, "Tuning cost")
+  cost: beta
+  consistency_weight: 0.0  # penalty on NIS / NEES outside their chi-square bounds (0: none)
+  noise_box: null     # null: R from sensor statistics (paper); f: tuned in [s/f, s*f] (departure)
+  eq6_band: literal   # Eq. 6 inside the hysteresis band: literal (paper) | clipped, max(dF - Tr, 0)
+  calibrate_std: false  # beta_std = sqrt(a^2 std_P^2 + b^2), a and b fitted on validation
   top_k_validation: 5 # the best few by training cost are compared on the validation set
   max_samples_per_manoeuvre: null  # decimation: keep only the first n samples of each
   bounds: {}          # overrides of pipeline.tuning.objective.DEFAULT_BOUNDS

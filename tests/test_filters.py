@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pandas as pd
 import pytest
 from filterpy.kalman import ExtendedKalmanFilter, MerweScaledSigmaPoints, UnscentedKalmanFilter
 
+from pipeline.estimators import _kernels as K
 from pipeline.estimators.filters import (
     KINDS,
     FilterConfig,
@@ -66,7 +68,8 @@ def _oracle_sigma(nom, dforce, flag, c: FilterConfig):
         flag = True
     if not flag:
         return nom, flag
-    sigma = nom - c.r_max * (1 - math.exp(-0.05 * ((dforce - c.tr) / c.slope) ** 2))
+    excess = max(dforce - c.tr, 0.0) if c.eq6_band == "clipped" else dforce - c.tr
+    sigma = nom - c.r_max * (1 - math.exp(-0.05 * (excess / c.slope) ** 2))
     return max(sigma, 1e-3 * nom), flag
 
 
@@ -126,6 +129,7 @@ def filterpy_oracle(
         "innov": np.full((n, 4), np.nan),
         "innov_beta": np.full(n, np.nan),
         "flags": np.zeros((n, 2)),
+        "nis": np.empty(n),
     }
     for k in range(n):
         if k == 0:
@@ -153,6 +157,7 @@ def filterpy_oracle(
         else:
             kf.update(zs[k], hjac, hx, R=R, args=(delta[k], vx[k]), hx_args=(delta[k], vx[k]))
         out["innov"][k, :nz] = kf.y
+        out["nis"][k] = float(kf.y @ kf.SI @ kf.y)
         b, s = beta_pseudo[k], beta_pseudo_std[k]
         if np.isfinite(b) and s > 0:
             z_beta = np.array([b])
@@ -178,14 +183,25 @@ def _filterpy_run(c: FilterConfig, frame: pd.DataFrame):
     return out["beta"], out["flags"]
 
 
-@pytest.mark.parametrize("name", list(KINDS))
-def test_matches_filterpy_over_a_whole_manoeuvre(name: str, harsh: pd.DataFrame) -> None:
-    c = _config(name)
+@pytest.mark.parametrize(
+    ("name", "band"),
+    [(n, "literal") for n in KINDS] + [("ekf_tyre", "clipped"), ("ukf_tyre", "clipped")],
+)
+def test_matches_filterpy_over_a_whole_manoeuvre(name: str, band: str, harsh: pd.DataFrame) -> None:
+    c = replace(_config(name), eq6_band=band)
     ours = SideslipFilter(c).predict(harsh)
-    beta_ref, flags_ref = _filterpy_run(c, harsh)
+    oracle = filterpy_oracle(c, harsh)
+    beta_ref, flags_ref = oracle["beta"], oracle["flags"]
     assert np.isfinite(ours["beta_hat"]).all()
     assert np.max(np.abs(ours["beta_hat"].to_numpy() - beta_ref)) <= 1e-8
     np.testing.assert_array_equal(ours[["adapt_front", "adapt_rear"]].to_numpy(), flags_ref)
+    # the batch kernel's consistency and innovation sums against filterpy's S^-1 and y
+    err = candidate_errors(name, MODEL, c.theta()[None], pack({"h": harsh}))[0, 0]
+    assert err[K.E_NIS] == pytest.approx(oracle["nis"].sum(), rel=1e-7)
+    nees = ((beta_ref - harsh["beta"].to_numpy()) / oracle["beta_std"]) ** 2
+    assert err[K.E_NEES] == pytest.approx(nees.sum(), rel=1e-7)
+    innov = np.nan_to_num(oracle["innov"])
+    np.testing.assert_allclose(err[K.E_SSI : K.E_SSI + 4], (innov**2).sum(axis=0), rtol=1e-7)
     if c.kind.tyre:
         # the comparison covers the adaptation: it switches on and off during the manoeuvre
         switches = np.abs(np.diff(flags_ref, axis=0)).sum()
@@ -337,3 +353,35 @@ def test_pack_takes_the_non_linear_threshold() -> None:
     ay = np.abs(frame["ay"].to_numpy())
     assert (pack({"a": frame}).nonlinear == (ay >= 4.0)).all()  # the paper's, by default
     assert (pack({"a": frame}, ay_threshold=2.5).nonlinear == (ay >= 2.5)).all()
+
+
+def test_eq6_band_reading_against_a_hand_computed_case() -> None:
+    """Inside the band (flag on, tr_low <= dF < tr) the literal Eq. 6 reduces sigma by
+    r_max (1 - exp(-0.05 ((dF - tr) / slope)^2)); the clipped reading does not reduce it."""
+    nom, tr, tr_low, r_max, slope = 100.0, 700.0, 300.0, 50.0, 200.0
+    # dF = 500: (500 - 700) / 200 = -1, so the literal reduction is 50 (1 - e^-0.05) = 2.4385
+    literal, flag = K.adapted_sigma(nom, 500.0, 1.0, tr, tr_low, r_max, slope, False)
+    assert flag == 1.0 and literal == pytest.approx(100.0 - 50.0 * (1 - math.exp(-0.05)), rel=1e-12)
+    assert literal == pytest.approx(97.5615, abs=1e-4)
+    clipped, flag = K.adapted_sigma(nom, 500.0, 1.0, tr, tr_low, r_max, slope, True)
+    assert flag == 1.0 and clipped == nom
+    # above tr both readings agree: dF = 1100 gives (1100 - 700) / 200 = 2, 50 (1 - e^-0.2)
+    for clip in (False, True):
+        sigma, _ = K.adapted_sigma(nom, 1100.0, 0.0, tr, tr_low, r_max, slope, clip)
+        assert sigma == pytest.approx(100.0 - 50.0 * (1 - math.exp(-0.2)), rel=1e-12)
+    with pytest.raises(ValueError, match="eq6_band"):
+        replace(_config("ekf_tyre"), eq6_band="squared")
+
+
+def test_beta_std_calibration_is_applied_everywhere(tmp_path, harsh: pd.DataFrame) -> None:
+    raw = _config("ekf")
+    cal = raw.with_tuned({"std_scale": 3.0, "std_floor": 0.002})
+    std_raw = SideslipFilter(raw).predict(harsh)["beta_std"].to_numpy()
+    std_cal = SideslipFilter(cal).predict(harsh)["beta_std"].to_numpy()
+    np.testing.assert_allclose(std_cal, np.sqrt(9.0 * std_raw**2 + 0.002**2), rtol=1e-12)
+    row = harsh.iloc[0]
+    _, s = SideslipFilter(cal).stepper().step(row.delta, row.vx, row.ay, row.yaw_rate)
+    assert s == pytest.approx(std_cal[0], rel=1e-12)
+    path = tmp_path / "ekf.json"
+    save_filter(cal, path)
+    assert load_filter(path).config == cal

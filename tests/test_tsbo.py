@@ -356,3 +356,58 @@ def test_the_tune_stage_says_a_typo_in_one_line_and_exits_2(workdir) -> None:
     )
     assert proc.returncode == 2, proc.stderr[-2000:]
     assert "unknown key 'tune.n_stage_1'" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_the_beta_innovation_cost_and_the_consistency_penalty_by_hand() -> None:
+    from pipeline.kpi import nees_bounds
+    from pipeline.tuning.objective import CostSpec, consistency_excess, cost_of
+
+    k = {
+        "rmse": np.array([0.3, 0.3]),
+        "rmse_nl": np.array([0.5, np.nan]),
+        "rms_innov_ay": np.array([0.2, 0.4]),
+        "rms_innov_yaw_rate": np.array([0.01, 0.01]),
+        "anis": np.array([2.0, 200.0]),  # Y1: nz = 2, so 1.0 and 100 normalised
+        "anees": np.array([1.0, 1e4]),
+    }
+    assert cost_of(k, 0.5) == pytest.approx([0.55, 0.3])  # the beta cost, unchanged
+    scales = {"beta_deg": 2.0, "ay": 4.0, "yaw_rate": 0.1}
+    spec = CostSpec("beta_innovation", scales=scales, nz=2)
+    expected = [(0.55 / 2 + 0.2 / 4 + 0.01 / 0.1) / 3, (0.3 / 2 + 0.4 / 4 + 0.01 / 0.1) / 3]
+    assert cost_of(k, 0.5, spec) == pytest.approx(expected)
+    # inside both chi-square bounds: no penalty; outside: the log-distance to the upper bounds
+    _, nis_hi = nees_bounds(20 * 2)
+    _, nees_hi = nees_bounds(20)
+    excess = consistency_excess(k, 2, 20)
+    assert excess[0] == 0.0
+    assert excess[1] == pytest.approx(math.log(100 / nis_hi) + math.log(1e4 / nees_hi))
+    penalised = cost_of(k, 0.5, CostSpec("beta", consistency_weight=0.1, nz=2), n_manoeuvres=20)
+    assert penalised == pytest.approx([0.55, 0.3 + 0.1 * excess[1]])
+    with pytest.raises(ValueError, match="signal scales"):
+        CostSpec("beta_innovation")
+
+
+def test_tune_filter_with_the_tsbo_cost_calibrates_beta_std_on_validation(tmp_path) -> None:
+    from pipeline.tuning.objective import cost_of
+    from pipeline.tuning.tune import tune_filter
+
+    train, val = _frames(4, 60), _frames(2, 70)
+    settings = _settings(
+        cost="beta_innovation", consistency_weight=0.1, calibrate_std=True, noise_box=3.0
+    )
+    tuning = tune_filter("ekf", train, val, MODEL, settings, 3, tmp_path / "ekf.log")
+    assert {"sigma_ay", "sigma_yaw_rate"} <= set(tuning.space)  # R tuned in the box
+    lo, hi = tuning.space["sigma_ay"]
+    assert hi / lo == pytest.approx(9.0) and lo * 3 == pytest.approx(tuning.noise["sigma_ay"])
+    n_val = len(val)
+    assert tuning.val_cost == pytest.approx(
+        cost_of(tuning.val_kpis, 0.5, tuning.spec, n_val), nan_ok=True
+    )
+    cal = tuning.calibration
+    assert cal["fitted_on"] == "validation" and cal["n_manoeuvres"] == n_val
+    assert abs(math.log(cal["after"]["anees"])) < abs(math.log(cal["before"]["anees"]))
+    config = tuning.config
+    assert (config.std_scale, config.std_floor) == (cal["scale"], cal["floor_rad"])
+    assert tuning.report()["beta_std_calibration"] == cal
+    with pytest.raises(ValueError, match="tune.cost"):
+        _settings(cost="innovation")

@@ -64,8 +64,9 @@ from pipeline.vehicle import (
     T_UKF_BETA,
     T_UKF_KAPPA,
     T_PSEUDO_SCALE,
-) = range(17)
-N_THETA = 17
+    T_BAND_CLIP,
+) = range(18)
+N_THETA = 18
 
 # aux state: hysteresis flags, step counter, previous inputs (steering as tan and cos)
 A_FLAG_FRONT, A_FLAG_REAR, A_STEP, A_TAN_PREV, A_COS_PREV, A_VX_PREV = range(6)
@@ -93,9 +94,27 @@ N_DIAG = 12
 D_INNOV = D_INNOV_AY
 N_INNOV = 5
 
-# per-(candidate, manoeuvre) error statistics written by batch_errors
-E_SSE, E_N, E_SSE_NL, E_N_NL, E_MAX, E_MAX_NL = range(6)
-N_ERR = 6
+# per-(candidate, manoeuvre) error statistics written by batch_errors: the beta error (sums of
+# squares, counts, maxima; all and in the non-linear range), the consistency sums (NIS = y'
+# S^-1 y of each update, NEES of beta = e^2 / beta_std^2) and the sums of squared innovations
+# per measurement (the measurement error of the TSBO cost; 0 for a force channel of Y1)
+(
+    E_SSE,
+    E_N,
+    E_SSE_NL,
+    E_N_NL,
+    E_MAX,
+    E_MAX_NL,
+    E_NIS,
+    E_NEES,
+    E_SSI_AY,
+    E_SSI_YAW_RATE,
+    E_SSI_FY_FRONT,
+    E_SSI_FY_REAR,
+) = range(12)
+N_ERR = 12
+# the squared-innovation block, in measurement order (ay, r, Fy_f, Fy_r)
+E_SSI = E_SSI_AY
 
 SIGMA_FLOOR = 1e-3
 # row offsets of the blocks in the work array: sigma points (5 x 2), sigmas through h (5 x 4),
@@ -198,8 +217,12 @@ def adapted_sigma(
     tr_low: float,
     r_max: float,
     slope: float,
+    band_clip: bool = False,
 ):
-    """Eq. 6 with the hysteresis loop: returns (sigma, new flag)."""
+    """Eq. 6 with the hysteresis loop: returns (sigma, new flag). Inside the band
+    (tr_low <= dF < tr, flag on) the literal Eq. 6 squares the negative dF - tr, so the
+    reduction grows again as the mismatch shrinks; `band_clip` reads it as max(dF - tr, 0):
+    no reduction until the mismatch exceeds tr."""
     if flag > 0.5:
         if dforce < tr_low:
             flag = 0.0
@@ -207,7 +230,10 @@ def adapted_sigma(
         flag = 1.0
     if flag < 0.5:
         return sigma_nom, flag
-    q = (dforce - tr) / slope
+    excess = dforce - tr
+    if band_clip and excess < 0.0:
+        excess = 0.0
+    q = excess / slope
     sigma = sigma_nom - r_max * (1.0 - math.exp(-0.05 * q * q))
     return max(sigma, SIGMA_FLOOR * sigma_nom), flag
 
@@ -320,11 +346,12 @@ def step(
             tr_low = theta[T_TR_LOW]
             r_max = theta[T_R_MAX]
             slope = theta[T_SLOPE]
+            clip = theta[T_BAND_CLIP] > 0.5
             s_f, aux[A_FLAG_FRONT] = adapted_sigma(
-                s_f, abs(fy_front - h_ff), aux[A_FLAG_FRONT], tr, tr_low, r_max, slope
+                s_f, abs(fy_front - h_ff), aux[A_FLAG_FRONT], tr, tr_low, r_max, slope, clip
             )
             s_r, aux[A_FLAG_REAR] = adapted_sigma(
-                s_r, abs(fy_rear - h_fr), aux[A_FLAG_REAR], tr, tr_low, r_max, slope
+                s_r, abs(fy_rear - h_fr), aux[A_FLAG_REAR], tr, tr_low, r_max, slope, clip
             )
         w[W_R, 2] = s_f * s_f
         w[W_R, 3] = s_r * s_r
@@ -580,11 +607,15 @@ def run_manoeuvre(
     diag: np.ndarray,
     beta_pseudo=None,
     beta_pseudo_std=None,
+    std_out=None,
+    nis_out=None,
+    innov_out=None,
 ) -> int:
     """Filter one manoeuvre; beta_hat into beta_out, diagnostics into diag when it has rows;
     with beta_pseudo and beta_pseudo_std (per sample, NaN = none) the pseudo update after each
-    sample's update. Returns -1, or the first sample at which the filter diverged (outputs NaN
-    from there)."""
+    sample's update. With std_out, nis_out and innov_out (n, n x 4; the batch kernel's) also
+    beta_std, the NIS y' S^-1 y of the sample's update and its innovations y. Returns -1, or
+    the first sample at which the filter diverged (outputs NaN from there)."""
     n = delta.shape[0]
     x = np.empty(2)
     P = np.empty((2, 2))
@@ -614,6 +645,19 @@ def run_manoeuvre(
             return k
         beta, std = beta_and_std(x, P, vx[k])
         beta_out[k] = beta
+        # omitted (the per-manoeuvre predict), this compiles away like the pseudo branch
+        if std_out is not None:
+            std_out[k] = std
+            i_ay, i_r, i_ff, i_fr, _ = innovations(is_ukf, nz, work)
+            innov_out[k, 0] = i_ay
+            innov_out[k, 1] = i_r
+            innov_out[k, 2] = i_ff if nz == 4 else 0.0
+            innov_out[k, 3] = i_fr if nz == 4 else 0.0
+            nis = 0.0
+            for a in range(nz):
+                for b in range(nz):
+                    nis += innov_out[k, a] * work[W_SI + a, b] * innov_out[k, b]
+            nis_out[k] = nis
         if want_diag:
             _, _, fyf_hat, fyr_hat = measurement_trig(
                 x[0], x[1], math.tan(delta[k]), math.cos(delta[k]), vx[k], p
@@ -676,6 +720,9 @@ def batch_errors(
         a = offsets[m]
         b = offsets[m + 1]
         beta_hat = np.empty(b - a)
+        std_hat = np.empty(b - a)
+        nis = np.empty(b - a)
+        innov = np.empty((b - a, 4))
         status = run_manoeuvre(
             is_ukf,
             nz,
@@ -692,6 +739,9 @@ def batch_errors(
             no_diag,
             _span(beta_pseudo, a, b),
             _span(beta_pseudo_std, a, b),
+            std_hat,
+            nis,
+            innov,
         )
         if status >= 0:
             for c in range(N_ERR):
@@ -702,10 +752,22 @@ def batch_errors(
         n_nl = 0.0
         e_max = 0.0
         e_max_nl = 0.0
+        nis_sum = 0.0
+        nees_sum = 0.0
+        ssi0 = 0.0
+        ssi1 = 0.0
+        ssi2 = 0.0
+        ssi3 = 0.0
         for k in range(b - a):
             e = beta_hat[k] - beta_ref[a + k]
             e2 = e * e
             sse += e2
+            nis_sum += nis[k]
+            nees_sum += e2 / (std_hat[k] * std_hat[k]) if std_hat[k] > 0.0 else np.inf
+            ssi0 += innov[k, 0] * innov[k, 0]
+            ssi1 += innov[k, 1] * innov[k, 1]
+            ssi2 += innov[k, 2] * innov[k, 2]
+            ssi3 += innov[k, 3] * innov[k, 3]
             if abs(e) > e_max:
                 e_max = abs(e)
             if nonlinear[a + k]:
@@ -719,6 +781,12 @@ def batch_errors(
         out[s, m, E_N_NL] = n_nl
         out[s, m, E_MAX] = e_max
         out[s, m, E_MAX_NL] = e_max_nl
+        out[s, m, E_NIS] = nis_sum
+        out[s, m, E_NEES] = nees_sum
+        out[s, m, E_SSI_AY] = ssi0
+        out[s, m, E_SSI_YAW_RATE] = ssi1
+        out[s, m, E_SSI_FY_FRONT] = ssi2
+        out[s, m, E_SSI_FY_REAR] = ssi3
 
 
 @nb.njit(cache=True)

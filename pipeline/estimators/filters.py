@@ -62,6 +62,7 @@ KINDS: dict[str, FilterKind] = {
 # the parameters the tuning stage searches (process noise; for Y2 also the adaptation)
 PROCESS_NOISE = ("sigma_vy", "sigma_r")
 ADAPTATION = ("tr", "tr_low_ratio", "r_max", "slope")
+EQ6_BANDS = ("literal", "clipped")
 
 
 def kind_of(name: str) -> FilterKind:
@@ -99,6 +100,13 @@ class FilterConfig:
     dt: float = DT
     # the pseudo-measurement's sigma is this times the given beta_pseudo_std
     pseudo_beta_scale: float = 1.0
+    # Eq. 6 inside the hysteresis band: "literal" squares dF - Tr also when dF < Tr (the paper's
+    # equation), "clipped" uses max(dF - Tr, 0) (no reduction below Tr)
+    eq6_band: str = "literal"
+    # post-hoc calibration of beta_std, fitted on validation after the tuning:
+    # beta_std = sqrt(scale^2 std_P^2 + floor^2) (floor in rad); (1, 0) is the raw covariance
+    std_scale: float = 1.0
+    std_floor: float = 0.0
 
     def __post_init__(self) -> None:
         kind_of(self.name)
@@ -107,6 +115,15 @@ class FilterConfig:
         if not (math.isfinite(self.pseudo_beta_scale) and self.pseudo_beta_scale > 0):
             raise ValueError(
                 f"pseudo_beta_scale must be finite and > 0, got {self.pseudo_beta_scale}"
+            )
+        if self.eq6_band not in EQ6_BANDS:
+            raise ValueError(f"eq6_band '{self.eq6_band}' not one of {EQ6_BANDS}")
+        if not (
+            self.std_scale >= 0 and self.std_floor >= 0 and self.std_scale + self.std_floor > 0
+        ):
+            raise ValueError(
+                f"beta_std calibration needs scale, floor >= 0, not both 0: "
+                f"{self.std_scale}, {self.std_floor}"
             )
 
     @property
@@ -137,7 +154,18 @@ class FilterConfig:
         t[K.T_UKF_BETA] = self.ukf_beta
         t[K.T_UKF_KAPPA] = self.ukf_kappa
         t[K.T_PSEUDO_SCALE] = self.pseudo_beta_scale
+        t[K.T_BAND_CLIP] = 1.0 if self.eq6_band == "clipped" else 0.0
         return t
+
+    @property
+    def calibrated(self) -> bool:
+        return (self.std_scale, self.std_floor) != (1.0, 0.0)
+
+    def calibrate_std(self, std: np.ndarray) -> np.ndarray:
+        """The reported beta_std from the covariance's first-order std (rad)."""
+        if not self.calibrated:
+            return std
+        return np.sqrt((self.std_scale * std) ** 2 + self.std_floor**2)
 
     def with_tuned(self, values: Mapping[str, float]) -> FilterConfig:
         """A copy with tuned values; `tr_low_ratio` (the searched form of the hysteresis lower
@@ -174,6 +202,7 @@ class FilterConfig:
                 "tr_low": self.tr_low,
                 "r_max": self.r_max,
                 "slope": self.slope,
+                "band": self.eq6_band,
             },
             "initial": {
                 "vy": 0.0,
@@ -183,6 +212,11 @@ class FilterConfig:
             },
             "unscented": {"alpha": self.ukf_alpha, "beta": self.ukf_beta, "kappa": self.ukf_kappa},
             "pseudo_measurement": {"beta_std_scale": self.pseudo_beta_scale},
+            "beta_std_calibration": {
+                "scale": self.std_scale,
+                "floor_rad": self.std_floor,
+                "fitted_on": "validation" if self.calibrated else None,
+            },
         }
 
     @classmethod
@@ -201,6 +235,10 @@ class FilterConfig:
             ukf_kappa=float(d["unscented"]["kappa"]),
             # files written before the pseudo-measurement existed lack the key
             pseudo_beta_scale=float(d.get("pseudo_measurement", {}).get("beta_std_scale", 1.0)),
+            # files written before these options existed: the literal Eq. 6, the raw covariance
+            eq6_band=str(d["adaptation"].get("band", "literal")),
+            std_scale=float(d.get("beta_std_calibration", {}).get("scale", 1.0)),
+            std_floor=float(d.get("beta_std_calibration", {}).get("floor_rad", 0.0)),
         )
 
 
@@ -296,7 +334,7 @@ class SideslipFilter:
         out = pd.DataFrame(
             {
                 "beta_hat": beta,
-                "beta_std": diag[:, K.D_BETA_STD],
+                "beta_std": self.config.calibrate_std(diag[:, K.D_BETA_STD]),
                 "vy_hat": diag[:, K.D_VY],
                 "yaw_rate_hat": diag[:, K.D_YAW_RATE],
                 "fy_front_hat": diag[:, K.D_FY_FRONT],
@@ -380,7 +418,7 @@ class FilterStep:
         )
         if not ok:
             raise FloatingPointError("filter diverged: covariance not positive definite")
-        return beta, std
+        return beta, float(self.config.calibrate_std(np.float64(std)))
 
 
 def save_filter(
@@ -550,7 +588,9 @@ def candidate_kpis(errors: np.ndarray) -> dict[str, np.ndarray]:
     pipeline.kpi's "mean" aggregate; pooled_me and pooled_me_nl, the largest absolute error
     over the whole set, as pipeline.kpi's "pooled" aggregate of me and me_nl (not the mean of
     the per-manoeuvre maxima that Tables 1 and 2 call ME). NaN for a candidate that diverged
-    on any manoeuvre."""
+    on any manoeuvre. Also the consistency statistics anis (NIS, not divided by nz) and anees
+    (of beta, the covariance's own std), and rms_innov_<measurement> (signal units; 0 for the
+    forces of a Y1 filter)."""
     errors = np.atleast_3d(errors)
     with np.errstate(invalid="ignore", divide="ignore"):
         rmse = np.sqrt(errors[..., K.E_SSE] / errors[..., K.E_N])
@@ -573,6 +613,15 @@ def candidate_kpis(errors: np.ndarray) -> dict[str, np.ndarray]:
         )
         * deg,
     }
+    with np.errstate(invalid="ignore", divide="ignore"):
+        n = errors[..., K.E_N]
+        # consistency: each manoeuvre's time-averaged NIS (divide by nz for the normalised
+        # one) and NEES of beta, averaged over manoeuvres (a manoeuvre is one run, as
+        # pipeline.kpi's ANEES); the RMS innovation per measurement, mean over manoeuvres
+        out["anis"] = (errors[..., K.E_NIS] / n).mean(axis=1)
+        out["anees"] = (errors[..., K.E_NEES] / n).mean(axis=1)
+        for j, col in enumerate(INNOVATION_COLUMNS[:4]):
+            out[f"rms_{col}"] = np.sqrt(errors[..., K.E_SSI + j] / n).mean(axis=1)
     for key in out:
         out[key] = np.where(diverged, np.nan, out[key])
     return out

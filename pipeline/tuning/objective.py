@@ -1,8 +1,20 @@
-"""The filter-tuning cost: a candidate's parameters -> the filter's beta error on a dataset.
+"""The filter-tuning cost: a candidate's parameters -> the filter's error on a dataset.
 
-cost = mean over manoeuvres of RMSE(beta) + w_nl * mean over manoeuvres of RMSE_nl(beta),
-in degrees (the paper's KPIs, Eq. 7; w_nl weights the non-linear region |ay| >= 4 m/s^2, where
-the paper's comparison is decided). A candidate that diverges on any manoeuvre costs NaN.
+Two costs (params.yaml `tune.cost`):
+
+  beta             mean over manoeuvres of RMSE(beta) + w_nl * mean RMSE_nl(beta), in degrees
+                   (the paper's KPIs, Eq. 7; w_nl weights the non-linear region |ay| >= 4 m/s^2,
+                   where the paper's comparison is decided)
+  beta_innovation  the TSBO paper's "average sum of the states' and measurements' estimation
+                   error": the average of the beta term above and the RMS innovation of each
+                   measurement (ay, yaw rate[, Fy front, Fy rear]), each divided by the standard
+                   deviation of its signal over the training set so that the terms are
+                   dimensionless and comparable (a normalised RMSE)
+
+plus, with `consistency_weight` > 0, a penalty that is zero while the average NIS (normalised
+by nz) and the ANEES of beta lie within their chi-square bounds (a manoeuvre is one run, as the
+evaluate stage's ANEES) and grows with the log of how far outside they are. A candidate that
+diverges on any manoeuvre costs NaN.
 """
 
 from __future__ import annotations
@@ -86,20 +98,99 @@ def search_space(
     return space
 
 
-def cost_of(k: Mapping[str, np.ndarray], w_nl: float) -> np.ndarray:
+COSTS = ("beta", "beta_innovation")
+MEASUREMENTS = ("ay", "yaw_rate", "fy_front", "fy_rear")
+# the two-sided probability of the chi-square bounds of the consistency penalty
+CONSISTENCY_CONFIDENCE = 0.95
+
+
+@dataclass(frozen=True)
+class CostSpec:
+    """What a candidate's cost is made of (params.yaml tune.cost, tune.consistency_weight);
+    `scales` are the normalisers of the beta_innovation cost (signal_scales of the training
+    set), `nz` the filter's number of measurements."""
+
+    kind: str = "beta"
+    scales: Mapping[str, float] | None = None
+    consistency_weight: float = 0.0
+    nz: int = 2
+
+    def __post_init__(self) -> None:
+        if self.kind not in COSTS:
+            raise ValueError(f"cost '{self.kind}' not one of {COSTS}")
+        if self.kind == "beta_innovation" and self.scales is None:
+            raise ValueError("the beta_innovation cost needs the signal scales")
+        if not self.consistency_weight >= 0:
+            raise ValueError(f"consistency_weight must be >= 0, got {self.consistency_weight}")
+
+
+def signal_scales(data: PackedData) -> dict[str, float]:
+    """Standard deviation over the packed samples of the reference beta (deg) and of each
+    measurement (its units; the forces only with forces): the beta_innovation normalisers."""
+    out = {"beta_deg": float(np.degrees(np.std(data.beta)))}
+    arrays = {"ay": data.ay, "yaw_rate": data.yaw_rate}
+    if data.has_forces:
+        arrays |= {"fy_front": data.fy_front, "fy_rear": data.fy_rear}
+    out |= {k: float(np.std(v)) for k, v in arrays.items()}
+    for k, v in out.items():
+        if not (math.isfinite(v) and v > 0):
+            raise ValueError(f"signal '{k}' has no spread ({v}) to normalise the cost with")
+    return out
+
+
+def _excess(value: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """0 inside [lo, hi], else the log-distance to the nearer bound."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.maximum(np.log(value / hi), 0.0) + np.maximum(np.log(lo / value), 0.0)
+
+
+def consistency_excess(k: Mapping[str, np.ndarray], nz: int, n_manoeuvres: int) -> np.ndarray:
+    """The consistency penalty before its weight: how far (log) the normalised ANIS and the
+    ANEES of beta lie outside their chi-square bounds over n_manoeuvres runs."""
+    from pipeline.kpi import nees_bounds
+
+    # the mean of n runs of a chi-square(nz) / nz lies within chi2(n nz) / (n nz)
+    nis_lo, nis_hi = nees_bounds(n_manoeuvres * nz, CONSISTENCY_CONFIDENCE)
+    nees_lo, nees_hi = nees_bounds(n_manoeuvres, CONSISTENCY_CONFIDENCE)
+    return _excess(k["anis"] / nz, nis_lo, nis_hi) + _excess(k["anees"], nees_lo, nees_hi)
+
+
+def cost_of(
+    k: Mapping[str, np.ndarray],
+    w_nl: float,
+    spec: CostSpec | None = None,
+    n_manoeuvres: int | None = None,
+) -> np.ndarray:
+    """The cost per candidate from candidate_kpis; without `spec` the beta cost (deg)."""
     rmse_nl = np.nan_to_num(k["rmse_nl"], nan=0.0) if w_nl else 0.0
     # a diverged candidate has rmse NaN and so stays NaN
-    return k["rmse"] + w_nl * rmse_nl
+    beta = k["rmse"] + w_nl * rmse_nl
+    if spec is None:
+        return beta
+    if spec.kind == "beta_innovation":
+        scales = spec.scales or {}
+        terms = [beta / scales["beta_deg"]]
+        terms += [k[f"rms_innov_{m}"] / scales[m] for m in MEASUREMENTS[: spec.nz]]
+        cost = sum(terms) / len(terms)
+    else:
+        cost = beta
+    if spec.consistency_weight:
+        if n_manoeuvres is None:
+            raise ValueError("the consistency penalty needs the number of manoeuvres")
+        cost = cost + spec.consistency_weight * consistency_excess(k, spec.nz, n_manoeuvres)
+    return cost
 
 
 @dataclass
 class FilterObjective:
     """Callable cost of a parameter dict on `data`; `batch` scores many candidates at once.
-    `w_nl` weighs the non-linear RMSE (params.yaml tune.cost_nl_weight)."""
+    `w_nl` weighs the non-linear RMSE (params.yaml tune.cost_nl_weight); `spec` (None: the
+    beta cost) says what else the cost holds."""
 
     base: FilterConfig
     data: PackedData
     w_nl: float
+    spec: CostSpec | None = None
     n_calls: int = 0
 
     def config(self, params: Mapping[str, float]) -> FilterConfig:
@@ -114,8 +205,11 @@ class FilterObjective:
         self.n_calls += len(params_list)
         return candidate_kpis(errors)
 
+    def cost(self, kpis: Mapping[str, np.ndarray]) -> np.ndarray:
+        return cost_of(kpis, self.w_nl, self.spec, len(self.data.ids))
+
     def batch(self, params_list: Sequence[Mapping[str, float]]) -> np.ndarray:
-        return cost_of(self.kpis(params_list), self.w_nl)
+        return self.cost(self.kpis(params_list))
 
     def __call__(self, params: Mapping[str, float]) -> float:
         value = float(self.batch([params])[0])

@@ -25,9 +25,23 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from pipeline.estimators.filters import FilterConfig, kind_of, pack, sensor_noise
+from pipeline.estimators.calibration import fit_calibration
+from pipeline.estimators.filters import (
+    EQ6_BANDS,
+    FilterConfig,
+    SideslipFilter,
+    kind_of,
+    pack,
+    sensor_noise,
+)
 from pipeline.settings import SettingsError
-from pipeline.tuning.objective import FilterObjective, cost_of, search_space
+from pipeline.tuning.objective import (
+    COSTS,
+    CostSpec,
+    FilterObjective,
+    search_space,
+    signal_scales,
+)
 from pipeline.tuning.storage import make_storage, study_name
 from pipeline.tuning.tsbo import (
     BACKENDS,
@@ -83,6 +97,11 @@ class TuneSettings(TwoStageBO):
     initial: InitialCovariance
     ukf: SigmaPoints
     log_trials: bool  # one nested tracking run per evaluation (the stage's business)
+    cost: str  # beta | beta_innovation (objective.COSTS)
+    consistency_weight: float  # weight of the NIS/NEES chi-square penalty (0: none)
+    noise_box: float | None  # None: R from sensor statistics; f: tuned in [s / f, s * f]
+    eq6_band: str  # literal | clipped (filters.EQ6_BANDS)
+    calibrate_std: bool  # fit beta_std = sqrt(a^2 std_P^2 + b^2) on validation after tuning
     heartbeat_interval_s: int  # shared (RDB) storage: a worker silent for grace_period_s
     grace_period_s: int  # is dead and its trial redone
 
@@ -90,6 +109,16 @@ class TuneSettings(TwoStageBO):
         super().__post_init__()
         if self.backend not in BACKENDS:
             raise SettingsError(f"params.yaml: tune.backend '{self.backend}' not one of {BACKENDS}")
+        if self.cost not in COSTS:
+            raise SettingsError(f"params.yaml: tune.cost '{self.cost}' not one of {COSTS}")
+        if self.eq6_band not in EQ6_BANDS:
+            raise SettingsError(
+                f"params.yaml: tune.eq6_band '{self.eq6_band}' not one of {EQ6_BANDS}"
+            )
+        if not self.consistency_weight >= 0:
+            raise SettingsError("params.yaml: tune.consistency_weight must be >= 0")
+        if self.noise_box is not None and not self.noise_box > 1:
+            raise SettingsError(f"params.yaml: tune.noise_box {self.noise_box} must be > 1 or null")
 
     def bo(self, tyre: bool, seed: int) -> TSBOSettings:
         if tyre:
@@ -115,6 +144,9 @@ class FilterTuning:
     chosen: int  # index into result.evaluated
     bo_s: float
     seconds: float
+    spec: CostSpec | None = None
+    # the beta_std calibration fitted on validation (None: the raw covariance is reported)
+    calibration: dict[str, Any] | None = None
 
     @property
     def best(self) -> TrialRecord:
@@ -122,8 +154,13 @@ class FilterTuning:
 
     @property
     def config(self) -> FilterConfig:
-        """The chosen filter."""
-        return self.base.with_tuned(self.best.params)
+        """The chosen filter, with its beta_std calibration when one was fitted."""
+        config = self.base.with_tuned(self.best.params)
+        if self.calibration is not None:
+            config = config.with_tuned(
+                {"std_scale": self.calibration["scale"], "std_floor": self.calibration["floor_rad"]}
+            )
+        return config
 
     @property
     def validation(self) -> dict[str, float]:
@@ -151,7 +188,15 @@ class FilterTuning:
             "train_cost": self.best.value,
             "validation": self.validation,
             "noise_method": "1.4826 MAD of signal minus zero-phase "
-            f"{self.settings.noise.cutoff_hz:g} Hz FIR, train set",
+            f"{self.settings.noise.cutoff_hz:g} Hz FIR, train set"
+            + (
+                ""
+                if self.settings.noise_box is None
+                else f", tuned within x/{self.settings.noise_box:g}"
+            ),
+            "cost": self.settings.cost,
+            "consistency_weight": self.settings.consistency_weight,
+            "beta_std_calibration": self.calibration,
         }
 
     def params(self, seed: int) -> dict[str, Any]:
@@ -195,6 +240,9 @@ class FilterTuning:
                 "val_cost": float(self.val_cost[self.chosen]),
             },
             "validation": self.validation,
+            "cost": self.settings.cost,
+            "signal_scales": None if self.spec is None else self.spec.scales,
+            "beta_std_calibration": self.calibration,
             "trials": self.trials(),
         }
 
@@ -214,7 +262,69 @@ def base_config(
         ukf_alpha=float(settings.ukf.alpha),
         ukf_beta=float(settings.ukf.beta),
         ukf_kappa=float(settings.ukf.kappa),
+        eq6_band=settings.eq6_band,
     )
+
+
+def noise_box_bounds(noise: Mapping[str, float], factor: float, tyre: bool) -> dict[str, tuple]:
+    """Bounds [s / factor, s * factor] around each sensor-statistics noise s (a departure from
+    the paper, which takes R from the sensor statistics): one force noise for both axles,
+    around the geometric mean of the two."""
+    out = {
+        "sigma_ay": (noise["sigma_ay"] / factor, noise["sigma_ay"] * factor),
+        "sigma_yaw_rate": (noise["sigma_yaw_rate"] / factor, noise["sigma_yaw_rate"] * factor),
+    }
+    if tyre:
+        fy = math.sqrt(noise["sigma_fy_front"] * noise["sigma_fy_rear"])
+        out["sigma_fy"] = (fy / factor, fy * factor)
+    return out
+
+
+def interval_summary(
+    beta: Sequence[np.ndarray], beta_hat: Sequence[np.ndarray], beta_std: Sequence[np.ndarray]
+) -> dict[str, float]:
+    """Coverage of the 95 % interval (pooled over samples) and ANEES (mean over manoeuvres of
+    the time-averaged NEES), as the evaluate stage defines them (pipeline.kpi)."""
+    from pipeline.kpi import manoeuvre_uncertainty
+
+    sums = [manoeuvre_uncertainty(*a) for a in zip(beta, beta_hat, beta_std, strict=True)]
+    n = sum(x["n_std"] for x in sums)
+    return {
+        "coverage_95": sum(x["n_covered"] for x in sums) / n if n else math.nan,
+        "anees": float(np.mean([x["nees_sum"] / x["n_std"] for x in sums if x["n_std"]])),
+    }
+
+
+def calibrate_filter_std(
+    config: FilterConfig, frames: Mapping[str, pd.DataFrame]
+) -> dict[str, Any]:
+    """Fit beta_std = sqrt(scale^2 std_P^2 + floor^2) (pipeline.estimators.calibration, the
+    networks' fit) to the chosen filter's residuals on `frames` (validation), with the interval
+    statistics there before and after."""
+    raw = config.with_tuned({"std_scale": 1.0, "std_floor": 0.0})
+    flt = SideslipFilter(raw)
+    betas, hats, stds = [], [], []
+    for frame in frames.values():
+        out = flt.predict(frame)
+        betas.append(frame["beta"].to_numpy(float))
+        hats.append(out["beta_hat"].to_numpy())
+        stds.append(out["beta_std"].to_numpy())
+    beta, hat, std = (np.concatenate(a) for a in (betas, hats, stds))
+    ok = np.isfinite(beta) & np.isfinite(hat) & np.isfinite(std)
+    scale, floor, nll = fit_calibration(beta[ok] - hat[ok], std[ok] ** 2)
+    cal = raw.with_tuned({"std_scale": scale, "std_floor": floor})
+    after = [cal.calibrate_std(x) for x in stds]
+    return {
+        "method": "gaussian_nll",
+        "scale": scale,
+        "floor_rad": floor,
+        "fitted_on": "validation",
+        "n_manoeuvres": len(frames),
+        "n_samples": int(ok.sum()),
+        "nll": nll,
+        "before": interval_summary(betas, hats, stds),
+        "after": interval_summary(betas, hats, after),
+    }
 
 
 def tune_filter(
@@ -245,9 +355,18 @@ def tune_filter(
     max_n = settings.max_samples_per_manoeuvre
     train_data = pack(train, tyre=kind.tyre, max_samples=max_n)
     val_data = pack(val, tyre=kind.tyre, max_samples=max_n)
-    space = search_space(base, settings.bounds)
+    bounds = dict(settings.bounds)
+    if settings.noise_box is not None:
+        bounds = {**noise_box_bounds(noise, float(settings.noise_box), kind.tyre), **bounds}
+    space = search_space(base, bounds)
     w_nl = float(settings.cost_nl_weight)
-    objective = FilterObjective(base, train_data, w_nl=w_nl)
+    spec = CostSpec(
+        settings.cost,
+        scales=signal_scales(train_data) if settings.cost == "beta_innovation" else None,
+        consistency_weight=float(settings.consistency_weight),
+        nz=kind.nz,
+    )
+    objective = FilterObjective(base, train_data, w_nl=w_nl, spec=spec)
     bo = settings.bo(kind.tyre, seed)
     log.info(
         "%s: %d train manoeuvres (%d samples), %d val; %d + %d evaluations over %s",
@@ -264,6 +383,8 @@ def tune_filter(
         "space": space,
         "bo": asdict(bo),
         "cost_nl_weight": w_nl,
+        "cost": settings.cost,
+        "consistency_weight": float(settings.consistency_weight),
         "backend": settings.backend,
         "train": train_data,
     }
@@ -294,7 +415,7 @@ def tune_filter(
     progress.close()
     bo_s = time.perf_counter() - t_bo
     log.info(
-        "%s: %d new evaluations in %.1f s; best train cost %.4f deg",
+        "%s: %d new evaluations in %.1f s; best train cost %.4f",
         name,
         result.n_evaluations,
         bo_s,
@@ -306,8 +427,9 @@ def tune_filter(
 
     # every evaluated candidate on validation (for the history); the choice among the top-k
     evaluated = result.evaluated
-    val_kpis = FilterObjective(base, val_data, w_nl).kpis([t.params for t in evaluated])
-    val_cost = cost_of(val_kpis, w_nl)
+    val_objective = FilterObjective(base, val_data, w_nl, spec)
+    val_kpis = val_objective.kpis([t.params for t in evaluated])
+    val_cost = val_objective.cost(val_kpis)
     top = {id(t) for t in result.top(int(settings.top_k_validation))}
     candidates = [i for i, t in enumerate(evaluated) if id(t) in top and np.isfinite(val_cost[i])]
     if not candidates:
@@ -327,7 +449,23 @@ def tune_filter(
         chosen,
         bo_s,
         time.perf_counter() - start,
+        spec,
     )
+    if settings.calibrate_std:
+        tuning.calibration = calibrate_filter_std(tuning.config, val)
+        c = tuning.calibration
+        log.info(
+            "%s: beta_std calibrated on validation: scale %.4g, floor %.4g deg; coverage "
+            "%.3f -> %.3f, ANEES %.4g -> %.4g",
+            name,
+            c["scale"],
+            math.degrees(c["floor_rad"]),
+            c["before"]["coverage_95"],
+            c["after"]["coverage_95"],
+            c["before"]["anees"],
+            c["after"]["anees"],
+        )
+        tuning.seconds = time.perf_counter() - start
     v = tuning.validation
     log.info(
         "%s: selected stage-%d trial %d; validation rmse %.3f, rmse_nl %.3f, pooled me %.3f, "
