@@ -77,6 +77,7 @@ identify:             # axle tyre parameters from the training set (pipeline/ide
   lowpass_hz: 5.0
   mu_bounds: [0.2, 2.0]
   c_bounds: [1.0e+4, 1.0e+6]   # N/rad per axle
+  ay_gain: true       # identify the accelerometer's roll-gravity gain from the axle forces (forces method)
 
 tune:                 # two-stage Bayesian optimisation of the filters (pipeline/tuning/tune.py, tsbo.py)
   # Sized for the 216-manoeuvre set on 2 cores: the four stages together within 5 minutes (a

@@ -55,6 +55,9 @@ class IdentifySettings:
     lowpass_hz: float  # smoothing of ay and yaw rate before the imu reconstruction
     mu_bounds: tuple[float, float]
     c_bounds: tuple[float, float]  # N/rad per axle
+    # identify the accelerometer's gain over the force-based ay (roll-gravity leakage) from
+    # the measured axle forces (method forces only; otherwise 1)
+    ay_gain: bool
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -81,6 +84,9 @@ class AxleSamples:
     tan_rear: list[np.ndarray] = field(default_factory=list)
     fy_front: list[np.ndarray] = field(default_factory=list)
     fy_rear: list[np.ndarray] = field(default_factory=list)
+    # the measured ay and the single-track ay of the (measured) forces, for the ay gain
+    ay: list[np.ndarray] = field(default_factory=list)
+    ay_forces: list[np.ndarray] = field(default_factory=list)
 
     def arrays(self) -> tuple[np.ndarray, ...]:
         return tuple(
@@ -148,7 +154,31 @@ def collect(
         samples.tan_rear.append(tan_r[idx])
         samples.fy_front.append(np.asarray(fy_f)[idx])
         samples.fy_rear.append(np.asarray(fy_r)[idx])
+        cos_d = np.cos(frame["delta"].to_numpy(float))
+        samples.ay.append(frame["ay"].to_numpy(float)[idx])
+        samples.ay_forces.append(((np.asarray(fy_f) * cos_d + fy_r) / vehicle.mass)[idx])
     return samples, counts
+
+
+def fit_ay_gain(samples: AxleSamples) -> dict[str, float]:
+    """The least-squares gain of the measured ay over the single-track ay of the measured
+    axle forces, (Fyf cos delta + Fyr) / m, through the origin: a body that rolls by
+    k_roll ay adds g sin(roll) ~ g k_roll ay to a body-fixed accelerometer, so the gain is
+    ~1 + g k_roll. Also the RMS residual before and after (m/s^2)."""
+    ay = np.concatenate(samples.ay)
+    a_f = np.concatenate(samples.ay_forces)
+    ok = np.isfinite(ay) & np.isfinite(a_f)
+    ay, a_f = ay[ok], a_f[ok]
+    if not np.any(a_f != 0):
+        raise DataError("training set", "fy_*", "no lateral force to identify the ay gain on")
+    gain = float(np.dot(a_f, ay) / np.dot(a_f, a_f))
+    return {
+        "gain": gain,
+        "roll_gradient_deg_per_g": math.degrees(gain - 1.0),
+        "rms_residual_unit_gain": float(np.sqrt(np.mean((ay - a_f) ** 2))),
+        "rms_residual": float(np.sqrt(np.mean((ay - gain * a_f) ** 2))),
+        "n_samples": int(ok.sum()),
+    }
 
 
 def _axle_stats(t: np.ndarray, f: np.ndarray, c: float, mu_fz: float) -> dict[str, float]:
@@ -290,6 +320,9 @@ def identify(
     used = identified
     if overrides:
         used, used_stats = fit(samples, vehicle, settings, fixed=overrides)
+    ay_gain = fit_ay_gain(samples) if settings.ay_gain and method == "forces" else None
+    if ay_gain is not None:
+        used = replace(used, ay_gain=ay_gain["gain"])
     description = {
         "forces": "least squares of measured axle lateral forces (fy_fl+fy_fr, fy_rl+fy_rr) "
         "against slip angles from the reference beta and measured yaw rate",
@@ -302,6 +335,7 @@ def identify(
         "description": description,
         **counts,
         **stats,
+        "ay_gain": ay_gain,
         "settings": {
             k: (list(v) if isinstance(v, tuple) else v) for k, v in settings.__dict__.items()
         },

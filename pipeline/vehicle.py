@@ -43,8 +43,8 @@ VX_MIN = 1.0  # m/s; the data are cleaned to vx >= 2.5 m/s, this only guards the
 REFERENCE_MASS = 1970.0  # kg
 
 # indices into the packed vehicle parameter vector
-P_MASS, P_IZZ, P_LF, P_LR, P_C_FRONT, P_C_REAR, P_MU, P_FZ_FRONT, P_FZ_REAR = range(9)
-N_VEHICLE_PARAMS = 9
+P_MASS, P_IZZ, P_LF, P_LR, P_C_FRONT, P_C_REAR, P_MU, P_FZ_FRONT, P_FZ_REAR, P_AY_GAIN = range(10)
+N_VEHICLE_PARAMS = 10
 
 
 @dataclass(frozen=True)
@@ -58,6 +58,10 @@ class Vehicle:
     c_front: float = 1.2e5  # N/rad, axle cornering stiffness
     c_rear: float = 1.6e5
     mu: float = 1.0
+    # what the body-fixed accelerometer reads per unit of the single-track model's ay: a rolled
+    # body adds g sin(roll) ~ g k_roll ay (the roll gradient k_roll), so ~1.06 at 4.6 deg/g;
+    # identified from the axle forces (pipeline.identify), 1: no roll leakage modelled
+    ay_gain: float = 1.0
 
     @property
     def wheelbase(self) -> float:
@@ -84,6 +88,7 @@ class Vehicle:
                 self.mu,
                 self.fz_front,
                 self.fz_rear,
+                self.ay_gain,
             ],
             dtype=np.float64,
         )
@@ -301,9 +306,10 @@ def transition_jacobian_trig(
 
 @nb.njit(cache=True, inline="always")
 def measurement_trig(vy: float, r: float, tan_d: float, cos_d: float, vx: float, p: np.ndarray):
-    """(ay, r, Fy_front, Fy_rear) of Eq. 5."""
+    """(ay, r, Fy_front, Fy_rear) of Eq. 5; ay as the body-fixed accelerometer reads it (the
+    force-based ay times ay_gain, the roll-gravity leakage)."""
     fy_front, fy_rear = forces_trig(vy, r, tan_d, vx, p)
-    return (fy_front * cos_d + fy_rear) / p[P_MASS], r, fy_front, fy_rear
+    return (fy_front * cos_d + fy_rear) / p[P_MASS] * p[P_AY_GAIN], r, fy_front, fy_rear
 
 
 @nb.njit(cache=True, inline="always")
@@ -312,7 +318,7 @@ def measurement_jacobian_trig(
 ):
     """Rows 0, 2, 3 of H = d (ay, r, Ff, Fr) / d (vy, r) (row 1 is (0, 1))."""
     dff_dvy, dff_dr, dfr_dvy, dfr_dr = force_jacobian_trig(vy, r, tan_d, vx, p)
-    m = p[P_MASS]
+    m = p[P_MASS] / p[P_AY_GAIN]
     return (
         (dff_dvy * cos_d + dfr_dvy) / m,
         (dff_dr * cos_d + dfr_dr) / m,
@@ -402,7 +408,7 @@ def simulate(
         fy_front, fy_rear = axle_forces(vy, r, delta[k], vx[k], p)
         out[k, 0] = vy
         out[k, 1] = r
-        out[k, 2] = (fy_front * math.cos(delta[k]) + fy_rear) / p[P_MASS]
+        out[k, 2] = (fy_front * math.cos(delta[k]) + fy_rear) / p[P_MASS] * p[P_AY_GAIN]
         out[k, 3] = fy_front
         out[k, 4] = fy_rear
     return out

@@ -385,3 +385,22 @@ def test_beta_std_calibration_is_applied_everywhere(tmp_path, harsh: pd.DataFram
     path = tmp_path / "ekf.json"
     save_filter(cal, path)
     assert load_filter(path).config == cal
+
+
+def test_the_accelerometer_gain_scales_ay_and_its_jacobian() -> None:
+    from pipeline.vehicle import measurement, measurement_jacobian
+
+    rolled = replace(MODEL, ay_gain=1.06).packed()
+    plain = MODEL.packed()
+    state = (0.4, 0.3, 0.05, 18.0)  # vy, r, delta, vx: the front axle in its non-linear range
+    h_rolled, h_plain, hi, lo = (np.empty(4) for _ in range(4))
+    measurement(*state, rolled, h_rolled, 4)
+    measurement(*state, plain, h_plain, 4)
+    np.testing.assert_allclose(h_rolled, h_plain * [1.06, 1, 1, 1], rtol=1e-14)
+    H = np.empty((4, 2))
+    measurement_jacobian(*state, rolled, H, 4)
+    vy, r, delta, vx = state
+    for j, (dvy, dr) in enumerate([(1e-6, 0.0), (0.0, 1e-7)]):
+        measurement(vy + dvy, r + dr, delta, vx, rolled, hi, 4)
+        measurement(vy - dvy, r - dr, delta, vx, rolled, lo, 4)
+        np.testing.assert_allclose(H[:, j], (hi - lo) / (2 * (dvy + dr)), rtol=1e-6, atol=1e-6)

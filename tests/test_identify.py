@@ -132,3 +132,20 @@ def test_stage_writes_models_vehicle_json(frames, tmp_path, monkeypatch) -> None
     assert blob["train_manoeuvres"] == 4
     vehicle = load_vehicle(tmp_path / "models" / "vehicle.json")
     assert vehicle.mu == pytest.approx(TRUTH.mu, rel=0.05)
+
+
+def test_the_accelerometer_roll_gain_is_identified_from_the_forces() -> None:
+    """A rolled body's accelerometer reads gain x the force-based ay; the forces method finds
+    the gain (and the tyre, which it does not affect), the imu method cannot and keeps 1."""
+    rolled = replace(TRUTH, ay_gain=1.06)
+    data = [
+        (f"r{i}", synthetic_frame(rolled, seed=50 + i, duration_s=15.0, delta_amplitude=a))
+        for i, a in enumerate([0.03, 0.06, 0.09])
+    ]
+    vehicle, report = identify(data, CHASSIS, settings(method="forces"))
+    assert vehicle.ay_gain == pytest.approx(1.06, rel=2e-3)
+    assert report["ay_gain"]["rms_residual"] < 0.8 * report["ay_gain"]["rms_residual_unit_gain"]
+    assert vehicle.mu == pytest.approx(TRUTH.mu, rel=0.02)
+    assert identify(data, CHASSIS, settings(method="forces", ay_gain=False))[0].ay_gain == 1.0
+    imu_vehicle, imu_report = identify(data, CHASSIS, settings(method="imu"))
+    assert imu_vehicle.ay_gain == 1.0 and imu_report["ay_gain"] is None
