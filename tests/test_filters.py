@@ -387,8 +387,14 @@ def test_beta_std_calibration_is_applied_everywhere(tmp_path, harsh: pd.DataFram
     assert load_filter(path).config == cal
 
 
-def test_the_accelerometer_gain_scales_ay_and_its_jacobian() -> None:
+def test_the_accelerometer_gain_scales_ay_and_its_jacobian(harsh: pd.DataFrame) -> None:
     from pipeline.vehicle import measurement, measurement_jacobian
+
+    # the compiled filters use it as filterpy does with the same measurement function
+    c = replace(_config("ekf"), vehicle=replace(MODEL, ay_gain=1.06))
+    ours = SideslipFilter(c).predict(harsh)["beta_hat"].to_numpy()
+    assert np.max(np.abs(ours - filterpy_oracle(c, harsh)["beta"])) <= 1e-8
+    assert np.max(np.abs(ours - SideslipFilter(_config("ekf")).predict(harsh)["beta_hat"])) > 1e-4
 
     rolled = replace(MODEL, ay_gain=1.06).packed()
     plain = MODEL.packed()
