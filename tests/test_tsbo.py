@@ -393,12 +393,19 @@ def test_tune_filter_with_the_tsbo_cost_calibrates_beta_std_on_validation(tmp_pa
 
     train, val = _frames(4, 60), _frames(2, 70)
     settings = _settings(
-        cost="beta_innovation", consistency_weight=0.1, calibrate_std=True, noise_box=3.0
+        cost="beta_innovation",
+        consistency_weight=0.1,
+        calibrate_std=True,
+        noise_box=3.0,
+        mu_box=1.2,
     )
     tuning = tune_filter("ekf", train, val, MODEL, settings, 3, tmp_path / "ekf.log")
     assert {"sigma_ay", "sigma_yaw_rate"} <= set(tuning.space)  # R tuned in the box
     lo, hi = tuning.space["sigma_ay"]
     assert hi / lo == pytest.approx(9.0) and lo * 3 == pytest.approx(tuning.noise["sigma_ay"])
+    # the friction is tuned around the identified one, and the chosen filter's tyre carries it
+    assert tuning.space["mu"] == pytest.approx((MODEL.mu / 1.2, MODEL.mu * 1.2))
+    assert tuning.config.vehicle.mu == tuning.best.params["mu"] != MODEL.mu
     n_val = len(val)
     assert tuning.val_cost == pytest.approx(
         cost_of(tuning.val_kpis, 0.5, tuning.spec, n_val), nan_ok=True

@@ -169,9 +169,13 @@ class FilterConfig:
 
     def with_tuned(self, values: Mapping[str, float]) -> FilterConfig:
         """A copy with tuned values; `tr_low_ratio` (the searched form of the hysteresis lower
-        threshold, tr_low / tr, keeps tr_low <= tr on a box) becomes tr_low, and `sigma_fy`
-        (an optionally tuned force noise) sets both axles' force noise."""
+        threshold, tr_low / tr, keeps tr_low <= tr on a box) becomes tr_low, `sigma_fy`
+        (an optionally tuned force noise) sets both axles' force noise and `mu` (an optionally
+        tuned friction) the vehicle's."""
         values = {k: float(v) for k, v in values.items()}
+        mu = values.pop("mu", None)  # a tuned friction (tune.mu_box) is the model tyre's
+        if mu is not None:
+            values["vehicle"] = replace(self.vehicle, mu=mu)
         fy = values.pop("sigma_fy", None)  # a tuned force noise applies to both axles
         if fy is not None:
             values["sigma_fy_front"] = values["sigma_fy_rear"] = fy

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pipeline.estimators._kernels import N_ERR
 from pipeline.estimators.filters import (
     ADAPTATION,
     PROCESS_NOISE,
@@ -83,6 +84,8 @@ def search_space(
     merged = {**default_bounds(config.vehicle.mass), **user}
     names = PROCESS_NOISE + (ADAPTATION if config.kind.tyre else ())
     names += tuple(k for k in OPTIONAL_NOISE if k in user and (k != "sigma_fy" or config.kind.tyre))
+    # the model tyre's friction, tuned on the limit manoeuvres of the training set (tune.mu_box)
+    names += ("mu",) if "mu" in user else ()
     space = {k: merged[k] for k in names}
     if "r_max" in space:
         nominal = min(config.sigma_fy_front, config.sigma_fy_rear)
@@ -198,10 +201,15 @@ class FilterObjective:
 
     def kpis(self, params_list: Sequence[Mapping[str, float]]) -> dict[str, np.ndarray]:
         """rmse, rmse_nl, pooled_me, pooled_me_nl (deg) per candidate (filters.candidate_kpis)."""
-        thetas = np.stack([self.config(p).theta() for p in params_list])
-        errors = candidate_errors(
-            self.base.name, self.base.vehicle, thetas, self.data, self.base.dt
-        )
+        configs = [self.config(p) for p in params_list]
+        errors = np.empty((len(configs), len(self.data.ids), N_ERR))
+        # the batch kernel takes one vehicle: a tuned friction makes one group per vehicle
+        for vehicle in dict.fromkeys(c.vehicle for c in configs):
+            rows = [i for i, c in enumerate(configs) if c.vehicle == vehicle]
+            thetas = np.stack([configs[i].theta() for i in rows])
+            errors[rows] = candidate_errors(
+                self.base.name, vehicle, thetas, self.data, self.base.dt
+            )
         self.n_calls += len(params_list)
         return candidate_kpis(errors)
 

@@ -102,6 +102,7 @@ class TuneSettings(TwoStageBO):
     noise_box: float | None  # None: R from sensor statistics; f: tuned in [s / f, s * f]
     eq6_band: str  # literal | clipped (filters.EQ6_BANDS)
     calibrate_std: bool  # fit beta_std = sqrt(a^2 std_P^2 + b^2) on validation after tuning
+    mu_box: float | None  # None: the identified friction; f: tuned in [mu / f, mu * f]
     heartbeat_interval_s: int  # shared (RDB) storage: a worker silent for grace_period_s
     grace_period_s: int  # is dead and its trial redone
 
@@ -117,6 +118,8 @@ class TuneSettings(TwoStageBO):
             )
         if not self.consistency_weight >= 0:
             raise SettingsError("params.yaml: tune.consistency_weight must be >= 0")
+        if self.mu_box is not None and not self.mu_box > 1:
+            raise SettingsError(f"params.yaml: tune.mu_box {self.mu_box} must be > 1 or null")
         if self.noise_box is not None and not self.noise_box > 1:
             raise SettingsError(f"params.yaml: tune.noise_box {self.noise_box} must be > 1 or null")
 
@@ -358,6 +361,9 @@ def tune_filter(
     bounds = dict(settings.bounds)
     if settings.noise_box is not None:
         bounds = {**noise_box_bounds(noise, float(settings.noise_box), kind.tyre), **bounds}
+    if settings.mu_box is not None:
+        f = float(settings.mu_box)
+        bounds = {"mu": (vehicle.mu / f, vehicle.mu * f), **bounds}
     space = search_space(base, bounds)
     w_nl = float(settings.cost_nl_weight)
     spec = CostSpec(
