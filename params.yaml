@@ -101,8 +101,8 @@ tune:                 # two-stage Bayesian optimisation of the filters (pipeline
   consistency_weight: 0.0  # penalty on NIS / NEES outside their chi-square bounds (0: none)
   noise_box: null     # null: R from sensor statistics (paper); f: tuned in [s/f, s*f] (departure)
   eq6_band: literal   # Eq. 6 inside the hysteresis band: literal (paper) | clipped, max(dF - Tr, 0)
-  calibrate_std: false  # beta_std = sqrt(a^2 std_P^2 + b^2), a and b fitted on validation
-  mu_box: null        # null: the identified friction; f: mu tuned in [mu/f, mu*f] (departure)
+  calibrate_std: true   # beta_std = sqrt(a^2 std_P^2 + b^2), a and b fitted on validation
+  mu_box: 1.1         # null: the identified friction; f: mu tuned in [mu/f, mu*f] (departure)
   top_k_validation: 5 # the best few by training cost are compared on the validation set
   max_samples_per_manoeuvre: null  # decimation: keep only the first n samples of each
   bounds: {}          # overrides of pipeline.tuning.objective.DEFAULT_BOUNDS

@@ -234,4 +234,4 @@ def test_the_texts_say_the_threshold_and_confidence_they_were_given(evaluated):
     entry |= {"available": True, "anees_bounds": [0.5, 1.5], "consistency": "consistent"}
     uncertainty = {"ekf": entry}
     text = findings.findings_markdown(summary, {}, (), uncertainty, interval_confidence=0.9)
-    assert "EKF (covariance): its 90 % interval covers 90.0 %" in text
+    assert "EKF (covariance, calibrated on val): its 90 % interval covers 90.0 %" in text

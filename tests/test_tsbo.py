@@ -296,7 +296,9 @@ def test_tune_filter_chooses_on_validation_among_the_top_k(tmp_path) -> None:
     top = sorted((t for t in evaluated if t.value is not None), key=lambda t: t.value)[:3]
     assert tuning.best in top
     assert tuning.val_cost[tuning.chosen] == min(tuning.val_cost[evaluated.index(t)] for t in top)
-    assert tuning.config == tuning.base.with_tuned(tuning.best.params)
+    cal = tuning.calibration  # params.yaml calibrates beta_std on validation
+    std = {"std_scale": cal["scale"], "std_floor": cal["floor_rad"]}
+    assert tuning.config == tuning.base.with_tuned({**tuning.best.params, **std})
     # observation noise from the training set only; the report and provenance say it all
     report = tuning.report()
     assert report["observation_noise"] == tuning.noise and "sigma_fy_front" in tuning.noise

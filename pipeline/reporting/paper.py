@@ -24,7 +24,7 @@ KPI_LABELS = {"rmse": "RMSE", "rmse_nl": "RMSE_nl", "me": "ME", "me_nl": "ME_nl"
 
 # where each family's standard deviation comes from (the interval table and findings)
 UNCERTAINTY_SOURCE_BY_FAMILY = {
-    catalogue.MODEL_BASED: "covariance",
+    catalogue.MODEL_BASED: "covariance, calibrated on val",  # tune.calibrate_std
     catalogue.DATA_DRIVEN: "MC dropout, calibrated on val",
     catalogue.HYBRID: "construction",
 }
