@@ -106,6 +106,9 @@ tune:                 # two-stage Bayesian optimisation of the filters (pipeline
 
 search:               # Bayesian hyper-parameter search of the networks (pipeline/tuning/search.py)
   storage: null       # null: the stage's journal file (studies/search/<estimator>/); or postgresql://...
+  # the trials' networks: null = the study folder's artifacts/; s3://bucket[/prefix] (the
+  # endpoint from AWS_ENDPOINT_URL), so that workers on other machines share no file system
+  artifacts: null
   sampler: tpe        # tpe | gp
   device: auto        # auto: CUDA when present, else the CPU
   threads: null       # null: all cores this process may use
@@ -117,31 +120,40 @@ search:               # Bayesian hyper-parameter search of the networks (pipelin
   # that evaluate's 23 test manoeuvres with the four networks take <= ~30 s on 2 cores. Not
   # part of the study's identity: it acts on the best network after the search.
   uncertainty: {passes_ffnn: 50, passes_lstm: 20, stride: 10, seed: 0}
-  # per network kind: trials, epochs per trial, random training windows per epoch (null: all),
-  # every val_stride-th validation sample in the per-epoch loss, early-stopping patience
-  # (null: the paper's, 20 FFNN / 4 LSTM), the sampler's random start-up trials, the median
-  # pruner's start-up trials and warm-up epochs
+  # per network kind: the trials (at most n_trials, stopped after timeout_s of wall-clock:
+  # the same for both kinds is the fair comparison; null: n_trials alone), Hyperband's epochs
+  # (min_epochs, x reduction_factor per rung, up to max_epochs), random training windows per
+  # epoch (null: all), every val_stride-th validation sample in the per-epoch loss,
+  # early-stopping patience (null: the paper's, 20 FFNN / 4 LSTM), the sampler's random
+  # start-up trials; then the best trial's configuration trained to convergence (early
+  # stopping, at most final_max_epochs) with `seeds` seeds, the best on val shipped
   budgets:
-    # <= 12 min for the four searches on a 2-core CPU with the 216-manoeuvre dataset (~540k
-    # training samples): random windows per epoch instead of all of them
+    # <= 8 min for the four searches, seeds included, on a 2-core CPU with the
+    # 216-manoeuvre dataset (~540k training samples)
     default:
-      ffnn: {n_trials: 6, max_epochs: 12, epoch_samples: 100000, val_stride: 4, patience: null,
-             n_startup_trials: 3, pruner_startup_trials: 2, pruner_warmup_epochs: 3}
-      lstm: {n_trials: 4, max_epochs: 6, epoch_samples: 20000, val_stride: 20, patience: null,
-             n_startup_trials: 2, pruner_startup_trials: 2, pruner_warmup_epochs: 2}
+      ffnn: {n_trials: 60, timeout_s: 60, max_epochs: 9, min_epochs: 1, reduction_factor: 3,
+             epoch_samples: 50000, val_stride: 8, patience: 4, n_startup_trials: 8,
+             final_max_epochs: 40, seeds: 3}
+      lstm: {n_trials: 60, timeout_s: 60, max_epochs: 9, min_epochs: 1, reduction_factor: 3,
+             epoch_samples: 10000, val_stride: 40, patience: 3, n_startup_trials: 8,
+             final_max_epochs: 20, seeds: 3}
     # the end-to-end smoke test (profiles/tiny.yaml sets search.budget: tiny)
     tiny:
-      ffnn: {n_trials: 2, max_epochs: 2, epoch_samples: 5000, val_stride: 10, patience: null,
-             n_startup_trials: 1, pruner_startup_trials: 1, pruner_warmup_epochs: 1}
-      lstm: {n_trials: 1, max_epochs: 1, epoch_samples: 2000, val_stride: 20, patience: null,
-             n_startup_trials: 1, pruner_startup_trials: 1, pruner_warmup_epochs: 1}
+      ffnn: {n_trials: 2, timeout_s: null, max_epochs: 2, min_epochs: 1, reduction_factor: 3,
+             epoch_samples: 5000, val_stride: 10, patience: null, n_startup_trials: 1,
+             final_max_epochs: 2, seeds: 2}
+      lstm: {n_trials: 1, timeout_s: null, max_epochs: 1, min_epochs: 1, reduction_factor: 3,
+             epoch_samples: 2000, val_stride: 20, patience: null, n_startup_trials: 1,
+             final_max_epochs: 1, seeds: 2}
     # the paper's training (every window, every epoch, patience-driven stop) with a real
     # search: hours on a CPU, minutes per trial on a GPU
     paper:
-      ffnn: {n_trials: 60, max_epochs: 400, epoch_samples: null, val_stride: 1, patience: null,
-             n_startup_trials: 10, pruner_startup_trials: 5, pruner_warmup_epochs: 20}
-      lstm: {n_trials: 40, max_epochs: 100, epoch_samples: null, val_stride: 1, patience: null,
-             n_startup_trials: 10, pruner_startup_trials: 5, pruner_warmup_epochs: 5}
+      ffnn: {n_trials: 60, timeout_s: null, max_epochs: 400, min_epochs: 20, reduction_factor: 3,
+             epoch_samples: null, val_stride: 1, patience: null, n_startup_trials: 10,
+             final_max_epochs: 400, seeds: 3}
+      lstm: {n_trials: 40, timeout_s: null, max_epochs: 100, min_epochs: 5, reduction_factor: 3,
+             epoch_samples: null, val_stride: 1, patience: null, n_startup_trials: 10,
+             final_max_epochs: 100, seeds: 3}
 
 hybrid:               # the hybrid estimators (pipeline/tuning/hybrid.py, pipeline/estimators/hybrids.py)
   # the UKF-informed network is searched with the search section's settings and budget

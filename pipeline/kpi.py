@@ -534,3 +534,19 @@ def summarise_uncertainty(
         )
         out[name] = entry
     return out
+
+
+def seed_spread(runs: Sequence[Mapping[str, float]]) -> dict[str, dict[str, float]]:
+    """Median, min, max and spread (max - min) of each KPI over runs of one configuration
+    trained with different seeds: how much of a difference between two networks is seed
+    noise. NaN values (no non-linear samples) are left out."""
+    out = {}
+    for name in KPIS:
+        values = np.array([run[name] for run in runs if name in run], dtype=float)
+        values = values[np.isfinite(values)]
+        if values.size == 0:
+            out[name] = dict.fromkeys(("median", "min", "max", "spread"), float("nan"))
+            continue
+        lo, hi = float(values.min()), float(values.max())
+        out[name] = {"median": float(np.median(values)), "min": lo, "max": hi, "spread": hi - lo}
+    return out

@@ -29,8 +29,8 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def budget(**kw) -> search.SearchBudget:
-    fields = {"val_stride": 1, "patience": None, "n_startup_trials": 10}
-    fields |= {"pruner_startup_trials": 5, "pruner_warmup_epochs": 5}
+    fields = {"val_stride": 1, "patience": None, "n_startup_trials": 10, "timeout_s": None}
+    fields |= {"min_epochs": 1, "reduction_factor": 3, "final_max_epochs": 2, "seeds": 1}
     return search.SearchBudget(**{**fields, **kw})
 
 
@@ -40,8 +40,6 @@ TINY = budget(
     epoch_samples=800,
     val_stride=2,
     n_startup_trials=2,
-    pruner_startup_trials=1,
-    pruner_warmup_epochs=0,
 )
 
 
@@ -66,7 +64,7 @@ def _run(frames, tmp_path: Path, name: str = "ffnn", budget=TINY, seed: int = 0,
         budget,
         make_storage(None, journal),
         f"{name}-fp0123456789",
-        trials_dir=tmp_path / "studies" / "trials",
+        search.make_artifact_store(None, tmp_path / "studies" / "artifacts"),
         seed=seed,
         sampler="tpe",
         progress=False,
@@ -85,7 +83,12 @@ def test_the_paper_configuration_is_the_first_trial(frames, tmp_path: Path) -> N
         first = result.trials[0]
         assert first["paper"] and first["state"] == "COMPLETE"
         assert first["params"] == search.paper_params(name)
-        spec = nets.load_network(result.best_model_dir).spec
+        folder = search.download_network(
+            search.make_artifact_store(None, tmp_path / "studies" / "artifacts"),
+            result.best_artifacts,
+            tmp_path / f"best-{name}",
+        )
+        spec = nets.load_network(folder).spec
         assert spec.hidden == list(nets.PAPER_HIDDEN[name])
         assert spec.training["lr"] == (8e-4 if name.startswith("ffnn") else 5e-4)
         assert spec.training["optimiser"] == ("adam" if name.startswith("ffnn") else "nadam")
@@ -113,7 +116,7 @@ def test_more_trials_resume_the_study_without_redoing_finished_ones(frames, tmp_
         TINY,
         make_storage(None, tmp_path / "studies" / "ffnn.journal"),
         "ffnn-another",
-        trials_dir=tmp_path / "studies" / "trials",
+        search.make_artifact_store(None, tmp_path / "studies" / "artifacts"),
         seed=0,
         sampler="tpe",
         progress=False,
@@ -148,7 +151,8 @@ def test_a_killed_search_resumes_and_retries_the_interrupted_trial(frames, tmp_p
         frames = pd.read_pickle({str(data)!r})
         search.run_search("ffnn", frames[:6], frames[6:], LowPass(), TINY,
             make_storage(None, {str(tmp_path / "studies" / "ffnn.journal")!r}),
-            "ffnn-fp0123456789", trials_dir={str(tmp_path / "studies" / "trials")!r},
+            "ffnn-fp0123456789",
+            search.make_artifact_store(None, {str(tmp_path / "studies" / "artifacts")!r}),
             seed=0, sampler="tpe", progress=False, tracker=Killer())
         """
     )
@@ -168,22 +172,40 @@ def test_a_killed_search_resumes_and_retries_the_interrupted_trial(frames, tmp_p
     assert sum(s in ("COMPLETE", "PRUNED") for s in states) == TINY.n_trials
 
 
-def test_the_median_pruner_stops_trials_that_fall_behind(frames, tmp_path) -> None:
+def test_hyperband_stops_trials_at_its_rungs(frames, tmp_path) -> None:
     pruning = budget(
-        n_trials=6,
+        n_trials=10,
         max_epochs=4,
-        epoch_samples=600,
+        min_epochs=1,
+        reduction_factor=2,
+        epoch_samples=300,
         val_stride=2,
-        n_startup_trials=6,
-        pruner_startup_trials=1,
-        pruner_warmup_epochs=0,
+        n_startup_trials=10,
     )
     result = _run(frames, tmp_path, budget=pruning, seed=3)
     pruned = [t for t in result.trials if t["state"] == "PRUNED"]
     assert pruned, [t["state"] for t in result.trials]
-    assert all(t["epochs"] < pruning.max_epochs for t in pruned)
-    best = min(t["value"] for t in result.trials if t["state"] == "COMPLETE")
-    assert result.best_value == best
+    # Hyperband's rungs with min 1 and factor 2 up to 4 epochs: a trial stops after 1 or 2
+    assert {t["epochs"] for t in pruned} <= {1, 2}
+    complete = [t for t in result.trials if t["state"] == "COMPLETE"]
+    assert all(t["epochs"] == pruning.max_epochs for t in complete)
+    assert result.best_value == min(t["value"] for t in complete)
+    assert result.counts() == {
+        "n_trials": 10,
+        "n_complete": len(complete),
+        "n_pruned": len(pruned),
+        "n_failed": 0,
+    }
+    # every finished trial's network is in the artifact store, none of the pruned ones
+    assert all(t["model_artifacts"] for t in complete)
+    assert not any("model_artifacts" in t for t in pruned)
+
+
+def test_the_timeout_ends_the_trials_before_n_trials(frames, tmp_path) -> None:
+    timed = budget(n_trials=50, max_epochs=1, epoch_samples=300, timeout_s=1e-3)
+    result = _run(frames, tmp_path, budget=timed)
+    # optimize checks the clock between trials: the first one runs, then the time is up
+    assert result.timed_out and len(result.trials) == 1
 
 
 def test_the_search_is_deterministic(frames, tmp_path) -> None:
@@ -201,8 +223,9 @@ def small_search(**overrides) -> dict:
     """params.yaml's search section with a small `default` budget (the rest as given)."""
     section = repo_section("search", **overrides)
     default = section["budgets"]["default"]
-    default["ffnn"].update(n_trials=2, max_epochs=2, epoch_samples=500)
-    default["lstm"].update(n_trials=1, max_epochs=1, epoch_samples=200)
+    small = {"timeout_s": None, "min_epochs": 1, "final_max_epochs": 2, "seeds": 2}
+    default["ffnn"].update(n_trials=2, max_epochs=2, epoch_samples=500, **small)
+    default["lstm"].update(n_trials=1, max_epochs=1, epoch_samples=200, **small)
     return section
 
 
@@ -245,6 +268,12 @@ def test_the_search_stage_writes_the_model_report_and_mlflow_runs(tmp_path, monk
 
     report = json.loads((tmp_path / "reports" / "search" / "ffnn_tyre.json").read_text())
     assert report["trials"][0]["paper"] and len(report["trials"]) == 2
+    assert report["n_trials"] == 2 and report["timed_out"] is False
+    # the trials' networks are in the artifact store, not in a folder of trial networks
+    artifacts = tmp_path / "studies" / "search" / "ffnn_tyre" / "artifacts"
+    assert {p.name for p in artifacts.iterdir()} >= set(report["best"]["model_artifacts"].values())
+    seeds = tmp_path / "models" / "networks" / "ffnn_tyre" / "seeds"
+    assert sorted(p.name for p in seeds.iterdir()) == ["0", "1"]
     assert set(report["val_kpis_deg"]) == {"rmse", "rmse_nl", "me", "me_nl"}
     network = nets.load_network(tmp_path / "models" / "networks" / "ffnn_tyre")
     assert network.needs_tyre_forces
@@ -261,6 +290,10 @@ def test_the_search_stage_writes_the_model_report_and_mlflow_runs(tmp_path, monk
     assert len(parent) == 1 and len(children) == 2
     assert parent.iloc[0]["tags.estimator"] == "ffnn_tyre"
     assert parent.iloc[0]["metrics.val_rmse"] == pytest.approx(kpis["rmse"])
+    for run in report["champion"]["seeds"]:
+        assert parent.iloc[0][f"metrics.seed{run['index']}_val_rmse"] == pytest.approx(
+            run["val_kpis_deg"]["rmse"]
+        )
     history = mlflow.MlflowClient().get_metric_history(children.iloc[0]["run_id"], "val_loss")
     assert [m.step for m in history] == [0, 1]
     models = mlflow.search_logged_models(experiment_ids=[parent.iloc[0]["experiment_id"]])
@@ -314,11 +347,29 @@ def test_search_network_records_the_validation_kpis_in_the_spec(frames, tmp_path
     assert found.val_kpis == search.network_kpis(found.network, frames[6:])
     assert search.validation_kpis(found.network) == found.val_kpis
     assert found.network.spec.uncertainty["passes"] == settings.uncertainty.passes_ffnn
+    # the champion trained with two seeds; the shipped one has the lower validation loss
+    assert [run.seed for run in found.seeds] == [2, 3]
+    assert found.seeds[found.shipped].val_loss == min(run.val_loss for run in found.seeds)
+    assert found.val_kpis == found.seeds[found.shipped].val_kpis
+    assert found.seeds[0].val_loss != found.seeds[1].val_loss  # the seed changes the network
     folder = found.save(tmp_path / "model")
     saved = nets.load_network(folder)
     assert search.validation_kpis(saved) == pytest.approx(found.val_kpis)
     assert saved.spec.uncertainty == found.network.spec.uncertainty
+    for run in found.seeds:
+        seed_net = nets.load_network(folder / search.SEEDS_DIR / str(run.index))
+        assert search.network_kpis(seed_net, frames[6:]) == pytest.approx(run.val_kpis)
+        assert seed_net.spec.training["seed"] == run.seed
     report = found.report()
+    champion = report["champion"]
+    assert champion["shipped"] == found.shipped and len(champion["seeds"]) == 2
+    rmse = [run.val_kpis["rmse"] for run in found.seeds]
+    assert champion["val_kpis_deg"]["rmse"]["median"] == pytest.approx(np.median(rmse))
+    assert champion["val_kpis_deg"]["rmse"]["spread"] == pytest.approx(max(rmse) - min(rmse))
+    assert report["n_trials"] == 2 and report["n_complete"] + report["n_pruned"] == 2
+    metrics = found.metrics()
+    assert metrics["seed1_val_rmse"] == found.seeds[1].val_kpis["rmse"]
+    assert metrics["seeds_val_rmse_median"] == pytest.approx(np.median(rmse))
     assert report["budget_name"] == "default" and report["storage"] == "journal"
     assert report["budget"]["n_trials"] == 2 and report["val_kpis_deg"] == found.val_kpis
     assert found.metrics()["val_rmse"] == found.val_kpis["rmse"]
@@ -340,6 +391,20 @@ def test_search_network_records_the_validation_kpis_in_the_spec(frames, tmp_path
         )
     }
     assert len(names) == 2 and found.study.study_name in names
+
+
+def test_the_seed_spread_is_median_and_range_without_nans() -> None:
+    from pipeline.kpi import seed_spread
+
+    runs = [
+        {"rmse": 0.3, "rmse_nl": 0.5, "me": 1.0, "me_nl": float("nan")},
+        {"rmse": 0.1, "rmse_nl": 0.7, "me": 2.0, "me_nl": float("nan")},
+        {"rmse": 0.2, "rmse_nl": 0.6, "me": 4.0, "me_nl": float("nan")},
+    ]
+    spread = seed_spread(runs)
+    assert spread["rmse"] == pytest.approx({"median": 0.2, "min": 0.1, "max": 0.3, "spread": 0.2})
+    assert spread["me"]["median"] == 2.0 and spread["me"]["spread"] == 3.0
+    assert all(np.isnan(v) for v in spread["me_nl"].values())
 
 
 def test_search_settings_are_read_strictly() -> None:

@@ -22,6 +22,7 @@ import contextlib
 import logging
 import math
 import shutil
+import tempfile
 import time
 import warnings
 from collections.abc import Iterator, Mapping, Sequence
@@ -44,25 +45,24 @@ from pipeline.estimators.networks import (
     configure_torch,
     default_device,
     frame_inputs,
-    load_network,
     n_parameters,
     normalise,
     padded_windows,
     paper_spec,
     save_network,
-    save_spec,
     variant,
 )
 from pipeline.estimators.training import (
     PAPER_FFNN,
     PAPER_LSTM,
+    SampleSet,
     TrainConfig,
     build_samples,
     fit_spec,
     train_network,
 )
 from pipeline.estimators.uncertainty import calibrate_uncertainty
-from pipeline.kpi import KPIS, manoeuvre_kpis
+from pipeline.kpi import KPIS, manoeuvre_kpis, seed_spread
 from pipeline.settings import SettingsError, from_params
 from pipeline.signal import LowPass
 from pipeline.tuning.storage import is_shared, make_storage, storage_kind
@@ -74,23 +74,37 @@ SAMPLERS = ("tpe", "gp")
 # the key of a searched network's spec.training that holds its validation KPIs (deg): what
 # the hybrids choose their pseudo-measurement network by
 VALIDATION_KPIS = "validation_kpis_deg"
+# the folder of a network's folder that holds every seed's network (NetworkSearch.save)
+SEEDS_DIR = "seeds"
 
 
 @dataclass(frozen=True)
 class SearchBudget:
-    """How much search: trials, epochs per trial, training windows per epoch."""
+    """How much search: trials and their wall-clock, Hyperband's epochs per trial, training
+    windows per epoch; then the champion's training to convergence, with several seeds."""
 
-    n_trials: int
-    max_epochs: int
+    n_trials: int  # the most trials (finished or pruned)
+    timeout_s: float | None  # the trials' wall-clock (None: n_trials decides alone)
+    max_epochs: int  # a trial's most epochs: Hyperband's largest resource
+    min_epochs: int  # Hyperband's smallest resource: the first rung's epochs
+    reduction_factor: int  # Hyperband: 1/reduction_factor of a rung goes on to the next
     epoch_samples: int | None  # random training windows per epoch; None: all
     val_stride: int  # every k-th validation sample in the per-epoch loss
     patience: int | None  # None: the paper's (20 FFNN, 4 LSTM)
     n_startup_trials: int  # random trials before the sampler models the objective
-    pruner_startup_trials: int
-    pruner_warmup_epochs: int
+    final_max_epochs: int  # the champion's training: early stopping with `patience`, or this
+    seeds: int  # the champion is trained this many times, seeds seed .. seed + seeds - 1
 
     def __post_init__(self) -> None:
-        if self.n_trials < 1 or self.max_epochs < 1 or self.val_stride < 1:
+        if (
+            self.n_trials < 1
+            or not 1 <= self.min_epochs <= self.max_epochs
+            or self.reduction_factor < 2
+            or self.val_stride < 1
+            or self.final_max_epochs < 1
+            or self.seeds < 1
+            or (self.timeout_s is not None and self.timeout_s <= 0)
+        ):
             raise ValueError(f"invalid search budget {self}")
 
 
@@ -121,6 +135,8 @@ class SearchSettings:
     """params.yaml `search:`."""
 
     storage: str | None  # None: the journal file in the caller's study folder; or an RDB URL
+    # where the trials' networks go: None, the study folder's artifacts/; s3://bucket[/prefix]
+    artifacts: str | None
     sampler: str  # tpe | gp
     device: str  # auto (CUDA when present, else the CPU) or a torch device
     threads: int | None  # None: all cores this process may use
@@ -140,6 +156,10 @@ class SearchSettings:
             for key, value in self.budgets.items()
         }
         object.__setattr__(self, "budgets", budgets)
+        if self.artifacts is not None and not str(self.artifacts).startswith("s3://"):
+            raise SettingsError(
+                f"params.yaml: search.artifacts '{self.artifacts}' is neither null nor s3://..."
+            )
         if self.budget not in budgets:
             raise SettingsError(
                 f"params.yaml: search.budget '{self.budget}' is not one of search.budgets "
@@ -298,61 +318,106 @@ class SearchResult:
     best_number: int
     best_value: float
     best_params: dict[str, Any]
-    best_model_dir: Path
+    best_artifacts: dict[str, str]  # the best trial's network: file name -> artifact id
     trials: list[dict[str, Any]] = field(default_factory=list)
     seconds: float = 0.0
     resumed_trials: int = 0
+    timed_out: bool = False  # the budget's timeout_s ended the trials before n_trials
 
     def to_dict(self) -> dict[str, Any]:
-        out = asdict(self)
-        out["best_model_dir"] = str(self.best_model_dir)
-        return out
+        return asdict(self)
+
+    def counts(self) -> dict[str, int]:
+        """n_trials (every trial of the study), n_complete, n_pruned, n_failed."""
+        states = [t["state"] for t in self.trials]
+        return {
+            "n_trials": len(states),
+            "n_complete": states.count("COMPLETE"),
+            "n_pruned": states.count("PRUNED"),
+            "n_failed": states.count("FAIL"),
+        }
 
 
-def _trial_rows(study: optuna.Study) -> list[dict[str, Any]]:
-    rows = []
-    for t in study.get_trials(deepcopy=False):
-        value = t.value if t.value is not None else None
-        if t.state == optuna.trial.TrialState.PRUNED and t.intermediate_values:
-            value = min(t.intermediate_values.values())
-        rows.append(
-            {
-                "number": t.number,
-                "state": t.state.name,
-                "value": value,
-                "params": dict(t.params),
-                "epochs": len(t.intermediate_values),
-                "paper": bool(t.user_attrs.get("paper", False)),
-                **{k: v for k, v in t.user_attrs.items() if k in ("seconds", "n_parameters")},
-            }
+class PrefixedArtifactStore:
+    """An artifact store whose artifacts live under a key prefix (s3://bucket/prefix/...)."""
+
+    def __init__(self, store: Any, prefix: str) -> None:
+        self.store = store
+        self.prefix = prefix.strip("/")
+
+    def _key(self, artifact_id: str) -> str:
+        return f"{self.prefix}/{artifact_id}"
+
+    def open_reader(self, artifact_id: str) -> Any:
+        return self.store.open_reader(self._key(artifact_id))
+
+    def write(self, artifact_id: str, content_body: Any) -> None:
+        self.store.write(self._key(artifact_id), content_body)
+
+    def remove(self, artifact_id: str) -> None:
+        self.store.remove(self._key(artifact_id))
+
+
+def make_artifact_store(url: str | None, folder: str | Path) -> Any:
+    """Where the trials' networks go: `folder` (None), or an S3 bucket (s3://bucket[/prefix];
+    boto3 finds the endpoint in AWS_ENDPOINT_URL and the credentials as usual), so that
+    search workers need no shared file system."""
+    if url is None:
+        Path(folder).mkdir(parents=True, exist_ok=True)
+        return optuna.artifacts.FileSystemArtifactStore(str(folder))
+    if not url.startswith("s3://"):
+        raise ValueError(f"artifact store '{url}' is neither None nor s3://bucket[/prefix]")
+    import boto3
+
+    bucket, _, prefix = url.removeprefix("s3://").partition("/")
+    store = optuna.artifacts.Boto3ArtifactStore(bucket, client=boto3.client("s3"))
+    return PrefixedArtifactStore(store, prefix) if prefix.strip("/") else store
+
+
+def upload_network(store: Any, trial: optuna.Trial, network: TrainedNetwork) -> dict[str, str]:
+    """The network's files as artifacts of `trial`: file name -> artifact id."""
+    with tempfile.TemporaryDirectory() as tmp, warnings.catch_warnings():
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        folder = save_network(network, Path(tmp) / "network")
+        return {
+            path.name: optuna.artifacts.upload_artifact(
+                artifact_store=store, file_path=str(path), study_or_trial=trial
+            )
+            for path in sorted(folder.iterdir())
+        }
+
+
+def download_network(store: Any, artifacts: Mapping[str, str], folder: str | Path) -> Path:
+    """A network folder from its artifacts (upload_network), replacing `folder`."""
+    folder = Path(folder)
+    if folder.exists():
+        shutil.rmtree(folder)
+    folder.mkdir(parents=True)
+    for file_name, artifact_id in artifacts.items():
+        optuna.artifacts.download_artifact(
+            artifact_store=store, file_path=str(folder / file_name), artifact_id=artifact_id
         )
-    return rows
+    return folder
 
 
-def run_search(
+@dataclass
+class Samples:
+    """A search's tensors: the base spec (normalisation fitted on train), train and val."""
+
+    base: NetworkSpec
+    train: SampleSet
+    val: SampleSet
+
+
+def prepare_samples(
     name: str,
     train_frames: Sequence[pd.DataFrame],
     val_frames: Sequence[pd.DataFrame],
     lowpass: LowPass,
     budget: SearchBudget,
-    storage: optuna.storages.BaseStorage,
-    study_name: str,
-    trials_dir: str | Path,
-    seed: int,
-    sampler: str,
-    space: SearchSpace | None = None,
-    tracker: TrialTracker | None = None,
-    device: torch.device | str = "cpu",
-    progress: bool = True,
-) -> SearchResult:
-    """The study `study_name` in `storage` of `name`'s hyper-parameters: train on
-    `train_frames` (low-passed inputs), select on `val_frames`; each finished trial's network
-    is saved under `trials_dir`/`study_name`. The same name resumes, another starts anew."""
-    start = time.perf_counter()
-    space = space or default_space(name)
-    check_space(name, space)
-    tracker = tracker or NullTracker()
-    trials_dir = Path(trials_dir) / study_name
+    space: SearchSpace,
+    device: torch.device | str,
+) -> Samples:
     base = fit_spec(paper_spec(name, lowpass), train_frames)
     max_window = max(space.windows) if base.kind == "lstm" else 1
     train = build_samples(train_frames, base, max_window).to(device)
@@ -364,6 +429,49 @@ def run_search(
         min(len(train), budget.epoch_samples or len(train)),
         len(val),
     )
+    return Samples(base, train, val)
+
+
+def make_pruner(budget: SearchBudget) -> optuna.pruners.BasePruner:
+    """Hyperband over epochs: most trials stop after min_epochs, the promising ones go on to
+    reduction_factor times more, up to max_epochs (Li et al. 2018; Optuna's asynchronous
+    successive halving in every bracket)."""
+    return optuna.pruners.HyperbandPruner(
+        min_resource=budget.min_epochs,
+        max_resource=budget.max_epochs,
+        reduction_factor=budget.reduction_factor,
+    )
+
+
+def run_search(
+    name: str,
+    train_frames: Sequence[pd.DataFrame],
+    val_frames: Sequence[pd.DataFrame],
+    lowpass: LowPass,
+    budget: SearchBudget,
+    storage: optuna.storages.BaseStorage,
+    study_name: str,
+    artifact_store: Any,
+    seed: int,
+    sampler: str,
+    space: SearchSpace | None = None,
+    tracker: TrialTracker | None = None,
+    device: torch.device | str = "cpu",
+    progress: bool = True,
+    samples: Samples | None = None,
+) -> SearchResult:
+    """The study `study_name` in `storage` of `name`'s hyper-parameters: train on
+    `train_frames` (low-passed inputs), select on `val_frames`; each finished trial's network
+    goes to `artifact_store` (its ids in the trial's user attr model_artifacts). The same
+    name resumes, another starts anew. Hyperband prunes on the epochs trained (the resource);
+    the trials stop at `budget.n_trials` or after `budget.timeout_s`, whichever comes first."""
+    start = time.perf_counter()
+    space = space or default_space(name)
+    check_space(name, space)
+    tracker = tracker or NullTracker()
+    if samples is None:
+        samples = prepare_samples(name, train_frames, val_frames, lowpass, budget, space, device)
+    base, train, val = samples.base, samples.train, samples.val
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     study = optuna.create_study(
@@ -371,10 +479,7 @@ def run_search(
         study_name=study_name,
         direction="minimize",
         sampler=make_sampler(sampler, seed, budget.n_startup_trials),
-        pruner=optuna.pruners.MedianPruner(
-            n_startup_trials=budget.pruner_startup_trials,
-            n_warmup_steps=budget.pruner_warmup_epochs,
-        ),
+        pruner=make_pruner(budget),
         load_if_exists=True,
     )
     resumed = recover_interrupted(study)
@@ -392,8 +497,10 @@ def run_search(
             def on_epoch(epoch: int, train_loss: float, val_loss: float) -> None:
                 seen.append(val_loss)
                 tracker.epoch(epoch, train_loss, val_loss)
-                trial.report(val_loss, epoch)
-                if trial.should_prune():
+                # the resource Hyperband compares trials at: epochs trained so far
+                trial.report(val_loss, epoch + 1)
+                # a trial at its last epoch is finished: pruning it would only lose its network
+                if epoch + 1 < config.max_epochs and trial.should_prune():
                     raise optuna.TrialPruned(f"epoch {epoch}: val loss {val_loss:.4g}")
 
             try:
@@ -402,9 +509,8 @@ def run_search(
                 pruned = exc
             attrs: dict[str, Any] = {"n_parameters": n_parameters(build_module(spec))}
             if result is not None:
-                folder = save_network(result.network, trials_dir / f"{trial.number:04d}")
                 attrs.update(
-                    model_dir=str(folder),
+                    model_artifacts=upload_network(artifact_store, trial, result.network),
                     seconds=result.seconds,
                     best_epoch=result.best_epoch,
                     samples_per_s=result.samples_per_s,
@@ -420,29 +526,67 @@ def run_search(
 
     done = (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED)
     remaining = budget.n_trials - len(study.get_trials(deepcopy=False, states=done))
+    timed_out = False
     if remaining > 0:
-        log.info("%s: study %s, %d trials to run", name, study_name, remaining)
+        log.info(
+            "%s: study %s, %d trials to run%s",
+            name,
+            study_name,
+            remaining,
+            f" or {budget.timeout_s:.0f} s" if budget.timeout_s else "",
+        )
         # other processes may share the study: stop when it holds the budget, not when this
         # process has run `remaining` (Optuna's way for distributed optimisation)
         stop = optuna.study.MaxTrialsCallback(budget.n_trials, states=done)
-        study.optimize(objective, n_trials=remaining, callbacks=[stop], show_progress_bar=progress)
+        study.optimize(
+            objective,
+            n_trials=remaining,
+            timeout=budget.timeout_s,
+            callbacks=[stop],
+            show_progress_bar=progress,
+        )
+        timed_out = len(study.get_trials(deepcopy=False, states=done)) < budget.n_trials
     else:
         log.info("%s: study %s already has its %d trials", name, study_name, budget.n_trials)
     best = study.best_trial
-    model_dir = Path(best.user_attrs["model_dir"])
-    if not (model_dir / "spec.json").exists():
-        raise FileNotFoundError(f"{model_dir}: the best trial's network is missing")
+    if "model_artifacts" not in best.user_attrs:
+        raise FileNotFoundError(f"study {study_name}: the best trial's network is missing")
     return SearchResult(
         name=name,
         study_name=study_name,
         best_number=best.number,
         best_value=float(best.value),
         best_params=dict(best.params),
-        best_model_dir=model_dir,
+        best_artifacts=dict(best.user_attrs["model_artifacts"]),
         trials=_trial_rows(study),
         seconds=time.perf_counter() - start,
         resumed_trials=resumed,
+        timed_out=timed_out,
     )
+
+
+def _trial_rows(study: optuna.Study) -> list[dict[str, Any]]:
+    rows = []
+    for t in study.get_trials(deepcopy=False):
+        value = t.value if t.value is not None else None
+        if t.state == optuna.trial.TrialState.PRUNED and t.intermediate_values:
+            value = min(t.intermediate_values.values())
+        rows.append(
+            {
+                "number": t.number,
+                "state": t.state.name,
+                "value": value,
+                "params": dict(t.params),
+                "epochs": len(t.intermediate_values),
+                "paper": bool(t.user_attrs.get("paper", False)),
+                **{
+                    k: v
+                    for k, v in t.user_attrs.items()
+                    if k in ("seconds", "n_parameters", "model_artifacts")
+                },
+            }
+        )
+    return rows
 
 
 def network_kpis(
@@ -485,9 +629,83 @@ def model_example(
 
 
 @dataclass
+class SeedRun:
+    """The champion configuration trained with one seed until early stopping on val."""
+
+    index: int
+    seed: int
+    network: TrainedNetwork
+    val_loss: float
+    best_epoch: int
+    epochs: int
+    stopped_early: bool
+    seconds: float
+    val_kpis: dict[str, float]
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "index": self.index,
+            "seed": self.seed,
+            "val_loss": self.val_loss,
+            "best_epoch": self.best_epoch,
+            "epochs": self.epochs,
+            "stopped_early": self.stopped_early,
+            "seconds": self.seconds,
+            "val_kpis_deg": self.val_kpis,
+        }
+
+
+def train_champion(
+    params: Mapping[str, Any],
+    samples: Samples,
+    val_frames: Sequence[pd.DataFrame],
+    budget: SearchBudget,
+    seed: int,
+    device: torch.device | str = "cpu",
+    progress: bool = True,
+) -> list[SeedRun]:
+    """The best trial's configuration trained `budget.seeds` times (seeds seed, seed + 1, ...)
+    to convergence: early stopping on the validation loss with the budget's patience, at most
+    final_max_epochs. Each run's validation KPIs are in its spec.training too."""
+    runs = []
+    for k in range(budget.seeds):
+        spec, config = trial_config(samples.base, dict(params), budget, seed + k)
+        config = replace(config, max_epochs=budget.final_max_epochs)
+        result = train_network(spec, samples.train, samples.val, config, None, device, progress)
+        kpis = network_kpis(result.network, val_frames)
+        result.network.spec.training = {**result.network.spec.training, VALIDATION_KPIS: kpis}
+        runs.append(
+            SeedRun(
+                k,
+                seed + k,
+                result.network,
+                result.best_val_loss,
+                result.best_epoch,
+                result.epochs,
+                result.stopped_early,
+                result.seconds,
+                kpis,
+            )
+        )
+        log.info(
+            "%s seed %d: val loss %.4f at epoch %d of %d%s, val rmse %.3f deg, %.1f s",
+            spec.name,
+            seed + k,
+            result.best_val_loss,
+            result.best_epoch,
+            result.epochs,
+            " (stopped early)" if result.stopped_early else "",
+            kpis["rmse"],
+            result.seconds,
+        )
+    return runs
+
+
+@dataclass
 class NetworkSearch:
-    """A searched network: the study, the best network with its MC-dropout calibration and
-    its validation KPIs (also in its spec.training, under VALIDATION_KPIS)."""
+    """A searched network: the study, the champion trained with several seeds, the shipped
+    one (the best on the validation loss) with its MC-dropout calibration and its validation
+    KPIs (also in its spec.training, under VALIDATION_KPIS)."""
 
     name: str
     settings: SearchSettings
@@ -501,26 +719,49 @@ class NetworkSearch:
     n_train: int
     n_val: int
     seconds: float
+    seeds: list[SeedRun] = field(default_factory=list)
+    shipped: int = 0  # the index of the shipped seed
+    champion_s: float = 0.0
 
     def save(self, folder: str | Path) -> Path:
-        """The network folder (the best trial's weights, the calibrated spec), replacing any."""
+        """The network folder (the shipped seed's weights, the calibrated spec) with every
+        seed's network under seeds/<index>/ (uncalibrated: evaluate reads their KPIs only),
+        replacing any."""
         folder = Path(folder)
         if folder.exists():
             shutil.rmtree(folder)
-        shutil.copytree(self.study.best_model_dir, folder)
-        save_spec(self.network.spec, folder)
+        save_network(self.network, folder)
+        for run in self.seeds:
+            save_network(run.network, folder / SEEDS_DIR / str(run.index))
         return folder
+
+    def seed_spread(self) -> dict[str, dict[str, float]]:
+        return seed_spread([run.val_kpis for run in self.seeds])
 
     def metrics(self) -> dict[str, float]:
         calibration = self.network.spec.uncertainty
-        states = [t["state"] for t in self.study.trials]
+        counts = self.study.counts()
+        seeds: dict[str, float] = {}
+        for run in self.seeds:
+            seeds[f"seed{run.index}_val_loss"] = run.val_loss
+            seeds |= {
+                f"seed{run.index}_val_{k}": v for k, v in run.val_kpis.items() if np.isfinite(v)
+            }
+        for kpi_name, stats in self.seed_spread().items():
+            for stat in ("median", "spread"):
+                if np.isfinite(stats[stat]):
+                    seeds[f"seeds_val_{kpi_name}_{stat}"] = stats[stat]
         return {
             **{f"val_{k}": v for k, v in self.val_kpis.items() if np.isfinite(v)},
             "best_val_loss": self.study.best_value,
             "best_trial": self.study.best_number,
-            "n_complete": states.count("COMPLETE"),
-            "n_pruned": states.count("PRUNED"),
+            **counts,
+            "timed_out": float(self.study.timed_out),
             "search_seconds": self.seconds,
+            "trials_seconds": self.study.seconds,
+            "champion_seconds": self.champion_s,
+            "shipped_seed": self.shipped,
+            **seeds,
             "uncertainty_scale": calibration["scale"],
             "uncertainty_floor_deg": float(np.degrees(calibration["floor"])),
             "val_coverage": calibration["fit_interval"]["coverage"],
@@ -535,14 +776,26 @@ class NetworkSearch:
             "budget_name": self.settings.budget,
             "study": self.study.study_name,
             "storage": storage_kind(self.settings.storage),
+            "artifacts": self.settings.artifacts or "file system (the study folder)",
             "device": str(self.device),
             "threads": self.threads,
             "budget": asdict(self.budget),
+            **self.study.counts(),
+            "timed_out": self.study.timed_out,
+            "trials_s": self.study.seconds,
             "best": {
                 "trial": self.study.best_number,
                 "val_loss": self.study.best_value,
                 "params": self.study.best_params,
                 "n_parameters": n_parameters(self.network.module),
+                "model_artifacts": self.study.best_artifacts,
+            },
+            "champion": {
+                "seeds": [run.summary() for run in self.seeds],
+                "shipped": self.shipped,
+                "selected_by": "lowest validation loss",
+                "val_kpis_deg": self.seed_spread(),
+                "seconds": self.champion_s,
             },
             "val_kpis_deg": self.val_kpis,
             "uncertainty": {**self.network.spec.uncertainty, "seconds": self.calibration_s},
@@ -566,21 +819,26 @@ def search_network(
     worker: bool = False,
     progress: bool = True,
 ) -> NetworkSearch | None:
-    """Search network `name` on low-passed `train` frames, select on `val`; then the best
-    network's validation KPIs and its MC-dropout calibration on `val`.
+    """Search network `name` on low-passed `train` frames, select on `val`; then train the
+    best trial's configuration to convergence with the budget's seeds, ship the best of them
+    on the validation loss, and calibrate its MC-dropout uncertainty on `val`.
 
     The study lives in `settings.storage`, or (None) in `study_dir`/study.journal; every
-    trial's network under `study_dir`/trials. It is named by what its trials depend on (the
-    budget, sampler, seed, low-pass, device type and the frames themselves; not the thread
-    count, which changes the last bits only, nor the calibration), so a rerun resumes it. A
-    `worker` runs trials until the study holds its budget and returns None."""
+    trial's network in `settings.artifacts`, or (None) under `study_dir`/artifacts. It is
+    named by what its trials depend on (the trials' budget, sampler, seed, low-pass, device
+    type and the frames themselves; not the thread count, which changes the last bits only,
+    nor the champion's training or the calibration), so a rerun resumes it. A `worker` runs
+    trials until the study holds its budget and returns None."""
     start = time.perf_counter()
     threads = configure_torch(settings.threads)
     device = settings.torch_device()
     budget = settings.budget_for(name)
     study_dir = Path(study_dir)
+    trial_budget = {
+        k: v for k, v in asdict(budget).items() if k not in ("seeds", "final_max_epochs")
+    }
     identity = {
-        "budget": asdict(budget),
+        "budget": trial_budget,
         "sampler": settings.sampler,
         "seed": seed,
         "lowpass": lowpass.to_dict(),
@@ -595,14 +853,17 @@ def search_network(
         grace_period=int(settings.grace_period_s),
     )
     log.info(
-        "%s: budget %s, %d trials, %d threads on %s, storage %s",
+        "%s: budget %s, %d trials or %s s, %d threads on %s, storage %s",
         name,
         settings.budget,
         budget.n_trials,
+        budget.timeout_s,
         threads,
         device,
         storage_kind(settings.storage),
     )
+    space = default_space(name)
+    samples = prepare_samples(name, train, val, lowpass, budget, space, device)
     result = run_search(
         name,
         train,
@@ -611,23 +872,36 @@ def search_network(
         budget,
         storage,
         make_study_name(name, identity),
-        study_dir / "trials",
+        make_artifact_store(settings.artifacts, study_dir / "artifacts"),
         seed=seed,
         sampler=settings.sampler,
+        space=space,
         tracker=tracker,
         device=device,
         progress=progress,
+        samples=samples,
     )
     if worker:
         log.info("%s: worker done, the study %s holds its budget", name, result.study_name)
         return None
-    network = load_network(result.best_model_dir)
-    kpis = network_kpis(network, val)
-    passes = settings.uncertainty.passes(network.spec.kind)
+    log.info(
+        "%s: best trial %d of %d (%d pruned), training it with %d seeds to convergence",
+        name,
+        result.best_number,
+        len(result.trials),
+        result.counts()["n_pruned"],
+        budget.seeds,
+    )
+    champion_start = time.perf_counter()
+    runs = train_champion(result.best_params, samples, val, budget, seed, device, progress)
+    champion_s = time.perf_counter() - champion_start
+    shipped = min(runs, key=lambda run: (run.val_loss, run.index))
+    kpis = shipped.val_kpis
+    passes = settings.uncertainty.passes(shipped.network.spec.kind)
     log.info("%s: calibrating beta_std, MC dropout with %d passes", name, passes)
     calibration_start = time.perf_counter()
     network = calibrate_uncertainty(
-        network,
+        shipped.network,
         val,
         prefiltered=True,
         passes=passes,
@@ -650,6 +924,9 @@ def search_network(
         len(train),
         len(val),
         time.perf_counter() - start,
+        seeds=runs,
+        shipped=shipped.index,
+        champion_s=champion_s,
     )
     calibration = network.spec.uncertainty
     log.info(
@@ -660,12 +937,17 @@ def search_network(
         calibration["scale"],
         np.degrees(calibration["floor"]),
     )
+    spread = search.seed_spread()["rmse"]
     log.info(
-        "%s: best trial %d (val loss %.4f), val rmse %.3f deg, rmse_nl %.3f deg, %.0f s",
+        "%s: shipped seed %d (val loss %.4f), val rmse %.3f deg (seeds: median %.3f, "
+        "range %.3f-%.3f), rmse_nl %.3f deg, %.0f s",
         name,
-        result.best_number,
-        result.best_value,
+        shipped.seed,
+        shipped.val_loss,
         kpis["rmse"],
+        spread["median"],
+        spread["min"],
+        spread["max"],
         kpis["rmse_nl"],
         search.seconds,
     )
