@@ -52,6 +52,7 @@ INPUT_SETS: dict[str, tuple[str, ...]] = {
     "I2U": (*IMU, *WHEEL_FORCES, *UKF_FEATURES_Y2),
 }
 KINDS = ("ffnn", "lstm")
+LSTM_MODES = ("sequence", "window")
 LSTM_ACTIVATIONS = ("tanh", "sigmoid")
 
 
@@ -160,14 +161,20 @@ class ActivationLSTM(nn.Module):
         self.bias_ih_l0 = nn.Parameter(torch.empty(4 * hidden_size))
         self.bias_hh_l0 = nn.Parameter(torch.empty(4 * hidden_size))
 
-    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, None]:
+    def forward(
+        self, x: torch.Tensor, state: tuple[torch.Tensor, torch.Tensor] | None = None
+    ) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
+        """(B, T, F) -> outputs (B, T, H) and the last (h, c), each (1, B, H) as nn.LSTM's."""
         act = torch.sigmoid if self.activation == "sigmoid" else torch.tanh
         batch, steps, _ = x.shape
         projected = torch.nn.functional.linear(
             x, self.weight_ih_l0, self.bias_ih_l0 + self.bias_hh_l0
         )
-        h = x.new_zeros(batch, self.hidden_size)
-        c = x.new_zeros(batch, self.hidden_size)
+        if state is None:
+            h = x.new_zeros(batch, self.hidden_size)
+            c = x.new_zeros(batch, self.hidden_size)
+        else:
+            h, c = state[0][0], state[1][0]
         outputs = []
         for step in range(steps):
             gates = projected[:, step] + h @ self.weight_hh_l0.t()
@@ -175,7 +182,7 @@ class ActivationLSTM(nn.Module):
             c = torch.sigmoid(f) * c + torch.sigmoid(i) * act(g)
             h = torch.sigmoid(o) * act(c)
             outputs.append(h)
-        return torch.stack(outputs, dim=1), None
+        return torch.stack(outputs, dim=1), (h[None], c[None])
 
 
 class LSTMNet(nn.Module):
@@ -209,10 +216,114 @@ class LSTMNet(nn.Module):
         _xavier(self)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Window mode: (B, window, F) -> (B,) the output at each window's last step."""
         for layer in self.layers:
             x, _ = layer(x)
             x = self.dropout(x)
         return self.head(x[:, -1]).squeeze(-1)
+
+    def sequence(
+        self, x: torch.Tensor, state: LSTMState | None = None
+    ) -> tuple[torch.Tensor, LSTMState]:
+        """Sequence mode: (B, T, F) -> (B, T) an output at every step, and the (h, c) of every
+        layer after the last step; `state` (None: zeros) continues an earlier call, so a
+        manoeuvre run in chunks equals the manoeuvre run at once."""
+        out_state = []
+        for k, layer in enumerate(self.layers):
+            x, layer_state = layer(x, None if state is None else state[k])
+            out_state.append(layer_state)
+            x = self.dropout(x)
+        return self.head(x).squeeze(-1), out_state
+
+
+LSTMState = list[tuple[torch.Tensor, torch.Tensor]]
+
+
+# --------------------------------------------------------------------------------------------
+# mirror symmetry (docs/networks.md, "Mirror symmetry")
+
+# Under a left-right mirror of the car these channels change sign; every wheel channel also
+# swaps with its left/right partner (fl <-> fr, rl <-> rr). vx, ax, the longitudinal and
+# vertical forces, the UKF's beta std are even. beta is odd.
+ODD_CHANNELS = frozenset(
+    ("ay", "yaw_rate", "delta", "ukf_beta", "ukf_innov_ay", "ukf_innov_yaw_rate")
+    + tuple(c for c in WHEEL_FORCES if c.startswith("fy"))
+    + ("ukf_innov_fy_front", "ukf_innov_fy_rear")
+)
+MIRROR_WHEELS = {"fl": "fr", "fr": "fl", "rl": "rr", "rr": "rl"}
+
+
+def mirror_channel(name: str) -> tuple[str, float]:
+    """The channel whose (signed) value a channel takes in the mirrored car: (partner, sign)."""
+    partner = name
+    head, _, wheel = name.rpartition("_")
+    if wheel in MIRROR_WHEELS and name in WHEEL_FORCES:
+        partner = f"{head}_{MIRROR_WHEELS[wheel]}"
+    return partner, -1.0 if name in ODD_CHANNELS else 1.0
+
+
+def mirror_map(inputs: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
+    """(perm, sign) with S(x)[..., j] = sign[j] * x[..., perm[j]] for raw inputs in this order."""
+    perm, sign = [], []
+    for name in inputs:
+        partner, s = mirror_channel(name)
+        if partner not in inputs:
+            raise ValueError(f"input '{name}' mirrors to '{partner}', which is not an input")
+        perm.append(list(inputs).index(partner))
+        sign.append(s)
+    return np.asarray(perm, dtype=np.int64), np.asarray(sign)
+
+
+def mirror_raw(x: np.ndarray, inputs: Sequence[str]) -> np.ndarray:
+    """S(x) of raw (..., F) inputs: the same manoeuvre driven in the mirrored car."""
+    perm, sign = mirror_map(inputs)
+    return x[..., perm] * sign
+
+
+class Antisymmetric(nn.Module):
+    """beta(x) = (f(x) - f(Sx)) / 2, odd under the mirror S by construction.
+
+    The module sees normalised inputs z = (x - x_min) / span and returns standardised beta
+    o = (beta - y_mean) / y_std. The mirror acts on raw inputs, so in normalised space it is
+    the affine z' = sign * z[perm] * span[perm] / span + (sign * x_min[perm] - x_min) / span,
+    exact for any normalisation (with mirror-consistent ranges, fit_normalisation(mirror=True),
+    it is z' = z[perm] or 1 - z[perm] and mirrored inputs stay inside [0, 1]). The target's
+    mean cancels in beta: o = (g(z) - g(z')) / 2 - y_mean / y_std. f runs on [x; Sx] as one
+    batch of twice the rows (so MC-dropout passes thin both halves alike).
+    """
+
+    def __init__(self, inner: nn.Module, spec: NetworkSpec) -> None:
+        super().__init__()
+        self.inner = inner
+        perm, sign = mirror_map(spec.inputs)
+        x_min = np.asarray(spec.x_min, dtype=np.float64) if spec.x_min else np.zeros(len(perm))
+        x_max = np.asarray(spec.x_max, dtype=np.float64) if spec.x_max else np.ones(len(perm))
+        span = np.where(x_max - x_min > 0, x_max - x_min, 1.0)
+        scale = sign * span[perm] / span
+        offset = (sign * x_min[perm] - x_min) / span
+        # derived from the spec, not saved with the weights
+        self.register_buffer("perm", torch.from_numpy(perm), persistent=False)
+        self.register_buffer("scale", torch.from_numpy(scale.astype(np.float32)), persistent=False)
+        self.register_buffer(
+            "offset", torch.from_numpy(offset.astype(np.float32)), persistent=False
+        )
+        self.y_shift = float(spec.y_mean) / float(spec.y_std)
+
+    def mirror(self, z: torch.Tensor) -> torch.Tensor:
+        return z[..., self.perm] * self.scale + self.offset
+
+    def _odd(self, out: torch.Tensor, rows: int) -> torch.Tensor:
+        both = out.reshape(-1, 2, rows, *out.shape[1:])
+        return (0.5 * (both[:, 0] - both[:, 1])).reshape(-1, *out.shape[1:]) - self.y_shift
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        return self._odd(self.inner(torch.cat([z, self.mirror(z)])), len(z))
+
+    def sequence(
+        self, z: torch.Tensor, state: LSTMState | None = None
+    ) -> tuple[torch.Tensor, LSTMState]:
+        out, state = self.inner.sequence(torch.cat([z, self.mirror(z)]), state)
+        return self._odd(out, len(z)), state
 
 
 # --------------------------------------------------------------------------------------------
@@ -230,6 +341,16 @@ class NetworkSpec:
     dropout: float = PAPER_DROPOUT
     window: int = 1
     lstm_activation: str = "tanh"
+    # LSTM only: "sequence" trains statefully over contiguous chunks of a manoeuvre (TBPTT,
+    # chunk_len samples per chunk, no loss on the first `warmup` samples after a state reset)
+    # and predicts by carrying (h, c) through the manoeuvre; "window" is the paper's: each
+    # target from its own window of `window` samples. spec.json files written before these
+    # fields existed load as window mode (from_dict).
+    lstm_mode: str = "sequence"
+    chunk_len: int = 200
+    warmup: int = 20
+    # beta(x) = (f(x) - f(Sx)) / 2 under the left-right mirror S (Antisymmetric)
+    antisymmetric: bool = False
     x_min: list[float] = field(default_factory=list)
     x_max: list[float] = field(default_factory=list)
     y_mean: float = 0.0
@@ -250,6 +371,18 @@ class NetworkSpec:
             raise ValueError("a feed-forward network sees one sample: window must be 1")
         if self.window < 1 or not self.hidden:
             raise ValueError("window must be >= 1 and at least one hidden layer is needed")
+        if self.lstm_mode not in LSTM_MODES:
+            raise ValueError(f"lstm_mode '{self.lstm_mode}' is not one of {LSTM_MODES}")
+        if self.chunk_len < 2 or not 0 <= self.warmup < self.chunk_len:
+            raise ValueError(
+                f"chunk_len {self.chunk_len} must be >= 2 and warmup {self.warmup} in "
+                "0..chunk_len-1"
+            )
+
+    @property
+    def is_sequence(self) -> bool:
+        """An LSTM trained and run statefully over whole manoeuvres (not on windows)."""
+        return self.kind == "lstm" and self.lstm_mode == "sequence"
 
     @property
     def inputs(self) -> tuple[str, ...]:
@@ -262,25 +395,38 @@ class NetworkSpec:
     def from_dict(cls, data: dict[str, Any]) -> NetworkSpec:
         if data.get("format") != SPEC_FORMAT:
             raise ValueError(f"network spec format {data.get('format')} != {SPEC_FORMAT}")
-        return cls(**data)
+        # written before sequence training: those LSTMs are window models
+        return cls(**{"lstm_mode": "window", **data})
 
 
 def build_module(spec: NetworkSpec) -> nn.Module:
+    """The untrained module of a spec; an antisymmetric one takes the spec's normalisation,
+    so build it from a fitted spec."""
     n_inputs = len(spec.inputs)
     if spec.kind == "ffnn":
-        return FFNN(n_inputs, spec.hidden, spec.dropout)
-    return LSTMNet(n_inputs, spec.hidden, spec.dropout, spec.lstm_activation)
+        module: nn.Module = FFNN(n_inputs, spec.hidden, spec.dropout)
+    else:
+        module = LSTMNet(n_inputs, spec.hidden, spec.dropout, spec.lstm_activation)
+    return Antisymmetric(module, spec) if spec.antisymmetric else module
 
 
 def fit_normalisation(
-    frames: Sequence[pd.DataFrame], inputs: Sequence[str]
+    frames: Sequence[pd.DataFrame], inputs: Sequence[str], mirror: bool = False
 ) -> tuple[list[float], list[float], float, float]:
-    """Min-max ranges of the inputs and mean/std of beta over the training frames."""
+    """Min-max ranges of the inputs and mean/std of beta over the training frames.
+
+    `mirror`: the statistics of the training frames together with their mirror images (the
+    antisymmetric network's): odd channels get a range symmetric about 0, left/right partners
+    the same range, and beta mean 0 and its RMS as std."""
     x = np.concatenate([frame_inputs(f, inputs) for f in frames])
     y = np.concatenate([f[REFERENCE].to_numpy(dtype=float) for f in frames])
+    if mirror:
+        x = np.concatenate([x, mirror_raw(x, inputs)])
+        y = np.concatenate([y, -y])
     x_min, x_max = x.min(axis=0), x.max(axis=0)
-    y_std = float(y.std())
-    return x_min.tolist(), x_max.tolist(), float(y.mean()), y_std if y_std > 0 else 1.0
+    y_mean = 0.0 if mirror else float(y.mean())
+    y_std = float(np.sqrt(np.mean(y**2))) if mirror else float(y.std())
+    return x_min.tolist(), x_max.tolist(), y_mean, y_std if y_std > 0 else 1.0
 
 
 def frame_inputs(frame: pd.DataFrame, inputs: Sequence[str], source: str = "frame") -> np.ndarray:
@@ -338,9 +484,19 @@ class DropoutPasses:
     window) is computed once; the modules here keep the batch in the first dimension.
     """
 
-    def __init__(self, module: nn.Module, passes: int, seed: int, device: torch.device) -> None:
+    def __init__(
+        self,
+        module: nn.Module,
+        passes: int,
+        seed: int,
+        device: torch.device,
+        time_shared: bool = False,
+    ) -> None:
         self.module = module
         self.passes = passes
+        # sequence mode: one mask per unit for the whole manoeuvre (whatever its length), not
+        # one per time step of a window
+        self.time_shared = time_shared
         self.generator = torch.Generator(device=device).manual_seed(int(seed))
         self.masks: list[torch.Tensor] = []
         self.call = 0
@@ -366,6 +522,17 @@ class DropoutPasses:
             raise RuntimeError("no dropout layer ran on the batch: cannot branch the passes")
         return out.view(self.passes, batch.shape[0])
 
+    def run_sequence(
+        self, batch: torch.Tensor, state: LSTMState | None = None
+    ) -> tuple[torch.Tensor, LSTMState]:
+        """(passes, b, T) step outputs of the thinned networks for b sequences (B, T, F); the
+        state continues an earlier call's (its rows are passes x b after the first dropout)."""
+        self.call = 0
+        out, state = self.module.sequence(batch, state)
+        if self.call == 0 or out.shape[0] != self.passes * batch.shape[0]:
+            raise RuntimeError("no dropout layer ran on the batch: cannot branch the passes")
+        return out.view(self.passes, batch.shape[0], -1), state
+
     def _hook(self, layer: nn.Dropout, inputs: tuple[torch.Tensor, ...], _: torch.Tensor):
         x = inputs[0]
         if self.call == 0:
@@ -376,7 +543,10 @@ class DropoutPasses:
             # drawn on first use, in forward order, so every chunk of a call meets the same
             # thinned networks
             keep = 1.0 - float(layer.p)
-            probs = torch.full((self.passes, 1, *x.shape[2:]), keep, device=x.device)
+            shape = (self.passes, 1, *x.shape[2:])
+            if self.time_shared and x.dim() == 4:
+                shape = (self.passes, 1, 1, x.shape[3])
+            probs = torch.full(shape, keep, device=x.device)
             mask = torch.bernoulli(probs, generator=self.generator)
             self.masks.append(mask / keep if keep > 0 else mask)
         mask = self.masks[self.call]
@@ -457,6 +627,19 @@ class TrainedNetwork:
         if stride < 1:
             raise ValueError(f"stride must be >= 1, got {stride}")
         device = self.device
+        if self.spec.is_sequence:
+            # the whole manoeuvre in one stateful pass per thinned network: every sample is
+            # computed (the stride would save nothing), as NetworkStep computes it
+            if len(x) == 0:
+                return np.empty(0)
+            was_training = self.module.training
+            self.module.eval()
+            try:
+                with DropoutPasses(self.module, passes, seed, device, time_shared=True) as mc:
+                    out, _ = mc.run_sequence(x.to(device)[None])
+            finally:
+                self.module.train(was_training)
+            return out[:, 0].double().var(dim=0).cpu().numpy() * self.spec.y_std**2
         windows = padded_windows(x.to(device), self.spec.window)
         if self.spec.kind == "ffnn":
             windows = windows[:, 0]
@@ -485,6 +668,11 @@ class TrainedNetwork:
     @torch.no_grad()
     def predict_normalised(self, x: torch.Tensor) -> np.ndarray:
         """Standardised beta for one manoeuvre's normalised (n, F) inputs."""
+        if self.spec.is_sequence:
+            if len(x) == 0:
+                return np.empty(0)
+            out, _ = self.module.sequence(x.to(self.device)[None])
+            return out[0].double().cpu().numpy()
         windows = padded_windows(x.to(self.device), self.spec.window)
         if self.spec.kind == "ffnn":
             windows = windows[:, 0]
@@ -494,20 +682,126 @@ class TrainedNetwork:
         return torch.cat(out).double().cpu().numpy() if out else np.empty(0)
 
 
+def _sigmoid(x: np.ndarray) -> np.ndarray:
+    return 0.5 * (1.0 + np.tanh(0.5 * x))
+
+
+class _NumpyLSTM:
+    """The stacked LSTM of an LSTMNet (optionally inside Antisymmetric) as float64 numpy
+    arrays, stepped one sample at a time with its (h, c) carried: a 100-unit cell costs a few
+    microseconds here against ~100 us of torch's per-call overhead."""
+
+    def __init__(self, module: nn.Module, passes: DropoutPasses | None) -> None:
+        inner = module.inner if isinstance(module, Antisymmetric) else module
+        self.mirror = None
+        if isinstance(module, Antisymmetric):
+            self.mirror = (
+                module.perm.cpu().numpy(),
+                module.scale.double().cpu().numpy(),
+                module.offset.double().cpu().numpy(),
+            )
+            self.y_shift = module.y_shift
+        self.layers = []
+        for layer in inner.layers:
+            act = np.tanh if getattr(layer, "activation", "tanh") == "tanh" else _sigmoid
+
+            def arr(t: torch.Tensor) -> np.ndarray:
+                return t.detach().double().cpu().numpy()
+
+            self.layers.append(
+                (
+                    arr(layer.weight_ih_l0).T.copy(),
+                    arr(layer.weight_hh_l0).T.copy(),
+                    arr(layer.bias_ih_l0 + layer.bias_hh_l0),
+                    act,
+                )
+            )
+        self.head_w = inner.head.weight.detach().double().cpu().numpy()[0]
+        self.head_b = float(inner.head.bias.detach()[0])
+        self.masks: list[np.ndarray] = []
+        if passes is not None:
+            # the thinned networks of mc_variance: the same seeded draws, in forward order
+            with passes as mc:
+                mc.run_sequence(torch.zeros(1, 1, inner.layers[0].weight_ih_l0.shape[1]))
+                self.masks = [m.double().cpu().numpy()[:, 0, 0, :] for m in mc.masks]
+        self.reset()
+
+    def reset(self) -> None:
+        self.state: list[tuple[np.ndarray, np.ndarray]] | None = None
+        self.pass_state: list[tuple[np.ndarray, np.ndarray]] | None = None
+        self.steps = 0
+
+    def _cell(self, k: int, x: np.ndarray, state: tuple[np.ndarray, np.ndarray] | None):
+        w_ih, w_hh, bias, act = self.layers[k]
+        gates = x @ w_ih + bias
+        if state is not None:
+            gates += state[0] @ w_hh
+        i, f, g, o = np.split(gates, 4, axis=-1)
+        c = _sigmoid(i) * act(g)
+        if state is not None:
+            c += _sigmoid(f) * state[1]
+        h = _sigmoid(o) * act(c)
+        return h, c
+
+    def _out(self, h: np.ndarray) -> np.ndarray:
+        out = h @ self.head_w + self.head_b  # (..., S)
+        if self.mirror is None:
+            return out[..., 0]
+        return 0.5 * (out[..., 0] - out[..., 1]) - self.y_shift
+
+    def step(self, z: np.ndarray, with_passes: bool) -> tuple[float, np.ndarray | None]:
+        """Normalised inputs (F,) -> standardised beta and, with passes, the (P,) thinned
+        networks' outputs."""
+        x = z[None]
+        if self.mirror is not None:
+            perm, scale, offset = self.mirror
+            x = np.stack([z, z[perm] * scale + offset])
+        state = self.state or [None] * len(self.layers)
+        new: list[tuple[np.ndarray, np.ndarray]] = []
+        first = None
+        for k in range(len(self.layers)):
+            h, c = self._cell(k, x, state[k])
+            new.append((h, c))
+            if k == 0:
+                first = h
+            x = h
+        self.state = new
+        beta = float(self._out(x))
+        self.steps += 1
+        if with_passes and self.masks and self.pass_state is None and self.steps > 1:
+            raise RuntimeError("a sequence LSTM's std must be asked for from the first sample")
+        if not with_passes or not self.masks:
+            return beta, None
+        # the passes branch at the first dropout (after the first layer, shared by all)
+        pass_state = self.pass_state or [None] * len(self.layers)
+        x = first[None] * self.masks[0][:, None, :]
+        new = [(first, first)]  # the first layer is shared: its slot is never read
+        for k in range(1, len(self.layers)):
+            h, c = self._cell(k, x, pass_state[k])
+            new.append((h, c))
+            x = h * self.masks[k][:, None, :]
+        self.pass_state = new
+        return beta, self._out(x)
+
+
 class NetworkStep:
     """The causal, sample-at-a-time form of a trained network, as it would run in a car.
 
     Per sample: the stored low-pass FIR run forward (its state is the last numtaps raw
     samples, started from the first sample, as signal.lowpass starts a causal filter), the
-    training normalisation, a rolling window of the last `window` inputs (started by repeating
-    the first, as padded_windows does), and the module on that window alone; the std from the
-    calibrated MC-dropout passes on that window (the same thinned networks, drawn once from the
-    calibration's seed, as `mc_variance` uses).
+    training normalisation, then
+    - a sequence-mode LSTM: one step of its cells with (h, c) carried from the previous
+      sample (float64 numpy, _NumpyLSTM), the batch `predict` run one sample at a time;
+    - a window-mode LSTM or an FFNN: a rolling window of the last `window` inputs (started
+      by repeating the first, as padded_windows does) and the module on that window alone.
+    The std comes from the calibrated MC-dropout passes (the same thinned networks, drawn once
+    from the calibration's seed, as `mc_variance` uses).
 
     On a network whose low-pass is causal, the steps equal `predict` within float32 rounding
-    (tests/test_steppers.py), the std too where the calibration's stride is 1 (a stride
-    interpolates the batch std between computed samples). A zero-phase low-pass uses future
-    samples: there the step is the deployable approximation, not `predict`.
+    (tests/test_steppers.py), the std too where the calibration's stride is 1 or the network
+    is a sequence LSTM (a stride interpolates the batch std between computed samples). A
+    zero-phase low-pass uses future samples: there the step is the deployable approximation,
+    not `predict`.
     """
 
     def __init__(self, network: TrainedNetwork) -> None:
@@ -524,13 +818,20 @@ class NetworkStep:
         self.passes: DropoutPasses | None = None
         if calibration and float(calibration["scale"]) > 0:
             self.passes = DropoutPasses(
-                network.module, int(calibration["passes"]), int(calibration["seed"]), network.device
+                network.module,
+                int(calibration["passes"]),
+                int(calibration["seed"]),
+                network.device,
+                time_shared=self.spec.is_sequence,
             )
+        self.cells = _NumpyLSTM(network.module, self.passes) if self.spec.is_sequence else None
         self.reset()
 
     def reset(self) -> None:
-        self.raw: deque[np.ndarray] | None = None
+        self.raw: np.ndarray | None = None
         self.window: deque[np.ndarray] | None = None
+        if self.cells is not None:
+            self.cells.reset()
 
     def step(self, x: np.ndarray) -> float:
         """One sample of the inputs in spec order -> beta_hat [rad]."""
@@ -539,11 +840,25 @@ class NetworkStep:
     @torch.no_grad()
     def step_with_std(self, x: np.ndarray, with_std: bool = True) -> tuple[float, float]:
         """One sample of the inputs in spec order -> (beta_hat, beta_std) [rad]; the std is
-        NaN without a calibration (or when `with_std` is False)."""
+        NaN without a calibration (or when `with_std` is False). A sequence LSTM computes its
+        std only if asked from the first sample on (its thinned networks carry state)."""
         if self.raw is None:
-            self.raw = deque([x] * len(self.taps), maxlen=len(self.taps))
-        self.raw.append(x)
-        filtered = self.taps @ np.asarray(self.raw)
+            self.raw = np.repeat(np.asarray(x, dtype=np.float64)[None], len(self.taps), axis=0)
+        else:
+            self.raw[:-1] = self.raw[1:]
+            self.raw[-1] = x
+        filtered = self.taps @ self.raw
+        want_std = with_std and bool(self.spec.uncertainty)
+        if self.cells is not None:
+            z = (filtered - self.x_min) / self.span
+            out, thinned = self.cells.step(z, want_std and self.passes is not None)
+            beta = out * self.spec.y_std + self.spec.y_mean
+            if not want_std:
+                return beta, float("nan")
+            var = np.zeros(1)
+            if thinned is not None:
+                var = np.array([thinned.var(ddof=1)]) * self.spec.y_std**2
+            return beta, float(self.network.calibrated_std(var)[0])
         z = ((filtered - self.x_min) / self.span).astype(np.float32)
         if self.window is None:
             self.window = deque([z] * self.spec.window, maxlen=self.spec.window)
@@ -555,7 +870,7 @@ class NetworkStep:
         batch = batch.to(self.network.device)
         out = self.network.module(batch)
         beta = float(out.reshape(-1)[0]) * self.spec.y_std + self.spec.y_mean
-        if not with_std or not self.spec.uncertainty:
+        if not want_std:
             return beta, float("nan")
         var = np.zeros(1)
         if self.passes is not None:
@@ -645,7 +960,10 @@ __all__ = [
     "INPUT_SETS",
     "LSTMNet",
     "ActivationLSTM",
+    "Antisymmetric",
     "NetworkStep",
+    "mirror_map",
+    "mirror_raw",
     "NetworkSpec",
     "TrainedNetwork",
     "VARIANTS",

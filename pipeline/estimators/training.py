@@ -73,6 +73,9 @@ class SampleSet:
     ends: torch.Tensor  # (n,) row of x holding each sample (its window's last row)
     max_window: int
     window: int = 1
+    # (M, 2) first and end row of x of each manoeuvre's own samples (no padding): what the
+    # sequence mode runs through; kept by strided(), which only thins the scored samples
+    segments: torch.Tensor | None = None
 
     def __len__(self) -> int:
         return int(self.y.numel())
@@ -80,14 +83,16 @@ class SampleSet:
     def with_window(self, window: int) -> SampleSet:
         if not 1 <= window <= self.max_window:
             raise ValueError(f"window {window} outside 1..{self.max_window} of this sample set")
-        return SampleSet(self.x, self.y, self.ends, self.max_window, window)
+        return SampleSet(self.x, self.y, self.ends, self.max_window, window, self.segments)
 
     def strided(self, stride: int) -> SampleSet:
         """Every stride-th sample (a cheaper, deterministic validation loss)."""
         if stride <= 1:
             return self
         keep = slice(None, None, stride)
-        return SampleSet(self.x, self.y[keep], self.ends[keep], self.max_window, self.window)
+        return SampleSet(
+            self.x, self.y[keep], self.ends[keep], self.max_window, self.window, self.segments
+        )
 
     def inputs(self, index: torch.Tensor) -> torch.Tensor:
         """(B, F) rows for window 1, else (B, window, F) windows, gathered in one indexing op."""
@@ -99,7 +104,12 @@ class SampleSet:
 
     def to(self, device: torch.device | str) -> SampleSet:
         return SampleSet(
-            self.x.to(device), self.y.to(device), self.ends.to(device), self.max_window, self.window
+            self.x.to(device),
+            self.y.to(device),
+            self.ends.to(device),
+            self.max_window,
+            self.window,
+            None if self.segments is None else self.segments.to(device),
         )
 
 
@@ -112,7 +122,7 @@ def build_samples(
     """Tensors of low-passed frames, normalised with the spec's (training) ranges."""
     max_window = max(max_window or spec.window, spec.window)
     pad = max_window - 1
-    xs, ys, ends = [], [], []
+    xs, ys, ends, segments = [], [], [], []
     offset = 0
     for k, frame in enumerate(frames):
         source = sources[k] if sources else f"manoeuvre {k}"
@@ -125,6 +135,7 @@ def build_samples(
         xs.append(x)
         ys.append(((beta - spec.y_mean) / spec.y_std).astype(np.float32))
         ends.append(offset + pad + np.arange(len(beta)))
+        segments.append((offset + pad, offset + len(x)))
         offset += len(x)
     return SampleSet(
         torch.from_numpy(np.concatenate(xs)),
@@ -132,12 +143,15 @@ def build_samples(
         torch.from_numpy(np.concatenate(ends)),
         max_window,
         spec.window,
+        torch.tensor(segments, dtype=torch.int64).reshape(-1, 2),
     )
 
 
 def fit_spec(spec: NetworkSpec, train_frames: Sequence[pd.DataFrame]) -> NetworkSpec:
     """A copy of `spec` with the normalisation fitted on the training frames only."""
-    x_min, x_max, y_mean, y_std = fit_normalisation(train_frames, spec.inputs)
+    x_min, x_max, y_mean, y_std = fit_normalisation(
+        train_frames, spec.inputs, mirror=spec.antisymmetric
+    )
     out = copy.deepcopy(spec)
     out.x_min, out.x_max, out.y_mean, out.y_std = x_min, x_max, y_mean, y_std
     return out
@@ -160,10 +174,38 @@ class TrainResult:
         return self.samples_seen / self.seconds if self.seconds > 0 else float("nan")
 
 
-@torch.no_grad()
-def evaluate_loss(module: nn.Module, samples: SampleSet) -> float:
-    """Mean squared error (standardised units) over a sample set, in eval mode."""
+def _sequence_rows(samples: SampleSet, segments: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(M, L) rows of x of M manoeuvres laid side by side, padded at the end (with the last
+    row of each), and the (M, L) mask of real samples."""
+    lengths = segments[:, 1] - segments[:, 0]
+    steps = torch.arange(int(lengths.max()), device=segments.device)
+    valid = steps[None] < lengths[:, None]
+    rows = segments[:, :1] + torch.minimum(steps[None], (lengths - 1)[:, None])
+    return rows, valid
+
+
+@torch.inference_mode()
+def sequence_outputs(module: nn.Module, samples: SampleSet, per_call: int = 64) -> torch.Tensor:
+    """A sequence LSTM's output at every row of x, each manoeuvre run statefully from a zero
+    state as `predict` runs it (padding rows: 0)."""
+    assert samples.segments is not None
     module.eval()
+    out = torch.zeros(len(samples.x), device=samples.x.device)
+    for start in range(0, len(samples.segments), per_call):
+        rows, valid = _sequence_rows(samples, samples.segments[start : start + per_call])
+        pred, _ = module.sequence(samples.x[rows])
+        out[rows[valid]] = pred[valid]
+    return out
+
+
+@torch.inference_mode()
+def evaluate_loss(module: nn.Module, samples: SampleSet, sequence: bool = False) -> float:
+    """Mean squared error (standardised units) over a sample set, in eval mode; `sequence`:
+    of a sequence LSTM run over whole manoeuvres (scored at the set's samples)."""
+    module.eval()
+    if sequence:
+        pred = sequence_outputs(module, samples)[samples.ends]
+        return float(torch.mean((pred - samples.y) ** 2)) if len(samples) else 0.0
     total = 0.0
     n = len(samples)
     device = samples.y.device
@@ -175,6 +217,126 @@ def evaluate_loss(module: nn.Module, samples: SampleSet) -> float:
 
 
 EpochCallback = Callable[[int, float, float], None]
+
+
+@dataclass
+class ChunkPlan:
+    """One epoch of sequence training: T optimiser steps over `lanes` parallel streams of
+    chunk_len rows each. A lane runs through whole manoeuvres one after the other, carrying
+    its (h, c) from chunk to chunk (truncated BPTT) and resetting it where a manoeuvre starts
+    (`fresh`), so no chunk crosses manoeuvres; `mask` marks the rows that carry a loss: real
+    samples at least `warmup` samples after the state's reset."""
+
+    rows: torch.Tensor  # (T, lanes, chunk_len) rows of x
+    mask: torch.Tensor  # (T, lanes, chunk_len) bool
+    fresh: torch.Tensor  # (T, lanes) bool
+
+    @property
+    def targets(self) -> torch.Tensor:
+        return self.mask.sum(dim=(1, 2))
+
+
+def lanes_for(batch_size: int, chunk_len: int) -> int:
+    """Parallel streams of a sequence batch: about batch_size targets per optimiser step."""
+    return max(1, int(round(batch_size / chunk_len)))
+
+
+def plan_chunks(
+    segments: torch.Tensor, chunk_len: int, warmup: int, lanes: int, generator: torch.Generator
+) -> ChunkPlan:
+    """Manoeuvres in a seeded random order, each to the least-filled lane, cut into chunks."""
+    seg = segments.cpu().numpy()
+    order = torch.randperm(len(seg), generator=generator).numpy()
+    lane_chunks: list[list[tuple[int, int, int, int]]] = [[] for _ in range(lanes)]
+    for m in order:
+        first, end = int(seg[m, 0]), int(seg[m, 1])
+        length = end - first
+        lane = min(range(lanes), key=lambda k: len(lane_chunks[k]))
+        for j in range(0, length, chunk_len):
+            lane_chunks[lane].append((first + j, end, j, length))
+    steps = max(len(c) for c in lane_chunks)
+    # a dummy chunk (row 0, no loss, fresh) pads the shorter lanes
+    table = np.zeros((steps, lanes, 4), dtype=np.int64)
+    table[..., 1] = 1
+    for lane, chunks in enumerate(lane_chunks):
+        if chunks:
+            table[: len(chunks), lane] = chunks
+    start, end, pos0, length = (torch.from_numpy(table[..., i]) for i in range(4))
+    ar = torch.arange(chunk_len)
+    rows = torch.minimum(start[..., None] + ar, end[..., None] - 1)
+    pos = pos0[..., None] + ar
+    mask = (pos < length[..., None]) & (pos >= warmup)
+    return ChunkPlan(rows, mask, pos0 == 0)
+
+
+def _reset_lanes(state: list, keep: torch.Tensor) -> list:
+    """Detach the carried state (truncated BPTT) and zero it in lanes starting a manoeuvre;
+    an antisymmetric module carries k = rows / lanes copies of each lane."""
+    out = []
+    for h, c in state:
+        k = keep.repeat(h.shape[1] // len(keep))[None, :, None]
+        out.append((h.detach() * k, c.detach() * k))
+    return out
+
+
+def _sequence_epoch(
+    module: nn.Module,
+    train: SampleSet,
+    y_rows: torch.Tensor,
+    plan: ChunkPlan,
+    per_epoch: int,
+    optimiser: torch.optim.Optimizer,
+) -> tuple[float, int]:
+    """One epoch of truncated BPTT; returns the mean loss and the number of targets seen."""
+    module.train()
+    device = train.x.device
+    rows, mask, fresh = plan.rows.to(device), plan.mask.to(device), plan.fresh.to(device)
+    counts = plan.targets.tolist()
+    running, seen = 0.0, 0
+    state = None
+    for t in range(len(rows)):
+        if seen >= per_epoch:
+            break
+        if state is not None:
+            state = _reset_lanes(state, (~fresh[t]).to(train.x.dtype))
+        x = train.x[rows[t]]
+        out, state = module.sequence(x, state)
+        m = mask[t]
+        n = counts[t]
+        if n == 0:
+            continue
+        err = torch.where(m, out - y_rows[rows[t]], torch.zeros((), device=device))
+        loss = torch.sum(err**2) / n
+        optimiser.zero_grad(set_to_none=True)
+        loss.backward()
+        optimiser.step()
+        running += float(loss.detach()) * n
+        seen += n
+    return running / max(seen, 1), seen
+
+
+def _window_epoch(
+    module: nn.Module,
+    train: SampleSet,
+    order: torch.Generator,
+    per_epoch: int,
+    batch_size: int,
+    optimiser: torch.optim.Optimizer,
+    loss_fn: nn.Module,
+) -> tuple[float, int]:
+    """One epoch over random samples (an FFNN's rows, a window LSTM's windows)."""
+    module.train()
+    device = train.y.device
+    index = torch.randperm(len(train), generator=order)[:per_epoch].to(device)
+    running = 0.0
+    for start in range(0, per_epoch, batch_size):
+        batch = index[start : start + batch_size]
+        optimiser.zero_grad(set_to_none=True)
+        loss = loss_fn(module(train.inputs(batch)), train.y[batch])
+        loss.backward()
+        optimiser.step()
+        running += float(loss.detach()) * batch.numel()
+    return running / per_epoch, per_epoch
 
 
 def train_network(
@@ -203,6 +365,13 @@ def train_network(
     order = torch.Generator().manual_seed(config.seed)
     n = len(train)
     per_epoch = min(n, config.epoch_samples) if config.epoch_samples else n
+    sequence = spec.is_sequence
+    if sequence:
+        if train.segments is None or val.segments is None:
+            raise ValueError("sequence training needs sample sets from build_samples")
+        y_rows = torch.zeros(len(train.x), device=device)
+        y_rows[train.ends] = train.y
+        lanes = lanes_for(config.batch_size, spec.chunk_len)
     result = TrainResult(TrainedNetwork(spec, module), math.inf, -1, 0)
     best_state = copy.deepcopy(module.state_dict())
     stale = 0
@@ -212,19 +381,17 @@ def train_network(
     )
     try:
         for epoch in range(config.max_epochs):
-            module.train()
-            index = torch.randperm(n, generator=order)[:per_epoch].to(device)
-            running = 0.0
-            for start in range(0, per_epoch, config.batch_size):
-                batch = index[start : start + config.batch_size]
-                optimiser.zero_grad(set_to_none=True)
-                loss = loss_fn(module(train.inputs(batch)), train.y[batch])
-                loss.backward()
-                optimiser.step()
-                running += float(loss.detach()) * batch.numel()
-            train_loss = running / per_epoch
-            val_loss = evaluate_loss(module, val)
-            result.samples_seen += per_epoch
+            if sequence:
+                plan = plan_chunks(train.segments, spec.chunk_len, spec.warmup, lanes, order)
+                train_loss, seen = _sequence_epoch(
+                    module, train, y_rows, plan, per_epoch, optimiser
+                )
+            else:
+                train_loss, seen = _window_epoch(
+                    module, train, order, per_epoch, config.batch_size, optimiser, loss_fn
+                )
+            val_loss = evaluate_loss(module, val, sequence)
+            result.samples_seen += seen
             result.train_loss.append(train_loss)
             result.val_loss.append(val_loss)
             result.epochs = epoch + 1

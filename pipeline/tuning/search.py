@@ -224,6 +224,12 @@ def trial_config(
         dropout=float(params["dropout"]),
         window=int(params.get("window", 1)),
         training={},
+        # networks.NetworkSpec's training/prior fields, where the trial searches them
+        **{
+            k: params[k]
+            for k in ("lstm_mode", "chunk_len", "warmup", "antisymmetric")
+            if k in params
+        },
     )
     paper = PAPER_FFNN if base.kind == "ffnn" else PAPER_LSTM
     config = replace(
