@@ -31,6 +31,7 @@ REPO = Path(__file__).resolve().parents[1]
 def budget(**kw) -> search.SearchBudget:
     fields = {"val_stride": 1, "patience": None, "n_startup_trials": 10, "timeout_s": None}
     fields |= {"min_epochs": 1, "reduction_factor": 3, "final_max_epochs": 2, "seeds": 1}
+    fields |= {"lstm_modes": None, "antisymmetric": None}
     return search.SearchBudget(**{**fields, **kw})
 
 
@@ -93,6 +94,41 @@ def test_the_paper_configuration_is_the_first_trial(frames, tmp_path: Path) -> N
         assert spec.training["lr"] == (8e-4 if name.startswith("ffnn") else 5e-4)
         assert spec.training["optimiser"] == ("adam" if name.startswith("ffnn") else "nadam")
     assert search.paper_params("rnn")["window"] == 20
+
+
+def test_the_lstm_space_holds_both_modes_and_the_mirror_prior(frames) -> None:
+    from dataclasses import replace
+
+    space = search.default_space("rnn")
+    assert space.lstm_modes == ("sequence", "window") and space.antisymmetric == (False, True)
+    fixed = {"n_layers": 1, "units_l0": 16, "dropout": 0.1, "lr": 1e-3, "antisymmetric": True}
+    seq = search.suggest(
+        optuna.trial.FixedTrial(
+            {**fixed, "lstm_mode": "sequence", "chunk_len": 50, "seq_batch_size": 1024}
+        ),
+        "rnn",
+        space,
+    )
+    assert "window" not in seq and "batch_size" not in seq  # conditional on the mode
+    win = search.suggest(
+        optuna.trial.FixedTrial({**fixed, "lstm_mode": "window", "window": 10, "batch_size": 128}),
+        "rnn",
+        space,
+    )
+    assert "chunk_len" not in win and win["window"] == 10
+    b = budget(n_trials=1, max_epochs=1, epoch_samples=400, final_max_epochs=2, seeds=1)
+    samples = search.prepare_samples("rnn", frames[:6], frames[6:], LowPass(), b, space, "cpu")
+    (run,) = search.train_champion(seq, samples, frames[6:], b, seed=0, progress=False)
+    spec = run.network.spec
+    assert spec.lstm_mode == "sequence" and spec.antisymmetric and spec.chunk_len == 50
+    assert spec.training["batch_size"] == 1024 and np.isfinite(run.val_kpis["rmse"])
+    # the antisymmetric network got the mirror-consistent normalisation, the plain one not
+    assert samples.get(True)[0].antisymmetric and not samples.get(False)[0].antisymmetric
+    # a budget narrows the space; one without the paper's window mode is refused
+    narrow = search.default_space("rnn", replace(b, lstm_modes=["window"], antisymmetric=[False]))
+    assert narrow.lstm_modes == ("window",) and narrow.antisymmetric == (False,)
+    with pytest.raises(ValueError, match="excludes the paper"):
+        search.check_space("rnn", search.default_space("rnn", replace(b, lstm_modes=["sequence"])))
 
 
 def test_a_space_without_the_paper_configuration_is_refused() -> None:
@@ -224,6 +260,9 @@ def small_search(**overrides) -> dict:
     section = repo_section("search", **overrides)
     default = section["budgets"]["default"]
     small = {"timeout_s": None, "min_epochs": 1, "final_max_epochs": 2, "seeds": 2}
+    # without the mirror prior: torch.export (the MLflow model) specialises networks.
+    # Antisymmetric to the example's batch size (a guard 'z.size()[0] == 64'), see i14
+    small["antisymmetric"] = [False]
     default["ffnn"].update(n_trials=2, max_epochs=2, epoch_samples=500, **small)
     default["lstm"].update(n_trials=1, max_epochs=1, epoch_samples=200, **small)
     return section

@@ -36,6 +36,7 @@ import pandas as pd
 import torch
 
 from pipeline.estimators.networks import (
+    LSTM_MODES,
     PAPER_DROPOUT,
     PAPER_HIDDEN,
     PAPER_WINDOW,
@@ -94,6 +95,8 @@ class SearchBudget:
     n_startup_trials: int  # random trials before the sampler models the objective
     final_max_epochs: int  # the champion's training: early stopping with `patience`, or this
     seeds: int  # the champion is trained this many times, seeds seed .. seed + seeds - 1
+    lstm_modes: list[str] | None  # LSTM modes searched (None: both; the paper: window)
+    antisymmetric: list[bool] | None  # the mirror prior searched (None: with and without)
 
     def __post_init__(self) -> None:
         if (
@@ -183,15 +186,28 @@ class SearchSpace:
     dropout: tuple[float, float] = (0.0, 0.5)
     lr: tuple[float, float] = (1e-4, 3e-3)
     batch_sizes: tuple[int, ...] = (256, 512, 1024, 2048)
-    windows: tuple[int, ...] = (10, 15, 20, 25, 30, 40)  # LSTM only, samples at 100 Hz
+    # the mirror-symmetric prior beta(x) = (f(x) - f(Sx)) / 2 (networks.Antisymmetric)
+    antisymmetric: tuple[bool, ...] = (False, True)
+    # LSTM only: the paper's windows ("window", samples at 100 Hz) or stateful training over
+    # manoeuvre chunks ("sequence": chunk_len samples, about seq_batch_size targets a step)
+    lstm_modes: tuple[str, ...] = LSTM_MODES
+    windows: tuple[int, ...] = (10, 15, 20, 25, 30, 40)
+    chunk_lens: tuple[int, ...] = (50, 100, 200, 400)
+    seq_batch_sizes: tuple[int, ...] = (1024, 2048, 4096, 8192)
 
 
 FFNN_SPACE = SearchSpace()
 LSTM_SPACE = SearchSpace(max_layers=2, units=(16, 256), batch_sizes=(128, 256, 512, 1024))
 
 
-def default_space(name: str) -> SearchSpace:
-    return FFNN_SPACE if variant(name).kind == "ffnn" else LSTM_SPACE
+def default_space(name: str, budget: SearchBudget | None = None) -> SearchSpace:
+    """The space of `name`'s kind, with the budget's choice of LSTM modes and priors."""
+    space = FFNN_SPACE if variant(name).kind == "ffnn" else LSTM_SPACE
+    if budget is not None and budget.lstm_modes is not None:
+        space = replace(space, lstm_modes=tuple(budget.lstm_modes))
+    if budget is not None and budget.antisymmetric is not None:
+        space = replace(space, antisymmetric=tuple(bool(a) for a in budget.antisymmetric))
+    return space
 
 
 def paper_params(name: str) -> dict[str, Any]:
@@ -200,9 +216,10 @@ def paper_params(name: str) -> dict[str, Any]:
     base = PAPER_FFNN if variant(name).kind == "ffnn" else PAPER_LSTM
     params: dict[str, Any] = {"n_layers": len(hidden)}
     params.update({f"units_l{i}": units for i, units in enumerate(hidden)})
-    params.update({"dropout": PAPER_DROPOUT, "lr": base.lr, "batch_size": base.batch_size})
+    params.update({"dropout": PAPER_DROPOUT, "lr": base.lr, "antisymmetric": False})
     if variant(name).kind == "lstm":
-        params["window"] = PAPER_WINDOW
+        params.update(lstm_mode="window", window=PAPER_WINDOW)
+    params["batch_size"] = base.batch_size
     return params
 
 
@@ -215,10 +232,15 @@ def check_space(name: str, space: SearchSpace) -> None:
         and space.dropout[0] <= p["dropout"] <= space.dropout[1]
         and space.lr[0] <= p["lr"] <= space.lr[1]
         and p["batch_size"] in space.batch_sizes
+        and p["antisymmetric"] in space.antisymmetric
+        and ("lstm_mode" not in p or p["lstm_mode"] in space.lstm_modes)
         and ("window" not in p or p["window"] in space.windows)
     )
     if not inside:
         raise ValueError(f"search space for '{name}' excludes the paper's configuration {p}")
+    unknown = set(space.lstm_modes) - set(LSTM_MODES)
+    if unknown:
+        raise ValueError(f"search space for '{name}': LSTM modes {unknown} not in {LSTM_MODES}")
 
 
 def suggest(trial: optuna.Trial, name: str, space: SearchSpace) -> dict[str, Any]:
@@ -227,9 +249,20 @@ def suggest(trial: optuna.Trial, name: str, space: SearchSpace) -> dict[str, Any
         params[f"units_l{i}"] = trial.suggest_int(f"units_l{i}", *space.units, log=True)
     params["dropout"] = trial.suggest_float("dropout", *space.dropout)
     params["lr"] = trial.suggest_float("lr", *space.lr, log=True)
-    params["batch_size"] = trial.suggest_categorical("batch_size", list(space.batch_sizes))
+    params["antisymmetric"] = trial.suggest_categorical("antisymmetric", list(space.antisymmetric))
+    mode = "window"
     if variant(name).kind == "lstm":
-        params["window"] = trial.suggest_categorical("window", list(space.windows))
+        mode = params["lstm_mode"] = trial.suggest_categorical("lstm_mode", list(space.lstm_modes))
+    if mode == "sequence":
+        # its own names: a categorical keeps one set of choices per name in a study
+        params["chunk_len"] = trial.suggest_categorical("chunk_len", list(space.chunk_lens))
+        params["seq_batch_size"] = trial.suggest_categorical(
+            "seq_batch_size", list(space.seq_batch_sizes)
+        )
+    else:
+        if variant(name).kind == "lstm":
+            params["window"] = trial.suggest_categorical("window", list(space.windows))
+        params["batch_size"] = trial.suggest_categorical("batch_size", list(space.batch_sizes))
     return params
 
 
@@ -251,11 +284,14 @@ def trial_config(
             if k in params
         },
     )
+    if spec.kind == "lstm" and "lstm_mode" not in params:  # a study from before the modes
+        spec = replace(spec, lstm_mode="window")
     paper = PAPER_FFNN if base.kind == "ffnn" else PAPER_LSTM
     config = replace(
         paper,
         lr=float(params["lr"]),
-        batch_size=int(params["batch_size"]),
+        # a sequence LSTM's batch: about this many targets per optimiser step
+        batch_size=int(params.get("seq_batch_size") or params["batch_size"]),
         patience=budget.patience or paper.patience,
         max_epochs=budget.max_epochs,
         epoch_samples=budget.epoch_samples,
@@ -408,11 +444,34 @@ def download_network(store: Any, artifacts: Mapping[str, str], folder: str | Pat
 
 @dataclass
 class Samples:
-    """A search's tensors: the base spec (normalisation fitted on train), train and val."""
+    """A search's tensors: per antisymmetric flag, the base spec (normalisation fitted on
+    train; mirror-consistent for the antisymmetric network) and the train and val sets. The
+    antisymmetric ones are built on first use."""
 
-    base: NetworkSpec
-    train: SampleSet
-    val: SampleSet
+    frames: tuple[Sequence[pd.DataFrame], Sequence[pd.DataFrame]]
+    lowpass: LowPass
+    val_stride: int
+    max_window: int
+    device: torch.device | str
+    name: str
+    built: dict[bool, tuple[NetworkSpec, SampleSet, SampleSet]] = field(default_factory=dict)
+
+    def get(self, antisymmetric: bool = False) -> tuple[NetworkSpec, SampleSet, SampleSet]:
+        if antisymmetric not in self.built:
+            train_frames, val_frames = self.frames
+            spec = replace(paper_spec(self.name, self.lowpass), antisymmetric=antisymmetric)
+            base = fit_spec(spec, train_frames)
+            train = build_samples(train_frames, base, self.max_window).to(self.device)
+            val = build_samples(val_frames, base, self.max_window)
+            self.built[antisymmetric] = (base, train, val.strided(self.val_stride).to(self.device))
+            log.info(
+                "%s: %d training samples, %d validation samples%s",
+                self.name,
+                len(train),
+                len(self.built[antisymmetric][2]),
+                " (mirror-consistent normalisation)" if antisymmetric else "",
+            )
+        return self.built[antisymmetric]
 
 
 def prepare_samples(
@@ -424,18 +483,12 @@ def prepare_samples(
     space: SearchSpace,
     device: torch.device | str,
 ) -> Samples:
-    base = fit_spec(paper_spec(name, lowpass), train_frames)
-    max_window = max(space.windows) if base.kind == "lstm" else 1
-    train = build_samples(train_frames, base, max_window).to(device)
-    val = build_samples(val_frames, base, max_window).strided(budget.val_stride).to(device)
-    log.info(
-        "%s: %d training samples (%d per epoch), %d validation samples",
-        name,
-        len(train),
-        min(len(train), budget.epoch_samples or len(train)),
-        len(val),
+    max_window = max(space.windows) if variant(name).kind == "lstm" else 1
+    samples = Samples(
+        (train_frames, val_frames), lowpass, budget.val_stride, max_window, device, name
     )
-    return Samples(base, train, val)
+    samples.get(False)
+    return samples
 
 
 def make_pruner(budget: SearchBudget) -> optuna.pruners.BasePruner:
@@ -472,12 +525,11 @@ def run_search(
     name resumes, another starts anew. Hyperband prunes on the epochs trained (the resource);
     the trials stop at `budget.n_trials` or after `budget.timeout_s`, whichever comes first."""
     start = time.perf_counter()
-    space = space or default_space(name)
+    space = space or default_space(name, budget)
     check_space(name, space)
     tracker = tracker or NullTracker()
     if samples is None:
         samples = prepare_samples(name, train_frames, val_frames, lowpass, budget, space, device)
-    base, train, val = samples.base, samples.train, samples.val
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     study = optuna.create_study(
@@ -494,6 +546,7 @@ def run_search(
 
     def objective(trial: optuna.Trial) -> float:
         params = suggest(trial, name, space)
+        base, train, val = samples.get(bool(params.get("antisymmetric", False)))
         spec, config = trial_config(base, params, budget, seed)
         pruned: optuna.TrialPruned | None = None
         result = None
@@ -674,10 +727,11 @@ def train_champion(
     to convergence: early stopping on the validation loss with the budget's patience, at most
     final_max_epochs. Each run's validation KPIs are in its spec.training too."""
     runs = []
+    base, train, val = samples.get(bool(params.get("antisymmetric", False)))
     for k in range(budget.seeds):
-        spec, config = trial_config(samples.base, dict(params), budget, seed + k)
+        spec, config = trial_config(base, dict(params), budget, seed + k)
         config = replace(config, max_epochs=budget.final_max_epochs)
-        result = train_network(spec, samples.train, samples.val, config, None, device, progress)
+        result = train_network(spec, train, val, config, None, device, progress)
         kpis = network_kpis(result.network, val_frames)
         result.network.spec.training = {**result.network.spec.training, VALIDATION_KPIS: kpis}
         runs.append(
@@ -868,7 +922,7 @@ def search_network(
         device,
         storage_kind(settings.storage),
     )
-    space = default_space(name)
+    space = default_space(name, budget)
     samples = prepare_samples(name, train, val, lowpass, budget, space, device)
     result = run_search(
         name,
