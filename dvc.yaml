@@ -280,6 +280,7 @@ stages:
       - data.simulate
       - data.log_dir
       - search.budget
+      - search.budgets
     outs:
       - reports/kpi_tables.md:
           cache: false

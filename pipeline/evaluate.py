@@ -230,11 +230,16 @@ def budget_lines(params: Mapping[str, Any], n_test: int, n_powered: int) -> tupl
         else f"the logs in {data.get('log_dir')}"
     )
     search = params.get("search") or {}
-    seeds = search.get("seeds")
+    budget = (search.get("budgets") or {}).get(search.get("budget")) or {}
+    kinds = [
+        f"{kind} {b.get('n_trials')} trials, the champion retrained with {b.get('seeds')} seeds"
+        for kind, b in budget.items()
+        if isinstance(b, dict)
+    ]
     lines = [
         f"data: {source}",
         f"network search budget: '{search.get('budget')}' (params.yaml search.budgets)"
-        + (f", the champion retrained with {seeds} seeds" if seeds else ""),
+        + (f": {'; '.join(kinds)}" if kinds else ""),
         f"seed: {params.get('seed')}",
         f"test set: {n_test} manoeuvres"
         + (f"; powered test campaign: {n_powered} manoeuvres" if n_powered else ""),

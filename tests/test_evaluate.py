@@ -356,8 +356,9 @@ def test_findings_state_what_the_numbers_rest_on():
     own = {
         **params,
         "data": {"simulate": [], "log_dir": "logs/track"},
-        "search": {"budget": "tiny", "seeds": 3},
+        "search": {"budget": "tiny", "budgets": {"tiny": {"ffnn": {"n_trials": 2, "seeds": 3}}}},
     }
     lines = evaluate.budget_lines(own, 12, 0)
     assert lines[0] == "data: the logs in logs/track"
-    assert lines[1].endswith("retrained with 3 seeds") and lines[-1] == "test set: 12 manoeuvres"
+    assert lines[1].endswith("ffnn 2 trials, the champion retrained with 3 seeds")
+    assert lines[-1] == "test set: 12 manoeuvres"
