@@ -1,28 +1,45 @@
-"""Training throughput of the sideslip networks, and the LSTM activation choice.
+"""Training throughput of the sideslip networks, the LSTM's two modes, and the activation choice.
 
-Figures (medians of repeats, all in this process, on the CPU threads configure_torch gives):
+Figures (medians of REPEATS, all in this process, on the torch threads configure_torch gives;
+the machine is shared, so ``bench_networks_load_1min`` records os.getloadavg() at the start and
+``*_load`` beside each throughput figure; ratios are within one process and the same load):
 
-- ``ffnn_train_samples_per_s``: the paper's FFNN (I1, 250-100, batch 1024) through
-  pipeline.estimators.training (in-memory tensors, one gather per batch).
-- ``ffnn_dataloader_samples_per_s`` and ``ffnn_speedup_vs_dataloader``: the baseline is a plain
-  torch Dataset whose __getitem__ returns one sample, batched by a DataLoader (default collate,
-  shuffle), with the same model, optimiser, loss, batch size and number of samples per epoch.
-- ``rnn_train_samples_per_s``: the paper's LSTM (I1, 100-80, window 20, batch 256) with the
-  fused nn.LSTM (tanh), windows as strided views.
-- ``rnn_sigmoid_train_samples_per_s`` and ``rnn_sigmoid_slowdown``: the same with the paper's
-  sigmoid second layer in the hand-written cell; ``rnn_sigmoid_val_loss_ratio``: its best
-  validation loss over the fused tanh one's after the same training (below 1: sigmoid better).
+- ``ffnn_train_samples_per_s``: the paper's FFNN (I1, 250-100, batch 1024, dropout 0.2) through
+  pipeline.estimators.training (FastDropout, fused Adam, the epoch's rows gathered once).
+- ``ffnn_legacy_train_samples_per_s`` and ``ffnn_speedup_vs_legacy``: the named baseline is the
+  loop training.py ran before (nn.Dropout's Bernoulli masks, Adam's per-tensor Python loop, a
+  two-level gather per batch), same model, data, batch and samples.
+- ``ffnn_dataloader_samples_per_s`` and ``ffnn_speedup_vs_dataloader``: a torch Dataset whose
+  __getitem__ returns one sample, batched by a DataLoader (the older baseline).
+- ``lstm_train_targets_per_s``: the paper's LSTM (I1, 100-80) in sequence mode (stateful
+  truncated BPTT, chunk_len 200, warm-up 20, batch 2048 targets = 10 lanes): targets (samples
+  with a loss) per second. ``lstm_window_train_targets_per_s``: the same network in the paper's
+  window mode (window 20, batch 256): one target per window. ``lstm_sequence_speedup``: their
+  ratio. ``rnn_train_samples_per_s`` is the window figure under its old name.
+- ``lstm_sequence_val_loss`` and ``lstm_window_val_loss``: the best validation MSE (standardised
+  units, whole validation manoeuvres) of each mode after the same wall-clock training
+  (``lstm_equal_time_s``), from the same seed; ``lstm_sequence_val_loss_ratio`` their ratio
+  (below 1: sequence better).
+- ``rnn_sigmoid_*``: the paper's sigmoid second layer (hand-written cell) against the fused tanh
+  LSTM, window mode.
 
-    python -m bench.bench_networks
+The data: the default data set's training and validation manoeuvres when ``data/filtered`` and
+``data/split.json`` exist (``bench_networks_data`` says which), else toy manoeuvres.
+
+    python -m bench bench_networks
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import math
+import os
 import statistics
 import time
+from pathlib import Path
 
+import pandas as pd
 import torch
 from torch import nn
 from torch.utils.data import DataLoader, Dataset
@@ -31,10 +48,19 @@ from pipeline.estimators import networks as nets
 from pipeline.estimators import training
 
 REPEATS = 3
+FFNN_SAMPLES = 100_000  # per timed epoch
+LSTM_TARGETS = 40_000  # per timed sequence epoch
+WINDOW_SAMPLES = 6_000  # per timed window epoch
+EQUAL_TIME_S = 60.0
+SEQUENCE_BATCH = 2048
+
+
+def _load() -> float:
+    return os.getloadavg()[0]
 
 
 class OneSampleDataset(Dataset):
-    """The baseline: one (x, y) pair per __getitem__."""
+    """The older baseline: one (x, y) pair per __getitem__."""
 
     def __init__(self, x: torch.Tensor, y: torch.Tensor) -> None:
         self.x, self.y = x, y
@@ -46,15 +72,42 @@ class OneSampleDataset(Dataset):
         return self.x[i], self.y[i]
 
 
-def _dataloader_epoch(spec: nets.NetworkSpec, samples: training.SampleSet, batch: int) -> float:
-    torch.manual_seed(0)
+def _legacy_module(spec: nets.NetworkSpec) -> nn.Module:
+    """The module with torch's own nn.Dropout back in place of FastDropout."""
     module = nets.build_module(spec)
+    for parent in module.modules():
+        for name, child in parent.named_children():
+            if isinstance(child, nets.FastDropout):
+                setattr(parent, name, nn.Dropout(child.p))
+    return module
+
+
+def _legacy_epoch(spec: nets.NetworkSpec, samples: training.SampleSet, n: int) -> float:
+    """training.py's FFNN epoch before this change, kept as the named baseline."""
+    torch.manual_seed(0)
+    module = _legacy_module(spec)
+    optimiser = torch.optim.Adam(module.parameters(), lr=8e-4, foreach=False)
+    loss_fn = nn.MSELoss()
+    index = torch.randperm(len(samples), generator=torch.Generator().manual_seed(0))[:n]
+    module.train()
+    start = time.perf_counter()
+    for s in range(0, n, 1024):
+        batch = index[s : s + 1024]
+        optimiser.zero_grad(set_to_none=True)
+        loss_fn(module(samples.inputs(batch)), samples.y[batch]).backward()
+        optimiser.step()
+    return n / (time.perf_counter() - start)
+
+
+def _dataloader_epoch(spec: nets.NetworkSpec, samples: training.SampleSet, n: int) -> float:
+    torch.manual_seed(0)
+    module = _legacy_module(spec)
     optimiser = torch.optim.Adam(module.parameters(), lr=8e-4)
     loss_fn = nn.MSELoss()
-    x = samples.x[samples.ends]
+    rows = samples.x[samples.ends[:n]]
     loader = DataLoader(
-        OneSampleDataset(x, samples.y),
-        batch_size=batch,
+        OneSampleDataset(rows, samples.y[:n]),
+        batch_size=1024,
         shuffle=True,
         generator=torch.Generator().manual_seed(0),
     )
@@ -64,56 +117,143 @@ def _dataloader_epoch(spec: nets.NetworkSpec, samples: training.SampleSet, batch
         optimiser.zero_grad(set_to_none=True)
         loss_fn(module(xb), yb).backward()
         optimiser.step()
-    return len(samples) / (time.perf_counter() - start)
+    return n / (time.perf_counter() - start)
 
 
-def _train(name: str, frames, epochs: int, epoch_samples: int | None, **spec_changes):
-    spec = training.fit_spec(nets.paper_spec(name), frames[:-4])
-    spec = dataclasses.replace(spec, **spec_changes)
-    train = training.build_samples(frames[:-4], spec)
-    # a small validation set: the figure is about the training loop
-    val = training.build_samples(frames[-4:], spec).strided(10)
-    base = training.PAPER_FFNN if spec.kind == "ffnn" else training.PAPER_LSTM
-    config = dataclasses.replace(base, max_epochs=epochs, epoch_samples=epoch_samples)
-    return training.train_network(spec, train, val, config, progress=False), train, spec
+def _data() -> tuple[list[pd.DataFrame], list[pd.DataFrame], str]:
+    data, split = Path("data/filtered"), Path("data/split.json")
+    if (data / "manifest.parquet").exists() and split.exists():
+        from pipeline.io.canonical import read_dataset, read_split
+
+        parts = read_split(split)
+        train = [m.data for m in read_dataset(data, parts["train"])]
+        val = [m.data for m in read_dataset(data, parts["val"])]
+        return train, val, f"default data: {len(train)} training, {len(val)} val manoeuvres"
+    frames = training.toy_manoeuvres(44, 1500, seed=0, tyre_forces=False)
+    return frames[:-4], frames[-4:], "toy manoeuvres (no data/filtered)"
 
 
-def run() -> dict[str, float]:
+class _Spec:
+    """Specs, sample sets and configs of the runs, fitted once on the training frames."""
+
+    def __init__(self, train: list[pd.DataFrame], val: list[pd.DataFrame]) -> None:
+        self.ffnn = training.fit_spec(nets.paper_spec("ffnn"), train)
+        self.ffnn_train = training.build_samples(train, self.ffnn)
+        self.ffnn_val = training.build_samples(val, self.ffnn).strided(20)
+        window = training.fit_spec(nets.paper_spec("rnn"), train)
+        self.window = dataclasses.replace(window, lstm_mode="window")
+        self.sequence = dataclasses.replace(window, lstm_mode="sequence")
+        self.lstm_train = training.build_samples(train, self.window)
+        self.lstm_val = training.build_samples(val, self.window)
+
+
+def _fit(spec, train, val, base, **config) -> training.TrainResult:
+    return training.train_network(
+        spec, train, val, dataclasses.replace(base, **config), progress=False
+    )
+
+
+def run() -> dict[str, float | str]:
     nets.configure_torch()
-    frames = training.toy_manoeuvres(44, 1500, seed=0, tyre_forces=False)  # 60k training
+    figures: dict[str, float | str] = {"bench_networks_load_1min": _load()}
+    train, val, note = _data()
+    figures["bench_networks_data"] = note
+    s = _Spec(train, val)
+    tiny_val = s.ffnn_val.strided(50)
 
-    ffnn, dataloader = [], []
+    ffnn, legacy, loader, loads = [], [], [], []
+    n = min(FFNN_SAMPLES, len(s.ffnn_train))
     for _ in range(REPEATS):
-        result, train, spec = _train("ffnn", frames, epochs=1, epoch_samples=None)
-        ffnn.append(result.samples_per_s)
-        dataloader.append(_dataloader_epoch(spec, train, 1024))
-
-    rnn, rnn_sigmoid = [], []
-    for _ in range(REPEATS):
-        rnn.append(_train("rnn", frames, epochs=1, epoch_samples=8000)[0].samples_per_s)
-        rnn_sigmoid.append(
-            _train("rnn", frames, epochs=1, epoch_samples=4000, lstm_activation="sigmoid")[
-                0
-            ].samples_per_s
+        loads.append(_load())
+        result = _fit(
+            s.ffnn, s.ffnn_train, tiny_val, training.PAPER_FFNN, max_epochs=1, epoch_samples=n
         )
+        ffnn.append(result.samples_seen / result.seconds)
+        legacy.append(_legacy_epoch(s.ffnn, s.ffnn_train, n))
+        loader.append(_dataloader_epoch(s.ffnn, s.ffnn_train, min(n, 30_000)))
+    figures |= {
+        "ffnn_train_samples_per_s": statistics.median(ffnn),
+        "ffnn_legacy_train_samples_per_s": statistics.median(legacy),
+        "ffnn_speedup_vs_legacy": statistics.median(
+            f / b for f, b in zip(ffnn, legacy, strict=True)
+        ),
+        "ffnn_dataloader_samples_per_s": statistics.median(loader),
+        "ffnn_speedup_vs_dataloader": statistics.median(ffnn) / statistics.median(loader),
+        "ffnn_train_load": statistics.median(loads),
+    }
 
-    # accuracy of the two activations after the same (short) training
-    tanh_fit = _train("rnn", frames, epochs=4, epoch_samples=6000)[0]
-    sigmoid_fit = _train("rnn", frames, epochs=4, epoch_samples=6000, lstm_activation="sigmoid")[0]
-
-    ffnn_s, dl_s = statistics.median(ffnn), statistics.median(dataloader)
-    rnn_s, sig_s = statistics.median(rnn), statistics.median(rnn_sigmoid)
-    return {
-        "ffnn_train_samples_per_s": ffnn_s,
-        "ffnn_dataloader_samples_per_s": dl_s,
-        "ffnn_speedup_vs_dataloader": ffnn_s / dl_s,
-        "rnn_train_samples_per_s": rnn_s,
+    # the validation loss is not part of these timings: one short manoeuvre set
+    lstm_val_small = training.build_samples(val[:1], s.window)
+    sequence, window, sigmoid, loads = [], [], [], []
+    for _ in range(REPEATS):
+        loads.append(_load())
+        seq = _fit(
+            s.sequence,
+            s.lstm_train,
+            lstm_val_small,
+            training.PAPER_LSTM,
+            max_epochs=1,
+            epoch_samples=LSTM_TARGETS,
+            batch_size=SEQUENCE_BATCH,
+        )
+        win = _fit(
+            s.window,
+            s.lstm_train,
+            lstm_val_small.strided(100),
+            training.PAPER_LSTM,
+            max_epochs=1,
+            epoch_samples=WINDOW_SAMPLES,
+        )
+        sig = _fit(
+            dataclasses.replace(s.window, lstm_activation="sigmoid"),
+            s.lstm_train,
+            lstm_val_small.strided(100),
+            training.PAPER_LSTM,
+            max_epochs=1,
+            epoch_samples=WINDOW_SAMPLES // 2,
+        )
+        sequence.append(seq.samples_seen / seq.seconds)
+        window.append(win.samples_seen / win.seconds)
+        sigmoid.append(sig.samples_seen / sig.seconds)
+    seq_s, win_s, sig_s = (statistics.median(v) for v in (sequence, window, sigmoid))
+    figures |= {
+        "lstm_train_targets_per_s": seq_s,
+        "lstm_window_train_targets_per_s": win_s,
+        "lstm_sequence_speedup": statistics.median(
+            a / b for a, b in zip(sequence, window, strict=True)
+        ),
+        "lstm_train_load": statistics.median(loads),
+        "rnn_train_samples_per_s": win_s,
         "rnn_sigmoid_train_samples_per_s": sig_s,
-        "rnn_sigmoid_slowdown": rnn_s / sig_s,
-        "rnn_tanh_best_val_loss": tanh_fit.best_val_loss,
-        "rnn_sigmoid_best_val_loss": sigmoid_fit.best_val_loss,
-        "rnn_sigmoid_val_loss_ratio": sigmoid_fit.best_val_loss / tanh_fit.best_val_loss,
-        "torch_threads": float(torch.get_num_threads()),
+        "rnn_sigmoid_slowdown": win_s / sig_s,
+    }
+
+    # equal wall-clock: each mode trains for EQUAL_TIME_S (small epochs, so the stop is close)
+    figures["lstm_equal_time_s"] = EQUAL_TIME_S
+    val_stride = max(1, len(s.lstm_val) // 20_000)
+    for mode, spec, config in (
+        ("sequence", s.sequence, {"batch_size": SEQUENCE_BATCH, "epoch_samples": 100_000}),
+        ("window", s.window, {"epoch_samples": 10_000}),
+    ):
+        result = _fit(
+            spec,
+            s.lstm_train,
+            s.lstm_val.strided(val_stride),
+            training.PAPER_LSTM,
+            max_epochs=10_000,
+            patience=10_000,
+            max_seconds=EQUAL_TIME_S,
+            **config,
+        )
+        figures[f"lstm_{mode}_val_loss"] = result.best_val_loss
+        figures[f"lstm_{mode}_epochs"] = float(result.epochs)
+    figures["lstm_sequence_val_loss_ratio"] = (
+        figures["lstm_sequence_val_loss"] / figures["lstm_window_val_loss"]  # type: ignore[operator]
+    )
+    figures["torch_threads"] = float(torch.get_num_threads())
+    return {
+        k: (v if isinstance(v, str) or math.isfinite(v) else float("nan"))
+        for k, v in figures.items()
     }
 
 

@@ -230,3 +230,175 @@ def test_spec_rejects_inconsistent_configurations() -> None:
         nets.NetworkSpec(name="x", kind="lstm", input_set="I3", hidden=[8], window=5)
     with pytest.raises(ValueError, match="unknown network"):
         nets.variant("cnn")
+
+
+# --------------------------------------------------------------------------------------------
+# LSTM sequence mode, mirror symmetry, dropout
+
+
+def test_a_spec_written_before_the_lstm_modes_loads_as_a_window_model(
+    frames: list[pd.DataFrame], tmp_path: Path
+) -> None:
+    spec = dataclasses.replace(
+        training.fit_spec(nets.paper_spec("rnn"), frames[:7]), lstm_mode="window"
+    )
+    torch.manual_seed(0)
+    network = nets.TrainedNetwork(spec, nets.build_module(spec))
+    folder = nets.save_network(network, tmp_path / "rnn")
+    old = json.loads((folder / nets.SPEC_FILE).read_text())
+    for key in ("lstm_mode", "chunk_len", "warmup", "antisymmetric"):
+        del old[key]
+    (folder / nets.SPEC_FILE).write_text(json.dumps(old))
+    loaded = nets.load_network(folder)
+    assert loaded.spec.lstm_mode == "window" and not loaded.spec.antisymmetric
+    np.testing.assert_array_equal(
+        loaded.predict(frames[8])["beta_hat"], network.predict(frames[8])["beta_hat"]
+    )
+    # a new spec defaults to sequence mode, which is a different prediction
+    sequence = dataclasses.replace(spec, lstm_mode="sequence")
+    other = nets.TrainedNetwork(sequence, network.module).predict(frames[8])["beta_hat"]
+    assert np.abs(other - network.predict(frames[8])["beta_hat"]).max() > 1e-6
+
+
+@pytest.mark.parametrize("activation", ["tanh", "sigmoid"])
+def test_sequence_in_chunks_equals_the_whole_and_its_last_step_the_window(activation: str) -> None:
+    torch.manual_seed(1)
+    module = nets.LSTMNet(5, [12, 7], 0.2, activation).eval()
+    x = torch.rand(3, 50, 5)
+    with torch.no_grad():
+        whole, _ = module.sequence(x)
+        first, state = module.sequence(x[:, :17])
+        rest, _ = module.sequence(x[:, 17:], state)
+        np.testing.assert_allclose(torch.cat([first, rest], 1), whole, rtol=0, atol=1e-6)
+        np.testing.assert_allclose(module(x), whole[:, -1], rtol=0, atol=1e-6)
+
+
+def test_chunk_plans_never_cross_manoeuvres_and_skip_the_warmup(
+    frames: list[pd.DataFrame],
+) -> None:
+    spec = training.fit_spec(nets.paper_spec("rnn"), frames[:7])
+    samples = training.build_samples(frames[:7], spec)
+    segments = samples.segments.numpy()
+    lengths = [len(f) for f in frames[:7]]
+    assert (segments[:, 1] - segments[:, 0]).tolist() == lengths
+    plan = training.plan_chunks(samples.segments, 64, 10, 3, torch.Generator().manual_seed(0))
+    seg_of = np.full(len(samples.x), -1)
+    for k, (a, b) in enumerate(segments):
+        seg_of[a:b] = k
+    rows, mask, fresh = plan.rows.numpy(), plan.mask.numpy(), plan.fresh.numpy()
+    seen = np.zeros(len(samples.x), dtype=int)
+    for t in range(rows.shape[0]):
+        for lane in range(rows.shape[1]):
+            r, m = rows[t, lane], mask[t, lane]
+            if not m.any():
+                continue
+            assert len(set(seg_of[r[m]])) == 1 and seg_of[r[m][0]] >= 0  # one manoeuvre
+            start = segments[seg_of[r[m][0]], 0]
+            assert fresh[t, lane] == (r[0] == start)
+            assert (r[m] - start >= 10).all()  # no loss in the warm-up after a reset
+            if t > 0 and not fresh[t, lane]:  # a continued chunk follows its predecessor
+                assert r[0] == rows[t - 1, lane, -1] + 1
+            seen[r[m]] += 1
+    # every sample past the warm-up of its manoeuvre carries a loss exactly once
+    expected = np.zeros(len(samples.x), dtype=int)
+    for a, b in segments:
+        expected[a + 10 : b] = 1
+    np.testing.assert_array_equal(seen, expected)
+
+
+def test_sequence_training_learns_and_scores_whole_manoeuvres(frames: list[pd.DataFrame]) -> None:
+    spec = training.fit_spec(nets.paper_spec("rnn"), frames[:7])
+    assert spec.is_sequence
+    spec = dataclasses.replace(spec, chunk_len=50, warmup=10, dropout=0.0)
+    train = training.build_samples(frames[:7], spec)
+    val = training.build_samples(frames[7:], spec)
+    config = dataclasses.replace(training.PAPER_LSTM, max_epochs=8, batch_size=100, lr=1e-3)
+    torch.manual_seed(config.seed)
+    untrained = training.evaluate_loss(nets.build_module(spec), train, sequence=True)
+    # selected on the training manoeuvres: the test is whether it fits them
+    result = training.train_network(spec, train, train, config, progress=False)
+    assert result.best_val_loss < 0.5 * untrained
+    # each forward step past the warm-up yields a target: 7 x (400 - 10) per epoch
+    assert result.samples_seen == 8 * 7 * (400 - spec.warmup)
+    # the validation loss is predict's error on the whole manoeuvres
+    network = result.network
+    errors = [
+        network.predict_filtered(f)["beta_hat"].to_numpy() - f["beta"].to_numpy()
+        for f in frames[7:]
+    ]
+    mse = np.mean(np.concatenate(errors) ** 2) / spec.y_std**2
+    loss = training.evaluate_loss(network.module, val, sequence=True)
+    assert loss == pytest.approx(mse, rel=1e-4)
+
+
+def _random_frame(inputs, n: int, seed: int) -> pd.DataFrame:
+    rng = np.random.default_rng(seed)
+    return pd.DataFrame(rng.normal(size=(n, len(inputs))) * 3.0 + 0.5, columns=list(inputs))
+
+
+@pytest.mark.parametrize(
+    ("name", "mode"), [("ffnn_tyre", "window"), ("rnn_tyre", "sequence"), ("rnn", "window")]
+)
+def test_the_antisymmetric_network_is_odd_under_the_mirror(
+    frames: list[pd.DataFrame], name: str, mode: str
+) -> None:
+    spec = dataclasses.replace(
+        nets.paper_spec(name), antisymmetric=True, lstm_mode=mode, hidden=[16, 8]
+    )
+    # normalisation fitted without the mirror: the identity must not depend on it
+    spec = dataclasses.replace(training.fit_spec(spec, frames[:7]), y_mean=0.013)
+    torch.manual_seed(2)
+    network = nets.TrainedNetwork(spec, nets.build_module(spec))
+    x = _random_frame(spec.inputs, 60, seed=4)
+    mirrored = pd.DataFrame(nets.mirror_raw(x.to_numpy(), spec.inputs), columns=x.columns)
+    beta = network.predict_filtered(x)["beta_hat"].to_numpy()
+    beta_mirror = network.predict_filtered(mirrored)["beta_hat"].to_numpy()
+    # float32 precision of the standardised output (the mirror's affine rounds in float32)
+    np.testing.assert_allclose(beta_mirror, -beta, rtol=0, atol=1e-6 * spec.y_std)
+    assert np.abs(beta).min() > 0  # not trivially zero
+    # the plain network is not odd, so the test could fail
+    plain = nets.TrainedNetwork(
+        dataclasses.replace(spec, antisymmetric=False), network.module.inner
+    )
+    b, bm = (plain.predict_filtered(f)["beta_hat"].to_numpy() for f in (x, mirrored))
+    assert np.abs(b + bm).max() > 1e-3 * np.abs(b).max()
+
+
+def test_the_mirror_swaps_wheels_and_negates_the_lateral_channels() -> None:
+    inputs = nets.INPUT_SETS["I2"]
+    perm, sign = nets.mirror_map(inputs)
+    names = [inputs[p] for p in perm]
+    assert names[inputs.index("fy_fl")] == "fy_fr" and names[inputs.index("fz_rr")] == "fz_rl"
+    assert names[inputs.index("vx")] == "vx"
+    odd = {c for c, s in zip(inputs, sign, strict=True) if s < 0}
+    assert odd == {"ay", "yaw_rate", "delta", "fy_fl", "fy_fr", "fy_rl", "fy_rr"}
+    x = np.random.default_rng(0).normal(size=(4, len(inputs)))
+    np.testing.assert_array_equal(nets.mirror_raw(nets.mirror_raw(x, inputs), inputs), x)
+
+
+def test_mirror_consistent_normalisation(frames: list[pd.DataFrame]) -> None:
+    spec = dataclasses.replace(nets.paper_spec("ffnn_tyre"), antisymmetric=True)
+    spec = training.fit_spec(spec, frames[:7])
+    assert spec.y_mean == 0.0
+    x = np.concatenate([nets.frame_inputs(f, spec.inputs) for f in frames[:7]])
+    z, z_mirror = nets.normalise(x, spec), nets.normalise(nets.mirror_raw(x, spec.inputs), spec)
+    # odd channels centred on 0.5, partners share a range: mirrored inputs stay in [0, 1]
+    assert z_mirror.min() >= -1e-6 and z_mirror.max() <= 1 + 1e-6
+    module = nets.build_module(spec)
+    np.testing.assert_allclose(module.mirror(torch.from_numpy(z)), z_mirror, atol=1e-5)
+    perm, sign = nets.mirror_map(spec.inputs)
+    expected = np.where(sign < 0, 1.0 - z[:, perm], z[:, perm])
+    np.testing.assert_allclose(z_mirror, expected, atol=1e-5)
+
+
+def test_fast_dropout_keeps_one_minus_p_scaled_and_is_off_in_eval() -> None:
+    layer = nets.FastDropout(0.3)
+    x = torch.ones(200, 500)
+    torch.manual_seed(0)
+    out = layer.train()(x)
+    kept = (out != 0).float().mean().item()
+    assert kept == pytest.approx(0.7, abs=0.005)
+    assert torch.allclose(out[out != 0], torch.tensor(1 / 0.7))
+    torch.manual_seed(0)
+    assert torch.equal(layer(x), out)  # seeded: deterministic
+    assert torch.equal(layer.eval()(x), x)

@@ -7,6 +7,8 @@ step's FIR is a dot product where the batch's is scipy's lfilter, so the two dif
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -35,10 +37,10 @@ def frames() -> list[pd.DataFrame]:
     return [synthetic_frame(TRUTH, seed=i, duration_s=2.0, delta_amplitude=0.05) for i in range(3)]
 
 
-def network(name: str, frames, seed: int, lowpass: LowPass = CAUSAL) -> TrainedNetwork:
+def network(name: str, frames, seed: int, lowpass: LowPass = CAUSAL, **changes) -> TrainedNetwork:
     """An untrained network of the paper's architecture with a calibrated MC-dropout std."""
     torch.manual_seed(seed)
-    spec = paper_spec(name, lowpass)
+    spec = dataclasses.replace(paper_spec(name, lowpass), **changes)
     spec.x_min, spec.x_max, spec.y_mean, spec.y_std = fit_normalisation(frames, spec.inputs)
     spec.uncertainty = {"scale": 1.3, "floor": 1e-3, "passes": 6, "seed": 5, "stride": 1}
     return TrainedNetwork(spec, build_module(spec))
@@ -57,6 +59,23 @@ def test_network_step_equals_predict(frames, name: str) -> None:
     trained = network(name, frames, seed=1)
     assert isinstance(stepper_for(trained), NetworkStep)
     assert_steps_equal_batch(trained, frames[0])
+
+
+@pytest.mark.parametrize(
+    ("name", "changes"),
+    [
+        ("rnn", {"lstm_mode": "window"}),
+        ("rnn_tyre", {"antisymmetric": True}),
+        ("rnn", {"lstm_activation": "sigmoid", "antisymmetric": True}),
+    ],
+)
+def test_lstm_steps_equal_predict_in_every_mode(frames, name: str, changes: dict) -> None:
+    """The sequence LSTM's step is a float64 numpy cell carrying (h, c), predict torch's
+    float32 nn.LSTM over the manoeuvre: the same function (and the same thinned networks)."""
+    trained = network(name, frames, seed=7, **changes)
+    assert trained.spec.is_sequence == (changes.get("lstm_mode") != "window")
+    # 1 s: the window mode reruns its window per sample, in torch
+    assert_steps_equal_batch(trained, frames[1].iloc[:100])
 
 
 def test_hybrid_steps_equal_predict(frames) -> None:

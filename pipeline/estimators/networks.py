@@ -124,6 +124,26 @@ def _xavier(module: nn.Module) -> None:
                     param[hidden : 2 * hidden] = 1.0
 
 
+class FastDropout(nn.Dropout):
+    """nn.Dropout (same scaling, the same module type for DropoutPasses' hooks) with its
+    masks drawn as 16-bit random integers, four from each 64-bit draw of the default
+    generator: measured on this CPU, torch's per-element Bernoulli draws cost ~6x the matrix
+    products of an FFNN training step, these ~1x. The keep probability is quantised to 1/65536."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if not self.training or self.p == 0.0:
+            return x
+        if self.p >= 1.0:
+            return x * 0.0
+        n = x.numel()
+        # the full int64 range, so every 16-bit lane is uniform
+        words = torch.empty((n + 3) // 4, dtype=torch.int64, device=x.device)
+        lanes = words.random_(-(2**63), None).view(torch.int16)[:n].view(x.shape)
+        threshold = -32768 + round((1.0 - self.p) * 65536)
+        mask = torch.lt(lanes.to(x.dtype), threshold, out=torch.empty_like(x))
+        return x * mask.mul_(1.0 / (1.0 - self.p))
+
+
 class FFNN(nn.Module):
     """Dense ReLU layers with dropout, one linear output (standardised beta)."""
 
@@ -132,7 +152,7 @@ class FFNN(nn.Module):
         layers: list[nn.Module] = []
         width = n_inputs
         for units in hidden:
-            layers += [nn.Linear(width, units), nn.ReLU(), nn.Dropout(dropout)]
+            layers += [nn.Linear(width, units), nn.ReLU(), FastDropout(dropout)]
             width = units
         layers.append(nn.Linear(width, 1))
         self.net = nn.Sequential(*layers)
@@ -211,7 +231,7 @@ class LSTMNet(nn.Module):
             else:
                 self.layers.append(nn.LSTM(width, units, batch_first=True))
             width = units
-        self.dropout = nn.Dropout(dropout)
+        self.dropout = FastDropout(dropout)
         self.head = nn.Linear(width, 1)
         _xavier(self)
 
@@ -703,17 +723,26 @@ class _NumpyLSTM:
             self.y_shift = module.y_shift
         self.layers = []
         for layer in inner.layers:
-            act = np.tanh if getattr(layer, "activation", "tanh") == "tanh" else _sigmoid
+            sigmoid_cell = getattr(layer, "activation", "tanh") == "sigmoid"
+            h = layer.weight_hh_l0.shape[1]
+            # gates reordered (i, f, g, o) -> (i, f, o, g) and the sigmoid gates' rows halved,
+            # so one tanh over all gates gives sigmoid(v) = 0.5 tanh(v / 2) + 0.5 for the first
+            # 3h (all 4h for a sigmoid cell); halving is exact in binary
+            order = np.r_[0 : 2 * h, 3 * h : 4 * h, 2 * h : 3 * h]
+            half = np.ones(4 * h)
+            half[: 4 * h if sigmoid_cell else 3 * h] = 0.5
 
-            def arr(t: torch.Tensor) -> np.ndarray:
-                return t.detach().double().cpu().numpy()
+            def arr(t: torch.Tensor, order=order, half=half) -> np.ndarray:
+                a = t.detach().double().cpu().numpy()[order]
+                return a * (half[:, None] if a.ndim == 2 else half)
 
             self.layers.append(
                 (
-                    arr(layer.weight_ih_l0).T.copy(),
-                    arr(layer.weight_hh_l0).T.copy(),
+                    np.ascontiguousarray(arr(layer.weight_ih_l0).T),
+                    np.ascontiguousarray(arr(layer.weight_hh_l0).T),
                     arr(layer.bias_ih_l0 + layer.bias_hh_l0),
-                    act,
+                    sigmoid_cell,
+                    h,
                 )
             )
         self.head_w = inner.head.weight.detach().double().cpu().numpy()[0]
@@ -723,7 +752,11 @@ class _NumpyLSTM:
             # the thinned networks of mc_variance: the same seeded draws, in forward order
             with passes as mc:
                 mc.run_sequence(torch.zeros(1, 1, inner.layers[0].weight_ih_l0.shape[1]))
-                self.masks = [m.double().cpu().numpy()[:, 0, 0, :] for m in mc.masks]
+                # (passes * S, H): each pass's mask on its S rows (S = 2: x and Sx)
+                rows = 2 if self.mirror is not None else 1
+                self.masks = [
+                    np.repeat(m.double().cpu().numpy()[:, 0, 0, :], rows, axis=0) for m in mc.masks
+                ]
         self.reset()
 
     def reset(self) -> None:
@@ -732,22 +765,29 @@ class _NumpyLSTM:
         self.steps = 0
 
     def _cell(self, k: int, x: np.ndarray, state: tuple[np.ndarray, np.ndarray] | None):
-        w_ih, w_hh, bias, act = self.layers[k]
-        gates = x @ w_ih + bias
+        w_ih, w_hh, bias, sigmoid_cell, h = self.layers[k]
+        gates = x @ w_ih
+        gates += bias
         if state is not None:
             gates += state[0] @ w_hh
-        i, f, g, o = np.split(gates, 4, axis=-1)
-        c = _sigmoid(i) * act(g)
+        np.tanh(gates, out=gates)
+        sig = gates if sigmoid_cell else gates[..., : 3 * h]
+        sig *= 0.5
+        sig += 0.5
+        c = gates[..., :h] * gates[..., 3 * h :]
         if state is not None:
-            c += _sigmoid(f) * state[1]
-        h = _sigmoid(o) * act(c)
-        return h, c
+            c += gates[..., h : 2 * h] * state[1]
+        out = np.tanh(0.5 * c) * 0.5 + 0.5 if sigmoid_cell else np.tanh(c)
+        out *= gates[..., 2 * h : 3 * h]
+        return out, c
 
     def _out(self, h: np.ndarray) -> np.ndarray:
-        out = h @ self.head_w + self.head_b  # (..., S)
+        """(rows, H) last-layer states -> (rows / S,) standardised beta, S = 2 mirrored."""
+        out = h @ self.head_w + self.head_b
         if self.mirror is None:
-            return out[..., 0]
-        return 0.5 * (out[..., 0] - out[..., 1]) - self.y_shift
+            return out
+        out = out.reshape(-1, 2)
+        return 0.5 * (out[:, 0] - out[:, 1]) - self.y_shift
 
     def step(self, z: np.ndarray, with_passes: bool) -> tuple[float, np.ndarray | None]:
         """Normalised inputs (F,) -> standardised beta and, with passes, the (P,) thinned
@@ -766,7 +806,7 @@ class _NumpyLSTM:
                 first = h
             x = h
         self.state = new
-        beta = float(self._out(x))
+        beta = float(self._out(x)[0])
         self.steps += 1
         if with_passes and self.masks and self.pass_state is None and self.steps > 1:
             raise RuntimeError("a sequence LSTM's std must be asked for from the first sample")
@@ -774,12 +814,13 @@ class _NumpyLSTM:
             return beta, None
         # the passes branch at the first dropout (after the first layer, shared by all)
         pass_state = self.pass_state or [None] * len(self.layers)
-        x = first[None] * self.masks[0][:, None, :]
+        # rows pass-major: (pass 0: x, Sx), (pass 1: x, Sx), ... as DropoutPasses lays them
+        x = np.tile(first, (len(self.masks[0]) // len(first), 1)) * self.masks[0]
         new = [(first, first)]  # the first layer is shared: its slot is never read
         for k in range(1, len(self.layers)):
             h, c = self._cell(k, x, pass_state[k])
             new.append((h, c))
-            x = h * self.masks[k][:, None, :]
+            x = h * self.masks[k]
         self.pass_state = new
         return beta, self._out(x)
 
@@ -954,6 +995,7 @@ def paper_spec(name: str, lowpass: LowPass | None = None) -> NetworkSpec:
 __all__ = [
     "FFNN",
     "DropoutPasses",
+    "FastDropout",
     "HYBRID_VARIANTS",
     "UKF_FEATURES_Y1",
     "UKF_FEATURES_Y2",

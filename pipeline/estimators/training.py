@@ -49,6 +49,8 @@ class TrainConfig:
     max_epochs: int = 200
     epoch_samples: int | None = None  # random training windows drawn per epoch; None: all
     seed: int = 0
+    # stop after the epoch that ends past this much training time (a wall-clock budget)
+    max_seconds: float | None = None
 
     def __post_init__(self) -> None:
         if self.optimiser not in OPTIMISERS:
@@ -315,6 +317,14 @@ def _sequence_epoch(
     return running / max(seen, 1), seen
 
 
+def make_optimiser(module: nn.Module, config: TrainConfig) -> torch.optim.Optimizer:
+    """Adam fused into one kernel over all parameters (torch >= 2.4 on CPU and CUDA), NAdam
+    (no fused kernel) over foreach lists; both replace a Python loop over parameter tensors."""
+    if config.optimiser == "adam":
+        return torch.optim.Adam(module.parameters(), lr=config.lr, fused=True)
+    return torch.optim.NAdam(module.parameters(), lr=config.lr, foreach=True)
+
+
 def _window_epoch(
     module: nn.Module,
     train: SampleSet,
@@ -328,11 +338,16 @@ def _window_epoch(
     module.train()
     device = train.y.device
     index = torch.randperm(len(train), generator=order)[:per_epoch].to(device)
+    # an FFNN's rows gathered once per epoch in the epoch's order: each batch is then a
+    # contiguous slice, not a two-level gather
+    rows = train.x[train.ends[index]] if train.window == 1 else None
+    targets = train.y[index]
     running = 0.0
     for start in range(0, per_epoch, batch_size):
         batch = index[start : start + batch_size]
+        inputs = rows[start : start + batch_size] if rows is not None else train.inputs(batch)
         optimiser.zero_grad(set_to_none=True)
-        loss = loss_fn(module(train.inputs(batch)), train.y[batch])
+        loss = loss_fn(module(inputs), targets[start : start + batch_size])
         loss.backward()
         optimiser.step()
         running += float(loss.detach()) * batch.numel()
@@ -356,10 +371,7 @@ def train_network(
     module = build_module(spec).to(device)
     train = train.with_window(spec.window).to(device)
     val = val.with_window(spec.window).to(device)
-    if config.optimiser == "adam":
-        optimiser = torch.optim.Adam(module.parameters(), lr=config.lr)
-    else:
-        optimiser = torch.optim.NAdam(module.parameters(), lr=config.lr)
+    optimiser = make_optimiser(module, config)
     loss_fn = nn.MSELoss()
     # the epoch order comes from its own generator (on the CPU, so CUDA draws the same order)
     order = torch.Generator().manual_seed(config.seed)
@@ -410,6 +422,9 @@ def train_network(
             if stale >= config.patience:
                 result.stopped_early = True
                 break
+            if config.max_seconds is not None:
+                if time.perf_counter() - start_time >= config.max_seconds:
+                    break
     finally:
         bar.close()
         module.load_state_dict(best_state)
