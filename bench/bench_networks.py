@@ -1,7 +1,7 @@
 """Training throughput of the sideslip networks, the LSTM's two modes, and the activation choice.
 
 Figures (medians of REPEATS, all in this process, on the torch threads configure_torch gives;
-the machine is shared, so ``bench_networks_load_1min`` records os.getloadavg() at the start and
+one thread when the load exceeds the cores; the machine is shared, so ``bench_networks_load_1min`` records os.getloadavg() at the start and
 ``*_load`` beside each throughput figure; ratios are within one process and the same load):
 
 - ``ffnn_train_samples_per_s``: the paper's FFNN (I1, 250-100, batch 1024, dropout 0.2) through
@@ -154,8 +154,11 @@ def _fit(spec, train, val, base, **config) -> training.TrainResult:
 
 
 def run() -> dict[str, float | str]:
-    nets.configure_torch()
-    figures: dict[str, float | str] = {"bench_networks_load_1min": _load()}
+    load = _load()
+    # oversubscribed (the machine is shared): two torch threads then spin against each other
+    # and run several times slower than one
+    nets.configure_torch(1 if load > (os.cpu_count() or 1) else None)
+    figures: dict[str, float | str] = {"bench_networks_load_1min": load}
     train, val, note = _data()
     figures["bench_networks_data"] = note
     s = _Spec(train, val)
