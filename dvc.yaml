@@ -283,6 +283,9 @@ stages:
           cache: false
       - reports/per_manoeuvre.csv:
           cache: false
+      # every seed of the searched networks on the test set (metrics.json: the shipped ones)
+      - reports/seeds.json:
+          cache: false
       - reports/plots/evaluate:
           cache: false
     metrics:

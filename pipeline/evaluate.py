@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -17,6 +17,7 @@ import pandas as pd
 
 from pipeline import kpi, schema
 from pipeline.estimators import catalogue
+from pipeline.estimators.registry import Estimator, model_path
 from pipeline.reporting import claims, figures, findings, tables
 from pipeline.schema import DataError, Manoeuvre
 from pipeline.scoring import (  # re-exported: the evaluate stage's scoring
@@ -93,6 +94,8 @@ class EvaluationResult:
     uncertainty: dict[str, dict[str, Any]]
     n_manoeuvres_nl: int  # test manoeuvres with samples in the non-linear range
     plots: figures.PlotSet
+    # reports/seeds.json: each searched network's seeds on the test set (seed_test_kpis)
+    seeds: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     @property
     def estimators(self) -> tuple[str, ...]:
@@ -155,6 +158,7 @@ class EvaluationResult:
             self.uncertainty,
             self.settings.interval_confidence,
             self.settings.ay_nl,
+            seeds=self.seeds,
         )
 
     def findings_markdown(self) -> str:
@@ -227,4 +231,54 @@ def evaluate_estimators(
     uncertainty = kpi.summarise_uncertainty(scored.per_manoeuvre, **bootstrap)
     n_nl = int((scored.per_manoeuvre.groupby("manoeuvre_id")["n_nl"].max() > 0).sum())
     plots = figures.plot_set(scored.predictions, manoeuvres, settings.hist_bin_deg)
-    return EvaluationResult(settings, seed, skipped, scored, summary, uncertainty, n_nl, plots)
+    metrics = summary.metrics()
+    seeds = {}
+    for name in estimators:
+        folder = model_path(name, models_dir) / kpi.SEEDS_DIR
+        if folder.is_dir():
+            seeds[name] = seed_test_kpis(
+                name, estimators[name], load_seeds(folder), manoeuvres, settings.ay_nl
+            )
+            seeds[name]["shipped"] = metrics[name]
+    return EvaluationResult(
+        settings, seed, skipped, scored, summary, uncertainty, n_nl, plots, seeds
+    )
+
+
+def load_seeds(folder: str | Path) -> dict[int, Estimator]:
+    """Every seed's network of a searched network's seeds/ folder, by index."""
+    from pipeline.estimators.networks import load_network
+
+    paths = sorted(
+        (p for p in Path(folder).iterdir() if p.name.isdigit()), key=lambda p: int(p.name)
+    )
+    return {int(p.name): load_network(p) for p in paths}
+
+
+def seed_test_kpis(
+    name: str,
+    shipped: Estimator,
+    seeds: Mapping[int, Estimator],
+    manoeuvres: Sequence[Manoeuvre],
+    ay_nl: float,
+) -> dict[str, Any]:
+    """The test KPIs (deg, mean over manoeuvres as metrics.json) of every seed of network
+    `name`, their median, range and spread, and which seed was shipped (the one trained with
+    the shipped network's seed): how much of a difference between two networks is seed noise."""
+    scored = run_estimators(
+        {f"{name}@{k}": e for k, e in seeds.items()}, manoeuvres, ay_threshold=ay_nl, progress=False
+    )
+    means = kpi.summarise(scored.per_manoeuvre, [], [], n_resamples=1).metrics()
+    per_seed = {str(k): means[f"{name}@{k}"] for k in seeds}
+    trained_with = getattr(shipped, "spec", None)
+    shipped_seed = None
+    for k, e in seeds.items():
+        spec = getattr(e, "spec", None)
+        if spec is not None and trained_with is not None:
+            if spec.training.get("seed") == trained_with.training.get("seed"):
+                shipped_seed = k
+    return {
+        "shipped_seed": shipped_seed,
+        "seeds": per_seed,
+        "spread": kpi.seed_spread(list(per_seed.values())),
+    }

@@ -536,6 +536,11 @@ def summarise_uncertainty(
     return out
 
 
+# the folder of a searched network's folder holding every seed's network (models/networks/
+# <name>/seeds/<index>/): the search writes it, evaluate scores each seed on the test set
+SEEDS_DIR = "seeds"
+
+
 def seed_spread(runs: Sequence[Mapping[str, float]]) -> dict[str, dict[str, float]]:
     """Median, min, max and spread (max - min) of each KPI over runs of one configuration
     trained with different seeds: how much of a difference between two networks is seed

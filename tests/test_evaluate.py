@@ -271,6 +271,7 @@ def test_evaluate_estimators_says_its_own_reports(tmp_path):
     assert {p.name for p in written} == {
         "metrics.json",
         "uncertainty.json",
+        "seeds.json",
         "kpi_details.json",
         "kpi_tables.md",
         "findings.md",
@@ -279,3 +280,5 @@ def test_evaluate_estimators_says_its_own_reports(tmp_path):
     blob = json.loads((tmp_path / "reports" / "kpi_details.json").read_text())
     assert blob["plots"]["files"][0] == str(tmp_path / "reports/plots/evaluate/error_hist.csv")
     assert (tmp_path / "reports/plots/evaluate/fig5.png").exists()
+    # no searched network, no seeds
+    assert json.loads((tmp_path / "reports" / "seeds.json").read_text()) == {}

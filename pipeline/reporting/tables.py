@@ -69,10 +69,12 @@ def kpi_tables_markdown(
     uncertainty: Mapping[str, Mapping[str, object]] | None = None,
     interval_confidence: float = 0.95,
     ay_nl: float = NL_AY_THRESHOLD,
+    seeds: Mapping[str, Mapping[str, object]] | None = None,
 ) -> str:
     """reports/kpi_tables.md: Table 1 (model-based) and Table 2 (data-driven), mean over
     manoeuvres as in the paper, Table 3 (hybrids) and the interval table when there are
-    hybrids and uncertainties, then the KPIs pooled over all samples."""
+    hybrids and uncertainties, the networks' seed spread when there are seeds, then the KPIs
+    pooled over all samples."""
     skipped = skipped or {}
     interval_pct = int(round(100 * interval_confidence))
     conf = int(round(100 * summary.confidence))
@@ -115,6 +117,17 @@ def kpi_tables_markdown(
             f"## Uncertainty: the {interval_pct} % intervals on the test set",
             "",
             uncertainty_table(uncertainty, interval_pct),
+            "",
+        ]
+    if seeds:
+        parts += [
+            "## Seeds: the networks' champion configuration trained with each seed",
+            "",
+            "The shipped network (the best seed on the validation loss) beside the median "
+            "[min, max] over its seeds, mean over test manoeuvres: a difference between two "
+            "networks smaller than their range may be seed noise.",
+            "",
+            seed_table(seeds),
             "",
         ]
     parts += [
@@ -241,4 +254,29 @@ def uncertainty_table(uncertainty: Mapping[str, Mapping[str, object]], interval_
             f"{_interval_cell(entry['anees'], '.3g')} | [{lo:.2f}, {hi:.2f}] | "
             f"{entry['consistency']} |"
         )
+    return "\n".join(lines)
+
+
+def seed_table(seeds: Mapping[str, Mapping[str, object]]) -> str:
+    """Network | seeds | per KPI: shipped, median [min, max] over the seeds (evaluate's
+    seed_test_kpis entries, their "shipped" the shipped network's test KPIs)."""
+    lines = [
+        "| Network | Seeds | "
+        + " | ".join(f"{KPI_LABELS[k]} shipped | median [range]" for k in KPIS)
+        + " |",
+        "|---|---|" + "---|---|" * len(KPIS),
+    ]
+    for name, entry in seeds.items():
+        shipped: Mapping[str, float] = entry["shipped"]  # type: ignore[assignment]
+        spread: Mapping[str, Mapping[str, float]] = entry["spread"]  # type: ignore[assignment]
+        cells = [label(name), str(len(entry["seeds"]))]  # type: ignore[arg-type]
+        for k in KPIS:
+            s = spread[k]
+            cells.append(f"{shipped[k]:.3f}" if math.isfinite(shipped[k]) else "-")
+            cells.append(
+                f"{s['median']:.3f} [{s['min']:.3f}, {s['max']:.3f}]"
+                if math.isfinite(s["median"])
+                else "-"
+            )
+        lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)

@@ -78,7 +78,7 @@ def write_figures(outputs: Mapping[str, pd.DataFrame | Figure], out_dir: str | P
 
 
 def write_reports(result: EvaluationResult, reports_dir: str | Path) -> list[Path]:
-    """reports/: metrics.json and uncertainty.json (the DVC metrics), kpi_details.json,
+    """reports/: metrics.json and uncertainty.json (the DVC metrics), seeds.json, kpi_details.json,
     kpi_tables.md, findings.md, per_manoeuvre.csv and plots/evaluate/ (emptied first: a figure
     this run cannot draw must not survive from the last one). Returns the report files (the
     figures not included)."""
@@ -94,6 +94,8 @@ def write_reports(result: EvaluationResult, reports_dir: str | Path) -> list[Pat
         write_json(reports_dir / "metrics.json", result.metrics()),
         # its own metrics file: the regression gate reads metrics.json as lower-is-better KPIs
         write_json(reports_dir / "uncertainty.json", result.uncertainty_metrics()),
+        # every seed of the searched networks on the test set (metrics.json keeps the shipped)
+        write_json(reports_dir / "seeds.json", result.seeds),
         write_json(reports_dir / "kpi_details.json", result.details([str(p) for p in figures])),
         write_text(reports_dir / "kpi_tables.md", result.kpi_tables_markdown()),
         write_text(reports_dir / "findings.md", result.findings_markdown()),
