@@ -126,41 +126,42 @@ search:               # Bayesian hyper-parameter search of the networks (pipelin
   # epoch (null: all), every val_stride-th validation sample in the per-epoch loss,
   # early-stopping patience (null: the paper's, 20 FFNN / 4 LSTM), the sampler's random
   # start-up trials; then the best trial's configuration trained to convergence (early
-  # stopping, at most final_max_epochs) with `seeds` seeds, the best on val shipped.
+  # stopping, at most final_max_epochs and final_max_s seconds each) with `seeds` seeds, the
+  # best on val shipped.
   # lstm_modes / antisymmetric: what the search may choose (null: window and sequence, with
   # and without the mirror prior; the paper's budget keeps the paper's: [window], [false])
   budgets:
     # <= 8 min for the four searches, seeds included, on a 2-core CPU with the
     # 216-manoeuvre dataset (~540k training samples)
     default:
-      ffnn: {n_trials: 60, timeout_s: 60, max_epochs: 9, min_epochs: 1, reduction_factor: 3,
+      ffnn: {n_trials: 60, timeout_s: 45, max_epochs: 9, min_epochs: 1, reduction_factor: 3,
              epoch_samples: 50000, val_stride: 8, patience: 4, n_startup_trials: 8,
-             final_max_epochs: 40, seeds: 3,
+             final_max_epochs: 40, final_max_s: 20, seeds: 3,
              lstm_modes: null, antisymmetric: null}
-      lstm: {n_trials: 60, timeout_s: 60, max_epochs: 9, min_epochs: 1, reduction_factor: 3,
+      lstm: {n_trials: 60, timeout_s: 45, max_epochs: 9, min_epochs: 1, reduction_factor: 3,
              epoch_samples: 10000, val_stride: 40, patience: 3, n_startup_trials: 8,
-             final_max_epochs: 20, seeds: 3,
+             final_max_epochs: 40, final_max_s: 20, seeds: 3,
              lstm_modes: null, antisymmetric: null}
     # the end-to-end smoke test (profiles/tiny.yaml sets search.budget: tiny)
     tiny:
       ffnn: {n_trials: 2, timeout_s: null, max_epochs: 2, min_epochs: 1, reduction_factor: 3,
              epoch_samples: 5000, val_stride: 10, patience: null, n_startup_trials: 1,
-             final_max_epochs: 2, seeds: 2,
+             final_max_epochs: 2, final_max_s: null, seeds: 2,
              lstm_modes: null, antisymmetric: null}
       lstm: {n_trials: 1, timeout_s: null, max_epochs: 1, min_epochs: 1, reduction_factor: 3,
              epoch_samples: 2000, val_stride: 20, patience: null, n_startup_trials: 1,
-             final_max_epochs: 1, seeds: 2,
+             final_max_epochs: 1, final_max_s: null, seeds: 2,
              lstm_modes: null, antisymmetric: null}
     # the paper's training (every window, every epoch, patience-driven stop) with a real
     # search: hours on a CPU, minutes per trial on a GPU
     paper:
       ffnn: {n_trials: 60, timeout_s: null, max_epochs: 400, min_epochs: 20, reduction_factor: 3,
              epoch_samples: null, val_stride: 1, patience: null, n_startup_trials: 10,
-             final_max_epochs: 400, seeds: 3,
+             final_max_epochs: 400, final_max_s: null, seeds: 3,
              lstm_modes: [window], antisymmetric: [false]}
       lstm: {n_trials: 40, timeout_s: null, max_epochs: 100, min_epochs: 5, reduction_factor: 3,
              epoch_samples: null, val_stride: 1, patience: null, n_startup_trials: 10,
-             final_max_epochs: 100, seeds: 3,
+             final_max_epochs: 100, final_max_s: null, seeds: 3,
              lstm_modes: [window], antisymmetric: [false]}
 
 hybrid:               # the hybrid estimators (pipeline/tuning/hybrid.py, pipeline/estimators/hybrids.py)

@@ -31,6 +31,7 @@ REPO = Path(__file__).resolve().parents[1]
 def budget(**kw) -> search.SearchBudget:
     fields = {"val_stride": 1, "patience": None, "n_startup_trials": 10, "timeout_s": None}
     fields |= {"min_epochs": 1, "reduction_factor": 3, "final_max_epochs": 2, "seeds": 1}
+    fields |= {"final_max_s": None}
     fields |= {"lstm_modes": None, "antisymmetric": None}
     return search.SearchBudget(**{**fields, **kw})
 

@@ -94,6 +94,7 @@ class SearchBudget:
     patience: int | None  # None: the paper's (20 FFNN, 4 LSTM)
     n_startup_trials: int  # random trials before the sampler models the objective
     final_max_epochs: int  # the champion's training: early stopping with `patience`, or this
+    final_max_s: float | None  # and at most this wall-clock per seed (None: no limit)
     seeds: int  # the champion is trained this many times, seeds seed .. seed + seeds - 1
     lstm_modes: list[str] | None  # LSTM modes searched (None: both; the paper: window)
     antisymmetric: list[bool] | None  # the mirror prior searched (None: with and without)
@@ -107,6 +108,7 @@ class SearchBudget:
             or self.final_max_epochs < 1
             or self.seeds < 1
             or (self.timeout_s is not None and self.timeout_s <= 0)
+            or (self.final_max_s is not None and self.final_max_s <= 0)
         ):
             raise ValueError(f"invalid search budget {self}")
 
@@ -730,7 +732,7 @@ def train_champion(
     base, train, val = samples.get(bool(params.get("antisymmetric", False)))
     for k in range(budget.seeds):
         spec, config = trial_config(base, dict(params), budget, seed + k)
-        config = replace(config, max_epochs=budget.final_max_epochs)
+        config = replace(config, max_epochs=budget.final_max_epochs, max_seconds=budget.final_max_s)
         result = train_network(spec, train, val, config, None, device, progress)
         kpis = network_kpis(result.network, val_frames)
         result.network.spec.training = {**result.network.spec.training, VALIDATION_KPIS: kpis}
@@ -895,7 +897,9 @@ def search_network(
     budget = settings.budget_for(name)
     study_dir = Path(study_dir)
     trial_budget = {
-        k: v for k, v in asdict(budget).items() if k not in ("seeds", "final_max_epochs")
+        k: v
+        for k, v in asdict(budget).items()
+        if k not in ("seeds", "final_max_epochs", "final_max_s")
     }
     identity = {
         "budget": trial_budget,
