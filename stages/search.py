@@ -1,9 +1,11 @@
 """search@<estimator>: Bayesian hyper-parameter search of one network (ffnn, ffnn_tyre, rnn,
 rnn_tyre), trained on the train ids of the low-passed data, selected on the val ids; the test
-set is never read. The best network's MC-dropout uncertainty is calibrated on the val ids too
-(pipeline.tuning.search says how). Writes the best network (--model, its spec holding the
-validation KPIs) and the report (--report), and logs an MLflow parent run with one nested run
-per trial and the best model.
+set is never read. The best trial's configuration is trained with the budget's seeds and the
+best of them on val shipped, its MC-dropout uncertainty calibrated on the val ids too
+(pipeline.tuning.search says how). Writes the shipped network (--model, its spec holding the
+validation KPIs, every seed's network under seeds/<k>/) and the report (--report), keeps the
+trials' networks in the artifact store (search.artifacts: the --study folder or S3), and logs
+an MLflow parent run with one nested run per trial, every seed's validation KPIs and the model.
 
     python -m stages.search ffnn [--data data/filtered ...] [--storage URL] [--worker]
 """
@@ -34,7 +36,7 @@ PATHS = {
     "split": ("data/split.json", "the train/val/test manoeuvre ids"),
     "model": ("models/networks/{estimator}", "the best network's folder"),
     "report": ("reports/search/{estimator}.json", "the search report"),
-    "study": ("studies/search/{estimator}", "the study's folder: journal and trial networks"),
+    "study": ("studies/search/{estimator}", "the study's folder: journal and artifacts/"),
 }
 
 
