@@ -50,6 +50,7 @@ def main(argv: list[str] | None = None) -> int:
             settings,
             seed_of(params),
             draw_plots=False,
+            seed_kpis=False,
         )
     result.budget = budget_lines(params, len(manoeuvres), len(powered_ids))
     write_reports(result, args.reports)

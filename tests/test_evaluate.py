@@ -313,6 +313,7 @@ def test_evaluate_estimators_says_its_own_reports(tmp_path):
         "uncertainty.json",
         "power.json",
         "metrics_powered.json",
+        "seeds.json",
         "kpi_details.json",
         "kpi_tables.md",
         "findings.md",
@@ -321,6 +322,8 @@ def test_evaluate_estimators_says_its_own_reports(tmp_path):
     blob = json.loads((tmp_path / "reports" / "kpi_details.json").read_text())
     assert blob["plots"]["files"][0] == str(tmp_path / "reports/plots/evaluate/error_hist.csv")
     assert (tmp_path / "reports/plots/evaluate/fig5.png").exists()
+    # no searched network, no seeds
+    assert json.loads((tmp_path / "reports" / "seeds.json").read_text()) == {}
     assert json.loads((tmp_path / "reports/metrics_powered.json").read_text()) == {}
     assert json.loads((tmp_path / "reports/power.json").read_text())["powered_test"] is None
 

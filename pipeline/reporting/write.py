@@ -79,7 +79,7 @@ def write_figures(outputs: Mapping[str, pd.DataFrame | Figure], out_dir: str | P
 
 def write_reports(result: EvaluationResult, reports_dir: str | Path) -> list[Path]:
     """reports/: metrics.json, metrics_powered.json and uncertainty.json (the DVC metrics),
-    power.json, kpi_details.json,
+    power.json, seeds.json, kpi_details.json,
     kpi_tables.md, findings.md, per_manoeuvre.csv and plots/evaluate/ (emptied first: a figure
     this run cannot draw must not survive from the last one). Returns the report files (the
     figures not included)."""
@@ -97,6 +97,8 @@ def write_reports(result: EvaluationResult, reports_dir: str | Path) -> list[Pat
         write_json(reports_dir / "uncertainty.json", result.uncertainty_metrics()),
         write_json(reports_dir / "power.json", result.power()),
         write_json(reports_dir / "metrics_powered.json", result.metrics_powered()),
+        # every seed of the searched networks on the test set (metrics.json keeps the shipped)
+        write_json(reports_dir / "seeds.json", result.seeds),
         write_json(reports_dir / "kpi_details.json", result.details([str(p) for p in figures])),
         write_text(reports_dir / "kpi_tables.md", result.kpi_tables_markdown()),
         write_text(reports_dir / "findings.md", result.findings_markdown()),
