@@ -1,6 +1,6 @@
 """Beta against the reference on chosen manoeuvres, filters before and after a change.
 
-    ops/python ops/limit_plots.py --clean data/clean --before OLD/models/filters \
+    PYTHONPATH=. ops/python ops/limit_plots.py --clean data/clean --before OLD/models/filters \
         --after models/filters --ids j_turn_040 j_turn_028 j_turn_038 \
         --out reports/plots/limit_before_after.png
 
