@@ -68,6 +68,13 @@ class Evaluation:
     def evaluated(self) -> tuple[EstimatorResult, ...]:
         return tuple(e for e in self.estimators if e.evaluated)
 
+    def kpis(self) -> dict[str, dict[str, float]]:
+        """{estimator: {kpi: value}} of the evaluated estimators, as reports/metrics.json."""
+        return {
+            e.name: {k: e.metrics[KPI + k] for k in KPIS if KPI + k in e.metrics}
+            for e in self.evaluated()
+        }
+
 
 def _finite(values: Mapping[str, Any]) -> dict[str, float]:
     # MLflow's compare view and SQLite store cope badly with NaN (a test set without
@@ -114,20 +121,31 @@ def _network_params(spec_path: Path) -> dict[str, Any]:
     }
 
 
-def estimator_metrics(details: Mapping[str, Any], uncertainty: Mapping[str, Any], name: str):
-    """The child's metrics: the four KPIs (mean over manoeuvres, deg) with their bootstrap
-    intervals (_lo, _hi), coverage, mean interval width and ANEES; finite values only."""
+# metric names with a section before the "/": MLflow's chart view shows its sections in
+# alphabetical order (those without one last), so the four KPIs come first and alone (one bar
+# chart each, the estimators side by side), their intervals and the rest below
+KPI, INTERVAL, UNCERTAINTY, TIME = "kpi/", "kpi_interval/", "uncertainty/", "time/"
+
+
+def estimator_metrics(
+    details: Mapping[str, Any], uncertainty: Mapping[str, Any], name: str
+) -> dict[str, float]:
+    """The child's metrics: the four KPIs (kpi/rmse, ...: mean over manoeuvres, deg), their
+    bootstrap intervals (kpi_interval/rmse_lo, kpi_interval/rmse_hi, ...), coverage, mean interval width and
+    ANEES (uncertainty/...) and evaluate's prediction time (time/predict_s); finite only."""
     out: dict[str, float] = {}
     means = details["estimators"][name]["mean"]
     for kpi_name in KPIS:
         interval = means[kpi_name]
-        out[kpi_name] = interval["value"]
-        out[f"{kpi_name}_lo"] = interval["lo"]
-        out[f"{kpi_name}_hi"] = interval["hi"]
-    out |= {k: v for k, v in uncertainty.get(name, {}).items() if k in UNCERTAINTY_METRICS}
+        out[f"{KPI}{kpi_name}"] = interval["value"]
+        out[f"{INTERVAL}{kpi_name}_lo"] = interval["lo"]
+        out[f"{INTERVAL}{kpi_name}_hi"] = interval["hi"]
+    for key, value in uncertainty.get(name, {}).items():
+        if key in UNCERTAINTY_METRICS:
+            out[f"{UNCERTAINTY}{key}"] = value
     seconds = details.get("predict_seconds", {}).get(name)
     if seconds is not None:
-        out["predict_s"] = seconds
+        out[f"{TIME}predict_s"] = seconds
     return _finite(out)
 
 
@@ -203,7 +221,7 @@ def kpi_table(evaluation: Evaluation) -> str:
             notes.append(f"{result.name}: {why}")
             cells += ["n/a"] * (len(header) - len(cells))
         else:
-            for key in (*KPIS, "coverage", "anees"):
+            for key in (*(KPI + k for k in KPIS), UNCERTAINTY + "coverage", UNCERTAINTY + "anees"):
                 value = result.metrics.get(key)
                 cells.append("-" if value is None else f"{value:.4g}")
         rows.append(cells)

@@ -19,7 +19,7 @@ import json
 import os
 import tempfile
 from pathlib import Path
-from urllib.parse import quote
+from urllib.parse import quote, urlencode
 
 from pipeline import mlflow_model, results, tracking
 from stages.common import PARAMS_FILE, load_params, run_stage, setup_logging
@@ -56,6 +56,27 @@ def ui_base() -> str:
     return f"http://{host}:{os.environ.get('MLFLOW_PORT', '5000')}"
 
 
+def results_filter(digest: str) -> str:
+    """The runs filter of one evaluation's estimator runs."""
+    return f"tags.stage = '{tracking.RESULTS_STAGE}' and tags.results_digest = '{digest}'"
+
+
+def chart_url(base: str, experiment: str, digest: str) -> str:
+    """The experiment page in Chart view showing one evaluation's estimator runs: one bar chart
+    per KPI, the estimators side by side, best rmse first. Sorted by a metric rather than by time: the UI then lists
+    the runs flat instead of folding them under their parent run."""
+    query = urlencode(
+        {
+            "searchFilter": results_filter(digest),
+            "orderByKey": f"metrics.`{results.KPI}rmse`",
+            "orderByAsc": "true",
+            "compareRunsMode": "CHART",
+        },
+        quote_via=quote,
+    )
+    return f"{base}/#/experiments/{experiment}/runs?{query}"
+
+
 def compare_url(base: str, experiment: str, run_ids: list[str]) -> str:
     """The MLflow UI's compare page of these runs (its route: runs and experiments as JSON
     lists in the query)."""
@@ -67,17 +88,20 @@ def compare_url(base: str, experiment: str, run_ids: list[str]) -> str:
 def instructions(parent_run_id: str) -> str:
     """How to see the estimators side by side in the MLflow UI (`make ui` first)."""
     experiment = tracking.experiment_id()
-    name = tracking.run_tags(parent_run_id)["evaluation"]
+    tags = tracking.run_tags(parent_run_id)
     children = tracking.evaluation_children(parent_run_id)
-    compare = compare_url(ui_base(), experiment, [run.info.run_id for run in children])
+    base = ui_base()
     return "\n".join(
         [
-            f"MLflow: evaluation '{name}' (run {parent_run_id}), "
-            f"{len(children)} estimator runs. Start the UI with `make ui`, then",
-            f"  compare them on one page: {compare}",
-            f"  or in experiment '{tracking.EXPERIMENT}' filter the runs with",
-            f"    tags.stage = '{tracking.RESULTS_STAGE}' and tags.evaluation = '{name}'",
-            "  and pick Chart view (the four KPIs per estimator), or select all and Compare.",
+            f"MLflow: '{tags['evaluation']}' (run {parent_run_id}), {len(children)} estimator "
+            "runs. With `make ui` running, open",
+            f"  the KPIs of every estimator side by side: "
+            f"{chart_url(base, experiment, tags['results_digest'])}",
+            f"  params and metrics in one table: "
+            f"{compare_url(base, experiment, [r.info.run_id for r in children])}",
+            f"  by hand: experiment '{tracking.EXPERIMENT}', search "
+            f"{results_filter(tags['results_digest'])},",
+            "  Sort by rmse, Chart view (the first section holds the four KPIs).",
         ]
     )
 
@@ -99,7 +123,7 @@ def main(argv: list[str] | None = None) -> int:
             r.name: mlflow_model.package(r.name, r.model_path, workdir)
             for r in evaluation.evaluated()
         }
-        best = results.best_estimator({r.name: r.metrics for r in evaluation.evaluated()})
+        best = results.best_estimator(evaluation.kpis())
         parent, logged = tracking.log_evaluation(evaluation, models, challenger=best)
     if logged:
         log.info("logged evaluation %s as run %s", evaluation.digest[:12], parent)

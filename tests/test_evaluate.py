@@ -232,8 +232,10 @@ def test_stage_writes_every_report_and_one_mlflow_run_per_estimator(tmp_path, mo
     assert not_applicable["tags.not_applicable"].iloc[0].startswith(NO_TYRE_FORCES)
     assert list(children[children["tags.not_evaluated"].notna()]["tags.estimator"]) == ["rnn"]
     ukf = scored[scored["tags.estimator"] == "ukf"].iloc[0]
-    assert ukf["metrics.rmse"] == pytest.approx(metrics["ukf"]["rmse"])
-    assert ukf["metrics.rmse_lo"] <= ukf["metrics.rmse"] <= ukf["metrics.rmse_hi"]
+    assert ukf["metrics.kpi/rmse"] == pytest.approx(metrics["ukf"]["rmse"])
+    lo, hi = ukf["metrics.kpi_interval/rmse_lo"], ukf["metrics.kpi_interval/rmse_hi"]
+    assert lo <= ukf["metrics.kpi/rmse"] <= hi
+    assert 0 <= ukf["metrics.uncertainty/coverage"] <= 1
     assert ukf["params.family"] == "model-based" and ukf["params.measurements"] == "IMU"
     assert float(ukf["params.sigma_vy"]) == FilterConfig(name="ukf").sigma_vy
     ffnn = scored[scored["tags.estimator"] == "ffnn"].iloc[0]
