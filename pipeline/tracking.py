@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
+import logging
 import os
 import subprocess
 import time
@@ -375,20 +376,28 @@ def log_estimator_model(
         inputs=Schema([ColSpec("double", c) for c in model.inputs]),
         outputs=Schema([ColSpec("double", c) for c in model.outputs]),
     )
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # pip-requirements hints about the local project
-        info = mlflow.pyfunc.log_model(
-            name=name,
-            python_model=model.python_model,
-            artifacts=dict(model.artifacts),
-            signature=signature,
-            # pinned rather than inferred (inference imports the model in a subprocess,
-            # seconds per model); the project itself must be installed where it loads
-            pip_requirements=_requirements(),
-            params={k: str(v)[:500] for k, v in params.items()},
-            tags={"estimator": name},
-            registered_model_name=REGISTERED_MODEL,
-        )
+    pyfunc_log = logging.getLogger("mlflow.pyfunc")
+    level = pyfunc_log.level
+    # its warning about pickling the python model, once per model: the pickle holds only the
+    # estimator's name, its files travel as the model's artifacts
+    pyfunc_log.setLevel(logging.ERROR)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # pip-requirements hints about the local project
+            info = mlflow.pyfunc.log_model(
+                name=name,
+                python_model=model.python_model,
+                artifacts=dict(model.artifacts),
+                signature=signature,
+                # pinned rather than inferred (inference imports the model in a subprocess,
+                # seconds per model); the project itself must be installed where it loads
+                pip_requirements=_requirements(),
+                params={k: str(v)[:500] for k, v in params.items()},
+                tags={"estimator": name},
+                registered_model_name=REGISTERED_MODEL,
+            )
+    finally:
+        pyfunc_log.setLevel(level)
     version = str(info.registered_model_version)
     client = mlflow.MlflowClient()
     for key, value in {"estimator": name, **tags}.items():
