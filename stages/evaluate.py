@@ -48,7 +48,10 @@ def log_runs(result: EvaluationResult, args: argparse.Namespace, seconds: float)
             tag = "not_applicable" if why.startswith("not applicable") else "not_evaluated"
             tracking.set_tag(tag, why)
     with tracking.stage_run("evaluate", params, inputs):
-        tracking.log_metrics({"evaluate_s": seconds, "predict_s": result.scored.seconds})
+        tracking.log_metrics(
+            {"evaluate_s": seconds}
+            | {f"predict_s.{k}": v for k, v in result.scored.seconds.items()}
+        )
         for name in ("kpi_tables.md", "findings.md", "per_manoeuvre.csv", "kpi_details.json"):
             tracking.log_artifact(args.reports / name)
 

@@ -205,5 +205,9 @@ def test_progress_bars_stay_off_a_log_file():
                 ok = isinstance(disable, ast.Constant) and disable.value is None
                 ok |= isinstance(disable, ast.IfExp) and getattr(disable.body, "value", 0) is None
                 calls.append((path.name, node.lineno, ok))
-    assert len(calls) >= 8
+            if isinstance(node, ast.keyword) and node.arg == "show_progress_bar":
+                # Optuna's bar is a tqdm too, that does not look at the terminal itself
+                ok = "isatty()" in ast.unparse(node.value)
+                calls.append((path.name, node.value.lineno, ok))
+    assert len(calls) >= 9
     assert all(ok for *_, ok in calls), [c for c in calls if not c[2]]

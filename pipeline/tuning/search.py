@@ -22,6 +22,7 @@ import contextlib
 import logging
 import math
 import shutil
+import sys
 import time
 import warnings
 from collections.abc import Iterator, Mapping, Sequence
@@ -425,7 +426,13 @@ def run_search(
         # other processes may share the study: stop when it holds the budget, not when this
         # process has run `remaining` (Optuna's way for distributed optimisation)
         stop = optuna.study.MaxTrialsCallback(budget.n_trials, states=done)
-        study.optimize(objective, n_trials=remaining, callbacks=[stop], show_progress_bar=progress)
+        # Optuna's bar is a tqdm that writes cursor codes into a log file: only on a terminal
+        study.optimize(
+            objective,
+            n_trials=remaining,
+            callbacks=[stop],
+            show_progress_bar=progress and sys.stderr.isatty(),
+        )
     else:
         log.info("%s: study %s already has its %d trials", name, study_name, budget.n_trials)
     best = study.best_trial
