@@ -111,9 +111,10 @@ stages:
     params:
       - seed
       - split
+    # cached, as every model: a fresh clone pulls it (DVC keeps no run cache for a stage with
+    # an uncached output)
     outs:
-      - data/split.json:
-          cache: false
+      - data/split.json
 
   identify:
     cmd: ops/python -m stages.identify --data data/clean --split data/split.json --out models/vehicle.json
@@ -134,8 +135,7 @@ stages:
       - vehicle
       - identify
     outs:
-      - models/vehicle.json:
-          cache: false
+      - models/vehicle.json
 
   tune:
     matrix:

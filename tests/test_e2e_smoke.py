@@ -149,15 +149,15 @@ def test_a_fresh_clone_restores_everything_from_s3_and_reruns_nothing(project, s
     log = proc.stdout + proc.stderr
     assert "pulling data, models and the run cache" in log
     assert "Running stage" not in log, log
-    # the uncached outputs of stages without a persisted study come from the run cache
-    assert "Stage 'identify' is cached - skipping run" in log, log
+    assert "Stage 'identify' didn't change, skipping" in log, log
     assert "regression gate against HEAD" in log
     # nothing changed: no commit, so no branch and no pull request
     assert "nothing changed: no commit, no branch" in log
     assert not (clone / ".retrain/branch").exists()
     assert _run(["git", "branch", "--show-current"], clone).stdout.strip() == "retrain/test"
     assert _run(["git", "status", "--porcelain", "--untracked-files=no"], clone).stdout == ""
-    for restored in ("models/filters/ekf.json", "models/vehicle.json", "studies/tune/ekf.log"):
+    restored_files = ("data/split.json", "models/vehicle.json", "models/filters/ekf.json")
+    for restored in (*restored_files, "studies/tune/ekf.log"):
         assert (clone / restored).exists(), restored
 
 
