@@ -22,6 +22,7 @@ import contextlib
 import logging
 import math
 import shutil
+import sys
 import tempfile
 import time
 import warnings
@@ -599,12 +600,13 @@ def run_search(
         # other processes may share the study: stop when it holds the budget, not when this
         # process has run `remaining` (Optuna's way for distributed optimisation)
         stop = optuna.study.MaxTrialsCallback(budget.n_trials, states=done)
+        # Optuna's bar is a tqdm that writes cursor codes into a log file: only on a terminal
         study.optimize(
             objective,
             n_trials=remaining,
             timeout=budget.timeout_s,
             callbacks=[stop],
-            show_progress_bar=progress,
+            show_progress_bar=progress and sys.stderr.isatty(),
         )
         timed_out = len(study.get_trials(deepcopy=False, states=done)) < budget.n_trials
     else:
