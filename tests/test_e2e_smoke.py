@@ -86,8 +86,11 @@ def test_repro_produces_every_stage_output(project):
     manifest = pd.read_parquet(project / "data/clean/manifest.parquet")
     assert len(manifest) >= 12
     split = json.loads((project / "data/split.json").read_text())
-    assert set(split) == {"train", "val", "test"}
+    # the tiny profile's held-out powered campaign is a subset of its own
+    assert set(split) == {"train", "val", "test", "powered_test"}
     assert not set(split["train"]) & set(split["test"])
+    assert all(m.startswith("pt_") for m in split["powered_test"])
+    assert not set(split["powered_test"]) & set(split["train"] + split["val"] + split["test"])
     clean_report = json.loads((project / "reports/clean.json").read_text())
     assert clean_report["n_manoeuvres_in"] == len(manifest) + len(clean_report["excluded"])
     assert (project / "reports/plots/dataset_beta_ay.png").stat().st_size > 1000
@@ -151,7 +154,8 @@ def test_a_fresh_clone_restores_everything_from_s3_and_reruns_nothing(project, s
     proc = _run(["bash", "ops/retrain.sh"], clone, extra_env=_retrain_env(s3, "retrain/again"))
     log = proc.stdout + proc.stderr
     assert "pulling data, models and the run cache" in log
-    assert "Running stage" not in log, log
+    # the results stage runs on every repro (always_changed); nothing else may
+    assert re.findall(r"Running stage '([^']+)'", log) == ["log_results"], log
     assert "Stage 'identify' didn't change, skipping" in log, log
     assert "regression gate against HEAD" in log
     # nothing changed: no commit, so no branch and no pull request

@@ -215,6 +215,9 @@ def test_stage_writes_every_report_and_one_mlflow_run_per_estimator(tmp_path, mo
 
     from stages import log_results
 
+    # this test's store: an earlier test in this process may have set another (evaluate itself
+    # never touches MLflow, so nothing here set it)
+    mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")
     assert not mlflow.search_runs(experiment_names=["sideslip-pipeline"]).shape[0]
     (tmp_path / "params.yaml").write_text(yaml.safe_dump({**params, "data": {"log_dir": "x/c1"}}))
     argv = ["--reports", "reports", "--models", "models", "--params", "params.yaml"]
