@@ -535,16 +535,22 @@ def run_search(
         samples = prepare_samples(name, train_frames, val_frames, lowpass, budget, space, device)
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    study = optuna.create_study(
-        storage=storage,
-        study_name=study_name,
-        direction="minimize",
-        sampler=make_sampler(sampler, seed, budget.n_startup_trials),
-        pruner=make_pruner(budget),
-        load_if_exists=True,
-    )
+    kwargs = {
+        "storage": storage,
+        "study_name": study_name,
+        "sampler": make_sampler(sampler, seed, budget.n_startup_trials),
+        "pruner": make_pruner(budget),
+    }
+    # the process whose create wins (the study name is unique in the storage) enqueues the
+    # paper's trial: workers that start together both saw an empty study and both enqueued it
+    try:
+        study = optuna.create_study(direction="minimize", **kwargs)
+        created = True
+    except optuna.exceptions.DuplicatedStudyError:
+        study = optuna.load_study(**kwargs)
+        created = False
     resumed = recover_interrupted(study)
-    if not study.get_trials(deepcopy=False):
+    if created:
         study.enqueue_trial(paper_params(name), user_attrs={"paper": True})
 
     def objective(trial: optuna.Trial) -> float:
