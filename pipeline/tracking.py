@@ -78,11 +78,34 @@ def _mlflow():
     return mlflow
 
 
+@contextlib.contextmanager
+def _sqlite_init_lock() -> Iterator[None]:
+    """Held while a process first opens a SQLite tracking store: MLflow creates its schema on
+    first use, and tuning workers that start together on a new mlflow.db would otherwise run
+    the same migrations at once ("table ... already exists")."""
+    uri = tracking_uri()
+    if not uri.startswith("sqlite:///"):
+        yield
+        return
+    import fcntl
+
+    db = Path(uri.removeprefix("sqlite:///"))
+    db.parent.mkdir(parents=True, exist_ok=True)
+    with open(db.with_name(db.name + ".init-lock"), "a") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
 def experiment_id() -> str:
     """The pipeline's experiment, created on first use. Workers that start together against a
     new server race to create it; the loser reads the winner's, rather than falling back to
     the Default experiment."""
     mlflow = _mlflow()
+    with _sqlite_init_lock():
+        mlflow.get_experiment_by_name(EXPERIMENT)  # creates a new store's schema, one at a time
     for _ in range(5):
         experiment = mlflow.get_experiment_by_name(EXPERIMENT)
         if experiment is not None:
@@ -123,17 +146,22 @@ def stage_run(
 
 
 @contextlib.contextmanager
-def child_run(name: str, params: Mapping[str, Any] | None = None) -> Iterator[Any]:
+def child_run(
+    name: str, params: Mapping[str, Any] | None = None, tags: Mapping[str, str] | None = None
+) -> Iterator[Any]:
     """A nested run under the active one (one per tuning trial or search trial), with the
     parent's `stage` and `estimator` tags, so the README's tag filters find the trials too."""
     mlflow = _mlflow()
     parent = mlflow.active_run()
     experiment = parent.info.experiment_id if parent else experiment_id()
-    tags = {}
+    run_tags = {}
     if parent is not None:
         parent_tags = mlflow.get_run(parent.info.run_id).data.tags
-        tags = {k: parent_tags[k] for k in ("stage", "estimator") if k in parent_tags}
-    with mlflow.start_run(run_name=name, nested=True, experiment_id=experiment, tags=tags) as run:
+        run_tags = {k: parent_tags[k] for k in ("stage", "estimator") if k in parent_tags}
+    run_tags |= dict(tags or {})
+    with mlflow.start_run(
+        run_name=name, nested=True, experiment_id=experiment, tags=run_tags
+    ) as run:
         if params:
             mlflow.log_params({k: str(v)[:500] for k, v in flatten(params).items()})
         yield run
@@ -186,60 +214,105 @@ def log_artifacts(folder: str | Path, artifact_path: str | None = None) -> None:
     _mlflow().log_artifacts(str(folder), artifact_path=artifact_path)
 
 
-def log_tuning_trials(stage: str, estimator: str, trials: Iterable[Mapping[str, Any]]) -> None:
-    """One nested run per filter-tuning evaluation (stage, number, params, train_cost,
-    val_cost), logged after the study rather than inside it: the objective loop never waits
-    on the tracking database, and one log_batch per trial keeps each to a few transactions."""
-    import math
-
-    from mlflow.entities import Metric, Param
-
-    mlflow = _mlflow()
-    client = mlflow.tracking.MlflowClient()
-    parent = mlflow.active_run()
-    now = int(time.time() * 1000)
-    for t in trials:
-        run = client.create_run(
-            parent.info.experiment_id,
-            tags={
-                "mlflow.parentRunId": parent.info.run_id,
-                "estimator": estimator,
-                "stage": stage,
-                "trial_state": "COMPLETE" if t["train_cost"] is not None else "FAIL",
-            },
-            run_name=f"{estimator}-s{t['stage']}-{t['number']:03d}",
-        )
-        metrics = [
-            Metric(k, float(t[k]), now, 0)
-            for k in ("train_cost", "val_cost")
-            if t[k] is not None and math.isfinite(t[k])
-        ]
-        params = [Param(k, repr(float(v))) for k, v in t["params"].items()]
-        params.append(Param("stage", str(t["stage"])))
-        client.log_batch(run.info.run_id, metrics=metrics, params=params)
-        client.set_terminated(run.info.run_id)
+def trial_run_name(estimator: str, number: int, study: str = "") -> str:
+    """`ekf-s2-007` for evaluation 7 of a tuning study's stage 2, `rnn-trial-012` otherwise."""
+    stage = study.rsplit("-stage", 1)[1] if "-stage" in study else ""
+    return (
+        f"{estimator}-s{stage}-{number:03d}"
+        if stage.isdigit()
+        else (f"{estimator}-trial-{number:03d}")
+    )
 
 
 class TrialRuns:
-    """One nested run per network-search trial, with the per-epoch losses as stepped metrics
-    (pipeline.tuning.search.TrialTracker)."""
+    """One nested run per trial (pipeline.tuning.trials.TrialTracker), opened when the trial
+    starts and closed when it ends, so MLflow shows its real start and end times; tagged with
+    the stage, estimator, study and trial number. Network trials log their losses per epoch;
+    a tuning evaluation logs its cost at step = its rank in the study. Each worker process
+    nests its trials under its own stage run; the `study` tag groups the trials of all
+    workers on one study. Written with the client in three batched calls per trial (the
+    fluent API takes about twice as many transactions), so a tuning evaluation waits on the
+    tracking store as little as it can."""
 
     def __init__(self, estimator: str) -> None:
         self.estimator = estimator
+        self.run_ids: dict[str, str] = {}  # trial run name -> run id, for results known later
+        self._run_id: str | None = None  # the trial open now
 
-    def trial(self, number: int, params: dict[str, Any]) -> contextlib.AbstractContextManager:
-        return child_run(f"{self.estimator}-trial-{number:03d}", params)
+    @contextlib.contextmanager
+    def trial(self, number: int, params: dict[str, Any], study: str = "") -> Iterator[str]:
+        from mlflow.entities import Param
+
+        mlflow = _mlflow()
+        parent = mlflow.active_run()
+        client = mlflow.MlflowClient()
+        tags = {"trial": str(number), "estimator": self.estimator}
+        if study:
+            tags["study"] = study
+        if parent is not None:
+            parent_tags = parent.data.tags
+            tags |= {k: parent_tags[k] for k in ("stage", "estimator") if k in parent_tags}
+            tags["mlflow.parentRunId"] = parent.info.run_id
+        experiment = parent.info.experiment_id if parent else experiment_id()
+        name = trial_run_name(self.estimator, number, study)
+        run = client.create_run(experiment, tags=tags, run_name=name)
+        run_id = run.info.run_id
+        self.run_ids[name] = run_id
+        flat = [Param(k, str(v)[:500]) for k, v in flatten(params).items()]
+        if flat:
+            client.log_batch(run_id, params=flat)
+        self._run_id = run_id
+        status = "FAILED"
+        try:
+            yield run_id
+            status = "FINISHED"
+        finally:
+            self._run_id = None
+            client.set_terminated(run_id, status=status)
 
     def epoch(self, epoch: int, train_loss: float, val_loss: float) -> None:
-        _mlflow().log_metrics({"train_loss": train_loss, "val_loss": val_loss}, step=epoch)
+        self._log({"train_loss": train_loss, "val_loss": val_loss}, step=epoch)
 
-    def end(self, state: str, value: float | None, attrs: dict[str, Any]) -> None:
-        mlflow = _mlflow()
-        mlflow.set_tag("trial_state", state)
+    def end(
+        self, state: str, value: float | None, attrs: dict[str, Any], step: int | None = None
+    ) -> None:
+        import math
+
         metrics = {k: float(v) for k, v in attrs.items() if isinstance(v, int | float)}
-        if value is not None:
+        if value is not None and math.isfinite(value):
             metrics["best_val_loss"] = float(value)
-        mlflow.log_metrics(metrics)
+        self._log(metrics, step=step or 0, tags={"trial_state": state})
+
+    def _log(
+        self, metrics: Mapping[str, float], step: int, tags: Mapping[str, str] | None = None
+    ) -> None:
+        from mlflow.entities import Metric, RunTag
+
+        if self._run_id is None:
+            raise RuntimeError("a trial's results are logged inside its trial() context")
+        now = int(time.time() * 1000)
+        client = _mlflow().MlflowClient()
+        client.log_batch(
+            self._run_id,
+            metrics=[Metric(k, float(v), now, step) for k, v in metrics.items()],
+            tags=[RunTag(k, v) for k, v in (tags or {}).items()],
+        )
+
+    def log_after(self, name: str, metrics: Mapping[str, float | None], step: int = 0) -> None:
+        """Results known only after the study (a tuning evaluation's validation cost) on the
+        finished run of trial `name`; a trial this process did not run is left alone."""
+        import math
+
+        from mlflow.entities import Metric
+
+        run_id = self.run_ids.get(name)
+        values = {k: float(v) for k, v in metrics.items() if v is not None and math.isfinite(v)}
+        if run_id is None or not values:
+            return
+        now = int(time.time() * 1000)
+        _mlflow().MlflowClient().log_batch(
+            run_id, metrics=[Metric(k, v, now, step) for k, v in values.items()]
+        )
 
 
 def log_torch_model(name: str, module: Any, example: Any, output: Any, folder: str | Path) -> None:

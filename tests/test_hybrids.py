@@ -360,7 +360,12 @@ def test_the_hybrid_stage_writes_the_model_report_and_mlflow_run(
     parent = runs[runs["tags.mlflow.parentRunId"].isna()].iloc[0]
     assert parent["tags.hybrid_choice"] == report["choice"]
     assert parent["params.budget.name"] == "tiny" and parent["params.fusion.n_stage1"] == "4"
-    assert len(runs) == 1 + 2  # one nested run per network-search trial (tiny: 2)
+    # one nested run per network-search trial (tiny: 2) and per fusion-tuning evaluation
+    children = runs[runs["tags.mlflow.parentRunId"].notna()]
+    fusion = children[children["tags.study"].str.contains("-fusion-")]
+    n_fusion = int(parent["params.fusion.n_stage1"]) + int(parent["params.fusion.n_stage2"])
+    assert len(children) == 2 + n_fusion and len(fusion) == n_fusion
+    assert fusion["metrics.train_cost"].notna().all() and (fusion["tags.stage"] == "hybrid").all()
 
 
 def test_the_hybrid_stage_writes_every_output_not_applicable_without_forces(

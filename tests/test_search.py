@@ -177,7 +177,7 @@ def test_a_killed_search_resumes_and_retries_the_interrupted_trial(frames, tmp_p
         class Killer(search.NullTracker):
             number = None
             @contextlib.contextmanager
-            def trial(self, number, params):
+            def trial(self, number, params, study=""):
                 self.number = number
                 yield
             def epoch(self, epoch, train_loss, val_loss):
@@ -328,6 +328,10 @@ def test_the_search_stage_writes_the_model_report_and_mlflow_runs(tmp_path, monk
     parent = runs[runs["tags.mlflow.parentRunId"].isna()]
     children = runs[runs["tags.mlflow.parentRunId"].notna()]
     assert len(parent) == 1 and len(children) == 2
+    assert set(children["tags.study"]) == {report["study"]} and set(children["tags.trial"]) == {
+        "0",
+        "1",
+    }
     assert parent.iloc[0]["tags.estimator"] == "ffnn_tyre"
     assert parent.iloc[0]["metrics.val_rmse"] == pytest.approx(kpis["rmse"])
     for run in report["champion"]["seeds"]:

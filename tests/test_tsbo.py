@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 
@@ -133,6 +134,55 @@ def test_skopt_backend_two_stages_and_resume(tmp_path) -> None:
     assert calls == [] and again.best.value == result.best.value
 
 
+class Recorder:
+    """A TrialTracker that keeps what it saw, and whether an evaluation ran inside its trial."""
+
+    def __init__(self) -> None:
+        self.open: tuple | None = None
+        self.seen: list[dict] = []
+
+    @contextlib.contextmanager
+    def trial(self, number, params, study=""):
+        self.open = (number, study)
+        yield
+        self.open = None
+
+    def epoch(self, epoch, train_loss, val_loss):  # pragma: no cover - networks only
+        raise AssertionError("a tuning evaluation has no epochs")
+
+    def end(self, state, value, attrs, step=None):
+        assert self.open is not None, "end() outside the trial's context"
+        number, study = self.open
+        cost = attrs.get("train_cost")
+        self.seen.append(dict(number=number, study=study, state=state, value=cost, step=step))
+
+
+@pytest.mark.parametrize("backend", ["optuna", "skopt"])
+def test_each_evaluation_is_reported_while_it_runs(tmp_path, backend) -> None:
+    recorder = Recorder()
+    inside = []
+
+    def f(p):
+        inside.append(recorder.open is not None)
+        return math.nan if p["a"] > 100.0 else bowl(p)
+
+    if backend == "optuna":
+        storage = make_storage(None, tmp_path / "t.log")
+        result = tsbo(f, SPACE, FAST, storage, "t", tracker=recorder)
+    else:
+        result = skopt_tsbo(f, SPACE, FAST, tmp_path / "t.jsonl", tracker=recorder, study_name="t")
+    assert all(inside) and len(inside) == 14 == len(recorder.seen)
+    for stage, n in ((1, 8), (2, 6)):
+        seen = [r for r in recorder.seen if r["study"] == f"t-stage{stage}"]
+        # step is the evaluation's rank in its stage; the value is the one the study recorded
+        assert [r["step"] for r in seen] == list(range(1, n + 1))
+        recorded = {t.number: t.value for t in result.evaluated if t.stage == stage}
+        for r in seen:
+            assert (r["state"] == "FAIL") == (recorded[r["number"]] is None)
+            if recorded[r["number"]] is not None:
+                assert r["value"] == pytest.approx(recorded[r["number"]])
+
+
 def test_random_search_baseline_is_seeded() -> None:
     a = random_search(bowl, SPACE, 5, seed=3)
     b = random_search(bowl, SPACE, 5, seed=3)
@@ -223,9 +273,29 @@ def test_tune_stage_outputs_resume_and_mlflow(workdir) -> None:
     assert again["n_new_evaluations"] == 0 and again["best"] == report["best"]
     mlflow.set_tracking_uri(f"sqlite:///{workdir / 'mlflow.db'}")
     runs = mlflow.search_runs(experiment_names=["sideslip-pipeline"])
-    parents = runs[runs["tags.mlflow.parentRunId"].isna()]
-    assert len(parents) == 2 and len(runs) == 2 + 2 * 9
+    parents = runs[runs["tags.mlflow.parentRunId"].isna()].sort_values("start_time")
+    # the rerun evaluated nothing, so it logged no trial: each evaluation is one run, once
+    assert len(parents) == 2 and len(runs) == 2 + 9
     assert np.isclose(parents["metrics.val_rmse"].iloc[0], report["validation"]["rmse"])
+    children = runs[runs["tags.mlflow.parentRunId"].notna()].sort_values("start_time")
+    assert (children["tags.mlflow.parentRunId"] == parents["run_id"].iloc[0]).all()
+    assert (children["tags.stage"] == "tune").all() and (
+        children["tags.estimator"] == "ukf_tyre"
+    ).all()
+    assert set(children["tags.study"]) == {f"{report['study']}-stage1", f"{report['study']}-stage2"}
+    # logged while they ran: each trial opens after the previous one closed, inside the parent
+    start, end = children["start_time"].to_numpy(), children["end_time"].to_numpy()
+    assert (end >= start).all() and (start[1:] >= end[:-1]).all()
+    assert start[0] >= parents["start_time"].iloc[0] and end[-1] <= parents["end_time"].iloc[0]
+    by_name = {t["number"]: t for t in report["trials"] if t["stage"] == 2}
+    client = mlflow.MlflowClient()
+    for _, run in children.iterrows():
+        if run["tags.study"].endswith("stage2"):
+            trial = by_name[int(run["tags.trial"])]
+            assert run["metrics.train_cost"] == pytest.approx(trial["train_cost"])
+            assert run["metrics.val_cost"] == pytest.approx(trial["val_cost"])
+        (cost,) = client.get_metric_history(run["run_id"], "train_cost")
+        assert cost.step == int(run["metrics.evaluation"]) >= 1
 
 
 def test_tune_stage_writes_every_output_not_applicable_with_forces_on_some_manoeuvres(

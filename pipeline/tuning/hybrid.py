@@ -300,6 +300,7 @@ def build_hybrid(
             bo,
             make_storage(None, study_dir / "fusion.log"),
             study_name(f"{name}-fusion", identity),
+            tracker=tracker,
         )
     fused_config = ukf.config.with_tuned(tuned.best.params)
     fused = NetworkInformedFilter(

@@ -18,7 +18,6 @@ in use. Library code: no params.yaml, no MLflow. A stage passes a TrialTracker t
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import math
 import shutil
@@ -26,10 +25,10 @@ import sys
 import tempfile
 import time
 import warnings
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 import optuna
@@ -69,6 +68,7 @@ from pipeline.settings import SettingsError, from_params
 from pipeline.signal import LowPass
 from pipeline.tuning.storage import is_shared, make_storage, storage_kind
 from pipeline.tuning.storage import study_name as make_study_name
+from pipeline.tuning.trials import NullTracker, TrialTracker
 
 log = logging.getLogger(__name__)
 
@@ -301,30 +301,6 @@ def trial_config(
         seed=seed,
     )
     return spec, config
-
-
-class TrialTracker(Protocol):
-    """Where a search reports its trials (MLflow nested runs in the stage)."""
-
-    def trial(self, number: int, params: dict[str, Any]) -> contextlib.AbstractContextManager:
-        """Context around one trial."""
-        ...
-
-    def epoch(self, epoch: int, train_loss: float, val_loss: float) -> None: ...
-
-    def end(self, state: str, value: float | None, attrs: dict[str, Any]) -> None: ...
-
-
-class NullTracker:
-    @contextlib.contextmanager
-    def trial(self, number: int, params: dict[str, Any]) -> Iterator[None]:
-        yield
-
-    def epoch(self, epoch: int, train_loss: float, val_loss: float) -> None:
-        pass
-
-    def end(self, state: str, value: float | None, attrs: dict[str, Any]) -> None:
-        pass
 
 
 def make_sampler(kind: str, seed: int, n_startup_trials: int) -> optuna.samplers.BaseSampler:
@@ -560,7 +536,7 @@ def run_search(
         pruned: optuna.TrialPruned | None = None
         result = None
         seen: list[float] = []
-        with tracker.trial(trial.number, params):
+        with tracker.trial(trial.number, params, study=study_name):
 
             def on_epoch(epoch: int, train_loss: float, val_loss: float) -> None:
                 seen.append(val_loss)

@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from pipeline.settings import SettingsError
+from pipeline.tuning.trials import NullTracker, TrialTracker
 
 log = logging.getLogger(__name__)
 
@@ -200,6 +201,14 @@ def _records(study, stage: int) -> list[TrialRecord]:
     return out
 
 
+def _outcome(value: float, rank: int) -> tuple[str, None, dict[str, float]]:
+    """What a tracker is told of an evaluation: its state and its cost (as `train_cost`: the
+    tuning cost is on the training manoeuvres) at its rank."""
+    if math.isfinite(value):
+        return "COMPLETE", None, {"evaluation": rank, "train_cost": value}
+    return "FAIL", None, {"evaluation": rank}
+
+
 def _fail_stale(study) -> None:
     """Trials of dead workers are failed; they carry no EVALUATED mark, so they do not count.
 
@@ -260,16 +269,19 @@ def run_stage(
     stage: int,
     on_trial: OnTrial | None = None,
     poll_s: float = 1.0,
+    tracker: TrialTracker | None = None,
 ) -> int:
     """Ask/evaluate/tell until the study holds exactly `n_trials` evaluations; returns how
     many this process ran. Any number of processes may run it on the same study at once: an
     ask that would exceed the budget is withdrawn, and a process whose work is done waits for
-    the evaluations still running elsewhere, redoing those whose worker died."""
+    the evaluations still running elsewhere, redoing those whose worker died. `tracker` sees
+    each evaluation this process runs, while it runs."""
     from optuna.exceptions import UpdateFinishedTrialError
     from optuna.trial import TrialState
 
     from pipeline.tuning.storage import Heartbeat
 
+    tracker = tracker or NullTracker()
     _fail_stale(study)
     dists = _distributions(box)
     ran = 0
@@ -298,7 +310,9 @@ def run_stage(
                     k: float(trial.suggest_float(k, d.low, d.high, log=True))
                     for k, d in dists.items()
                 }
-                value = float(objective(params))
+                with tracker.trial(trial.number, {**params, "tsbo_stage": stage}, study.study_name):
+                    value = float(objective(params))
+                    tracker.end(*_outcome(value, rank), step=rank)
             trial.set_user_attr(EVALUATED, True)
             if math.isfinite(value):
                 study.tell(trial, value)
@@ -335,6 +349,7 @@ def tsbo(
     study_name: str,
     on_trial: OnTrial | None = None,
     two_stage: bool = True,
+    tracker: TrialTracker | None = None,
 ) -> TSBOResult:
     """Two-stage BO (or, with two_stage=False, one stage of n_stage1 + n_stage2 evaluations:
     the baseline it is benchmarked against)."""
@@ -343,7 +358,9 @@ def tsbo(
     s = settings
     n1 = s.n_stage1 if two_stage else s.n_stage1 + s.n_stage2
     study1 = _open_study(storage, f"{study_name}-stage1")
-    ran = run_stage(study1, objective, space, n1, s.sampler, s.seed, s.n_startup, 1, on_trial)
+    ran = run_stage(
+        study1, objective, space, n1, s.sampler, s.seed, s.n_startup, 1, on_trial, tracker=tracker
+    )
     trials = _records(study1, 1)
     if not two_stage:
         return TSBOResult(trials, None, ran)
@@ -370,7 +387,16 @@ def tsbo(
                 )
             )
     ran += run_stage(
-        study2, objective, box, s.n_stage2, s.sampler, s.seed, s.n_startup_stage2, 2, on_trial
+        study2,
+        objective,
+        box,
+        s.n_stage2,
+        s.sampler,
+        s.seed,
+        s.n_startup_stage2,
+        2,
+        on_trial,
+        tracker=tracker,
     )
     return TSBOResult(trials + _records(study2, 2), box, ran)
 
@@ -404,6 +430,8 @@ def skopt_tsbo(
     log_path: str | Path | None,
     on_trial: OnTrial | None = None,
     two_stage: bool = True,
+    tracker: TrialTracker | None = None,
+    study_name: str = "skopt",
 ) -> TSBOResult:
     """The two stages with skopt.gp_minimize. A failed evaluation enters gp_minimize as a
     penalty (twice the worst finite cost so far, 1e3 before any), which it needs to keep its
@@ -429,6 +457,7 @@ def skopt_tsbo(
     names = list(space)
     trials: list[TrialRecord] = list(done)
     ran = 0
+    tracker = tracker or NullTracker()
 
     def penalty() -> float:
         finite = [t.value for t in trials if t.value is not None]
@@ -452,11 +481,13 @@ def skopt_tsbo(
         def func(x: list[float]) -> float:
             nonlocal ran
             params = {k: float(v) for k, v in zip(names, x, strict=True)}
-            value = float(objective(params))
-            ok = math.isfinite(value)
-            rec = TrialRecord(
-                stage, len([t for t in trials if t.stage == stage]), params, value if ok else None
-            )
+            number = len([t for t in trials if t.stage == stage])
+            study = f"{study_name}-stage{stage}"
+            with tracker.trial(number, {**params, "tsbo_stage": stage}, study):
+                value = float(objective(params))
+                ok = math.isfinite(value)
+                tracker.end(*_outcome(value, number + 1), step=number + 1)
+            rec = TrialRecord(stage, number, params, value if ok else None)
             trials.append(rec)
             ran += 1
             if log_file:

@@ -43,6 +43,7 @@ from pipeline.tuning.objective import (
     signal_scales,
 )
 from pipeline.tuning.storage import make_storage, study_name
+from pipeline.tuning.trials import TrialTracker
 from pipeline.tuning.tsbo import (
     BACKENDS,
     OnTrial,
@@ -340,13 +341,15 @@ def tune_filter(
     study: str | Path,
     on_trial: OnTrial | None = None,
     worker: bool = False,
+    tracker: TrialTracker | None = None,
 ) -> FilterTuning | None:
     """Tune filter `name` on the `train` manoeuvres (id -> cleaned frame), choose on `val`.
 
     The study lives in `settings.storage`, or (None) in the journal file `study`; the skopt
     backend logs next to it. The study is named by what its evaluations depend on, so a rerun
     resumes it and other settings or data start a fresh one. A `worker` evaluates until the
-    study holds its budget and returns None (the run that writes the outputs chooses)."""
+    study holds its budget and returns None (the run that writes the outputs chooses).
+    `tracker` sees every evaluation this process runs, while it runs."""
     start = time.perf_counter()
     kind = kind_of(name)
     noise = sensor_noise(train.values(), settings.noise.cutoff_hz, settings.noise.numtaps)
@@ -411,7 +414,9 @@ def tune_filter(
         warnings.simplefilter("ignore")  # optuna's experimental/greenlet notices, once per ask
         if settings.backend == "skopt":
             log_path = Path(study).with_name(f"{name_of_study}.skopt.jsonl")
-            result = skopt_tsbo(objective, space, bo, log_path, each)
+            result = skopt_tsbo(
+                objective, space, bo, log_path, each, tracker=tracker, study_name=name_of_study
+            )
         else:
             storage = make_storage(
                 settings.storage,
@@ -419,7 +424,7 @@ def tune_filter(
                 heartbeat_interval=int(settings.heartbeat_interval_s),
                 grace_period=int(settings.grace_period_s),
             )
-            result = tsbo(objective, space, bo, storage, name_of_study, each)
+            result = tsbo(objective, space, bo, storage, name_of_study, each, tracker=tracker)
     progress.close()
     bo_s = time.perf_counter() - t_bo
     log.info(
