@@ -251,6 +251,127 @@ stages:
       - studies/hybrid/${item.estimator}:
           persist: true
 
+  # the deployable protocol (pipeline/tuning/causal.py): each network's champion configuration
+  # retrained on causally low-passed inputs, then each hybrid's chosen candidate on those
+  causal_network:
+    matrix:
+      estimator: [ffnn, ffnn_tyre, rnn, rnn_tyre]
+    cmd: >-
+      ops/python -m stages.causal ${item.estimator} --clean data/clean --split data/split.json
+      --models models --search-report reports/search/${item.estimator}.json
+      --model models/causal/networks/${item.estimator}
+      --report reports/causal/${item.estimator}.json
+    deps:
+      - data/clean
+      - data/split.json
+      - models/networks/${item.estimator}
+      - reports/search/${item.estimator}.json
+      - pipeline/estimators
+      - pipeline/io/canonical.py
+      - pipeline/kpi.py
+      - pipeline/schema.py
+      - pipeline/scoring.py
+      - pipeline/settings.py
+      - pipeline/signal.py
+      - pipeline/tracking.py
+      - pipeline/tuning
+      - pipeline/vehicle.py
+      - stages/causal.py
+      - stages/common.py
+    params:
+      - seed
+      - filter
+      - search
+      - causal
+    outs:
+      - models/causal/networks/${item.estimator}
+      - reports/causal/${item.estimator}.json:
+          cache: false
+
+  causal_hybrid:
+    matrix:
+      estimator: [hybrid, hybrid_tyre]
+    cmd: >-
+      ops/python -m stages.causal ${item.estimator} --clean data/clean --split data/split.json
+      --models models --hybrid-report reports/hybrid/${item.estimator}.json
+      --causal-networks models/causal/networks
+      --model models/causal/hybrids/${item.estimator}
+      --report reports/causal/${item.estimator}.json
+    deps:
+      - data/clean
+      - data/split.json
+      - models/filters
+      - models/hybrids/${item.estimator}
+      - reports/hybrid/${item.estimator}.json
+      - models/causal/networks/ffnn
+      - models/causal/networks/ffnn_tyre
+      - models/causal/networks/rnn
+      - models/causal/networks/rnn_tyre
+      - pipeline/estimators
+      - pipeline/io/canonical.py
+      - pipeline/kpi.py
+      - pipeline/schema.py
+      - pipeline/scoring.py
+      - pipeline/settings.py
+      - pipeline/signal.py
+      - pipeline/tracking.py
+      - pipeline/tuning
+      - pipeline/vehicle.py
+      - stages/causal.py
+      - stages/common.py
+    params:
+      - seed
+      - filter
+      - search
+      - causal
+    outs:
+      - models/causal/hybrids/${item.estimator}
+      - reports/causal/${item.estimator}.json:
+          cache: false
+
+  evaluate_causal:
+    cmd: >-
+      ops/python -m stages.evaluate_causal --data data/clean --split data/split.json
+      --models models --causal models/causal --zero-phase reports/per_manoeuvre.csv
+      --out reports/causal_eval
+    deps:
+      - data/clean
+      - data/split.json
+      - models/filters
+      - models/causal/networks
+      - models/causal/hybrids
+      - reports/per_manoeuvre.csv
+      - pipeline/estimators
+      - pipeline/evaluate.py
+      - pipeline/io/canonical.py
+      - pipeline/kpi.py
+      - pipeline/reporting
+      - pipeline/robust.py
+      - pipeline/schema.py
+      - pipeline/scoring.py
+      - pipeline/settings.py
+      - pipeline/signal.py
+      - pipeline/tracking.py
+      - pipeline/tuning
+      - pipeline/vehicle.py
+      - stages/common.py
+      - stages/evaluate_causal.py
+    params:
+      - seed
+      - evaluate
+      - filter
+      - causal
+    outs:
+      - reports/causal_eval/kpi_tables.md:
+          cache: false
+      - reports/causal_eval/findings.md:
+          cache: false
+      - reports/causal_eval/protocol.json:
+          cache: false
+    metrics:
+      - reports/causal_eval/metrics.json:
+          cache: false
+
   evaluate:
     cmd: ops/python -m stages.evaluate --data data/clean --split data/split.json --models models --reports reports
     deps:

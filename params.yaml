@@ -194,6 +194,12 @@ hybrid:               # the hybrid estimators (pipeline/tuning/hybrid.py, pipeli
       # pseudo-measurement std = scale * the network's std; 0.1 bound the first tuning
       pseudo_beta_scale: [0.01, 10.0]
 
+causal:               # the deployable protocol (pipeline/tuning/causal.py, stages causal_*)
+  # seeds of each champion configuration retrained on causally low-passed inputs (the best
+  # on val shipped); 1 keeps the default run's budget: the zero-phase seeds' spread
+  # (reports/seeds.json) says how much of a causal/zero-phase difference is seed noise
+  seeds: 1
+
 evaluate:
   estimators: [ekf, ekf_tyre, ukf, ukf_tyre, ffnn, ffnn_tyre, rnn, rnn_tyre, hybrid, hybrid_tyre]
   ay_nl: 4.0                  # m/s^2, the non-linear region (paper section 4.2)

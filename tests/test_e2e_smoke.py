@@ -77,7 +77,7 @@ def _experiment_on_s3(root: Path, s3: S3) -> None:
 def project(tmp_path_factory, s3) -> Path:
     root = scratch_project(tmp_path_factory.mktemp("project"))
     _experiment_on_s3(root, s3)
-    _run(["bash", "ops/retrain.sh"], root, timeout=560, extra_env=_retrain_env(s3, "retrain/test"))
+    _run(["bash", "ops/retrain.sh"], root, timeout=900, extra_env=_retrain_env(s3, "retrain/test"))
     return root
 
 
@@ -197,6 +197,27 @@ def test_every_estimator_is_trained_and_scored(project):
     choice = json.loads((project / "models/hybrids/hybrid/hybrid.json").read_text())["choice"]
     assert choice in ("ukf_informed_network", "network_informed_ukf")
     assert (project / "models/vehicle.json").exists()
+
+
+@pytest.mark.slow
+def test_the_causal_protocol_rebuilds_networks_and_hybrids_and_keeps_the_filters(project):
+    zero_phase = json.loads((project / "reports/metrics.json").read_text())
+    causal = json.loads((project / "reports/causal_eval/metrics.json").read_text())
+    assert set(causal) == set(zero_phase)
+    protocol = json.loads((project / "reports/causal_eval/protocol.json").read_text())
+    assert set(protocol["filters_unchanged"]) == {"ekf", "ekf_tyre", "ukf", "ukf_tyre"}
+    for name in protocol["filters_unchanged"]:  # the same estimators on the same manoeuvres
+        assert causal[name] == pytest.approx(zero_phase[name], rel=1e-12), name
+    rebuilt = {r["estimator"] for r in protocol["changes"]}
+    assert rebuilt == set(zero_phase) - set(protocol["filters_unchanged"])
+    for row in protocol["changes"]:
+        assert row["causal_deg"] == pytest.approx(causal[row["estimator"]][row["kpi"]])
+    for name in ("rnn", "hybrid_tyre"):
+        report = json.loads((project / f"reports/causal/{name}.json").read_text())
+        assert report["protocol"] == "causal"
+    assert (
+        "causal against zero-phase" in (project / "reports/causal_eval/kpi_tables.md").read_text()
+    )
 
 
 @pytest.mark.slow

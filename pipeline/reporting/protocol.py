@@ -1,0 +1,109 @@
+"""What the deployable (causal) protocol changes: each network and hybrid retrained on causally
+low-passed inputs against the same estimator under the paper's zero-phase protocol, paired
+over the same test manoeuvres, with the verdict words of the paper's claims. The filters
+read the cleaned log and are causal under both protocols: they are the same estimator."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import pandas as pd
+
+from pipeline import kpi
+from pipeline.kpi import KPIS, Contrast, KpiSummary
+from pipeline.reporting.claims import Claim, verdict
+
+CAUSAL = "@causal"
+
+
+def protocol_contrasts(names: Sequence[str]) -> list[Contrast]:
+    """`<name>@causal vs <name>` for every name: negative diff is the causal one better."""
+    return [Contrast(f"{n}{CAUSAL} vs {n}", (f"{n}{CAUSAL}",), (n,)) for n in names]
+
+
+def protocol_summary(
+    zero_phase: pd.DataFrame,
+    causal: pd.DataFrame,
+    names: Sequence[str],
+    n_resamples: int,
+    confidence: float,
+    seed: int,
+    power: float,
+) -> KpiSummary:
+    """The paired bootstrap of causal against zero-phase for `names`, from both protocols'
+    per-manoeuvre tables on the same manoeuvres (evaluate's per_manoeuvre.csv schema)."""
+    rows_zp = zero_phase[zero_phase["estimator"].isin(names)]
+    rows_c = causal[causal["estimator"].isin(names)].assign(
+        estimator=lambda t: t["estimator"] + CAUSAL
+    )
+    common = sorted(set(rows_zp["manoeuvre_id"]) & set(rows_c["manoeuvre_id"]))
+    table = pd.concat([rows_zp, rows_c], ignore_index=True)
+    table = table[table["manoeuvre_id"].isin(common)]
+    return kpi.summarise(
+        table,
+        protocol_contrasts(names),
+        [],
+        n_resamples=n_resamples,
+        confidence=confidence,
+        seed=seed,
+        power=power,
+    )
+
+
+def protocol_rows(summary: KpiSummary, names: Sequence[str], margin_pct: float) -> list[dict]:
+    """Per estimator and KPI: zero-phase and causal means (deg), the change in % of the
+    zero-phase value with its interval, and the verdict on "the causal protocol costs
+    accuracy" (holds: causal worse; reversed: causal better; equivalent within the margin)."""
+    out = []
+    for name in names:
+        entry = summary.contrasts.get(f"{name}{CAUSAL} vs {name}")
+        if entry is None:
+            continue
+        for k in KPIS:
+            pct = entry["mean"][k]["improvement_pct"]
+            # improvement_pct > 0: causal better; the claim "causal is worse" wants < 0
+            claim = Claim(f"{name}: causal costs accuracy", "", (k,), "worse")
+            out.append(
+                {
+                    "estimator": name,
+                    "kpi": k,
+                    "zero_phase_deg": summary.aggregates[name]["mean"][k].value,
+                    "causal_deg": summary.aggregates[f"{name}{CAUSAL}"]["mean"][k].value,
+                    "change_pct": -pct["value"],
+                    "change_pct_lo": -pct["hi"],
+                    "change_pct_hi": -pct["lo"],
+                    "verdict": verdict(claim, pct, margin_pct),
+                }
+            )
+    return out
+
+
+def protocol_markdown(
+    rows: Sequence[Mapping[str, Any]],
+    group_delay_s: float,
+    n_manoeuvres: int,
+    filters: Sequence[str],
+) -> str:
+    """The table "zero-phase vs causal" and what it says, for kpi_tables.md of the causal run."""
+    lines = [
+        "## The deployable protocol: causal against zero-phase input filtering",
+        "",
+        f"The same {n_manoeuvres} test manoeuvres. The networks (and the hybrids' networks) "
+        f"retrained with their search's champion configuration on inputs low-passed causally "
+        f"(the same FIR forward only, group delay {group_delay_s * 1000:.0f} ms); "
+        f"{', '.join(filters) or 'the filters'} read the cleaned log under both protocols "
+        "and are the same estimators. Change = (causal - zero-phase) / zero-phase, mean over "
+        "manoeuvres, 95 % paired bootstrap interval; verdict on 'the causal protocol costs "
+        "accuracy' (holds: worse; reversed: better; equivalent: within the margin).",
+        "",
+        "| Estimator | KPI | zero-phase [deg] | causal [deg] | change [%] | verdict |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['estimator']} | {r['kpi']} | {r['zero_phase_deg']:.3f} | {r['causal_deg']:.3f} "
+            f"| {r['change_pct']:+.1f} [{r['change_pct_lo']:+.1f}, {r['change_pct_hi']:+.1f}] "
+            f"| {r['verdict']} |"
+        )
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,146 @@
+"""causal@<estimator>: a network (ffnn, ffnn_tyre, rnn, rnn_tyre) or hybrid (hybrid,
+hybrid_tyre) rebuilt for the deployable protocol: the champion configuration of its search
+retrained with `causal.seeds` seeds on the train ids of the cleaned data low-passed causally,
+the best on val shipped and its std recalibrated on val (pipeline.tuning.causal says how and
+what a hybrid keeps). The test set is never read. Writes the causal estimator (--model, a
+folder evaluate reads beside the zero-phase models) and its report (--report).
+
+    python -m stages.causal rnn [--clean data/clean ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+from pathlib import Path
+
+from pipeline import tracking
+from pipeline.estimators.catalogue import NOT_APPLICABLE_FILE, NotApplicableError
+from pipeline.estimators.hybrids import COMBINATIONS, UKFInformedNetwork, save_hybrid
+from pipeline.estimators.networks import VARIANTS, load_network, save_network
+from pipeline.estimators.registry import load_estimator
+from pipeline.io.canonical import read_dataset, read_split
+from pipeline.settings import from_params
+from pipeline.signal import LowPass
+from pipeline.tuning.causal import (
+    causal_frames,
+    causal_hybrid,
+    causal_lowpass,
+    retrain_causal,
+    ukf_informed_frames,
+)
+from pipeline.tuning.search import SearchSettings
+from stages.common import PARAMS_FILE, load_params, run_stage, seed_of, setup_logging, write_json
+
+PATHS = {
+    "clean": "data/clean",
+    "split": "data/split.json",
+    "models": "models",  # the zero-phase estimators: what the causal one is rebuilt from
+    "search-report": "reports/search/{estimator}.json",
+    "hybrid-report": "reports/hybrid/{estimator}.json",
+    "causal-networks": "models/causal/networks",  # a network-informed UKF's pseudo network
+    "model": "models/causal/{kind}/{estimator}",
+    "report": "reports/causal/{estimator}.json",
+}
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("estimator", choices=sorted([*VARIANTS, *COMBINATIONS]))
+    for option, default in PATHS.items():
+        parser.add_argument(f"--{option}", default=default)
+    parser.add_argument("--params", type=Path, default=PARAMS_FILE)
+    args = parser.parse_args(argv)
+    kind = "hybrids" if args.estimator in COMBINATIONS else "networks"
+    for option in PATHS:
+        key = option.replace("-", "_")
+        value = str(getattr(args, key)).format(estimator=args.estimator, kind=kind)
+        setattr(args, key, Path(value))
+    return args
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    name = args.estimator
+    log = setup_logging(f"causal@{name}")
+    params = load_params(args.params)
+    search = from_params(SearchSettings, params.get("search"), "search")
+    lowpass = causal_lowpass(from_params(LowPass, params.get("filter"), "filter"))
+    seeds = int((params.get("causal") or {}).get("seeds", 1))
+    seed = seed_of(params)
+
+    try:
+        zero_phase = load_estimator(name, args.models)
+    except NotApplicableError as err:  # a tyre variant on data without wheel forces
+        return _not_applicable(name, str(err), args, log)
+
+    split = read_split(args.split)
+    clean = {k: read_dataset(args.clean, split[k]) for k in ("train", "val")}
+    hybrid = name in COMBINATIONS
+    if hybrid and not isinstance(zero_phase, UKFInformedNetwork):
+        pseudo = zero_phase.network.spec.name
+        network = load_network(args.causal_networks / pseudo)
+        estimator = causal_hybrid(zero_phase, network)
+        report = {
+            "estimator": name,
+            "protocol": "causal",
+            "candidate": zero_phase.candidate,
+            "pseudo_network": pseudo,
+            "fusion": "the zero-phase hybrid's tuned noise and std calibration (not re-tuned)",
+        }
+        metrics: dict[str, float] = {}
+    else:
+        if hybrid:
+            best = json.loads(args.hybrid_report.read_text())["ukf_informed_network"]["params"]
+            train, val = (
+                ukf_informed_frames(
+                    [m.data for m in clean[k]],
+                    zero_phase,
+                    lowpass,
+                    [m.manoeuvre_id for m in clean[k]],
+                )
+                for k in ("train", "val")
+            )
+        else:
+            best = json.loads(args.search_report.read_text())["best"]["params"]
+            train, val = (
+                causal_frames([m.data for m in clean[k]], lowpass) for k in ("train", "val")
+            )
+        retrained = retrain_causal(name, best, train, val, lowpass, search, seed, seeds)
+        network = retrained.network
+        estimator = causal_hybrid(zero_phase, network) if hybrid else network
+        report = retrained.report()
+        metrics = retrained.metrics()
+
+    if args.model.exists():
+        shutil.rmtree(args.model)
+    if hybrid:
+        save_hybrid(name, {estimator.candidate: estimator}, estimator.candidate, args.model, report)
+    else:
+        save_network(network, args.model)
+    write_json(args.report, report)
+    run_params = {"estimator": name, "seed": seed, "seeds": seeds, "filter": lowpass.to_dict()}
+    with tracking.stage_run("causal", run_params, [args.split, args.clean], estimator=name):
+        tracking.set_tag("protocol", "causal")
+        if metrics:
+            tracking.log_metrics(metrics)
+        tracking.log_artifact(args.report, "report")
+    log.info("%s: causal %s -> %s", name, "hybrid" if hybrid else "network", args.model)
+    return 0
+
+
+def _not_applicable(name: str, reason: str, args: argparse.Namespace, log) -> int:
+    log.warning("%s: %s", name, reason)
+    blob = json.dumps({"estimator": name, "not_applicable": reason}, indent=2) + "\n"
+    if args.model.exists():
+        shutil.rmtree(args.model)
+    args.model.mkdir(parents=True)
+    (args.model / NOT_APPLICABLE_FILE).write_text(blob)
+    args.report.parent.mkdir(parents=True, exist_ok=True)
+    args.report.write_text(blob)
+    return 0
+
+
+if __name__ == "__main__":
+    run_stage(main)
