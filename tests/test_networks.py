@@ -6,6 +6,7 @@ import dataclasses
 import json
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -402,3 +403,34 @@ def test_fast_dropout_keeps_one_minus_p_scaled_and_is_off_in_eval() -> None:
     torch.manual_seed(0)
     assert torch.equal(layer(x), out)  # seeded: deterministic
     assert torch.equal(layer.eval()(x), x)
+
+
+@pytest.mark.parametrize(
+    ("name", "mode"), [("ffnn", "window"), ("rnn_tyre", "sequence"), ("rnn", "window")]
+)
+def test_an_antisymmetric_network_exports_with_a_dynamic_batch(
+    frames: list[pd.DataFrame], name: str, mode: str
+) -> None:
+    """torch.export with a symbolic batch (what MLflow's log_model does): the halves f(z) and
+    f(Sz) are split at the input's own batch size, not at the example's (issue 14 found the
+    export specialised to the example's 64 rows)."""
+    spec = dataclasses.replace(
+        nets.paper_spec(name), antisymmetric=True, lstm_mode=mode, hidden=[16, 8]
+    )
+    spec = dataclasses.replace(training.fit_spec(spec, frames[:7]), y_mean=0.013)
+    torch.manual_seed(3)
+    module = nets.build_module(spec).eval()
+    shape = (spec.window if spec.kind == "lstm" else None, len(spec.inputs))
+    example = torch.rand(64, *(s for s in shape if s is not None))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # nn.LSTM's flat weights notice
+        exported = torch.export.export(
+            module, (example,), dynamic_shapes=({0: torch.export.Dim("batch")},)
+        ).module()
+    for rows in (1, 7, 200):
+        z = torch.rand(rows, *example.shape[1:])
+        out, out_mirror = exported(z), exported(module.mirror(z))
+        torch.testing.assert_close(out, module(z), rtol=1e-5, atol=1e-6)
+        # odd in beta: o(Sz) + y_mean / y_std == -(o(z) + y_mean / y_std)
+        torch.testing.assert_close(out_mirror + module.y_shift, -(out + module.y_shift))
+        assert out.shape == (rows,) and float((out + module.y_shift).abs().min()) > 0

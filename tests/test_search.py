@@ -261,9 +261,6 @@ def small_search(**overrides) -> dict:
     section = repo_section("search", **overrides)
     default = section["budgets"]["default"]
     small = {"timeout_s": None, "min_epochs": 1, "final_max_epochs": 2, "seeds": 2}
-    # without the mirror prior: torch.export (the MLflow model) specialises networks.
-    # Antisymmetric to the example's batch size (a guard 'z.size()[0] == 64'), see i14
-    small["antisymmetric"] = [False]
     default["ffnn"].update(n_trials=2, max_epochs=2, epoch_samples=500, **small)
     default["lstm"].update(n_trials=1, max_epochs=1, epoch_samples=200, **small)
     return section

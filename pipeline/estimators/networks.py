@@ -337,13 +337,13 @@ class Antisymmetric(nn.Module):
         return (0.5 * (both[:, 0] - both[:, 1])).reshape(-1, *out.shape[1:]) - self.y_shift
 
     def forward(self, z: torch.Tensor) -> torch.Tensor:
-        return self._odd(self.inner(torch.cat([z, self.mirror(z)])), len(z))
+        return self._odd(self.inner(torch.cat([z, self.mirror(z)])), z.shape[0])
 
     def sequence(
         self, z: torch.Tensor, state: LSTMState | None = None
     ) -> tuple[torch.Tensor, LSTMState]:
         out, state = self.inner.sequence(torch.cat([z, self.mirror(z)]), state)
-        return self._odd(out, len(z)), state
+        return self._odd(out, z.shape[0]), state
 
 
 # --------------------------------------------------------------------------------------------
