@@ -134,7 +134,8 @@ search:               # Bayesian hyper-parameter search of the networks (pipelin
   # part of the study's identity: it acts on the best network after the search.
   uncertainty: {passes_ffnn: 50, passes_lstm: 20, stride: 10, seed: 0}
   # per network kind: the trials (at most n_trials, stopped after timeout_s of wall-clock:
-  # the same for both kinds is the fair comparison; null: n_trials alone), Hyperband's epochs
+  # the same for both kinds is the fair comparison; a deadline that also stops the trial
+  # running then, at its next optimiser step; null: n_trials alone), Hyperband's epochs
   # (min_epochs, x reduction_factor per rung, up to max_epochs), random training windows per
   # epoch (null: all), every val_stride-th validation sample in the per-epoch loss,
   # early-stopping patience (null: the paper's, 20 FFNN / 4 LSTM), the sampler's random
@@ -142,7 +143,13 @@ search:               # Bayesian hyper-parameter search of the networks (pipelin
   # stopping, at most final_max_epochs and final_max_s seconds each) with `seeds` seeds, the
   # best on val shipped.
   # lstm_modes / antisymmetric: what the search may choose (null: window and sequence, with
-  # and without the mirror prior; the paper's budget keeps the paper's: [window], [false])
+  # and without the mirror prior; the paper's budget keeps the paper's: [window], [false]);
+  # paper_lstm_mode: the mode of the enqueued paper LSTM trial (null: window): sequence where
+  # the budget is seconds, since a window trial costs ~16x per target and ate the whole
+  # 45-s budget alone (issue 14); the paper's budget trains it the paper's way.
+  # pruner: hyperband | asha (Hyperband's first bracket alone: every trial may stop after
+  # min_epochs; for budgets of seconds, where Hyperband's later brackets' first trials would
+  # each run max_epochs)
   budgets:
     # <= 8 min for the four searches, seeds included, on a 2-core CPU with the
     # 216-manoeuvre dataset (~540k training samples)
@@ -150,32 +157,38 @@ search:               # Bayesian hyper-parameter search of the networks (pipelin
       ffnn: {n_trials: 60, timeout_s: 45, max_epochs: 9, min_epochs: 1, reduction_factor: 3,
              epoch_samples: 50000, val_stride: 8, patience: 4, n_startup_trials: 8,
              final_max_epochs: 40, final_max_s: 20, seeds: 3,
-             lstm_modes: null, antisymmetric: null}
+             lstm_modes: null, antisymmetric: null,
+             paper_lstm_mode: null, pruner: asha}
       lstm: {n_trials: 60, timeout_s: 45, max_epochs: 9, min_epochs: 1, reduction_factor: 3,
              epoch_samples: 10000, val_stride: 40, patience: 3, n_startup_trials: 8,
              final_max_epochs: 40, final_max_s: 20, seeds: 3,
-             lstm_modes: null, antisymmetric: null}
+             lstm_modes: null, antisymmetric: null,
+             paper_lstm_mode: sequence, pruner: asha}
     # the end-to-end smoke test (profiles/tiny.yaml sets search.budget: tiny)
     tiny:
       ffnn: {n_trials: 2, timeout_s: null, max_epochs: 2, min_epochs: 1, reduction_factor: 3,
              epoch_samples: 5000, val_stride: 10, patience: null, n_startup_trials: 1,
              final_max_epochs: 2, final_max_s: null, seeds: 2,
-             lstm_modes: null, antisymmetric: null}
+             lstm_modes: null, antisymmetric: null,
+             paper_lstm_mode: null, pruner: hyperband}
       lstm: {n_trials: 1, timeout_s: null, max_epochs: 1, min_epochs: 1, reduction_factor: 3,
              epoch_samples: 2000, val_stride: 20, patience: null, n_startup_trials: 1,
              final_max_epochs: 1, final_max_s: null, seeds: 2,
-             lstm_modes: null, antisymmetric: null}
+             lstm_modes: null, antisymmetric: null,
+             paper_lstm_mode: sequence, pruner: hyperband}
     # the paper's training (every window, every epoch, patience-driven stop) with a real
     # search: hours on a CPU, minutes per trial on a GPU
     paper:
       ffnn: {n_trials: 60, timeout_s: null, max_epochs: 400, min_epochs: 20, reduction_factor: 3,
              epoch_samples: null, val_stride: 1, patience: null, n_startup_trials: 10,
              final_max_epochs: 400, final_max_s: null, seeds: 3,
-             lstm_modes: [window], antisymmetric: [false]}
+             lstm_modes: [window], antisymmetric: [false],
+             paper_lstm_mode: null, pruner: hyperband}
       lstm: {n_trials: 40, timeout_s: null, max_epochs: 100, min_epochs: 5, reduction_factor: 3,
              epoch_samples: null, val_stride: 1, patience: null, n_startup_trials: 10,
              final_max_epochs: 100, final_max_s: null, seeds: 3,
-             lstm_modes: [window], antisymmetric: [false]}
+             lstm_modes: [window], antisymmetric: [false],
+             paper_lstm_mode: window, pruner: hyperband}
 
 hybrid:               # the hybrid estimators (pipeline/tuning/hybrid.py, pipeline/estimators/hybrids.py)
   # the UKF-informed network is searched with the search section's settings and budget

@@ -434,3 +434,26 @@ def test_an_antisymmetric_network_exports_with_a_dynamic_batch(
         # odd in beta: o(Sz) + y_mean / y_std == -(o(z) + y_mean / y_std)
         torch.testing.assert_close(out_mirror + module.y_shift, -(out + module.y_shift))
         assert out.shape == (rows,) and float((out + module.y_shift).abs().min()) > 0
+
+
+def test_sequence_validation_in_pieces_approximates_the_whole_manoeuvres(
+    frames: list[pd.DataFrame],
+) -> None:
+    """The search's cheaper sequence validation (SampleSet.pieces): every row is written once,
+    each manoeuvre's first piece exactly as the whole run, the others within the state's
+    memory of `burn_in` rows."""
+    spec = training.fit_spec(nets.paper_spec("rnn"), frames[:7])
+    assert spec.is_sequence
+    val = training.build_samples(frames[7:], spec)
+    torch.manual_seed(1)
+    module = nets.build_module(spec).eval()
+    whole = training.sequence_outputs(module, val)
+    pieces = val.pieces(length=90, burn_in=60)
+    assert pieces.segments.shape[1] == 3 and len(pieces.segments) == 3 * 5  # 400 rows each
+    cut = training.sequence_outputs(module, pieces)
+    first, end = val.segments[0].tolist()
+    torch.testing.assert_close(cut[first : first + 90], whole[first : first + 90])
+    torch.testing.assert_close(cut[val.ends], whole[val.ends], rtol=0, atol=1e-3)
+    assert training.evaluate_loss(module, pieces, sequence=True) == pytest.approx(
+        training.evaluate_loss(module, val, sequence=True), rel=1e-3
+    )

@@ -3,10 +3,13 @@ after kill -9, determinism, and the search stage with its MLflow runs and output
 
 from __future__ import annotations
 
+import contextlib
 import json
 import subprocess
 import sys
 import textwrap
+import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -97,9 +100,31 @@ def test_the_paper_configuration_is_the_first_trial(frames, tmp_path: Path) -> N
     assert search.paper_params("rnn")["window"] == 20
 
 
-def test_the_lstm_space_holds_both_modes_and_the_mirror_prior(frames) -> None:
-    from dataclasses import replace
+def test_the_paper_lstm_trial_trains_in_the_budgets_mode(frames, tmp_path: Path) -> None:
+    """The default budget enqueues the paper's LSTM in sequence mode (its window mode costs
+    ~16x per target and alone ate the 45-s budget, issue 14); the paper's keeps window."""
+    seq = budget(n_trials=1, max_epochs=1, epoch_samples=300, val_stride=3)
+    seq = search.SearchBudget(**{**vars(seq), "paper_lstm_mode": "sequence"})
+    result = _run(frames, tmp_path, "rnn", seq)
+    first = result.trials[0]
+    assert first["paper"] and first["params"] == search.paper_params("rnn", "sequence")
+    assert first["params"]["lstm_mode"] == "sequence" and "window" not in first["params"]
+    folder = search.download_network(
+        search.make_artifact_store(None, tmp_path / "studies" / "artifacts"),
+        result.best_artifacts,
+        tmp_path / "best",
+    )
+    spec = nets.load_network(folder).spec
+    assert spec.is_sequence and spec.hidden == list(nets.PAPER_HIDDEN["rnn"])
+    assert spec.training["lr"] == 5e-4 and spec.training["batch_size"] == 1024
+    repo = yaml.safe_load((REPO / "params.yaml").read_text())["search"]["budgets"]
+    assert repo["default"]["lstm"]["paper_lstm_mode"] == "sequence"
+    assert repo["paper"]["lstm"]["paper_lstm_mode"] == "window"
+    with pytest.raises(ValueError, match="paper_lstm_mode"):
+        search.SearchBudget(**{**vars(seq), "paper_lstm_mode": "chunks"})
 
+
+def test_the_lstm_space_holds_both_modes_and_the_mirror_prior(frames) -> None:
     space = search.default_space("rnn")
     assert space.lstm_modes == ("sequence", "window") and space.antisymmetric == (False, True)
     fixed = {"n_layers": 1, "units_l0": 16, "dropout": 0.1, "lr": 1e-3, "antisymmetric": True}
@@ -130,6 +155,11 @@ def test_the_lstm_space_holds_both_modes_and_the_mirror_prior(frames) -> None:
     assert narrow.lstm_modes == ("window",) and narrow.antisymmetric == (False,)
     with pytest.raises(ValueError, match="excludes the paper"):
         search.check_space("rnn", search.default_space("rnn", replace(b, lstm_modes=["sequence"])))
+    # a sequence-mode paper trial needs the sequence mode, not the window one
+    sequence_only = search.default_space("rnn", replace(b, lstm_modes=["sequence"]))
+    search.check_space("rnn", sequence_only, "sequence")
+    with pytest.raises(ValueError, match="excludes the paper"):
+        search.check_space("rnn", narrow, "sequence")
 
 
 def test_a_space_without_the_paper_configuration_is_refused() -> None:
@@ -209,7 +239,8 @@ def test_a_killed_search_resumes_and_retries_the_interrupted_trial(frames, tmp_p
     assert sum(s in ("COMPLETE", "PRUNED") for s in states) == TINY.n_trials
 
 
-def test_hyperband_stops_trials_at_its_rungs(frames, tmp_path) -> None:
+@pytest.mark.parametrize("pruner", search.PRUNERS)
+def test_hyperband_stops_trials_at_its_rungs(frames, tmp_path, pruner: str) -> None:
     pruning = budget(
         n_trials=10,
         max_epochs=4,
@@ -218,7 +249,10 @@ def test_hyperband_stops_trials_at_its_rungs(frames, tmp_path) -> None:
         epoch_samples=300,
         val_stride=2,
         n_startup_trials=10,
+        pruner=pruner,
     )
+    expected = {"hyperband": "HyperbandPruner", "asha": "SuccessiveHalvingPruner"}[pruner]
+    assert type(search.make_pruner(pruning)).__name__ == expected
     result = _run(frames, tmp_path, budget=pruning, seed=3)
     pruned = [t for t in result.trials if t["state"] == "PRUNED"]
     assert pruned, [t["state"] for t in result.trials]
@@ -239,10 +273,65 @@ def test_hyperband_stops_trials_at_its_rungs(frames, tmp_path) -> None:
 
 
 def test_the_timeout_ends_the_trials_before_n_trials(frames, tmp_path) -> None:
-    timed = budget(n_trials=50, max_epochs=1, epoch_samples=300, timeout_s=1e-3)
+    timed = budget(n_trials=50, max_epochs=5, epoch_samples=300, timeout_s=1e-3)
     result = _run(frames, tmp_path, budget=timed)
-    # optimize checks the clock between trials: the first one runs, then the time is up
+    # the deadline stops the first trial after its first epoch (of one step), not at
+    # max_epochs; with no finished trial in the study it finishes with that network, so
+    # that there is a best trial
     assert result.timed_out and len(result.trials) == 1
+    (first,) = result.trials
+    assert first["state"] == "COMPLETE" and first["stopped_at_deadline"]
+    assert first["model_artifacts"] and first["epochs"] == 1
+
+
+class SlowSecondTrial(search.NullTracker):
+    """Makes trial 1's first epoch last `seconds` longer (a slow configuration)."""
+
+    def __init__(self, seconds: float) -> None:
+        self.seconds = seconds
+        self.number: int | None = None
+
+    @contextlib.contextmanager
+    def trial(self, number, params):
+        self.number = number
+        yield
+
+    def epoch(self, epoch, train_loss, val_loss):
+        if self.number == 1 and epoch == 0:
+            time.sleep(self.seconds)
+
+
+def test_a_trial_running_at_the_deadline_is_stopped_and_pruned(frames, tmp_path) -> None:
+    """optimize(timeout=) only stops new trials; the deadline also stops the running one, at
+    its next step, so the trials' wall-clock is timeout_s plus one step and one validation."""
+    # one rung at the last epoch: Hyperband prunes nothing, only the deadline stops a trial
+    timed = budget(n_trials=50, max_epochs=3, min_epochs=3, epoch_samples=300, timeout_s=3.0)
+    # trial 1 starts after the deadline was set, so its epoch 0 ends past it
+    result = _run(frames, tmp_path, budget=timed, tracker=SlowSecondTrial(3.2))
+    assert result.timed_out and result.seconds < 3.2 + 3.0
+    states = [t["state"] for t in result.trials]
+    assert states[0] == "COMPLETE" and states[1] == "PRUNED" and len(states) == 2
+    slow = result.trials[1]
+    # pruned with the epoch it reported, no network kept (a finished trial exists)
+    assert slow["stopped_at_deadline"] and slow["epochs"] == 1
+    assert "model_artifacts" not in slow and result.best_number == 0
+
+
+def test_a_deadline_cuts_an_epoch_short_and_still_validates_it(frames) -> None:
+    spec = training.fit_spec(nets.paper_spec("ffnn"), frames[:6])
+    train = training.build_samples(frames[:6], spec)
+    val = training.build_samples(frames[6:], spec)
+    config = training.TrainConfig(batch_size=8, max_epochs=50, patience=50)
+    start = time.perf_counter()
+    result = training.train_network(spec, train, val, config, progress=False, deadline=start)
+    # one step of 8 samples, then the validation: a network whose loss is known
+    assert result.timed_out and result.epochs == 1 and result.samples_seen == 8
+    assert np.isfinite(result.best_val_loss) and result.best_epoch == 0
+    # max_seconds is the same limit, mid-epoch too
+    capped = training.train_network(
+        spec, train, val, replace(config, max_seconds=1e-9), progress=False
+    )
+    assert capped.timed_out and capped.samples_seen == 8
 
 
 def test_the_search_is_deterministic(frames, tmp_path) -> None:

@@ -49,7 +49,8 @@ class TrainConfig:
     max_epochs: int = 200
     epoch_samples: int | None = None  # random training windows drawn per epoch; None: all
     seed: int = 0
-    # stop after the epoch that ends past this much training time (a wall-clock budget)
+    # a wall-clock budget for the whole run: training stops at the first optimiser step past
+    # it, mid-epoch (an epoch of a slow configuration can take longer than the budget itself)
     max_seconds: float | None = None
 
     def __post_init__(self) -> None:
@@ -76,7 +77,8 @@ class SampleSet:
     max_window: int
     window: int = 1
     # (M, 2) first and end row of x of each manoeuvre's own samples (no padding): what the
-    # sequence mode runs through; kept by strided(), which only thins the scored samples
+    # sequence mode runs through; kept by strided(), which only thins the scored samples.
+    # (K, 3) after pieces(): (row the run starts from, first row written, end row)
     segments: torch.Tensor | None = None
 
     def __len__(self) -> int:
@@ -95,6 +97,21 @@ class SampleSet:
         return SampleSet(
             self.x, self.y[keep], self.ends[keep], self.max_window, self.window, self.segments
         )
+
+    def pieces(self, length: int, burn_in: int) -> SampleSet:
+        """The sequence mode's runs cut into pieces of `length` rows, each started `burn_in`
+        rows early from a zero state (the manoeuvre's first piece at its start), only its own
+        rows written: the steps run in sequence drop from the longest manoeuvre (8649 rows
+        in the simulated set) to length + burn_in, at the price of the state forgetting
+        everything older than burn_in rows (a cheaper, approximate validation loss)."""
+        if self.segments is None or self.segments.shape[1] != 2:
+            raise ValueError("pieces() needs a sample set's whole-manoeuvre segments")
+        rows = []
+        for first, end in self.segments.tolist():
+            for start in range(first, end, length):
+                rows.append((max(first, start - burn_in), start, min(end, start + length)))
+        table = torch.tensor(rows, dtype=torch.int64, device=self.segments.device)
+        return SampleSet(self.x, self.y, self.ends, self.max_window, self.window, table)
 
     def inputs(self, index: torch.Tensor) -> torch.Tensor:
         """(B, F) rows for window 1, else (B, window, F) windows, gathered in one indexing op."""
@@ -170,6 +187,8 @@ class TrainResult:
     seconds: float = 0.0
     samples_seen: int = 0
     stopped_early: bool = False
+    # the time limit (max_seconds or the deadline) ended the run before max_epochs or patience
+    timed_out: bool = False
 
     @property
     def samples_per_s(self) -> float:
@@ -188,15 +207,20 @@ def _sequence_rows(samples: SampleSet, segments: torch.Tensor) -> tuple[torch.Te
 
 @torch.inference_mode()
 def sequence_outputs(module: nn.Module, samples: SampleSet, per_call: int = 64) -> torch.Tensor:
-    """A sequence LSTM's output at every row of x, each manoeuvre run statefully from a zero
-    state as `predict` runs it (padding rows: 0)."""
+    """A sequence LSTM's output at every row of x, each manoeuvre (or piece, pieces()) run
+    statefully from a zero state as `predict` runs it (padding rows: 0)."""
     assert samples.segments is not None
+    segments = samples.segments
+    if segments.shape[1] == 2:  # whole manoeuvres: each run starts at its first row
+        segments = torch.cat([segments[:, :1], segments], dim=1)
     module.eval()
     out = torch.zeros(len(samples.x), device=samples.x.device)
-    for start in range(0, len(samples.segments), per_call):
-        rows, valid = _sequence_rows(samples, samples.segments[start : start + per_call])
+    for start in range(0, len(segments), per_call):
+        part = segments[start : start + per_call]
+        rows, valid = _sequence_rows(samples, part[:, [0, 2]])
         pred, _ = module.sequence(samples.x[rows])
-        out[rows[valid]] = pred[valid]
+        keep = valid & (rows >= part[:, 1:2])  # a piece's burn-in rows are not its own
+        out[rows[keep]] = pred[keep]
     return out
 
 
@@ -288,8 +312,10 @@ def _sequence_epoch(
     plan: ChunkPlan,
     per_epoch: int,
     optimiser: torch.optim.Optimizer,
+    stop_at: float = math.inf,
 ) -> tuple[float, int]:
-    """One epoch of truncated BPTT; returns the mean loss and the number of targets seen."""
+    """One epoch of truncated BPTT, cut short after the first step past `stop_at`
+    (time.perf_counter()); returns the mean loss and the number of targets seen."""
     module.train()
     device = train.x.device
     rows, mask, fresh = plan.rows.to(device), plan.mask.to(device), plan.fresh.to(device)
@@ -314,6 +340,8 @@ def _sequence_epoch(
         optimiser.step()
         running += float(loss.detach()) * n
         seen += n
+        if time.perf_counter() >= stop_at:
+            break
     return running / max(seen, 1), seen
 
 
@@ -333,8 +361,11 @@ def _window_epoch(
     batch_size: int,
     optimiser: torch.optim.Optimizer,
     loss_fn: nn.Module,
+    stop_at: float = math.inf,
 ) -> tuple[float, int]:
-    """One epoch over random samples (an FFNN's rows, a window LSTM's windows)."""
+    """One epoch over random samples (an FFNN's rows, a window LSTM's windows), cut short
+    after the first batch past `stop_at` (time.perf_counter()); returns the mean loss and the
+    number of samples seen."""
     module.train()
     device = train.y.device
     index = torch.randperm(len(train), generator=order)[:per_epoch].to(device)
@@ -342,7 +373,7 @@ def _window_epoch(
     # contiguous slice, not a two-level gather
     rows = train.x[train.ends[index]] if train.window == 1 else None
     targets = train.y[index]
-    running = 0.0
+    running, seen = 0.0, 0
     for start in range(0, per_epoch, batch_size):
         batch = index[start : start + batch_size]
         inputs = rows[start : start + batch_size] if rows is not None else train.inputs(batch)
@@ -351,7 +382,10 @@ def _window_epoch(
         loss.backward()
         optimiser.step()
         running += float(loss.detach()) * batch.numel()
-    return running / per_epoch, per_epoch
+        seen += batch.numel()
+        if time.perf_counter() >= stop_at:
+            break
+    return running / max(seen, 1), seen
 
 
 def train_network(
@@ -362,10 +396,18 @@ def train_network(
     on_epoch: EpochCallback | None = None,
     device: torch.device | str = "cpu",
     progress: bool = True,
+    deadline: float | None = None,
 ) -> TrainResult:
     """Train from a seeded Xavier initialisation with MSE; early stopping on the validation
     loss restores the best epoch's weights. `on_epoch(epoch, train_loss, val_loss)` may raise
-    (optuna.TrialPruned) to stop the run."""
+    (optuna.TrialPruned) to stop the run.
+
+    Time limits: `config.max_seconds` of training and `deadline` (a time.perf_counter()
+    value, e.g. a search's end) end the run at the first optimiser step past the earlier of
+    the two. That epoch is cut short but still validated, so the run always returns a network
+    whose loss is known (at least one step, one validation); `on_epoch` is not called for it,
+    since a partial epoch is not the resource a pruner compares trials at. `timed_out` says
+    the limit ended the run."""
     device = torch.device(device)
     torch.manual_seed(config.seed)  # initial weights and dropout masks
     module = build_module(spec).to(device)
@@ -388,6 +430,9 @@ def train_network(
     best_state = copy.deepcopy(module.state_dict())
     stale = 0
     start_time = time.perf_counter()
+    stop_at = math.inf if config.max_seconds is None else start_time + config.max_seconds
+    if deadline is not None:
+        stop_at = min(stop_at, deadline)
     bar = tqdm(
         total=config.max_epochs,
         desc=f"train {spec.name}",
@@ -399,12 +444,14 @@ def train_network(
             if sequence:
                 plan = plan_chunks(train.segments, spec.chunk_len, spec.warmup, lanes, order)
                 train_loss, seen = _sequence_epoch(
-                    module, train, y_rows, plan, per_epoch, optimiser
+                    module, train, y_rows, plan, per_epoch, optimiser, stop_at
                 )
             else:
                 train_loss, seen = _window_epoch(
-                    module, train, order, per_epoch, config.batch_size, optimiser, loss_fn
+                    module, train, order, per_epoch, config.batch_size, optimiser, loss_fn, stop_at
                 )
+            # cut short by the time limit: the epoch ends where the steps stopped
+            cut = time.perf_counter() >= stop_at and seen < per_epoch
             val_loss = evaluate_loss(module, val, sequence)
             result.samples_seen += seen
             result.train_loss.append(train_loss)
@@ -420,14 +467,17 @@ def train_network(
                 stale += 1
             bar.update(1)
             bar.set_postfix(train=f"{train_loss:.4f}", val=f"{val_loss:.4f}")
+            if cut:
+                result.timed_out = True
+                break
             if on_epoch is not None:
                 on_epoch(epoch, train_loss, val_loss)
             if stale >= config.patience:
                 result.stopped_early = True
                 break
-            if config.max_seconds is not None:
-                if time.perf_counter() - start_time >= config.max_seconds:
-                    break
+            if time.perf_counter() >= stop_at and epoch + 1 < config.max_epochs:
+                result.timed_out = True
+                break
     finally:
         bar.close()
         module.load_state_dict(best_state)

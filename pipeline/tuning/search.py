@@ -73,11 +73,17 @@ from pipeline.tuning.storage import study_name as make_study_name
 log = logging.getLogger(__name__)
 
 SAMPLERS = ("tpe", "gp")
+PRUNERS = ("hyperband", "asha")
 # the key of a searched network's spec.training that holds its validation KPIs (deg): what
 # the hybrids choose their pseudo-measurement network by
 VALIDATION_KPIS = "validation_kpis_deg"
 # the folder of a network's folder that holds every seed's network (NetworkSearch.save)
 SEEDS_DIR = "seeds"
+# a sequence LSTM's per-epoch validation with val_stride > 1 runs the manoeuvres in pieces of
+# this many samples, each from a zero state 2 s earlier (SampleSet.pieces): the longest
+# validation manoeuvre (86 s) made one validation ~70 % of a sequence trial's epoch
+VAL_PIECE = 1000
+VAL_BURN_IN = 200
 
 
 @dataclass(frozen=True)
@@ -86,7 +92,9 @@ class SearchBudget:
     windows per epoch; then the champion's training to convergence, with several seeds."""
 
     n_trials: int  # the most trials (finished or pruned)
-    timeout_s: float | None  # the trials' wall-clock (None: n_trials decides alone)
+    # the trials' wall-clock (None: n_trials decides alone); a hard deadline: a trial still
+    # training when it passes stops at its next optimiser step (run_search)
+    timeout_s: float | None
     max_epochs: int  # a trial's most epochs: Hyperband's largest resource
     min_epochs: int  # Hyperband's smallest resource: the first rung's epochs
     reduction_factor: int  # Hyperband: 1/reduction_factor of a rung goes on to the next
@@ -99,8 +107,22 @@ class SearchBudget:
     seeds: int  # the champion is trained this many times, seeds seed .. seed + seeds - 1
     lstm_modes: list[str] | None  # LSTM modes searched (None: both; the paper: window)
     antisymmetric: list[bool] | None  # the mirror prior searched (None: with and without)
+    # the LSTM mode of the enqueued paper trial (the paper's architecture and optimiser):
+    # "window" is the paper's own training, "sequence" the same network trained statefully,
+    # ~16x the targets per second (docs/networks.md); None: window; ignored by the FFNN
+    paper_lstm_mode: str | None = None
+    # hyperband: brackets that hedge against pruning at min_epochs; asha: its first bracket
+    # alone (make_pruner), for a budget too short to run each bracket's first trial in full
+    pruner: str = "hyperband"
 
     def __post_init__(self) -> None:
+        if self.pruner not in PRUNERS:
+            raise ValueError(f"invalid search budget: pruner '{self.pruner}' not in {PRUNERS}")
+        if self.paper_lstm_mode is not None and self.paper_lstm_mode not in LSTM_MODES:
+            raise ValueError(
+                f"invalid search budget: paper_lstm_mode '{self.paper_lstm_mode}' "
+                f"not in {LSTM_MODES}"
+            )
         if (
             self.n_trials < 1
             or not 1 <= self.min_epochs <= self.max_epochs
@@ -112,6 +134,11 @@ class SearchBudget:
             or (self.final_max_s is not None and self.final_max_s <= 0)
         ):
             raise ValueError(f"invalid search budget {self}")
+
+    @property
+    def paper_mode(self) -> str:
+        """The LSTM mode of the enqueued paper trial."""
+        return self.paper_lstm_mode or "window"
 
 
 @dataclass(frozen=True)
@@ -213,31 +240,43 @@ def default_space(name: str, budget: SearchBudget | None = None) -> SearchSpace:
     return space
 
 
-def paper_params(name: str) -> dict[str, Any]:
-    """The paper's configuration of `name` in the search's parameter names."""
+# the paper trial's sequence-mode training (the paper has none): the spec's default chunk and
+# the space's smallest batch, 5 lanes of it per step: the most optimiser steps for the budget's
+# targets per epoch (2048 gave 5 steps an epoch of 10k targets), closest to the paper's 256
+PAPER_SEQUENCE = {"chunk_len": 200, "seq_batch_size": 1024}
+
+
+def paper_params(name: str, lstm_mode: str = "window") -> dict[str, Any]:
+    """The paper's configuration of `name` in the search's parameter names; an LSTM in
+    `lstm_mode` (the paper's is window; sequence trains the same network statefully)."""
     hidden = PAPER_HIDDEN[name]
     base = PAPER_FFNN if variant(name).kind == "ffnn" else PAPER_LSTM
     params: dict[str, Any] = {"n_layers": len(hidden)}
     params.update({f"units_l{i}": units for i, units in enumerate(hidden)})
     params.update({"dropout": PAPER_DROPOUT, "lr": base.lr, "antisymmetric": False})
+    if variant(name).kind == "lstm" and lstm_mode == "sequence":
+        return {**params, "lstm_mode": "sequence", **PAPER_SEQUENCE}
     if variant(name).kind == "lstm":
         params.update(lstm_mode="window", window=PAPER_WINDOW)
     params["batch_size"] = base.batch_size
     return params
 
 
-def check_space(name: str, space: SearchSpace) -> None:
-    """The paper's trial must be inside the space, or enqueueing it would sample elsewhere."""
-    p = paper_params(name)
+def check_space(name: str, space: SearchSpace, lstm_mode: str = "window") -> None:
+    """The paper's trial (an LSTM's in `lstm_mode`) must be inside the space, or enqueueing
+    it would sample elsewhere."""
+    p = paper_params(name, lstm_mode)
     inside = (
         1 <= p["n_layers"] <= space.max_layers
         and all(space.units[0] <= p[f"units_l{i}"] <= space.units[1] for i in range(p["n_layers"]))
         and space.dropout[0] <= p["dropout"] <= space.dropout[1]
         and space.lr[0] <= p["lr"] <= space.lr[1]
-        and p["batch_size"] in space.batch_sizes
+        and ("batch_size" not in p or p["batch_size"] in space.batch_sizes)
         and p["antisymmetric"] in space.antisymmetric
         and ("lstm_mode" not in p or p["lstm_mode"] in space.lstm_modes)
         and ("window" not in p or p["window"] in space.windows)
+        and ("chunk_len" not in p or p["chunk_len"] in space.chunk_lens)
+        and ("seq_batch_size" not in p or p["seq_batch_size"] in space.seq_batch_sizes)
     )
     if not inside:
         raise ValueError(f"search space for '{name}' excludes the paper's configuration {p}")
@@ -465,8 +504,10 @@ class Samples:
             spec = replace(paper_spec(self.name, self.lowpass), antisymmetric=antisymmetric)
             base = fit_spec(spec, train_frames)
             train = build_samples(train_frames, base, self.max_window).to(self.device)
-            val = build_samples(val_frames, base, self.max_window)
-            self.built[antisymmetric] = (base, train, val.strided(self.val_stride).to(self.device))
+            val = build_samples(val_frames, base, self.max_window).strided(self.val_stride)
+            if self.val_stride > 1 and base.kind == "lstm":
+                val = val.pieces(VAL_PIECE, VAL_BURN_IN)  # a window model ignores them
+            self.built[antisymmetric] = (base, train, val.to(self.device))
             log.info(
                 "%s: %d training samples, %d validation samples%s",
                 self.name,
@@ -497,7 +538,18 @@ def prepare_samples(
 def make_pruner(budget: SearchBudget) -> optuna.pruners.BasePruner:
     """Hyperband over epochs: most trials stop after min_epochs, the promising ones go on to
     reduction_factor times more, up to max_epochs (Li et al. 2018; Optuna's asynchronous
-    successive halving in every bracket)."""
+    successive halving in every bracket). `asha` is the first bracket alone (Li et al. 2020):
+    every trial's first rung is min_epochs. Hyperband's other brackets start pruning later
+    (3 or 9 epochs with 1 / 9 / 3), and the first trial of each, with nothing to compare it
+    with, runs to max_epochs: with min 1, max 9, factor 3 that is three 9-epoch trials and a
+    mean of ~4.3 epochs a trial, against one (the paper's) and ~2.3 for asha, so a budget of
+    seconds sees more configurations."""
+    if budget.pruner == "asha":
+        return optuna.pruners.SuccessiveHalvingPruner(
+            min_resource=budget.min_epochs,
+            reduction_factor=budget.reduction_factor,
+            min_early_stopping_rate=0,
+        )
     return optuna.pruners.HyperbandPruner(
         min_resource=budget.min_epochs,
         max_resource=budget.max_epochs,
@@ -526,10 +578,17 @@ def run_search(
     `train_frames` (low-passed inputs), select on `val_frames`; each finished trial's network
     goes to `artifact_store` (its ids in the trial's user attr model_artifacts). The same
     name resumes, another starts anew. Hyperband prunes on the epochs trained (the resource);
-    the trials stop at `budget.n_trials` or after `budget.timeout_s`, whichever comes first."""
+    the trials stop at `budget.n_trials` or after `budget.timeout_s`, whichever comes first.
+
+    The timeout is a deadline, not Optuna's optimize(timeout=), which only stops starting new
+    trials: a slow trial (a window LSTM epoch can take longer than the whole budget on a
+    loaded CPU) would run past it for as long as it likes. A trial still training at the
+    deadline stops at its next optimiser step and is pruned with the epochs it reported;
+    only while the study has no finished trial does it finish with the network it has, so
+    that there is always a best trial to train as the champion."""
     start = time.perf_counter()
     space = space or default_space(name, budget)
-    check_space(name, space)
+    check_space(name, space, budget.paper_mode)
     tracker = tracker or NullTracker()
     if samples is None:
         samples = prepare_samples(name, train_frames, val_frames, lowpass, budget, space, device)
@@ -551,7 +610,13 @@ def run_search(
         created = False
     resumed = recover_interrupted(study)
     if created:
-        study.enqueue_trial(paper_params(name), user_attrs={"paper": True})
+        study.enqueue_trial(paper_params(name, budget.paper_mode), user_attrs={"paper": True})
+    # from here, not from optimize's start: the same instant to a few milliseconds
+    deadline = time.perf_counter() + budget.timeout_s if budget.timeout_s else None
+
+    def has_complete() -> bool:
+        states = (optuna.trial.TrialState.COMPLETE,)
+        return bool(study.get_trials(deepcopy=False, states=states))
 
     def objective(trial: optuna.Trial) -> float:
         params = suggest(trial, name, space)
@@ -572,20 +637,32 @@ def run_search(
                     raise optuna.TrialPruned(f"epoch {epoch}: val loss {val_loss:.4g}")
 
             try:
-                result = train_network(spec, train, val, config, on_epoch, device, progress)
+                result = train_network(
+                    spec, train, val, config, on_epoch, device, progress, deadline=deadline
+                )
             except optuna.TrialPruned as exc:
                 pruned = exc
             attrs: dict[str, Any] = {"n_parameters": n_parameters(build_module(spec))}
+            if result is not None and result.timed_out:
+                attrs["stopped_at_deadline"] = True
+                # a run cut at the deadline is unfinished, as a pruned one: the study's best
+                # stays among finished trials, unless there is none yet
+                if has_complete():
+                    pruned = optuna.TrialPruned(f"stopped at the deadline, epoch {result.epochs}")
             if result is not None:
                 attrs.update(
-                    model_artifacts=upload_network(artifact_store, trial, result.network),
                     seconds=result.seconds,
                     best_epoch=result.best_epoch,
                     samples_per_s=result.samples_per_s,
                 )
+                if pruned is None:
+                    attrs["model_artifacts"] = upload_network(artifact_store, trial, result.network)
             for key, value in attrs.items():
                 trial.set_user_attr(key, value)
-            value = result.best_val_loss if result is not None else min(seen, default=None)
+            if pruned is None and result is not None:
+                value = result.best_val_loss
+            else:
+                value = min(seen, default=None)
             tracker.end("PRUNED" if pruned else "COMPLETE", value, attrs)
         if pruned is not None:
             raise pruned
@@ -651,7 +728,7 @@ def _trial_rows(study: optuna.Study) -> list[dict[str, Any]]:
                 **{
                     k: v
                     for k, v in t.user_attrs.items()
-                    if k in ("seconds", "n_parameters", "model_artifacts")
+                    if k in ("seconds", "n_parameters", "model_artifacts", "stopped_at_deadline")
                 },
             }
         )
