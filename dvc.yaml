@@ -262,6 +262,7 @@ stages:
       - pipeline/estimators
       - pipeline/estimators/catalogue.py
       - pipeline/evaluate.py
+      - pipeline/evidence.py
       - pipeline/io/canonical.py
       - pipeline/kpi.py
       - pipeline/reporting

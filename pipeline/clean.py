@@ -27,7 +27,15 @@ from scipy import ndimage
 from tqdm import tqdm
 
 from pipeline.io.canonical import content_hash
-from pipeline.schema import IMU, REFERENCE, SAMPLE_RATE_HZ, TIME, WHEEL_FORCES, WHEELS
+from pipeline.schema import (
+    IMU,
+    REFERENCE,
+    SAMPLE_RATE_HZ,
+    TIME,
+    TRUTH_COLUMNS,
+    WHEEL_FORCES,
+    WHEELS,
+)
 
 log = logging.getLogger(__name__)
 
@@ -204,7 +212,9 @@ def clean_manoeuvre(
     report = CleanReport(n_in=len(frame))
     frame = frame.reset_index(drop=True)
     max_gap = max(1, int(round(cfg.max_gap_s * cfg.sample_rate_hz)))
-    signal_columns = [c for c in frame.columns if c != TIME]
+    # the simulator's truth is carried along (cut with the rows), never cleaned nor judged:
+    # neither its NaNs nor its values decide which samples stay
+    signal_columns = [c for c in frame.columns if c != TIME and c not in TRUTH_COLUMNS]
 
     # a long invalid stretch cuts the series; short NaN bursts are bridged
     invalid = np.zeros(len(frame), dtype=bool)

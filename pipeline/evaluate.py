@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from pipeline import kpi, robust, schema
+from pipeline import evidence, kpi, robust, schema
 from pipeline.estimators import catalogue
 from pipeline.estimators.registry import Estimator, model_path
 from pipeline.reporting import claims, figures, findings, tables
@@ -103,6 +103,10 @@ class EvaluationResult:
     budget: tuple[str, ...] = ()  # what the numbers rest on, for findings.md (budget_lines)
     # reports/seeds.json: each searched network's seeds on the test set (seed_test_kpis)
     seeds: dict[str, dict[str, Any]] = field(default_factory=dict)
+    # the KPIs against the simulator's noise-free beta; None where the data has none
+    truth: evidence.TruthResult | None = None
+    # the hybrids beside their fused candidate and the smoothing control of its network
+    controls: evidence.ControlResult | None = None
 
     @property
     def estimators(self) -> tuple[str, ...]:
@@ -172,7 +176,18 @@ class EvaluationResult:
             "plots": self.plots.summary(plot_files),
             "ay_nl": self.settings.ay_nl,
             "n_manoeuvres_nl": self.n_manoeuvres_nl,
+            "truth": self.truth_details(),
+            "hybrid_controls": self.controls.as_dict() if self.controls else None,
         }
+
+    def truth_details(self) -> dict[str, Any]:
+        """kpi_details.json's `truth`: the test set's (and the powered test campaign's) KPIs
+        against the simulator's noise-free beta, or why there are none."""
+        out = self.truth.as_dict() if self.truth else evidence.absent_truth()
+        if self.powered is not None:
+            powered = self.powered.truth
+            out[schema.POWERED_TEST] = powered.as_dict() if powered else evidence.absent_truth()
+        return out
 
     def kpi_tables_markdown(self) -> str:
         """reports/kpi_tables.md: the paper's tables, the powered test campaign's beside them
@@ -185,9 +200,13 @@ class EvaluationResult:
             self.settings.interval_confidence,
             self.settings.ay_nl,
             seeds=self.seeds,
+            controls=self.controls,
         )
         if self.powered:
             text += "\n" + tables.side_by_side_markdown(self.summary, self.powered.summary)
+        text += "\n" + tables.truth_markdown(
+            self.truth, self.powered.truth if self.powered else None, self.powered is not None
+        )
         return text + "\n" + tables.robust_tables_markdown(self.per_manoeuvre, self.summary)
 
     def findings_markdown(self) -> str:
@@ -203,6 +222,9 @@ class EvaluationResult:
             power=self.settings.power,
             powered=self.powered.summary if self.powered else None,
             budget=self.budget,
+            truth=self.truth,
+            controls=self.controls,
+            powered_controls=self.powered.controls if self.powered else None,
         )
 
     def estimator_metrics(self, name: str) -> dict[str, float]:
@@ -262,7 +284,11 @@ def evaluate_estimators(
 ) -> EvaluationResult:
     """The selected estimators that can run on these (test) manoeuvres, scored, summarised
     with bootstrap intervals over manoeuvres (seeded), their claims decided and their figures
-    drawn. No trained estimator at all is bad input (DataError)."""
+    drawn. No trained estimator at all is bad input (DataError).
+
+    Where the manoeuvres carry the simulator's noise-free beta, it is taken off before any
+    estimator runs and only scores their estimates afterwards (`truth`)."""
+    manoeuvres, truth = evidence.split_truth(manoeuvres)
     missing = schema.tyre_forces_missing({"test": [m.data for m in manoeuvres]})
     log.info("test set: %d manoeuvres, tyre forces: %s", len(manoeuvres), missing or "all")
     estimators, skipped = load_available(settings.estimators, models_dir, missing)
@@ -307,8 +333,33 @@ def evaluate_estimators(
                 name, estimators[name], load_seeds(folder), manoeuvres, settings.ay_nl
             )
             seeds[name]["shipped"] = metrics[name]
+    truth_result = evidence.truth_kpis(
+        scored.predictions, truth, metrics, settings.ay_nl, **bootstrap
+    )
+    hybrids = [n for n in estimators if catalogue.entry(n).family == catalogue.HYBRID]
+    controls = evidence.hybrid_controls(
+        evidence.fused_candidates(hybrids, models_dir),
+        scored.per_manoeuvre,
+        scored.predictions,
+        manoeuvres,
+        ay_threshold=settings.ay_nl,
+        **bootstrap,
+        min_manoeuvres=settings.min_test_manoeuvres,
+        margin_pct=settings.equivalence_pct,
+        shipped={n: str(getattr(estimators[n], "candidate", "")) for n in hybrids},
+    )
     return EvaluationResult(
-        settings, seed, skipped, scored, summary, uncertainty, n_nl, plots, seeds=seeds
+        settings,
+        seed,
+        skipped,
+        scored,
+        summary,
+        uncertainty,
+        n_nl,
+        plots,
+        seeds=seeds,
+        truth=truth_result,
+        controls=controls if hybrids else None,
     )
 
 

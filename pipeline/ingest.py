@@ -8,6 +8,7 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
@@ -15,12 +16,24 @@ from pipeline.clean import CleanConfig
 from pipeline.io.canonical import content_hash
 from pipeline.io.channel_map import ChannelMap, load_channel_map
 from pipeline.io.logs import FORMATS, read_log
-from pipeline.schema import ALL_COLUMNS, MANOEUVRE_SETS, POWERED_TEST, TIME, DataError
+from pipeline.schema import (
+    ALL_COLUMNS,
+    MANOEUVRE_SETS,
+    POWERED_TEST,
+    TIME,
+    TRUTH,
+    DataError,
+)
 from pipeline.settings import SettingsError
 
 log = logging.getLogger(__name__)
 
 CATALOGUE_COLUMNS = ("file", "manoeuvre_id", "type", "esc", "set")
+# where the simulator (pipeline.sim) writes each manoeuvre's noise-free truth, next to the logs:
+# truth/<manoeuvre_id>.parquet with t (the log's time, s) and beta (rad). A user's own logs
+# have no such folder: the canonical frames then simply lack the truth column
+TRUTH_DIR = "truth"
+TRUTH_SOURCE_COLUMN = "beta"
 ON_ERROR = ("fail", "skip")
 
 
@@ -198,6 +211,26 @@ def list_logs(log_dir: str | Path, catalogue_name: str = "catalogue.csv") -> lis
     return logs
 
 
+def truth_file(log_dir: str | Path, manoeuvre_id: str) -> Path | None:
+    """The simulator's truth file of a manoeuvre, or None (a user's own logs)."""
+    path = Path(log_dir) / TRUTH_DIR / f"{manoeuvre_id}.parquet"
+    return path if path.is_file() else None
+
+
+def truth_on_grid(truth: pd.DataFrame, t: np.ndarray, source: str = "truth") -> np.ndarray:
+    """The noise-free beta of a truth table (t, beta) at the log times `t` (linear
+    interpolation; NaN outside the table, never a held end value)."""
+    if TIME not in truth.columns or TRUTH_SOURCE_COLUMN not in truth.columns:
+        raise DataError(source, None, f"a truth table needs columns '{TIME}' and 'beta'")
+    tt = truth[TIME].to_numpy(dtype=float)
+    beta = truth[TRUTH_SOURCE_COLUMN].to_numpy(dtype=float)
+    out = np.interp(t, tt, beta)
+    # half a sample of slack: the grid's first and last instants sit on the table's ends
+    outside = (t < tt[0] - 1e-6) | (t > tt[-1] + 1e-6)
+    out[outside] = np.nan
+    return out
+
+
 def ingest_file(
     path: Path,
     channel_map: ChannelMap,
@@ -205,15 +238,22 @@ def ingest_file(
     despike: CleanConfig | None = None,
     max_gap_s: float = CleanConfig.max_gap_s,
     lenient: bool = False,
+    truth: Path | None = None,
 ) -> tuple[pd.DataFrame, dict]:
     """One log as a canonical frame, with what the report needs: per-channel NaN and spike
     counts, the holes in time left NaN, and (`lenient`, ingest.on_error: skip) the repairs
-    made instead of failing (a CSV cut short, text in numeric cells)."""
+    made instead of failing (a CSV cut short, text in numeric cells). With `truth` (the
+    simulator's truth file of this manoeuvre) the frame also carries its noise-free beta as
+    schema.TRUTH, on the same grid."""
     repairs: list[str] | None = [] if lenient else None
     frame = read_log(path, channel_map, rate_hz, despike, max_gap_s, repairs)
     spikes = frame.attrs.get("spikes_before_resampling", {})
     gaps = frame.attrs.get("time_gaps", [])
+    t0 = float(frame.attrs.get("log_time_start_s", 0.0))
     frame = frame.loc[:, [c for c in ALL_COLUMNS if c in frame.columns]]
+    if truth is not None:
+        table = pd.read_parquet(truth, columns=[TIME, TRUTH_SOURCE_COLUMN])
+        frame[TRUTH] = truth_on_grid(table, frame[TIME].to_numpy() + t0, str(truth))
     entry = {
         "n_samples": len(frame),
         "nan_samples": {
@@ -223,6 +263,7 @@ def ingest_file(
         "spikes_before_resampling": spikes,
         "time_gaps": gaps,
         "repairs": repairs or [],
+        "truth": truth.name if truth is not None else None,
     }
     return frame, entry
 
@@ -320,9 +361,9 @@ def manifest_row(row: pd.Series, frame: pd.DataFrame, rate_hz: float) -> dict:
 
 
 def _ingest_one(job: tuple) -> tuple[str, pd.DataFrame | None, dict, DataError | None]:
-    path, channel_map, rate_hz, despike, max_gap_s, lenient = job
+    path, channel_map, rate_hz, despike, max_gap_s, lenient, truth = job
     try:
-        frame, entry = ingest_file(path, channel_map, rate_hz, despike, max_gap_s, lenient)
+        frame, entry = ingest_file(path, channel_map, rate_hz, despike, max_gap_s, lenient, truth)
         return path.name, frame, entry, None
     except DataError as err:  # comes back whole (DataError pickles its fields)
         return path.name, None, {"error": str(err)}, err
@@ -362,6 +403,7 @@ class IngestResult:
             "n_logs": self.n_logs,
             "n_ingested": len(self.frames),
             "n_skipped": self.n_skipped,
+            "n_with_truth": self.n_with_truth,
             "spikes_before_resampling": self.spikes(),
             "warnings": self.log_report.warnings,
             "files": self.log_report.files,
@@ -376,9 +418,15 @@ class IngestResult:
             f"{self.errors[0]}; every reason is in {report_path}",
         )
 
+    @property
+    def n_with_truth(self) -> int:
+        """Manoeuvres that carry the simulator's noise-free beta (0 for a user's own logs)."""
+        return sum(TRUTH in f.columns for f in self.frames.values())
+
     def metrics(self) -> dict[str, float]:
         return {
             "n_manoeuvres": len(self.frames),
+            "n_with_truth": self.n_with_truth,
             "n_skipped": self.n_skipped,
             "n_spikes_before_resampling": sum(self.spikes().values()),
             "duration_min": self.duration_min,
@@ -406,7 +454,10 @@ def ingest_campaign(
     despike = clean if settings.despike_fast_channels else None
     rate_hz, lenient = settings.sample_rate_hz, settings.on_error == "skip"
     max_gap_s = float(clean.max_gap_s)
-    jobs = [(log_dir / f, channel_map, rate_hz, despike, max_gap_s, lenient) for f in rows["file"]]
+    jobs = [
+        (log_dir / f, channel_map, rate_hz, despike, max_gap_s, lenient, truth_file(log_dir, i))
+        for f, i in zip(rows["file"], rows["manoeuvre_id"], strict=True)
+    ]
     with ProcessPoolExecutor(max_workers=settings.workers) as pool:
         results = list(
             tqdm(

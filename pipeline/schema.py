@@ -21,6 +21,12 @@ REQUIRED = (TIME, *IMU)
 WHEELS = ("fl", "fr", "rl", "rr")
 WHEEL_FORCES = tuple(f"f{axis}_{wheel}" for wheel in WHEELS for axis in ("x", "y", "z"))
 REFERENCE = "beta"
+# the simulator's noise-free sideslip, where the campaign has one (ingest reads it from the
+# simulator's truth/ folder; a user's own logs have none). Evaluation only: every reader but
+# clean (which carries it) and evaluate gets the frames without it (pipeline.io.canonical),
+# so no estimator, tuning, training or calibration can see it
+TRUTH = "beta_true"
+TRUTH_COLUMNS = (TRUTH,)
 # the reason the *_tyre estimators give where the data lacks the wheel forces
 NO_TYRE_FORCES = "not applicable: the data has no wheel-force channels"
 ALL_COLUMNS = (*REQUIRED, *WHEEL_FORCES, REFERENCE)
@@ -33,6 +39,7 @@ UNITS = {
     "yaw_rate": "rad/s",
     "delta": "rad",
     REFERENCE: "rad",
+    TRUTH: "rad",
     **{c: "N" for c in WHEEL_FORCES},
 }
 
@@ -121,6 +128,12 @@ def _data_error(
     source: str, channel: str | None, problem: str, extras: dict[str, object]
 ) -> DataError:
     return DataError(source, channel, problem, **extras)
+
+
+def without_truth(frame: pd.DataFrame) -> pd.DataFrame:
+    """The frame without the evaluation-only truth columns (itself when it has none)."""
+    present = [c for c in TRUTH_COLUMNS if c in frame.columns]
+    return frame.drop(columns=present) if present else frame
 
 
 def has_tyre_forces(frame: pd.DataFrame) -> bool:

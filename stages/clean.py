@@ -34,7 +34,7 @@ def main(argv: list[str] | None = None) -> int:
     log = setup_logging("clean")
     cfg = from_params(CleanConfig, load_params(args.params).get("clean"), "clean")
     manifest = read_manifest(args.canonical)
-    frames = read_frames(args.canonical)
+    frames = read_frames(args.canonical, truth=True)  # carried through, never cleaned
     if not frames:
         raise DataError(
             str(args.canonical), None, "no manoeuvres to clean (the ingest stage wrote none)"

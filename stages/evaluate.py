@@ -39,13 +39,15 @@ def main(argv: list[str] | None = None) -> int:
     params = load_params(args.params)
     settings = from_params(EvaluateSettings, params.get("evaluate"), "evaluate")
     start = time.perf_counter()
-    manoeuvres = read_dataset(args.data, read_split(args.split)["test"])
+    # with the simulator's truth where the data has one: evaluate takes it off before any
+    # estimator runs and scores their estimates against it too
+    manoeuvres = read_dataset(args.data, read_split(args.split)["test"], truth=True)
     result = evaluate_estimators(manoeuvres, args.models, settings, seed_of(params))
     powered_ids = read_powered_test(args.split)
     if powered_ids:
         log.info("the powered test campaign: %d manoeuvres", len(powered_ids))
         result.powered = evaluate_estimators(
-            read_dataset(args.data, powered_ids),
+            read_dataset(args.data, powered_ids, truth=True),
             args.models,
             settings,
             seed_of(params),

@@ -380,3 +380,44 @@ def test_the_hybrid_stage_writes_every_output_not_applicable_without_forces(
     assert report == {"estimator": "hybrid_tyre", "not_applicable": NO_TYRE_FORCES}
     for folder in ("models/hybrids/hybrid_tyre", "studies/hybrid/hybrid_tyre"):
         assert json.loads((tmp_path / folder / NOT_APPLICABLE_FILE).read_text()) == report
+
+
+def test_evaluate_sets_the_fused_candidate_beside_its_smoothing_control(tmp_path, frames, trained):
+    """evaluate reruns a hybrid's network-informed UKF on the predictions it already made for
+    that network: the same estimate as the candidate's own predict, and the control beside it."""
+    from pipeline import evaluate, evidence, kpi
+    from pipeline.estimators.networks import save_network
+    from pipeline.schema import Manoeuvre
+    from tests.test_evaluate import evaluate_settings
+
+    ukf, network, plain = trained
+    fused_ukf = SideslipFilter(FilterConfig(name="ukf", pseudo_beta_scale=0.5))
+    candidates = {
+        "ukf_informed_network": hybrids.UKFInformedNetwork("hybrid", ukf, network),
+        "network_informed_ukf": hybrids.NetworkInformedFilter("hybrid", fused_ukf, plain),
+    }
+    models = tmp_path / "models"
+    hybrids.save_hybrid(
+        "hybrid", candidates, "ukf_informed_network", models / "hybrids" / "hybrid", {}
+    )
+    save_network(plain, models / "networks" / plain.name)
+    manoeuvres = [Manoeuvre(f"m{i}", "j_turn", None, f) for i, f in enumerate(frames)]
+    settings = evaluate_settings(estimators=[plain.name, "hybrid"], min_test_manoeuvres=2)
+    result = evaluate.evaluate_estimators(manoeuvres, models, settings, 0, False, draw_plots=False)
+    controls = result.controls
+    assert controls is not None and controls.summary is not None
+    setting = controls.settings["hybrid"]
+    assert setting["shipped_candidate"] == "ukf_informed_network"
+    assert setting["pseudo_beta_scale"] == 0.5
+    direct = [
+        candidates["network_informed_ukf"].predict(m.data)["beta_hat"].to_numpy()
+        for m in manoeuvres
+    ]
+    rmse = [
+        kpi.manoeuvre_kpis(m.data["beta"].to_numpy(), d, m.data["ay"].to_numpy(), 4.0)["rmse"]
+        for m, d in zip(manoeuvres, direct, strict=True)
+    ]
+    fused = controls.summary.metrics()[evidence.fused_name("hybrid")]["rmse"]
+    assert fused == pytest.approx(float(np.mean(rmse)), rel=1e-9)
+    assert "FFNN + low-pass" in result.kpi_tables_markdown()
+    assert "adds more than smoothing" in result.findings_markdown()

@@ -9,15 +9,23 @@ from pathlib import Path
 
 import pandas as pd
 
-from pipeline.schema import MANIFEST_COLUMNS, POWERED_TEST, DataError, Manoeuvre
+from pipeline.schema import (
+    MANIFEST_COLUMNS,
+    POWERED_TEST,
+    TRUTH_COLUMNS,
+    DataError,
+    Manoeuvre,
+    without_truth,
+)
 
 MANIFEST = "manifest.parquet"
 
 
 def content_hash(frame: pd.DataFrame) -> str:
-    """A digest of a manoeuvre's signals, independent of how the file was written."""
+    """A digest of a manoeuvre's signals, independent of how the file was written. The
+    simulator's truth is no signal: a manoeuvre hashes the same with or without it."""
     digest = hashlib.md5()
-    for column in frame.columns:
+    for column in (c for c in frame.columns if c not in TRUTH_COLUMNS):
         digest.update(column.encode())
         digest.update(frame[column].to_numpy(dtype="float64").tobytes())
     return digest.hexdigest()
@@ -44,8 +52,14 @@ def read_manifest(data_dir: str | Path) -> pd.DataFrame:
     return pd.read_parquet(path)
 
 
-def read_frames(data_dir: str | Path, ids: Iterable[str] | None = None) -> dict[str, pd.DataFrame]:
-    """The manoeuvres of a canonical folder, in manifest order, optionally only `ids`."""
+def read_frames(
+    data_dir: str | Path, ids: Iterable[str] | None = None, *, truth: bool = False
+) -> dict[str, pd.DataFrame]:
+    """The manoeuvres of a canonical folder, in manifest order, optionally only `ids`.
+
+    The simulator's noise-free truth (schema.TRUTH_COLUMNS) comes only with `truth=True`,
+    which the clean stage (to carry it) and evaluate (to score against it) ask for: every
+    other reader, and so every estimator, tuning, training and calibration, never sees it."""
     data_dir = Path(data_dir)
     manifest = read_manifest(data_dir)
     wanted = list(manifest["manoeuvre_id"]) if ids is None else list(ids)
@@ -53,13 +67,17 @@ def read_frames(data_dir: str | Path, ids: Iterable[str] | None = None) -> dict[
     missing = [i for i in wanted if i not in known]
     if missing:
         raise DataError(str(data_dir), None, f"manoeuvres not in the manifest: {missing[:5]}")
-    return {i: pd.read_parquet(data_dir / f"{i}.parquet") for i in wanted}
+    frames = {i: pd.read_parquet(data_dir / f"{i}.parquet") for i in wanted}
+    return frames if truth else {i: without_truth(f) for i, f in frames.items()}
 
 
-def read_dataset(data_dir: str | Path, ids: Iterable[str] | None = None) -> list[Manoeuvre]:
-    """Manoeuvres with their metadata; the form estimators and evaluation consume."""
+def read_dataset(
+    data_dir: str | Path, ids: Iterable[str] | None = None, *, truth: bool = False
+) -> list[Manoeuvre]:
+    """Manoeuvres with their metadata; the form estimators and evaluation consume (`truth`:
+    as read_frames)."""
     manifest = read_manifest(data_dir).set_index("manoeuvre_id")
-    frames = read_frames(data_dir, ids)
+    frames = read_frames(data_dir, ids, truth=truth)
     out = []
     for manoeuvre_id, frame in frames.items():
         row = manifest.loc[manoeuvre_id]

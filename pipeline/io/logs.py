@@ -473,6 +473,9 @@ def to_canonical(
             spikes[column] = counts["n"]
     frame = pd.DataFrame({c: columns[c] for c in ALL_COLUMNS if c in columns})
     frame.attrs["spikes_before_resampling"] = spikes
+    # the log's own time of the first row (t is shifted to start at zero): what places the
+    # simulator's truth, which is on the log's time, on this grid
+    frame.attrs["log_time_start_s"] = float(grid[0])
     frame.attrs["time_gaps"] = [
         {
             "start_s": before,

@@ -6,7 +6,8 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 
-from pipeline.kpi import KpiSummary
+from pipeline import evidence
+from pipeline.kpi import KPIS, KpiSummary
 from pipeline.reporting.claims import CLAIMS, CLOSE_PCT, HYBRID_CLAIMS, TOO_FEW, check_claims
 from pipeline.reporting.paper import KPI_LABELS, label, uncertainty_source
 
@@ -115,9 +116,14 @@ def findings_markdown(
     power: float = 0.8,
     budget: Sequence[str] = (),
     powered: KpiSummary | None = None,
+    truth: evidence.TruthResult | None = None,
+    controls: evidence.ControlResult | None = None,
+    powered_controls: evidence.ControlResult | None = None,
 ) -> str:
     """reports/findings.md: each conclusion of the paper, whether it holds here, with numbers;
-    the hybrids' goal and the honesty of every estimator's uncertainty when available."""
+    the hybrids' goal, whether they add more than smoothing their network (`controls`, on the
+    test set and the powered test campaign), how much of each KPI is the reference's noise
+    (`truth`) and the honesty of every estimator's uncertainty when available."""
     conf = int(round(100 * summary.confidence))
     lines = [
         "# Findings: do the paper's conclusions hold on this data?",
@@ -177,8 +183,11 @@ def findings_markdown(
         ]
         for n, result in enumerate(hybrid_results, start=len(CLAIMS) + 1):
             lines += _claim_lines(n, result)
+    if controls is not None and controls.summary is not None:
+        lines += control_findings(controls, powered_controls, len(CLAIMS) + len(hybrid_results))
     if powered is not None:
         lines += _both_sets(summary, powered, min_manoeuvres, skipped, margin_pct)
+    lines += truth_findings(truth)
     if uncertainty:
         interval_pct = int(round(100 * interval_confidence))
         lines += ["# Uncertainty", "", *uncertainty_findings(uncertainty, interval_pct), ""]
@@ -189,3 +198,70 @@ def findings_markdown(
         lines += [f"- {label(n)}: {why}" for n, why in skipped.items()]
         lines.append("")
     return "\n".join(lines)
+
+
+def control_findings(
+    controls: evidence.ControlResult,
+    powered: evidence.ControlResult | None,
+    numbered_from: int,
+) -> list[str]:
+    """Whether each hybrid, and its network-informed UKF, beats its network merely smoothed
+    (pipeline.evidence): the claims with their verdicts, on the powered test campaign too."""
+    lines = [
+        "# Beyond the paper: does the hybrid add more than smoothing?",
+        "",
+        "A filter that follows a noisy network only partly is also a low-pass of it. The "
+        "control: the hybrid's network through a causal low-pass of the network-informed UKF's "
+        "bandwidth (the scalar random-walk Kalman filter with that UKF's tuned noises; Table 3 "
+        "in kpi_tables.md gives its gain and cut-off). A claim that holds: the hybrid adds more "
+        "than smoothing.",
+        "",
+    ]
+    for n, result in enumerate(controls.verdicts, start=numbered_from + 1):
+        lines += _claim_lines(n, result)
+    if powered is not None and powered.summary is not None:
+        lines += ["On the powered test campaign:", ""]
+        for result in powered.verdicts:
+            lines.append(f"- {result['claim']}: **{result['overall']}**")
+        lines.append("")
+    for hybrid, why in controls.skipped.items():
+        lines += [f"No smoothing control for {label(hybrid)}: {why}.", ""]
+    return lines
+
+
+def truth_findings(truth: evidence.TruthResult | None) -> list[str]:
+    """How much of each KPI is the reference's noise: the KPIs against the simulator's
+    noise-free beta beside those against the reference (kpi_tables.md has the table)."""
+    lines = ["# Against the simulator's noise-free beta", ""]
+    if truth is None:
+        return [
+            *lines,
+            "Not available: the data carries no noise-free beta (a user's own logs have "
+            "none); every KPI is against the reference alone.",
+            "",
+        ]
+    ref = truth.summary.aggregates[evidence.REFERENCE_ROW]["mean"]
+    share = truth.noise_share()
+    spans = []
+    for k in KPIS:
+        values = [v[k] for v in share.values() if math.isfinite(v[k])]
+        if values:
+            spans.append(f"{KPI_LABELS[k]} {min(values):.0f} to {max(values):.0f} %")
+    lines.append(
+        f"- The optical reference itself is off the noise-free beta by RMSE "
+        f"{ref['rmse'].value:.3f} deg (ME {ref['me'].value:.3f} deg). The part of each "
+        f"estimator's KPI against the reference that is the reference's noise, (against the "
+        f"reference - against the truth) / against the reference, over the estimators: "
+        + "; ".join(spans)
+        + "."
+    )
+    for name, by_kpi in share.items():
+        cells = ", ".join(
+            f"{KPI_LABELS[k]} {truth.reference[name][k]:.3f} -> "
+            f"{truth.summary.aggregates[name]['mean'][k].value:.3f} ({by_kpi[k]:.0f} %)"
+            for k in KPIS
+            if math.isfinite(by_kpi[k])
+        )
+        lines.append(f"- {label(name)}: {cells}")
+    lines.append("")
+    return lines

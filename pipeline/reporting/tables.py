@@ -12,6 +12,7 @@ from collections.abc import Mapping, Sequence
 
 import pandas as pd
 
+from pipeline import evidence
 from pipeline.estimators import catalogue
 from pipeline.kpi import KPIS, NL_AY_THRESHOLD, KpiSummary
 from pipeline.reporting.paper import (
@@ -73,11 +74,12 @@ def kpi_tables_markdown(
     interval_confidence: float = 0.95,
     ay_nl: float = NL_AY_THRESHOLD,
     seeds: Mapping[str, Mapping[str, object]] | None = None,
+    controls: evidence.ControlResult | None = None,
 ) -> str:
     """reports/kpi_tables.md: Table 1 (model-based) and Table 2 (data-driven), mean over
-    manoeuvres as in the paper, Table 3 (hybrids) and the interval table when there are
-    hybrids and uncertainties, the networks' seed spread when there are seeds, then the KPIs
-    pooled over all samples."""
+    manoeuvres as in the paper, Table 3 (hybrids, with their smoothing controls when given)
+    and the interval table when there are hybrids and uncertainties, the networks' seed spread
+    when there are seeds, then the KPIs pooled over all samples."""
     skipped = skipped or {}
     interval_pct = int(round(100 * interval_confidence))
     conf = int(round(100 * summary.confidence))
@@ -110,10 +112,11 @@ def kpi_tables_markdown(
             "minus the best of all eight others (negative: the hybrid is better) with its paired "
             f"{conf} % bootstrap interval; the best of the others is chosen anew in every resample.",
             "",
-            hybrid_table(summary),
+            hybrid_table(summary, controls),
             "",
-            hybrid_difference_table(summary),
+            hybrid_difference_table(summary, controls),
             "",
+            *control_notes(controls),
         ]
     if uncertainty:
         parts += [
@@ -167,10 +170,30 @@ def _best_of(summary: KpiSummary, group: Sequence[str], kpi: str) -> tuple[str, 
     return min(values, key=lambda item: item[1]) if values else None
 
 
-def hybrid_table(summary: KpiSummary) -> str:
+def _control_columns(
+    hybrid: str, controls: evidence.ControlResult | None
+) -> list[tuple[str, Mapping[str, Mapping[str, object]]]]:
+    """Table 3's columns after a hybrid's: its network-informed UKF candidate and the smoothing
+    control of that candidate's network (title, {kpi: interval}), where they were run."""
+    if controls is None or controls.summary is None or hybrid not in controls.settings:
+        return []
+    setting = controls.settings[hybrid]
+    out = []
+    for key in ("fused", "control"):
+        if setting[key] is None:  # the hybrid ships its network-informed UKF itself
+            continue
+        name = str(setting[key])
+        by_kpi = controls.summary.aggregates[name]["mean"]
+        out.append((name, {k: iv.as_dict() for k, iv in by_kpi.items()}))
+    return out
+
+
+def hybrid_table(summary: KpiSummary, controls: evidence.ControlResult | None = None) -> str:
     """Table 3: each hybrid next to the best model-based and best data-driven estimator of its
-    measurement set, mean over manoeuvres."""
-    columns: list[tuple[str, Sequence[str]]] = []
+    measurement set, mean over manoeuvres; with `controls`, also beside its network-informed
+    UKF and the smoothing control (pipeline.evidence)."""
+    # (title, group of estimators whose best is shown) or (title, {kpi: interval})
+    columns: list[tuple[str, Sequence[str] | Mapping[str, Mapping[str, object]]]] = []
     for hybrid in HYBRID:
         if hybrid not in summary.aggregates:
             continue
@@ -180,6 +203,7 @@ def hybrid_table(summary: KpiSummary) -> str:
         for title, family in HYBRID_BASELINES:
             group = catalogue.names(family, measurements)
             columns.append((f"{title}{' (tyre)' if tyre else ''}", group))
+        columns += _control_columns(hybrid, controls)
     lines = [
         "| KPIs [deg] | " + " | ".join(title for title, _ in columns) + " |",
         "|---" * (len(columns) + 1) + "|",
@@ -187,6 +211,11 @@ def hybrid_table(summary: KpiSummary) -> str:
     for kpi in KPIS:
         cells = []
         for _, group in columns:
+            if isinstance(group, Mapping):
+                entry = group[kpi]
+                finite = math.isfinite(float(entry["value"]))
+                cells.append(_cell(entry, False) if finite else "n/a")
+                continue
             best = _best_of(summary, group, kpi)
             if best is None:
                 cells.append("n/a")
@@ -198,30 +227,71 @@ def hybrid_table(summary: KpiSummary) -> str:
     return "\n".join(lines)
 
 
-def hybrid_difference_table(summary: KpiSummary) -> str:
-    """Hybrid minus the best of the eight others per KPI (deg), with the paired interval."""
+def _diff_cells(entry_by_kpi: Mapping[str, Mapping[str, object]], named: bool) -> list[str]:
+    cells = []
+    for kpi in KPIS:
+        entry = entry_by_kpi[kpi]
+        diff = entry["diff"]
+        if not math.isfinite(diff["value"]):
+            cells.append("n/a")
+            continue
+        mark = "**" if math.isfinite(diff["hi"]) and diff["hi"] < 0 else ""
+        cell = f"{mark}{diff['value']:+.3f}{mark} [{diff['lo']:+.3f}, {diff['hi']:+.3f}]"
+        cells.append(f"{cell} vs {label(str(entry['baseline']))}" if named else cell)
+    return cells
+
+
+def hybrid_difference_table(
+    summary: KpiSummary, controls: evidence.ControlResult | None = None
+) -> str:
+    """Hybrid minus the best of the eight others per KPI (deg), with the paired interval; with
+    `controls`, also the hybrid and its network-informed UKF minus the smoothing control."""
     lines = [
         "| Difference [deg] | " + " | ".join(KPI_LABELS[k] for k in KPIS) + " |",
         "|---" * (len(KPIS) + 1) + "|",
     ]
     for hybrid in HYBRID:
         contrast = summary.contrasts.get(f"{hybrid} vs all others")
-        if contrast is None:
+        if contrast is not None:
+            cells = _diff_cells(contrast["mean"], named=True)
+            lines.append(f"| {label(hybrid)} - best other | " + " | ".join(cells) + " |")
+        if controls is None or controls.summary is None or hybrid not in controls.settings:
             continue
-        cells = []
-        for kpi in KPIS:
-            entry = contrast["mean"][kpi]
-            diff = entry["diff"]
-            if not math.isfinite(diff["value"]):
-                cells.append("n/a")
-                continue
-            mark = "**" if math.isfinite(diff["hi"]) and diff["hi"] < 0 else ""
-            cells.append(
-                f"{mark}{diff['value']:+.3f}{mark} [{diff['lo']:+.3f}, {diff['hi']:+.3f}] "
-                f"vs {label(entry['baseline'])}"
-            )
-        lines.append(f"| {label(hybrid)} - best other | " + " | ".join(cells) + " |")
+        setting = controls.settings[hybrid]
+        for source, who in (
+            (evidence.control_contrast(hybrid), label(hybrid)),
+            (evidence.fused_contrast(hybrid), str(setting["fused"])),
+        ):
+            if source not in controls.summary.contrasts:
+                continue  # no separate network-informed UKF: the hybrid's own row says it
+            entry = controls.summary.contrasts[source]["mean"]
+            cells = _diff_cells(entry, named=False)
+            lines.append(f"| {who} - {setting['control']} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def control_notes(controls: evidence.ControlResult | None) -> list[str]:
+    """The paragraph under Table 3 that says what the smoothing control is and why a hybrid
+    was given none."""
+    if controls is None:
+        return []
+    out = []
+    for hybrid, setting in controls.settings.items():
+        lo, hi = setting["gain_p10_p90"]
+        out.append(
+            f"Smoothing control of {label(hybrid)} (shipped candidate: "
+            f"{setting['shipped_candidate']}): {setting['control']} is "
+            f"{label(str(setting['network']))}'s beta through the causal first-order low-pass "
+            f"of the network-informed UKF's bandwidth, the scalar Kalman filter of a random "
+            f"walk with that filter's tuned noises (sigma_vy {setting['sigma_vy']:.3g} m/s per "
+            f"step, pseudo-measurement noise {setting['pseudo_beta_scale']:.3g} x the "
+            f"network's std): gain {setting['median_gain']:.3f} median [{lo:.3f}, {hi:.3f} "
+            f"10-90 %], a -3 dB frequency of {setting['median_cutoff_hz']:.2f} Hz at the "
+            f"median. A hybrid that does not beat it adds no more than smoothing."
+        )
+    for hybrid, why in controls.skipped.items():
+        out.append(f"No smoothing control for {label(hybrid)}: {why}.")
+    return [*[f"{line}\n" for line in out]] if out else []
 
 
 def _interval_cell(entry: Mapping[str, float], fmt: str, scale: float = 1.0) -> str:
@@ -270,9 +340,9 @@ def seed_table(seeds: Mapping[str, Mapping[str, object]]) -> str:
         "|---|---|" + "---|---|" * len(KPIS),
     ]
     for name, entry in seeds.items():
-        shipped: Mapping[str, float] = entry["shipped"]  # type: ignore[assignment]
-        spread: Mapping[str, Mapping[str, float]] = entry["spread"]  # type: ignore[assignment]
-        cells = [label(name), str(len(entry["seeds"]))]  # type: ignore[arg-type]
+        shipped: Mapping[str, float] = entry["shipped"]
+        spread: Mapping[str, Mapping[str, float]] = entry["spread"]
+        cells = [label(name), str(len(entry["seeds"]))]
         for k in KPIS:
             s = spread[k]
             cells.append(f"{shipped[k]:.3f}" if math.isfinite(shipped[k]) else "-")
@@ -330,6 +400,76 @@ def robust_tables_markdown(per_manoeuvre: pd.DataFrame, summary: KpiSummary) -> 
             cells = [f"{row[n]:.3f}" if n in row and math.isfinite(row[n]) else "-" for n in names]
             lines.append(f"| {kind} | {int(row['n'])} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
+
+
+def truth_table(truth: evidence.TruthResult) -> str:
+    """One test set's KPIs against the truth (mean over manoeuvres, bootstrap interval), each
+    beside the part of the KPI against the reference that is the reference's error."""
+    summary = truth.summary
+    share = truth.noise_share()
+    lines = [
+        "| Estimator | " + " | ".join(f"{KPI_LABELS[k]} [deg]" for k in KPIS) + " |",
+        "|---" * (len(KPIS) + 1) + "|",
+    ]
+    for name in summary.estimators:
+        cells = []
+        for k in KPIS:
+            iv = summary.aggregates[name]["mean"][k].as_dict()
+            if not math.isfinite(iv["value"]):
+                cells.append("n/a")
+                continue
+            cell = _cell(iv, False)
+            pct = share.get(name, {}).get(k, math.nan)
+            if math.isfinite(pct):
+                ref = truth.reference[name][k]
+                cell += f"; vs reference {ref:.3f} ({pct:+.0f} %)"
+            cells.append(cell)
+        lines.append(f"| {label(name)} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def truth_markdown(
+    test: evidence.TruthResult | None,
+    powered: evidence.TruthResult | None = None,
+    has_powered: bool = False,
+) -> str:
+    """The section "against the simulator's noise-free beta": the test set's table (and the
+    powered test campaign's), or one line saying the data has no truth."""
+    parts = ["## Against the simulator's noise-free beta", ""]
+    if test is None:
+        parts += [
+            "Not available: the data carries no noise-free beta (only the built-in simulator "
+            "writes one; a user's own logs have none), so every KPI above is against the "
+            "reference alone.",
+            "",
+        ]
+        return "\n".join(parts)
+    conf = int(round(100 * test.summary.confidence))
+    parts += [
+        "The optical reference beta carries white noise and a per-run bias (pipeline/sim/"
+        "sensors.py), a floor under every KPI against it. Here each estimator's KPIs against "
+        "the simulator's noise-free beta, mean over manoeuvres "
+        f"[{conf} % bootstrap interval over manoeuvres], beside its KPI against the reference "
+        "and, in brackets, the part of that KPI that is the reference's error, (against the "
+        "reference - against the truth) / against the reference. The row "
+        f"'{evidence.REFERENCE_ROW}' is the reference itself scored against the truth: its "
+        "noise floor. No estimator, tuning, training, calibration or cleaning reads the truth.",
+        "",
+        f"Test set ({len(test.summary.manoeuvres)} manoeuvres):",
+        "",
+        truth_table(test),
+        "",
+    ]
+    if powered is not None:
+        parts += [
+            f"Powered test campaign ({len(powered.summary.manoeuvres)} manoeuvres):",
+            "",
+            truth_table(powered),
+            "",
+        ]
+    elif has_powered:
+        parts += ["Powered test campaign: no noise-free beta in its data.", ""]
+    return "\n".join(parts)
 
 
 def side_by_side_markdown(test: KpiSummary, powered: KpiSummary) -> str:

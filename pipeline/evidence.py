@@ -1,0 +1,397 @@
+"""Evidence beyond the reference's KPIs: scoring against the simulator's noise-free truth, and
+the hybrids' smoothing control.
+
+Truth. The optical reference beta of the built-in campaign carries white noise and a per-run
+bias (pipeline/sim/sensors.py: 0.1 deg and 0.05 deg, about 0.11 deg rms together), a floor
+under every KPI against it. Where the canonical frames carry the simulator's noise-free beta
+(schema.TRUTH), ``truth_kpis`` scores every estimator's estimate, and the reference itself,
+against it: how much of each KPI is the reference's noise. Nothing but evaluate reads it.
+
+Smoothing control. The network-informed UKF fuses a network's beta as a pseudo-measurement; a
+filter that follows a noisy input only partly is also a low-pass of it, so a hybrid better than
+its network may be no more than a smoothed network. The control is that network's beta through
+a causal low-pass of the fused filter's bandwidth: the scalar Kalman filter of a random walk
+observed by the network, with the fused UKF's own tuned noises (``fusion_lowpass``). A hybrid
+that beats it adds more than smoothing; one that does not, does not.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from pipeline import kpi
+from pipeline.estimators import catalogue
+from pipeline.reporting import claims
+from pipeline.schema import DT, REFERENCE, TRUTH, Manoeuvre, without_truth
+
+# the row of the truth table that scores the optical reference itself against the truth
+REFERENCE_ROW = "optical reference"
+FUSED_CANDIDATE = "network_informed_ukf"
+VX_FLOOR = 1.0  # m/s: q = (sigma_vy / vx)^2 must stay finite when the car stands
+
+
+def split_truth(
+    manoeuvres: Sequence[Manoeuvre],
+) -> tuple[list[Manoeuvre], dict[str, np.ndarray] | None]:
+    """The manoeuvres without the truth column, and the truth per manoeuvre id (rad); None
+    when not every manoeuvre has one (a user's own logs: no truth table at all, rather than a
+    table over a subset that would not be paired with the reference's)."""
+    stripped = [Manoeuvre(m.manoeuvre_id, m.type, m.esc, without_truth(m.data)) for m in manoeuvres]
+    if not manoeuvres or not all(TRUTH in m.data.columns for m in manoeuvres):
+        return stripped, None
+    truth = {m.manoeuvre_id: m.data[TRUTH].to_numpy(dtype=float) for m in manoeuvres}
+    return stripped, truth
+
+
+def truth_rows(
+    predictions: Mapping[str, Mapping[str, pd.DataFrame]],
+    truth: Mapping[str, np.ndarray],
+    ay_threshold: float,
+) -> pd.DataFrame:
+    """The per-manoeuvre KPI table (kpi.PER_MANOEUVRE_COLUMNS) against the truth: one row per
+    (estimator, manoeuvre), plus REFERENCE_ROW, the optical reference scored as an estimate."""
+    rows: list[dict[str, object]] = []
+    first = next(iter(predictions.values()), {})
+    for mid, prediction in first.items():
+        values = kpi.manoeuvre_kpis(
+            truth[mid], prediction[REFERENCE].to_numpy(), prediction["ay"].to_numpy(), ay_threshold
+        )
+        rows.append({"estimator": REFERENCE_ROW, "manoeuvre_id": mid, **values})
+    for name, by_manoeuvre in predictions.items():
+        for mid, prediction in by_manoeuvre.items():
+            values = kpi.manoeuvre_kpis(
+                truth[mid],
+                prediction["beta_hat"].to_numpy(),
+                prediction["ay"].to_numpy(),
+                ay_threshold,
+            )
+            rows.append({"estimator": name, "manoeuvre_id": mid, **values})
+    return pd.DataFrame(rows, columns=["estimator", "manoeuvre_id", *kpi.PER_MANOEUVRE_COLUMNS])
+
+
+@dataclass
+class TruthResult:
+    """The KPIs against the simulator's noise-free beta, beside those against the reference."""
+
+    summary: kpi.KpiSummary  # REFERENCE_ROW and every estimator, against the truth
+    reference: Mapping[str, Mapping[str, float]]  # metrics.json's numbers, against the reference
+
+    def noise_share(self) -> dict[str, dict[str, float]]:
+        """Per estimator and KPI: (against the reference - against the truth) / against the
+        reference, in %: the part of the reported KPI that is the reference's error."""
+        out: dict[str, dict[str, float]] = {}
+        for name in self.summary.estimators:
+            if name not in self.reference:
+                continue
+            out[name] = {}
+            for k in kpi.KPIS:
+                ref = self.reference[name][k]
+                true = self.summary.aggregates[name]["mean"][k].value
+                ok = math.isfinite(ref) and math.isfinite(true) and ref > 0
+                out[name][k] = 100.0 * (ref - true) / ref if ok else math.nan
+        return out
+
+    def as_dict(self) -> dict[str, Any]:
+        """kpi_details.json's `truth` section."""
+        return {
+            "available": True,
+            "against": "the simulator's noise-free beta (schema.TRUTH)",
+            "reference_row": REFERENCE_ROW,
+            "manoeuvres": list(self.summary.manoeuvres),
+            "estimators": {
+                name: {k: iv.as_dict() for k, iv in by_agg["mean"].items()}
+                for name, by_agg in self.summary.aggregates.items()
+            },
+            "against_reference": {n: dict(v) for n, v in self.reference.items()},
+            "reference_noise_pct": self.noise_share(),
+        }
+
+
+def truth_kpis(
+    predictions: Mapping[str, Mapping[str, pd.DataFrame]],
+    truth: Mapping[str, np.ndarray] | None,
+    reference_metrics: Mapping[str, Mapping[str, float]],
+    ay_threshold: float,
+    n_resamples: int,
+    confidence: float,
+    seed: int,
+) -> TruthResult | None:
+    """Every estimator's four KPIs against the truth (mean over manoeuvres, with the same
+    seeded bootstrap as the reference's), or None without a truth."""
+    if truth is None or not predictions:
+        return None
+    table = truth_rows(predictions, truth, ay_threshold)
+    summary = kpi.summarise(
+        table, [], [], n_resamples=n_resamples, confidence=confidence, seed=seed
+    )
+    return TruthResult(summary, reference_metrics)
+
+
+def absent_truth() -> dict[str, Any]:
+    """kpi_details.json's `truth` section where the data has no truth (a user's own logs)."""
+    return {
+        "available": False,
+        "why": "the data carries no noise-free beta (only the simulator writes one; a user's "
+        "own logs have none): every KPI is against the reference alone",
+    }
+
+
+# --- the hybrids' smoothing control ---------------------------------------------------------
+
+
+def fusion_lowpass(z: np.ndarray, q: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The scalar Kalman filter of a random walk x_k = x_(k-1) + w (var q_k) measured as
+    z_k = x_k + v (var r_k): a causal first-order low-pass y_k = y_(k-1) + K_k (z_k - y_(k-1))
+    whose gain K_k the noises set (steady state, constant q and r: K = P/(P + r) with
+    P = (q + sqrt(q^2 + 4 q r)) / 2, pole 1 - K). Returns y and K. A NaN measurement is
+    skipped (the prediction holds); the filter starts on the first finite one."""
+    z, q, r = (np.asarray(a, dtype=float) for a in (z, q, r))
+    y = np.full(z.shape, np.nan)
+    gain = np.full(z.shape, np.nan)
+    x, p = math.nan, math.nan
+    for k in range(z.size):
+        if math.isnan(x):
+            if math.isfinite(z[k]) and math.isfinite(r[k]):
+                x, p = float(z[k]), float(r[k])
+                y[k], gain[k] = x, 1.0
+            continue
+        p += q[k]
+        if math.isfinite(z[k]) and math.isfinite(r[k]):
+            g = p / (p + r[k])
+            x += g * (z[k] - x)
+            p *= 1.0 - g
+            gain[k] = g
+        y[k] = x
+    return y, gain
+
+
+def cutoff_hz(gain: float, dt: float = DT) -> float:
+    """The -3 dB frequency of the first-order low-pass with gain K at step dt (pole 1 - K):
+    f = -ln(1 - K) / (2 pi dt), the continuous equivalent (exact for a small K)."""
+    if not 0.0 < gain < 1.0:
+        return math.nan
+    return -math.log(1.0 - gain) / (2.0 * math.pi * dt)
+
+
+def fusion_noises(
+    sigma_vy: float, pseudo_beta_scale: float, vx: np.ndarray, network_std: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """q and r of the scalar random walk that stands for the fused UKF: its tuned process
+    noise on vy per step as noise on beta = vy / vx, and its pseudo-measurement noise, the
+    network's std times the tuned scale (pipeline.estimators.filters). The vehicle model's
+    own measurements (ay, yaw rate) are left out: the control smooths the network alone."""
+    vx = np.maximum(np.abs(np.asarray(vx, dtype=float)), VX_FLOOR)
+    q = (sigma_vy / vx) ** 2
+    r = (pseudo_beta_scale * np.asarray(network_std, dtype=float)) ** 2
+    return q, r
+
+
+@dataclass
+class ControlResult:
+    """Per hybrid: its fused candidate and the smoothing control, against the reference."""
+
+    summary: kpi.KpiSummary | None  # the hybrids, their fused candidates and controls
+    settings: dict[str, dict[str, Any]] = field(default_factory=dict)  # per hybrid
+    skipped: dict[str, str] = field(default_factory=dict)  # hybrid -> why no control
+    verdicts: list[dict[str, object]] = field(default_factory=list)
+
+    def as_dict(self) -> dict[str, Any]:
+        """kpi_details.json's `hybrid_controls` section."""
+        out: dict[str, Any] = {"controls": self.settings, "skipped": self.skipped}
+        if self.summary is not None:
+            out["estimators"] = {
+                name: {k: iv.as_dict() for k, iv in by_agg["mean"].items()}
+                for name, by_agg in self.summary.aggregates.items()
+            }
+            out["contrasts"] = dict(self.summary.contrasts)
+            out["verdicts"] = self.verdicts
+        return out
+
+
+def control_name(network: str) -> str:
+    """The control's name in the tables and kpi_details.json: its network plus the low-pass
+    (one per hybrid: each hybrid fuses a network of its own measurement set)."""
+    return f"{catalogue.label(network)} + low-pass"
+
+
+def fused_name(hybrid: str) -> str:
+    """The hybrid's network-informed UKF candidate, whichever candidate it ships."""
+    return f"{catalogue.label(hybrid)} network-informed UKF"
+
+
+def control_contrast(hybrid: str) -> str:
+    return f"{hybrid} vs smoothing control"
+
+
+def fused_contrast(hybrid: str) -> str:
+    return f"{hybrid} network-informed UKF vs smoothing control"
+
+
+def fused_candidates(hybrids: Sequence[str], models_dir: str | Path) -> dict[str, Any | None]:
+    """Each trained hybrid's network-informed UKF candidate (whichever candidate it ships:
+    stages/hybrid.py builds both), or None where its folder has none."""
+    from pipeline.estimators.hybrids import HYBRID_FILE, load_hybrid
+
+    out: dict[str, Any | None] = {}
+    for name in hybrids:
+        folder = catalogue.entry(name).model_path(models_dir)
+        spec = folder / HYBRID_FILE
+        has = spec.is_file() and FUSED_CANDIDATE in json.loads(spec.read_text())["candidates"]
+        out[name] = load_hybrid(folder, FUSED_CANDIDATE) if has else None
+    return out
+
+
+def control_claims(hybrids: Sequence[tuple[str, bool]]) -> list[claims.Claim]:
+    """Per (hybrid, whether its network-informed UKF is a separate candidate): the shipped
+    hybrid, and that candidate, beat the smoothing control."""
+    out = []
+    for h, separate in hybrids:
+        label = catalogue.label(h)
+        out.append(
+            claims.Claim(
+                f"{label} adds more than smoothing its network",
+                control_contrast(h),
+                kpi.KPIS,
+                "better",
+            )
+        )
+        if separate:
+            out.append(
+                claims.Claim(
+                    f"{label}'s network-informed UKF adds more than smoothing its network",
+                    fused_contrast(h),
+                    kpi.KPIS,
+                    "better",
+                )
+            )
+    return out
+
+
+def _row(
+    name: str,
+    manoeuvre_id: str,
+    prediction: pd.DataFrame,
+    beta_hat: np.ndarray,
+    ay_threshold: float,
+) -> dict[str, object]:
+    """One per-manoeuvre KPI row of `beta_hat` against the reference of `prediction`."""
+    values = kpi.manoeuvre_kpis(
+        prediction[REFERENCE].to_numpy(), beta_hat, prediction["ay"].to_numpy(), ay_threshold
+    )
+    return {"estimator": name, "manoeuvre_id": manoeuvre_id, **values}
+
+
+def hybrid_controls(
+    candidates: Mapping[str, Any | None],
+    per_manoeuvre: pd.DataFrame,
+    predictions: Mapping[str, Mapping[str, pd.DataFrame]],
+    manoeuvres: Sequence[Manoeuvre],
+    *,
+    ay_threshold: float,
+    n_resamples: int,
+    confidence: float,
+    seed: int,
+    min_manoeuvres: int,
+    margin_pct: float,
+    shipped: Mapping[str, str] | None = None,
+) -> ControlResult:
+    """Each evaluated hybrid (the keys of `candidates`, each with its network-informed UKF
+    candidate, fused_candidates) beside that candidate (the fused filter) and the smoothing
+    control of its network, all against the reference, with the paired bootstrap differences
+    hybrid - control and fused - control and their verdicts. `per_manoeuvre` and
+    `predictions` are evaluate's scoring of the catalogue's estimators on `manoeuvres`.
+
+    The network's predictions are the ones evaluate already made for that network (the
+    candidate's network is the searched network of that name, models/networks/<name>);
+    the fused UKF reruns on them, which costs a filter pass per manoeuvre, no network pass."""
+    shipped = shipped or {}
+    result = ControlResult(None)
+    rows: list[dict[str, object]] = []
+    contrasts: list[kpi.Contrast] = []
+    done: list[tuple[str, bool]] = []
+    for name, candidate in candidates.items():
+        if candidate is None:
+            result.skipped[name] = "no network-informed UKF candidate in its model folder"
+            continue
+        network = candidate.network.name
+        if network not in predictions:
+            result.skipped[name] = f"its network '{network}' was not evaluated"
+            continue
+        config = candidate.ukf.config
+        # a hybrid that ships its network-informed UKF is that filter: no second column
+        separate = shipped.get(name) != FUSED_CANDIDATE
+        gains: list[np.ndarray] = []
+        for m in manoeuvres:
+            net = predictions[network][m.manoeuvre_id]
+            z = net["beta_hat"].to_numpy(dtype=float)
+            std = net["beta_std"].to_numpy(dtype=float)
+            q, r = fusion_noises(config.sigma_vy, config.pseudo_beta_scale, m.data["vx"], std)
+            smoothed, gain = fusion_lowpass(z, q, r)
+            gains.append(gain[1:])
+            mid = m.manoeuvre_id
+            rows.append(_row(control_name(network), mid, net, smoothed, ay_threshold))
+            if separate:
+                fused = candidate.ukf.predict(m.data, beta_pseudo=z, beta_pseudo_std=std)
+                fused_beta = fused["beta_hat"].to_numpy()
+                rows.append(_row(fused_name(name), mid, net, fused_beta, ay_threshold))
+        own = per_manoeuvre.loc[per_manoeuvre["estimator"] == name]
+        rows += own[["estimator", "manoeuvre_id", *kpi.PER_MANOEUVRE_COLUMNS]].to_dict("records")
+        all_gains = np.concatenate(gains) if gains else np.array([])
+        all_gains = all_gains[np.isfinite(all_gains)]
+        median_gain = float(np.median(all_gains)) if all_gains.size else math.nan
+        result.settings[name] = {
+            "network": network,
+            "control": control_name(network),
+            "fused": fused_name(name) if separate else None,
+            "shipped_candidate": shipped.get(name),
+            "sigma_vy": config.sigma_vy,
+            "pseudo_beta_scale": config.pseudo_beta_scale,
+            "median_gain": median_gain,
+            "median_cutoff_hz": cutoff_hz(median_gain),
+            "gain_p10_p90": [float(v) for v in np.percentile(all_gains, [10, 90])]
+            if all_gains.size
+            else [math.nan, math.nan],
+            "bandwidth_from": "steady-state Kalman gain of the scalar random walk with the "
+            "fused UKF's tuned noises: q = (sigma_vy / vx)^2 per step, r = (pseudo_beta_scale "
+            "* network std)^2 per sample (pipeline.evidence.fusion_lowpass)",
+        }
+        control = (control_name(network),)
+        contrasts.append(kpi.Contrast(control_contrast(name), (name,), control))
+        if separate:
+            contrasts.append(kpi.Contrast(fused_contrast(name), (fused_name(name),), control))
+        done.append((name, separate))
+    if not rows:
+        return result
+    table = pd.DataFrame(rows, columns=["estimator", "manoeuvre_id", *kpi.PER_MANOEUVRE_COLUMNS])
+    result.summary = kpi.summarise(
+        table, contrasts, [], n_resamples=n_resamples, confidence=confidence, seed=seed
+    )
+    verdicts = claims.check_claims(
+        result.summary,
+        claims=control_claims(done),
+        min_manoeuvres=min_manoeuvres,
+        margin_pct=margin_pct,
+    )
+    result.verdicts = [_own_words(v) for v in verdicts]
+    return result
+
+
+def _own_words(result: dict[str, object]) -> dict[str, object]:
+    """A control claim's verdict with the lean named for what it is: the claims module speaks
+    of "the paper's direction", which here is the hybrid's side."""
+
+    def words(text: str) -> str:
+        return text.replace("the paper's direction", "towards the hybrid").replace(
+            "against the paper", "towards the control"
+        )
+
+    rows = [{**row, "verdict": words(str(row["verdict"]))} for row in result.get("kpis", [])]
+    return {**result, "kpis": rows, "overall": words(str(result["overall"]))}
