@@ -225,7 +225,7 @@ def truth_on_grid(truth: pd.DataFrame, t: np.ndarray, source: str = "truth") -> 
     tt = truth[TIME].to_numpy(dtype=float)
     beta = truth[TRUTH_SOURCE_COLUMN].to_numpy(dtype=float)
     out = np.interp(t, tt, beta)
-    # half a sample of slack: the grid's first and last instants sit on the table's ends
+    # a microsecond of slack: a grid instant on the table's first or last stamp is inside
     outside = (t < tt[0] - 1e-6) | (t > tt[-1] + 1e-6)
     out[outside] = np.nan
     return out
@@ -252,7 +252,7 @@ def ingest_file(
     t0 = float(frame.attrs.get("log_time_start_s", 0.0))
     frame = frame.loc[:, [c for c in ALL_COLUMNS if c in frame.columns]]
     if truth is not None:
-        table = pd.read_parquet(truth, columns=[TIME, TRUTH_SOURCE_COLUMN])
+        table = pd.read_parquet(truth)
         frame[TRUTH] = truth_on_grid(table, frame[TIME].to_numpy() + t0, str(truth))
     entry = {
         "n_samples": len(frame),

@@ -346,3 +346,15 @@ def test_fused_candidates_are_read_from_the_hybrid_folder(tmp_path: Path):
         "hybrid": None,
         "hybrid_tyre": None,
     }
+
+
+def test_the_truth_is_nan_where_the_simulation_does_not_reach():
+    from pipeline.ingest import truth_on_grid
+    from pipeline.schema import DataError
+
+    table = pd.DataFrame({"t": [0.0, 0.01, 0.02], "beta": [0.0, 1.0, 2.0]})
+    out = truth_on_grid(table, np.array([-0.01, 0.0, 0.015, 0.02, 0.03]))
+    assert np.isnan(out[0]) and np.isnan(out[-1])
+    np.testing.assert_allclose(out[1:4], [0.0, 1.5, 2.0])
+    with pytest.raises(DataError, match="needs columns"):
+        truth_on_grid(table.rename(columns={"beta": "b"}), np.zeros(1))
