@@ -194,6 +194,28 @@ def fusion_noises(
     return q, r
 
 
+STEP_DEG = 0.01  # the step in the network's beta whose response measures the fused filter
+
+
+def step_response(
+    base: np.ndarray, stepped: np.ndarray, start: int, step: float
+) -> tuple[float, float]:
+    """(DC gain, -3 dB frequency in Hz) of a filter's response to a step of `step` in one input
+    from sample `start`, given its outputs without (`base`) and with (`stepped`) the step: the
+    gain is the median response over the last quarter, the frequency that of the first-order
+    low-pass that reaches 63.2 % of it as late, 1 / (2 pi tau). NaN where it never responds."""
+    response = (np.asarray(stepped, dtype=float) - np.asarray(base, dtype=float)) / step
+    after = response[start:]
+    tail = after[int(0.75 * after.size) :] if after.size >= 4 else after
+    gain = float(np.median(tail)) if tail.size else math.nan
+    if not (math.isfinite(gain) and gain > 1e-3):
+        return gain, math.nan
+    reached = np.flatnonzero(after >= (1.0 - math.exp(-1.0)) * gain)
+    if not reached.size:
+        return gain, math.nan
+    return gain, 1.0 / (2.0 * math.pi * (int(reached[0]) + 1) * DT)
+
+
 @dataclass
 class ControlResult:
     """Per hybrid: its fused candidate and the smoothing control, against the reference."""
@@ -329,6 +351,7 @@ def hybrid_controls(
         # a hybrid that ships its network-informed UKF is that filter: no second column
         separate = shipped.get(name) != FUSED_CANDIDATE
         gains: list[np.ndarray] = []
+        measured: list[tuple[float, float]] = []
         for m in manoeuvres:
             net = predictions[network][m.manoeuvre_id]
             z = net["beta_hat"].to_numpy(dtype=float)
@@ -338,10 +361,16 @@ def hybrid_controls(
             gains.append(gain[1:])
             mid = m.manoeuvre_id
             rows.append(_row(control_name(network), mid, net, smoothed, ay_threshold))
+            fused = candidate.ukf.predict(m.data, beta_pseudo=z, beta_pseudo_std=std)
+            fused_beta = fused["beta_hat"].to_numpy()
             if separate:
-                fused = candidate.ukf.predict(m.data, beta_pseudo=z, beta_pseudo_std=std)
-                fused_beta = fused["beta_hat"].to_numpy()
                 rows.append(_row(fused_name(name), mid, net, fused_beta, ay_threshold))
+            # the cross-check of the bandwidth: the fused filter's own response to a small
+            # step in its network input, from a quarter into the manoeuvre (past the start-up)
+            start, eps = len(z) // 4, math.radians(STEP_DEG)
+            shifted = z + np.where(np.arange(len(z)) >= start, eps, 0.0)
+            stepped = candidate.ukf.predict(m.data, beta_pseudo=shifted, beta_pseudo_std=std)
+            measured.append(step_response(fused_beta, stepped["beta_hat"].to_numpy(), start, eps))
         own = per_manoeuvre.loc[per_manoeuvre["estimator"] == name]
         rows += own[["estimator", "manoeuvre_id", *kpi.PER_MANOEUVRE_COLUMNS]].to_dict("records")
         all_gains = np.concatenate(gains) if gains else np.array([])
@@ -359,6 +388,7 @@ def hybrid_controls(
             "gain_p10_p90": [float(v) for v in np.percentile(all_gains, [10, 90])]
             if all_gains.size
             else [math.nan, math.nan],
+            "measured": _measured(measured),
             "bandwidth_from": "steady-state Kalman gain of the scalar random walk with the "
             "fused UKF's tuned noises: q = (sigma_vy / vx)^2 per step, r = (pseudo_beta_scale "
             "* network std)^2 per sample (pipeline.evidence.fusion_lowpass)",
@@ -382,6 +412,22 @@ def hybrid_controls(
     )
     result.verdicts = [_own_words(v) for v in verdicts]
     return result
+
+
+def _measured(responses: Sequence[tuple[float, float]]) -> dict[str, Any]:
+    """The median DC gain and -3 dB frequency of the fused filter's step responses."""
+    gains = np.array([g for g, _ in responses], dtype=float)
+    freqs = np.array([f for _, f in responses], dtype=float)
+    ok = np.isfinite(freqs)
+    return {
+        "step_deg": STEP_DEG,
+        "dc_gain": float(np.nanmedian(gains)) if np.isfinite(gains).any() else math.nan,
+        "cutoff_hz": float(np.median(freqs[ok])) if ok.any() else math.nan,
+        "n_manoeuvres": int(ok.sum()),
+        "how": "the fused UKF rerun with its network beta stepped by step_deg from a quarter "
+        "into each manoeuvre: gain = median response over the last quarter, cut-off = "
+        "1 / (2 pi tau) with tau the time to 63.2 % of it (pipeline.evidence.step_response)",
+    }
 
 
 def _own_words(result: dict[str, object]) -> dict[str, object]:

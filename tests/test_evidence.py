@@ -358,3 +358,15 @@ def test_the_truth_is_nan_where_the_simulation_does_not_reach():
     np.testing.assert_allclose(out[1:4], [0.0, 1.5, 2.0])
     with pytest.raises(DataError, match="needs columns"):
         truth_on_grid(table.rename(columns={"beta": "b"}), np.zeros(1))
+
+
+def test_step_response_recovers_a_first_order_low_pass():
+    k, n, start, step = 0.05, 2000, 500, 1e-3
+    u = np.where(np.arange(n) >= start, step, 0.0)
+    y = np.zeros(n)
+    for i in range(1, n):
+        y[i] = y[i - 1] + k * (0.8 * u[i] - y[i - 1])  # DC gain 0.8
+    gain, f = evidence.step_response(np.zeros(n), y, start, step)
+    assert gain == pytest.approx(0.8, rel=1e-6)
+    assert f == pytest.approx(evidence.cutoff_hz(k), rel=0.05)
+    assert math.isnan(evidence.step_response(np.zeros(n), np.zeros(n), start, step)[1])

@@ -10,6 +10,7 @@ from pipeline import evidence
 from pipeline.kpi import KPIS, KpiSummary
 from pipeline.reporting.claims import CLAIMS, CLOSE_PCT, HYBRID_CLAIMS, TOO_FEW, check_claims
 from pipeline.reporting.paper import KPI_LABELS, label, uncertainty_source
+from pipeline.reporting.tables import measured_response_text
 
 
 def _fmt_pct(interval: Mapping[str, float]) -> str:
@@ -217,6 +218,15 @@ def control_findings(
         "than smoothing.",
         "",
     ]
+    for hybrid, setting in controls.settings.items():
+        measured = setting["measured"]
+        lines += [
+            f"{label(hybrid)}: the control's low-pass has its -3 dB at "
+            f"{setting['median_cutoff_hz']:.2f} Hz; a {measured['step_deg']:g} deg step in "
+            f"{label(setting['network'])}'s beta moves the network-informed UKF with "
+            f"{measured_response_text(measured)}.",
+            "",
+        ]
     for n, result in enumerate(controls.verdicts, start=numbered_from + 1):
         lines += _claim_lines(n, result)
     if powered is not None and powered.summary is not None:

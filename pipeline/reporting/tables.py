@@ -270,6 +270,26 @@ def hybrid_difference_table(
     return "\n".join(lines)
 
 
+# below this DC gain the fused filter does not follow its network: the control then tests
+# the vehicle model against a smoothed network, not the use of the network
+FOLLOWS_NETWORK = 0.05
+
+
+def measured_response_text(measured: Mapping[str, object]) -> str:
+    """The fused filter's measured response to its network input, in words."""
+    gain, cutoff = float(measured["dc_gain"]), float(measured["cutoff_hz"])
+    text = f"DC gain {gain:.2f}"
+    if math.isfinite(cutoff):
+        text += f", -3 dB at {cutoff:.2f} Hz (median over {measured['n_manoeuvres']} manoeuvres)"
+    if not (math.isfinite(gain) and gain >= FOLLOWS_NETWORK):
+        text += (
+            "; it barely follows its network, so it is close to the plain UKF and beating the "
+            "control says the vehicle model beats a smoothed network, not that the network "
+            "helps"
+        )
+    return text
+
+
 def control_notes(controls: evidence.ControlResult | None) -> list[str]:
     """The paragraph under Table 3 that says what the smoothing control is and why a hybrid
     was given none."""
@@ -278,6 +298,7 @@ def control_notes(controls: evidence.ControlResult | None) -> list[str]:
     out = []
     for hybrid, setting in controls.settings.items():
         lo, hi = setting["gain_p10_p90"]
+        measured = setting["measured"]
         out.append(
             f"Smoothing control of {label(hybrid)} (shipped candidate: "
             f"{setting['shipped_candidate']}): {setting['control']} is "
@@ -287,7 +308,10 @@ def control_notes(controls: evidence.ControlResult | None) -> list[str]:
             f"step, pseudo-measurement noise {setting['pseudo_beta_scale']:.3g} x the "
             f"network's std): gain {setting['median_gain']:.3f} median [{lo:.3f}, {hi:.3f} "
             f"10-90 %], a -3 dB frequency of {setting['median_cutoff_hz']:.2f} Hz at the "
-            f"median. A hybrid that does not beat it adds no more than smoothing."
+            f"median. Cross-check, the fused filter's own response to a "
+            f"{measured['step_deg']:g} deg step in its network input: "
+            f"{measured_response_text(measured)}. A hybrid that does not beat the control adds no more "
+            f"than smoothing."
         )
     for hybrid, why in controls.skipped.items():
         out.append(f"No smoothing control for {label(hybrid)}: {why}.")
