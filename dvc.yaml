@@ -343,6 +343,7 @@ stages:
       - reports/per_manoeuvre.csv
       - pipeline/estimators
       - pipeline/evaluate.py
+      - pipeline/evidence.py
       - pipeline/io/canonical.py
       - pipeline/kpi.py
       - pipeline/reporting

@@ -159,10 +159,13 @@ search:               # Bayesian hyper-parameter search of the networks (pipelin
              final_max_epochs: 40, final_max_s: 20, seeds: 3,
              lstm_modes: null, antisymmetric: null,
              paper_lstm_mode: null, pruner: asha}
+      # sequence mode only: a window-mode trial's first epoch alone takes ~12 s of the 45
+      # here (2 trials in all, measured), a sequence one ~2 s, so only this searches; the
+      # champion gets 30 s a seed (the four searches with seeds stay within ~480 s)
       lstm: {n_trials: 60, timeout_s: 45, max_epochs: 9, min_epochs: 1, reduction_factor: 3,
              epoch_samples: 10000, val_stride: 40, patience: 3, n_startup_trials: 8,
-             final_max_epochs: 40, final_max_s: 20, seeds: 3,
-             lstm_modes: null, antisymmetric: null,
+             final_max_epochs: 40, final_max_s: 30, seeds: 3,
+             lstm_modes: [sequence], antisymmetric: null,
              paper_lstm_mode: sequence, pruner: asha}
     # the end-to-end smoke test (profiles/tiny.yaml sets search.budget: tiny)
     tiny:

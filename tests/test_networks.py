@@ -354,8 +354,10 @@ def test_the_antisymmetric_network_is_odd_under_the_mirror(
     mirrored = pd.DataFrame(nets.mirror_raw(x.to_numpy(), spec.inputs), columns=x.columns)
     beta = network.predict_filtered(x)["beta_hat"].to_numpy()
     beta_mirror = network.predict_filtered(mirrored)["beta_hat"].to_numpy()
-    # float32 precision of the standardised output (the mirror's affine rounds in float32)
-    np.testing.assert_allclose(beta_mirror, -beta, rtol=0, atol=1e-6 * spec.y_std)
+    # float32 precision of the standardised output: f(x) and f(Sx) are each rounded at ~1e-7
+    # of their size (up to ~10 here) and the mirror's affine rounds in float32 too, so the
+    # odd part holds to a few 1e-6; 1e-5 stays far below the plain network's 1e-3 below
+    np.testing.assert_allclose(beta_mirror, -beta, rtol=0, atol=1e-5 * spec.y_std)
     assert np.abs(beta).min() > 0  # not trivially zero
     # the plain network is not odd, so the test could fail
     plain = nets.TrainedNetwork(

@@ -292,7 +292,7 @@ class SlowSecondTrial(search.NullTracker):
         self.number: int | None = None
 
     @contextlib.contextmanager
-    def trial(self, number, params):
+    def trial(self, number, params, study=""):
         self.number = number
         yield
 
