@@ -5,7 +5,9 @@
   single-track model functions, noise and inputs, over the per-step time of the compiled
   filter on one core (numba single thread, one manoeuvre). Target >= 100.
 - `filter_parallel_speedup`: many candidates x many manoeuvres through the batch kernel
-  (`pipeline.estimators.filters.candidate_errors`) on two threads against one. Target >= 1.7.
+  (`pipeline.estimators.filters.candidate_errors`) on two threads against one. Target >= 1.8.
+- `cpu_parallel_ceiling`: the same ratio for a compute-bound loop that shares nothing, what
+  this machine's two cores allow; `filter_parallel_efficiency` = speedup / ceiling.
 Medians of repeats (one and two threads alternating), in one process; the *_tyre variants are
 reported alongside, and `filter_bench_loadavg` says how busy the machine was.
 """
@@ -113,6 +115,38 @@ def _parallel_speedup(repeats: int) -> tuple[float, float]:
     return out[1] / out[2], out[1] / (thetas.shape[0] * data.n_samples)
 
 
+@numba.njit(parallel=True, cache=True)
+def _spin(n_tasks: int, n_steps: int) -> float:
+    """A compute-bound loop with no memory traffic: a dependent floating-point chain per task."""
+    total = 0.0
+    for task in numba.prange(n_tasks):
+        x = 1.0 + task * 1e-9
+        for _ in range(n_steps):
+            x = x * 0.9999999 + 1e-7
+        total += x
+    return total
+
+
+def _machine_ceiling(repeats: int) -> float:
+    """The two-thread speedup of `_spin` over one thread: what these two cores give to work
+    that shares nothing. If it is well below 2 (cores that are SMT siblings on the host, or a
+    CPU quota), no kernel reaches 1.8 here and the filters' figure is judged against it."""
+    _spin(2, 10)
+    before = numba.get_num_threads()
+    times: dict[int, list[float]] = {1: [], 2: []}
+    try:
+        for _ in range(repeats):
+            for threads in (1, 2):
+                numba.set_num_threads(threads)
+                with numba.parallel_chunksize(1):
+                    t = time.perf_counter()
+                    _spin(64, 400_000)
+                times[threads].append(time.perf_counter() - t)
+    finally:
+        numba.set_num_threads(before)
+    return statistics.median(times[1]) / statistics.median(times[2])
+
+
 def run(repeats: int = 7) -> dict[str, float]:
     frame = synthetic_frame(TRUTH, seed=7, duration_s=30.0, delta_amplitude=0.07)
     short = frame.iloc[:1000]  # filterpy takes ~0.1 ms a step: a shorter run suffices
@@ -125,6 +159,9 @@ def run(repeats: int = 7) -> dict[str, float]:
         figures[f"{name}_speedup_vs_filterpy"] = theirs / ours
     speedup, batch_step = _parallel_speedup(repeats)
     figures["filter_parallel_speedup"] = speedup
+    ceiling = _machine_ceiling(repeats)
+    figures["cpu_parallel_ceiling"] = ceiling
+    figures["filter_parallel_efficiency"] = speedup / ceiling  # 1: the kernel loses nothing
     figures["filter_batch_step_us_one_core"] = batch_step * 1e6
     figures["filter_cpu_count"] = float(numba.config.NUMBA_NUM_THREADS)
     # the 1-minute load average when the measurement ended: above ~0.5 per core, other

@@ -1,14 +1,15 @@
 """Tuning benchmark: TSBO against single-stage BO, random search and skopt's gp_minimize at
-equal numbers of filter evaluations, over several seeds, on the real training data.
+equal numbers of filter evaluations, over several seeds (5), on the real training data.
 
 Problem: one estimator (`ukf` by default: the UKF process noise, what TSBO was made for; pass
-estimator="ukf_tyre" for the six-parameter problem, ~3x slower in GP proposals) with the
-observation noise from sensor statistics and the tuning stage's default bounds,
-exactly as `tune@<estimator>` sets it up. Cost on the training split (each manoeuvre cut to its
-first `max_samples` samples to keep the benchmark within a few minutes; the filter still runs
-at its own 100 Hz), the incumbent (best training cost so far) scored on the whole validation
-split after every evaluation. Without data/clean (a fresh checkout) it falls back to synthetic
-manoeuvres from a car whose tyre differs from the filter's.
+estimator="ukf_tyre" for the six-parameter problem, ~3x slower in GP proposals), built by the
+tune stage's own `pipeline.tuning.tune.tuning_problem` from params.yaml `tune:`: observation
+noise from sensor statistics, the stage's bounds with its friction box (`mu_box`) and noise
+box, its cost (`cost`, `consistency_weight`), on the whole training split (`max_samples`
+caps each manoeuvre, None: as the stage). The incumbent (best training cost so far) is scored
+on the validation split with the same cost after every evaluation. Without data/clean (a
+fresh checkout) it falls back to synthetic manoeuvres from a car whose tyre differs from the
+filter's.
 
 Figures, medians over seeds: `<method>_final_train_cost_deg` and `<method>_final_val_cost_deg`
 (the incumbent after all evaluations), `<method>_evals_to_1pct` (evaluations until the
@@ -30,9 +31,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from pipeline.estimators.catalogue import entry
-from pipeline.estimators.filters import FilterConfig, pack, sensor_noise
-from pipeline.tuning.objective import FilterObjective, cost_of, search_space
+from pipeline.tuning.objective import FilterObjective
 from pipeline.tuning.storage import make_storage
 from pipeline.tuning.tsbo import TSBOSettings, random_search, skopt_tsbo, tsbo
 from pipeline.vehicle import Vehicle, synthetic_frame
@@ -69,9 +68,18 @@ def _synthetic(seed: int, n: int):
     }
 
 
-def _problem(estimator: str, max_samples: int | None, ay_nl: float):
-    """(base config, packed train, packed val, source) as the tune stage would build them."""
-    tyre = entry(estimator).needs_tyre_forces
+def _problem(estimator: str, max_samples: int | None) -> tuple:
+    """(tuning problem, source): the tune stage's problem (pipeline.tuning.tune.tuning_problem,
+    params.yaml tune: its cost, boxes and friction box) on the project's data, or on synthetic
+    manoeuvres without data/clean. `max_samples` caps each manoeuvre (None: the stage's)."""
+    from dataclasses import replace
+
+    from pipeline.settings import from_params
+    from pipeline.tuning.tune import TuneSettings, tuning_problem
+
+    settings = from_params(TuneSettings, yaml.safe_load(PARAMS.read_text())["tune"], "tune")
+    if max_samples is not None:
+        settings = replace(settings, max_samples_per_manoeuvre=max_samples)
     if DATA.is_dir() and SPLIT.exists() and VEHICLE.exists():
         from pipeline.io.canonical import read_frames, read_split
 
@@ -79,27 +87,18 @@ def _problem(estimator: str, max_samples: int | None, ay_nl: float):
         train_frames = read_frames(DATA, split["train"])
         val_frames = read_frames(DATA, split["val"])
         vehicle = Vehicle.from_dict(json.loads(VEHICLE.read_text())["vehicle"])
-        noise = sensor_noise(train_frames.values())
         source = f"{DATA} ({len(train_frames)} train, {len(val_frames)} val manoeuvres)"
     else:
         train_frames, val_frames, vehicle = _synthetic(0, 12), _synthetic(1, 6), MODEL
-        noise = sensor_noise(train_frames.values())
         source = "synthetic (no data/clean)"
-    base = FilterConfig(
-        estimator,
-        vehicle=vehicle,
-        **{k: v for k, v in noise.items() if tyre or not k.startswith("sigma_fy")},
-    )
-    train = pack(train_frames, tyre=tyre, max_samples=max_samples, ay_threshold=ay_nl)
-    val = pack(val_frames, tyre=tyre, ay_threshold=ay_nl)
-    return base, train, val, source
+    return tuning_problem(estimator, train_frames, val_frames, vehicle, settings), source
 
 
 def _curves(result, val_objective: FilterObjective, n_total: int):
     """Training and validation cost of the incumbent (lowest training cost so far) after each
     evaluation. Failed (diverged) evaluations count as evaluations."""
     evaluated = result.evaluated[:n_total]
-    val = cost_of(val_objective.kpis([t.params for t in evaluated]), val_objective.w_nl)
+    val = val_objective.cost(val_objective.kpis([t.params for t in evaluated]))
     train_curve, val_curve, best_train, best_val = [], [], math.inf, math.nan
     for t, v in zip(evaluated, val, strict=True):
         if t.value is not None and t.value < best_train:
@@ -111,15 +110,15 @@ def _curves(result, val_objective: FilterObjective, n_total: int):
 
 def run(
     estimator: str = "ukf",
-    seeds: tuple[int, ...] = (0, 1, 2),
+    seeds: tuple[int, ...] = (0, 1, 2, 3, 4),
     n_stage1: int = 15,
     n_stage2: int = 15,
-    max_samples: int | None = 1500,
+    max_samples: int | None = None,
     log_mlflow: bool = True,
 ) -> dict:
     cfg = _params()
-    base, train, val, source = _problem(estimator, max_samples, cfg["ay_nl"])
-    space = search_space(base)
+    problem, source = _problem(estimator, max_samples)
+    space, train = problem.space, problem.train
     n_total = n_stage1 + n_stage2
     train_curves: dict[str, list[list[float]]] = {m: [] for m in METHODS}
     val_curves: dict[str, list[list[float]]] = {m: [] for m in METHODS}
@@ -137,7 +136,7 @@ def run(
                 seed=seed,
             )
             for method in METHODS:
-                objective = FilterObjective(base, train, cfg["w_nl"])
+                objective = problem.objective()
                 t0 = time.perf_counter()
                 if method == "tsbo":
                     storage = make_storage(None, Path(tmp) / f"t{seed}.log")
@@ -151,7 +150,7 @@ def run(
                     result = skopt_tsbo(objective, space, s, None, two_stage=False)
                 seconds[method].append(time.perf_counter() - t0)
                 assert objective.n_calls == n_total, (method, objective.n_calls)
-                tc, vc = _curves(result, FilterObjective(base, val, cfg["w_nl"]), n_total)
+                tc, vc = _curves(result, problem.val_objective(), n_total)
                 train_curves[method].append(tc)
                 val_curves[method].append(vc)
 
@@ -178,7 +177,8 @@ def run(
     figures["tuning_bench_best_known_train_cost_deg"] = best_known
     problem = (
         f"{estimator}, {len(space)} parameters, train {train.n_samples} samples "
-        f"(first {max_samples} per manoeuvre) of {source}"
+        f"({'all' if max_samples is None else f'first {max_samples}'} per manoeuvre) of {source}, "
+        f"cost {problem.spec.kind}"
     )
     figures["tuning_bench_per_seed"] = {
         m: {

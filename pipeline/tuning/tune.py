@@ -29,6 +29,7 @@ from pipeline.estimators.calibration import fit_calibration
 from pipeline.estimators.filters import (
     EQ6_BANDS,
     FilterConfig,
+    PackedData,
     SideslipFilter,
     kind_of,
     pack,
@@ -331,6 +332,65 @@ def calibrate_filter_std(
     }
 
 
+@dataclass
+class TuningProblem:
+    """What a filter's tuning searches: the filter with its observation noise from sensor
+    statistics (`base`), the log-scaled box (`space`), the cost (`spec`, `w_nl`) and the
+    packed training and validation manoeuvres. tune_filter and bench/bench_tuning.py build
+    it here, so the benchmark's landscape is the stage's."""
+
+    noise: dict[str, float]
+    base: FilterConfig
+    space: dict[str, tuple[float, float]]
+    spec: CostSpec
+    w_nl: float
+    train: PackedData
+    val: PackedData
+
+    def objective(self) -> FilterObjective:
+        return FilterObjective(self.base, self.train, w_nl=self.w_nl, spec=self.spec)
+
+    def val_objective(self) -> FilterObjective:
+        return FilterObjective(self.base, self.val, self.w_nl, self.spec)
+
+
+def tuning_problem(
+    name: str,
+    train: Mapping[str, pd.DataFrame],
+    val: Mapping[str, pd.DataFrame],
+    vehicle: Vehicle,
+    settings: TuneSettings,
+) -> TuningProblem:
+    """Filter `name`'s tuning problem on the `train` and `val` manoeuvres (id -> cleaned frame)
+    with the identified `vehicle`, as `settings` (params.yaml tune:) define it."""
+    kind = kind_of(name)
+    noise = sensor_noise(train.values(), settings.noise.cutoff_hz, settings.noise.numtaps)
+    log.info(
+        "observation noise from sensor statistics: %s",
+        ", ".join(f"{k} {v:.4g}" for k, v in noise.items()),
+    )
+    base = base_config(name, vehicle, noise, settings)
+    max_n = settings.max_samples_per_manoeuvre
+    train_data = pack(train, tyre=kind.tyre, max_samples=max_n)
+    val_data = pack(val, tyre=kind.tyre, max_samples=max_n)
+    bounds = dict(settings.bounds)
+    if settings.noise_box is not None:
+        bounds = {**noise_box_bounds(noise, float(settings.noise_box), kind.tyre), **bounds}
+    if settings.mu_box is not None:
+        f = float(settings.mu_box)
+        bounds = {"mu": (vehicle.mu / f, vehicle.mu * f), **bounds}
+    spec = CostSpec(
+        settings.cost,
+        scales=signal_scales(train_data) if settings.cost == "beta_innovation" else None,
+        consistency_weight=float(settings.consistency_weight),
+        nz=kind.nz,
+    )
+    space = search_space(base, bounds)
+    return TuningProblem(
+        noise, base, space, spec, float(settings.cost_nl_weight), train_data, val_data
+    )
+
+
 def tune_filter(
     name: str,
     train: Mapping[str, pd.DataFrame],
@@ -352,30 +412,10 @@ def tune_filter(
     `tracker` sees every evaluation this process runs, while it runs."""
     start = time.perf_counter()
     kind = kind_of(name)
-    noise = sensor_noise(train.values(), settings.noise.cutoff_hz, settings.noise.numtaps)
-    log.info(
-        "observation noise from sensor statistics: %s",
-        ", ".join(f"{k} {v:.4g}" for k, v in noise.items()),
-    )
-    base = base_config(name, vehicle, noise, settings)
-    max_n = settings.max_samples_per_manoeuvre
-    train_data = pack(train, tyre=kind.tyre, max_samples=max_n)
-    val_data = pack(val, tyre=kind.tyre, max_samples=max_n)
-    bounds = dict(settings.bounds)
-    if settings.noise_box is not None:
-        bounds = {**noise_box_bounds(noise, float(settings.noise_box), kind.tyre), **bounds}
-    if settings.mu_box is not None:
-        f = float(settings.mu_box)
-        bounds = {"mu": (vehicle.mu / f, vehicle.mu * f), **bounds}
-    space = search_space(base, bounds)
-    w_nl = float(settings.cost_nl_weight)
-    spec = CostSpec(
-        settings.cost,
-        scales=signal_scales(train_data) if settings.cost == "beta_innovation" else None,
-        consistency_weight=float(settings.consistency_weight),
-        nz=kind.nz,
-    )
-    objective = FilterObjective(base, train_data, w_nl=w_nl, spec=spec)
+    problem = tuning_problem(name, train, val, vehicle, settings)
+    noise, base, space, spec = problem.noise, problem.base, problem.space, problem.spec
+    train_data, val_data, w_nl = problem.train, problem.val, problem.w_nl
+    objective = problem.objective()
     bo = settings.bo(kind.tyre, seed)
     log.info(
         "%s: %d train manoeuvres (%d samples), %d val; %d + %d evaluations over %s",
@@ -440,7 +480,7 @@ def tune_filter(
 
     # every evaluated candidate on validation (for the history); the choice among the top-k
     evaluated = result.evaluated
-    val_objective = FilterObjective(base, val_data, w_nl, spec)
+    val_objective = problem.val_objective()
     val_kpis = val_objective.kpis([t.params for t in evaluated])
     val_cost = val_objective.cost(val_kpis)
     top = {id(t) for t in result.top(int(settings.top_k_validation))}
