@@ -1,6 +1,7 @@
 """Real-time figures of the estimators, and the evaluate stage's work on the test set.
 
-``<estimator>_step_us``: median wall time of one causal step, one 100 Hz sample at a time, as a
+``<estimator>_step_us``: median wall time of one causal step (of the deployable protocol's
+network or hybrid, models/causal, where the causal stages built one), one 100 Hz sample at a time, as a
 deployed estimator runs, through the library's steppers: the filters' FilterStep; a network's
 NetworkStep, which keeps the causal low-pass FIR state and a rolling window of the last
 ``window`` normalised inputs, and runs the module on that window alone (one thread, no
@@ -42,6 +43,7 @@ from pipeline.estimators.registry import (
     HYBRIDS,
     load_estimator,
     model_path,
+    not_applicable_reason,
 )
 from pipeline.estimators.steppers import HybridStep
 from pipeline.schema import DT, WHEEL_FORCES, axle_lateral_forces
@@ -195,9 +197,17 @@ def run(
         frame = _synthetic_manoeuvre()
         out["step_input_note"] = "no test data: a synthetic sine-steer stream"
     with tempfile.TemporaryDirectory() as tmp:
+        causal_dir = models_dir / "causal"
         for name in ESTIMATORS:
             source = models_dir
-            if not model_path(name, models_dir).exists():
+            # the deployable protocol's network or hybrid where the causal stages built one:
+            # what would run in a car (the filters are the same under both protocols)
+            if model_path(name, causal_dir).exists() and not not_applicable_reason(
+                name, causal_dir
+            ):
+                source = causal_dir
+                out[f"{name}_model"] = "causal protocol (models/causal)"
+            if not model_path(name, source).exists():
                 if not stand_ins or name in HYBRIDS:
                     out[f"{name}_note"] = (
                         f"skipped: no trained model at {model_path(name, models_dir)}"
