@@ -332,15 +332,15 @@ stages:
   evaluate_causal:
     cmd: >-
       ops/python -m stages.evaluate_causal --data data/clean --split data/split.json
-      --models models --causal models/causal --zero-phase reports/per_manoeuvre.csv
-      --out reports/causal_eval
+      --models models --causal models/causal --out reports/causal_eval
     deps:
       - data/clean
       - data/split.json
       - models/filters
+      - models/networks
+      - models/hybrids
       - models/causal/networks
       - models/causal/hybrids
-      - reports/per_manoeuvre.csv
       - pipeline/estimators
       - pipeline/evaluate.py
       - pipeline/evidence.py
@@ -374,13 +374,16 @@ stages:
           cache: false
 
   evaluate:
-    cmd: ops/python -m stages.evaluate --data data/clean --split data/split.json --models models --reports reports
+    cmd: >-
+      ops/python -m stages.evaluate --data data/clean --split data/split.json --models models
+      --reports reports --causal-protocol reports/causal_eval/protocol.json
     deps:
       - data/clean
       - data/split.json
       - models/filters
       - models/networks
       - models/hybrids
+      - reports/causal_eval/protocol.json
       - pipeline/estimators
       - pipeline/estimators/catalogue.py
       - pipeline/evaluate.py

@@ -18,7 +18,7 @@ import pandas as pd
 from pipeline import evidence, kpi, robust, schema
 from pipeline.estimators import catalogue
 from pipeline.estimators.registry import Estimator, model_path
-from pipeline.reporting import claims, figures, findings, tables
+from pipeline.reporting import claims, figures, findings, protocol, tables
 from pipeline.schema import DataError, Manoeuvre
 from pipeline.scoring import (  # re-exported: the evaluate stage's scoring
     PREDICTION_COLUMNS as PREDICTION_COLUMNS,
@@ -107,6 +107,9 @@ class EvaluationResult:
     truth: evidence.TruthResult | None = None
     # the hybrids beside their fused candidate and the smoothing control of its network
     controls: evidence.ControlResult | None = None
+    # reports/causal_eval/protocol.json of the evaluate_causal stage, where it ran: each
+    # rebuilt estimator's change under the deployable protocol (pipeline.reporting.protocol)
+    protocol: dict[str, Any] | None = None
 
     @property
     def estimators(self) -> tuple[str, ...]:
@@ -207,11 +210,14 @@ class EvaluationResult:
         text += "\n" + tables.truth_markdown(
             self.truth, self.powered.truth if self.powered else None, self.powered is not None
         )
-        return text + "\n" + tables.robust_tables_markdown(self.per_manoeuvre, self.summary)
+        text += "\n" + tables.robust_tables_markdown(self.per_manoeuvre, self.summary)
+        if self.protocol is not None:
+            text += "\n" + protocol.protocol_markdown(**protocol.markdown_args(self.protocol))
+        return text
 
     def findings_markdown(self) -> str:
         """reports/findings.md."""
-        return findings.findings_markdown(
+        text = findings.findings_markdown(
             self.summary,
             self.skipped,
             self.plots.observations(),
@@ -226,6 +232,9 @@ class EvaluationResult:
             controls=self.controls,
             powered_controls=self.powered.controls if self.powered else None,
         )
+        if self.protocol is not None:
+            text += "\n" + protocol.protocol_findings(self.protocol)
+        return text
 
     def estimator_metrics(self, name: str) -> dict[str, float]:
         """One estimator's MLflow metrics: each KPI (mean and pooled) with its interval, the

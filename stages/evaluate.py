@@ -13,6 +13,7 @@ one), logs these reports, one run per estimator, from the files.
 from __future__ import annotations
 
 import argparse
+import json
 import time
 from pathlib import Path
 
@@ -29,6 +30,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--split", type=Path, required=True, help="split.json (test ids)")
     parser.add_argument("--models", type=Path, required=True, help="the trained models")
     parser.add_argument("--reports", type=Path, required=True, help="where the reports go")
+    parser.add_argument(
+        "--causal-protocol",
+        type=Path,
+        help="evaluate_causal's protocol.json, whose changes join the tables and findings",
+    )
     parser.add_argument("--params", type=Path, default=PARAMS_FILE)
     return parser.parse_args(argv)
 
@@ -55,6 +61,8 @@ def main(argv: list[str] | None = None) -> int:
             seed_kpis=False,
         )
     result.budget = budget_lines(params, len(manoeuvres), len(powered_ids))
+    if args.causal_protocol is not None and args.causal_protocol.exists():
+        result.protocol = json.loads(args.causal_protocol.read_text())
     write_reports(result, args.reports)
     seconds = time.perf_counter() - start
     # bench/bench_pipeline.py reads the time from this line

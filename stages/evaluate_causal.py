@@ -2,11 +2,12 @@
 protocol, pipeline.tuning.causal): the filters as tuned, the networks and hybrids rebuilt by
 the causal stages. Writes to --out: kpi_tables.md (the causal-against-zero-phase table, then
 the paper's tables under the causal protocol), findings.md (the paper's claims decided under
-it), metrics.json (metrics.json's schema) and protocol.json (the paired changes). The
-zero-phase side is evaluate's per_manoeuvre.csv (--zero-phase), so nothing is scored twice.
+it), metrics.json (metrics.json's schema) and protocol.json (the paired changes against
+the same estimators under the paper's zero-phase protocol, scored here on the same
+manoeuvres; evaluate reads it into reports/kpi_tables.md and findings.md).
 
     python -m stages.evaluate_causal --data data/clean --split data/split.json --models models \
-        --causal models/causal --zero-phase reports/per_manoeuvre.csv --out reports/causal_eval
+        --causal models/causal --out reports/causal_eval
 """
 
 from __future__ import annotations
@@ -16,13 +17,18 @@ import tempfile
 import time
 from pathlib import Path
 
-import pandas as pd
-
 from pipeline.estimators import catalogue
 from pipeline.evaluate import EvaluateSettings, evaluate_estimators
 from pipeline.io.canonical import read_dataset, read_split
-from pipeline.reporting.protocol import protocol_markdown, protocol_rows, protocol_summary
+from pipeline.reporting.protocol import (
+    protocol_markdown,
+    protocol_payload,
+    protocol_rows,
+    protocol_summary,
+)
 from pipeline.reporting.write import write_json, write_text
+from pipeline.schema import tyre_forces_missing
+from pipeline.scoring import load_available, run_estimators
 from pipeline.settings import from_params
 from pipeline.signal import LowPass
 from pipeline.tuning.causal import causal_lowpass
@@ -35,9 +41,6 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--split", type=Path, required=True, help="split.json (test ids)")
     parser.add_argument("--models", type=Path, required=True, help="the zero-phase models")
     parser.add_argument("--causal", type=Path, required=True, help="the causal stages' models")
-    parser.add_argument(
-        "--zero-phase", type=Path, required=True, help="evaluate's per_manoeuvre.csv"
-    )
     parser.add_argument("--out", type=Path, required=True, help="where the reports go")
     parser.add_argument("--params", type=Path, default=PARAMS_FILE)
     return parser.parse_args(argv)
@@ -63,8 +66,16 @@ def main(argv: list[str] | None = None) -> int:
         )
     rebuilt = [n for n in result.estimators if catalogue.entry(n).family != catalogue.MODEL_BASED]
     filters = [n for n in result.estimators if n not in rebuilt]
-    zero_phase = pd.read_csv(args.zero_phase)
-    rebuilt = [n for n in rebuilt if n in set(zero_phase["estimator"])]
+    # the same estimators under the paper's protocol, on the same manoeuvres
+    missing = tyre_forces_missing({"test": [m.data for m in manoeuvres]})
+    originals, _ = load_available(rebuilt, args.models, missing)
+    rebuilt = [n for n in rebuilt if n in originals]
+    zero_phase = run_estimators(
+        originals,
+        manoeuvres,
+        ay_threshold=settings.ay_nl,
+        interval_confidence=settings.interval_confidence,
+    ).per_manoeuvre
     summary = protocol_summary(
         zero_phase,
         result.per_manoeuvre,
@@ -93,7 +104,7 @@ def main(argv: list[str] | None = None) -> int:
     write_json(args.out / "metrics.json", result.metrics())
     write_json(
         args.out / "protocol.json",
-        {"group_delay_s": lowpass.group_delay_s, "filters_unchanged": filters, "changes": rows},
+        protocol_payload(rows, lowpass.group_delay_s, len(manoeuvres), filters),
     )
     log.info("wrote %s/ in %.1f s (%s)", args.out, time.perf_counter() - start, ", ".join(rebuilt))
     return 0

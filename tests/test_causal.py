@@ -126,5 +126,9 @@ def test_the_protocol_table_states_a_known_cost_and_a_known_equivalence() -> Non
     assert ffnn["change_pct_lo"] == pytest.approx(20.0) and ffnn["verdict"] == "holds"
     assert ffnn["causal_deg"] == pytest.approx(1.2 * ffnn["zero_phase_deg"])
     assert rnn["change_pct"] == pytest.approx(0.0) and rnn["verdict"] == "equivalent"
-    text = protocol.protocol_markdown(list(rows.values()), 0.25, 12, ["ekf"])
+    payload = protocol.protocol_payload(list(rows.values()), 0.25, 12, ["ekf"])
+    text = protocol.protocol_markdown(**protocol.markdown_args(payload))
     assert "| ffnn | rmse |" in text and "+20.0 [+20.0, +20.0]" in text and "250 ms" in text
+    findings = protocol.protocol_findings(payload)
+    assert "decided: ffnn." in findings and "(+20.0 % [+20.0, +20.0]: holds)" in findings
+    assert "**rnn**" in findings and "equivalent" in findings

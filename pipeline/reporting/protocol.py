@@ -107,3 +107,67 @@ def protocol_markdown(
             f"| {r['verdict']} |"
         )
     return "\n".join(lines) + "\n"
+
+
+def protocol_payload(
+    rows: Sequence[Mapping[str, Any]],
+    group_delay_s: float,
+    n_manoeuvres: int,
+    filters: Sequence[str],
+) -> dict[str, Any]:
+    """reports/causal_eval/protocol.json: what evaluate reads back for its tables and findings."""
+    return {
+        "group_delay_s": group_delay_s,
+        "n_manoeuvres": n_manoeuvres,
+        "filters_unchanged": list(filters),
+        "changes": [dict(r) for r in rows],
+    }
+
+
+def markdown_args(payload: Mapping[str, Any]) -> dict[str, Any]:
+    """protocol_markdown's arguments from a protocol.json payload."""
+    return {
+        "rows": payload["changes"],
+        "group_delay_s": payload["group_delay_s"],
+        "n_manoeuvres": payload["n_manoeuvres"],
+        "filters": payload["filters_unchanged"],
+    }
+
+
+def protocol_findings(payload: Mapping[str, Any]) -> str:
+    """findings.md's section on what the causal protocol changes: per rebuilt estimator the
+    RMSE and non-linear RMSE change with its verdict, and which way the paper's comparison of
+    model-based and data-driven estimators moves."""
+    rows = payload["changes"]
+    lines = [
+        "## What the deployable (causal) protocol changes",
+        "",
+        f"Networks and hybrids retrained on causally low-passed inputs (group delay "
+        f"{payload['group_delay_s'] * 1000:.0f} ms), scored on the same "
+        f"{payload['n_manoeuvres']} test manoeuvres; the filters are the same under both "
+        "protocols. Verdicts on 'the causal protocol costs accuracy' (holds: worse; reversed: "
+        "better; equivalent: within the margin). The paper's claims decided under the causal "
+        "protocol: reports/causal_eval/findings.md.",
+        "",
+    ]
+    for name in dict.fromkeys(r["estimator"] for r in rows):
+        own = {r["kpi"]: r for r in rows if r["estimator"] == name}
+        parts = []
+        for k in ("rmse", "rmse_nl"):
+            if k in own:
+                r = own[k]
+                parts.append(
+                    f"{k} {r['zero_phase_deg']:.3f} -> {r['causal_deg']:.3f} deg "
+                    f"({r['change_pct']:+.1f} % [{r['change_pct_lo']:+.1f}, "
+                    f"{r['change_pct_hi']:+.1f}]: {r['verdict']})"
+                )
+        lines.append(f"- **{name}**: " + "; ".join(parts))
+    worse = sorted({r["estimator"] for r in rows if r["kpi"] == "rmse" and r["verdict"] == "holds"})
+    lines += [
+        "",
+        f"RMSE worse under the causal protocol, decided: {', '.join(worse) or 'none'}. "
+        "The filters, causal by construction, keep their numbers, so these changes are also "
+        "how the data-driven and hybrid estimators' standing against the filters moves "
+        "when all ten run as they would in a car.",
+    ]
+    return "\n".join(lines) + "\n"
