@@ -211,10 +211,12 @@ hybrid:               # the hybrid estimators (pipeline/tuning/hybrid.py, pipeli
       pseudo_beta_scale: [0.01, 10.0]
 
 causal:               # the deployable protocol (pipeline/tuning/causal.py, stages causal_*)
-  # seeds of each champion configuration retrained on causally low-passed inputs (the best
-  # on val shipped); 1 keeps the default run's budget: the zero-phase seeds' spread
-  # (reports/seeds.json) says how much of a causal/zero-phase difference is seed noise
-  seeds: 1
+  # seeds of each champion configuration retrained on causally low-passed inputs, the best
+  # on val shipped; null: as many as its search trained (search.budgets.<budget>.seeds), so
+  # that both protocols ship the best of the same number of seeds (with one causal seed
+  # against the best of three, the LSTMs' seed spread of 0.34-0.60 deg val RMSE would be
+  # read as the protocol's cost)
+  seeds: null
 
 evaluate:
   estimators: [ekf, ekf_tyre, ukf, ukf_tyre, ffnn, ffnn_tyre, rnn, rnn_tyre, hybrid, hybrid_tyre]

@@ -67,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
     params = load_params(args.params)
     search = from_params(SearchSettings, params.get("search"), "search")
     lowpass = causal_lowpass(from_params(LowPass, params.get("filter"), "filter"))
-    seeds = int((params.get("causal") or {}).get("seeds", 1))
+    seeds = (params.get("causal") or {}).get("seeds") or search.budget_for(name).seeds
     seed = seed_of(params)
 
     try:
@@ -107,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
             train, val = (
                 causal_frames([m.data for m in clean[k]], lowpass) for k in ("train", "val")
             )
-        retrained = retrain_causal(name, best, train, val, lowpass, search, seed, seeds)
+        retrained = retrain_causal(name, best, train, val, lowpass, search, seed, int(seeds))
         network = retrained.network
         estimator = causal_hybrid(zero_phase, network) if hybrid else network
         report = retrained.report()
