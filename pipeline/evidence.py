@@ -10,9 +10,13 @@ against it: how much of each KPI is the reference's noise. Nothing but evaluate 
 Smoothing control. The network-informed UKF fuses a network's beta as a pseudo-measurement; a
 filter that follows a noisy input only partly is also a low-pass of it, so a hybrid better than
 its network may be no more than a smoothed network. The control is that network's beta through
-a causal low-pass of the fused filter's bandwidth: the scalar Kalman filter of a random walk
-observed by the network, with the fused UKF's own tuned noises (``fusion_lowpass``). A hybrid
-that beats it adds more than smoothing; one that does not, does not.
+a causal first-order low-pass of the fused filter's bandwidth, measured: the -3 dB frequency of
+the fused UKF's own response to a small step in its network input (``step_response``). The
+scalar Kalman filter of a random walk observed by the network with the fused UKF's tuned noises
+(``fusion_lowpass``) is reported beside it; it leaves out the vehicle model's measurements and
+so misjudges the bandwidth (0.84 Hz against a measured 2.27 Hz for the default run's Hybrid),
+and stands in only where the fused filter does not follow its network at all. A hybrid that
+beats the control adds more than smoothing; one that does not, does not.
 """
 
 from __future__ import annotations
@@ -179,6 +183,27 @@ def cutoff_hz(gain: float, dt: float = DT) -> float:
     if not 0.0 < gain < 1.0:
         return math.nan
     return -math.log(1.0 - gain) / (2.0 * math.pi * dt)
+
+
+def gain_for_cutoff(cutoff: float, dt: float = DT) -> float:
+    """The gain K of the first-order low-pass with its -3 dB at `cutoff` Hz (cutoff_hz's
+    inverse): K = 1 - exp(-2 pi f dt)."""
+    return 1.0 - math.exp(-2.0 * math.pi * cutoff * dt)
+
+
+def first_order(z: np.ndarray, gain: float) -> np.ndarray:
+    """The causal first-order low-pass y_k = y_(k-1) + K (z_k - y_(k-1)), started on the first
+    finite sample; a NaN sample holds the output. Without a finite gain, z unsmoothed."""
+    z = np.asarray(z, dtype=float)
+    if not math.isfinite(gain):
+        return z.copy()
+    y = np.full(z.shape, np.nan)
+    x = math.nan
+    for k in range(z.size):
+        if math.isfinite(z[k]):
+            x = float(z[k]) if math.isnan(x) else x + gain * (z[k] - x)
+        y[k] = x
+    return y
 
 
 def fusion_noises(
@@ -352,30 +377,45 @@ def hybrid_controls(
         separate = shipped.get(name) != FUSED_CANDIDATE
         gains: list[np.ndarray] = []
         measured: list[tuple[float, float]] = []
+        runs = []  # per manoeuvre: the network's beta and std, the fused filter's beta
         for m in manoeuvres:
             net = predictions[network][m.manoeuvre_id]
             z = net["beta_hat"].to_numpy(dtype=float)
             std = net["beta_std"].to_numpy(dtype=float)
             q, r = fusion_noises(config.sigma_vy, config.pseudo_beta_scale, m.data["vx"], std)
-            smoothed, gain = fusion_lowpass(z, q, r)
-            gains.append(gain[1:])
-            mid = m.manoeuvre_id
-            rows.append(_row(control_name(network), mid, net, smoothed, ay_threshold))
+            gains.append(fusion_lowpass(z, q, r)[1][1:])
             fused = candidate.ukf.predict(m.data, beta_pseudo=z, beta_pseudo_std=std)
             fused_beta = fused["beta_hat"].to_numpy()
-            if separate:
-                rows.append(_row(fused_name(name), mid, net, fused_beta, ay_threshold))
-            # the cross-check of the bandwidth: the fused filter's own response to a small
-            # step in its network input, from a quarter into the manoeuvre (past the start-up)
+            # the fused filter's own response to a small step in its network input, from a
+            # quarter into the manoeuvre (past the start-up): the bandwidth the control gets
             start, eps = len(z) // 4, math.radians(STEP_DEG)
             shifted = z + np.where(np.arange(len(z)) >= start, eps, 0.0)
             stepped = candidate.ukf.predict(m.data, beta_pseudo=shifted, beta_pseudo_std=std)
             measured.append(step_response(fused_beta, stepped["beta_hat"].to_numpy(), start, eps))
-        own = per_manoeuvre.loc[per_manoeuvre["estimator"] == name]
-        rows += own[["estimator", "manoeuvre_id", *kpi.PER_MANOEUVRE_COLUMNS]].to_dict("records")
+            runs.append((m.manoeuvre_id, net, z, fused_beta))
         all_gains = np.concatenate(gains) if gains else np.array([])
         all_gains = all_gains[np.isfinite(all_gains)]
-        median_gain = float(np.median(all_gains)) if all_gains.size else math.nan
+        scalar_gain = float(np.median(all_gains)) if all_gains.size else math.nan
+        response = _measured(measured)
+        # the control smooths the network as much as the fused filter does: the first-order
+        # low-pass at the fused filter's measured -3 dB; the scalar random walk's gain (which
+        # leaves out the vehicle model's own measurements, so it misjudges the bandwidth)
+        # only where the fused filter does not follow its network at all
+        if math.isfinite(response["cutoff_hz"]):
+            gain = gain_for_cutoff(response["cutoff_hz"])
+            bandwidth_from = "the fused UKF's measured step response (its -3 dB frequency)"
+        else:
+            gain = scalar_gain
+            bandwidth_from = (
+                "the scalar random walk's steady-state gain (the fused UKF does not follow a "
+                "step in its network input)"
+            )
+        for mid, net, z, fused_beta in runs:
+            rows.append(_row(control_name(network), mid, net, first_order(z, gain), ay_threshold))
+            if separate:
+                rows.append(_row(fused_name(name), mid, net, fused_beta, ay_threshold))
+        own = per_manoeuvre.loc[per_manoeuvre["estimator"] == name]
+        rows += own[["estimator", "manoeuvre_id", *kpi.PER_MANOEUVRE_COLUMNS]].to_dict("records")
         result.settings[name] = {
             "network": network,
             "control": control_name(network),
@@ -383,15 +423,21 @@ def hybrid_controls(
             "shipped_candidate": shipped.get(name),
             "sigma_vy": config.sigma_vy,
             "pseudo_beta_scale": config.pseudo_beta_scale,
-            "median_gain": median_gain,
-            "median_cutoff_hz": cutoff_hz(median_gain),
-            "gain_p10_p90": [float(v) for v in np.percentile(all_gains, [10, 90])]
-            if all_gains.size
-            else [math.nan, math.nan],
-            "measured": _measured(measured),
-            "bandwidth_from": "steady-state Kalman gain of the scalar random walk with the "
-            "fused UKF's tuned noises: q = (sigma_vy / vx)^2 per step, r = (pseudo_beta_scale "
-            "* network std)^2 per sample (pipeline.evidence.fusion_lowpass)",
+            "median_gain": gain,
+            "median_cutoff_hz": cutoff_hz(gain),
+            "scalar_random_walk": {
+                "median_gain": scalar_gain,
+                "median_cutoff_hz": cutoff_hz(scalar_gain),
+                "gain_p10_p90": [float(v) for v in np.percentile(all_gains, [10, 90])]
+                if all_gains.size
+                else [math.nan, math.nan],
+                "how": "steady-state Kalman gain of the scalar random walk with the fused "
+                "UKF's tuned noises: q = (sigma_vy / vx)^2 per step, r = (pseudo_beta_scale "
+                "* network std)^2 per sample (pipeline.evidence.fusion_lowpass)",
+            },
+            "gain_p10_p90": [gain, gain],
+            "measured": response,
+            "bandwidth_from": bandwidth_from,
         }
         control = (control_name(network),)
         contrasts.append(kpi.Contrast(control_contrast(name), (name,), control))

@@ -286,6 +286,12 @@ def test_the_smoothing_control_sits_beside_the_hybrid_with_a_verdict():
     setting = result.settings["hybrid_tyre"]
     assert setting["control"] == "FFNN Tyre + low-pass"
     assert 0 < setting["median_gain"] < 1 and setting["median_cutoff_hz"] > 0
+    # the control smooths at the fused filter's measured bandwidth where there is one
+    if np.isfinite(setting["measured"]["cutoff_hz"]):
+        assert setting["median_cutoff_hz"] == pytest.approx(setting["measured"]["cutoff_hz"])
+        assert "measured step response" in setting["bandwidth_from"]
+    else:
+        assert setting["median_gain"] == setting["scalar_random_walk"]["median_gain"]
     means = result.summary.metrics()
     control = means["FFNN Tyre + low-pass"]["rmse"]
     # smoothing white noise lowers its RMSE: the unsmoothed hybrid loses to the control
@@ -370,3 +376,19 @@ def test_step_response_recovers_a_first_order_low_pass():
     assert gain == pytest.approx(0.8, rel=1e-6)
     assert f == pytest.approx(evidence.cutoff_hz(k), rel=0.05)
     assert math.isnan(evidence.step_response(np.zeros(n), np.zeros(n), start, step)[1])
+
+
+def test_the_first_order_control_has_the_cutoff_it_was_given():
+    for cutoff in (0.5, 2.27, 10.0):
+        gain = evidence.gain_for_cutoff(cutoff)
+        assert evidence.cutoff_hz(gain) == pytest.approx(cutoff)
+        z = np.r_[np.zeros(100), np.ones(2000)]
+        y = evidence.first_order(z, gain)
+        dc, measured = evidence.step_response(np.zeros_like(z), y, 100, 1.0)
+        assert dc == pytest.approx(1.0, abs=1e-6)
+        # the step response's 63.2 % time is quantised up to the next sample
+        tau = 1.0 / (2 * np.pi * cutoff * 0.01)  # samples
+        assert 1.0 / (2 * np.pi * (tau + 1) * 0.01) - 1e-9 <= measured <= cutoff + 1e-9
+    z = np.array([np.nan, 1.0, np.nan, 3.0])
+    np.testing.assert_allclose(evidence.first_order(z, 0.5), [np.nan, 1.0, 1.0, 2.0])
+    np.testing.assert_array_equal(evidence.first_order(z, float("nan")), z)

@@ -212,19 +212,19 @@ def control_findings(
         "# Beyond the paper: does the hybrid add more than smoothing?",
         "",
         "A filter that follows a noisy network only partly is also a low-pass of it. The "
-        "control: the hybrid's network through a causal low-pass of the network-informed UKF's "
-        "bandwidth (the scalar random-walk Kalman filter with that UKF's tuned noises; Table 3 "
-        "in kpi_tables.md gives its gain and cut-off). A claim that holds: the hybrid adds more "
-        "than smoothing.",
+        "control: the hybrid's network through a causal first-order low-pass at the "
+        "network-informed UKF's measured bandwidth (the -3 dB of its response to a step in its "
+        "network input; Table 3 in kpi_tables.md gives the gain and cut-off). A claim that "
+        "holds: the hybrid adds more than smoothing.",
         "",
     ]
     for hybrid, setting in controls.settings.items():
         measured = setting["measured"]
         lines += [
-            f"{label(hybrid)}: the control's low-pass has its -3 dB at "
-            f"{setting['median_cutoff_hz']:.2f} Hz; a {measured['step_deg']:g} deg step in "
+            f"{label(hybrid)}: a {measured['step_deg']:g} deg step in "
             f"{label(setting['network'])}'s beta moves the network-informed UKF with "
-            f"{measured_response_text(measured)}.",
+            f"{measured_response_text(measured)}; the control's low-pass has its -3 dB at "
+            f"{setting['median_cutoff_hz']:.2f} Hz ({setting['bandwidth_from']}).",
             "",
         ]
     for n, result in enumerate(controls.verdicts, start=numbered_from + 1):

@@ -297,21 +297,23 @@ def control_notes(controls: evidence.ControlResult | None) -> list[str]:
         return []
     out = []
     for hybrid, setting in controls.settings.items():
-        lo, hi = setting["gain_p10_p90"]
+        scalar = setting["scalar_random_walk"]
+        lo, hi = scalar["gain_p10_p90"]
         measured = setting["measured"]
         out.append(
             f"Smoothing control of {label(hybrid)} (shipped candidate: "
             f"{setting['shipped_candidate']}): {setting['control']} is "
             f"{label(str(setting['network']))}'s beta through the causal first-order low-pass "
-            f"of the network-informed UKF's bandwidth, the scalar Kalman filter of a random "
-            f"walk with that filter's tuned noises (sigma_vy {setting['sigma_vy']:.3g} m/s per "
-            f"step, pseudo-measurement noise {setting['pseudo_beta_scale']:.3g} x the "
-            f"network's std): gain {setting['median_gain']:.3f} median [{lo:.3f}, {hi:.3f} "
-            f"10-90 %], a -3 dB frequency of {setting['median_cutoff_hz']:.2f} Hz at the "
-            f"median. Cross-check, the fused filter's own response to a "
-            f"{measured['step_deg']:g} deg step in its network input: "
-            f"{measured_response_text(measured)}. A hybrid that does not beat the control adds no more "
-            f"than smoothing."
+            f"with gain {setting['median_gain']:.3f}, -3 dB at "
+            f"{setting['median_cutoff_hz']:.2f} Hz, from {setting['bandwidth_from']}: the "
+            f"fused filter's response to a {measured['step_deg']:g} deg step in its network "
+            f"input has {measured_response_text(measured)}. For comparison, the scalar "
+            f"Kalman filter of a random walk with that filter's tuned noises (sigma_vy "
+            f"{setting['sigma_vy']:.3g} m/s per step, pseudo-measurement noise "
+            f"{setting['pseudo_beta_scale']:.3g} x the network's std) has gain "
+            f"{scalar['median_gain']:.3f} median [{lo:.3f}, {hi:.3f} 10-90 %], -3 dB at "
+            f"{scalar['median_cutoff_hz']:.2f} Hz: it leaves out the vehicle model's "
+            f"measurements. A hybrid that does not beat the control adds no more than smoothing."
         )
     for hybrid, why in controls.skipped.items():
         out.append(f"No smoothing control for {label(hybrid)}: {why}.")
