@@ -73,10 +73,17 @@ def protocol_rows(summary: KpiSummary, names: Sequence[str], margin_pct: float) 
                     "change_pct": -pct["value"],
                     "change_pct_lo": -pct["hi"],
                     "change_pct_hi": -pct["lo"],
-                    "verdict": verdict(claim, pct, margin_pct),
+                    "verdict": _own_words(verdict(claim, pct, margin_pct)),
                 }
             )
     return out
+
+
+def _own_words(text: str) -> str:
+    """The claims module's lean, named for this claim: its direction is "causal worse"."""
+    return text.replace("the paper's direction", "causal worse").replace(
+        "against the paper", "causal better"
+    )
 
 
 def protocol_markdown(
