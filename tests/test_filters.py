@@ -410,3 +410,41 @@ def test_the_accelerometer_gain_scales_ay_and_its_jacobian(harsh: pd.DataFrame) 
         measurement(vy + dvy, r + dr, delta, vx, rolled, hi, 4)
         measurement(vy - dvy, r - dr, delta, vx, rolled, lo, 4)
         np.testing.assert_allclose(H[:, j], (hi - lo) / (2 * (dvy + dr)), rtol=1e-6, atol=1e-6)
+
+
+def test_balanced_order_gives_each_thread_a_contiguous_block_of_equal_work() -> None:
+    from pipeline.estimators.filters import balanced_order
+
+    # bench_filters' problem: 8 candidates x 24 manoeuvres of 2000/3500/5000/6500 samples
+    lengths = np.tile(np.array([2000, 3500, 5000, 6500] * 6), 8)
+    for threads in (1, 2, 3):
+        order = balanced_order(lengths, threads)
+        assert sorted(order) == list(range(len(lengths)))
+        # numba's split: contiguous blocks of (nearly) equal count, one per thread
+        blocks = np.array_split(lengths[order], threads)
+        work = [b.sum() for b in blocks]
+        assert max(work) - min(work) <= lengths.max()
+    # the longest-first order it replaces put all the long tasks in the first block
+    by_length = np.argsort(-lengths, kind="stable")
+    halves = np.array_split(lengths[by_length], 2)
+    assert halves[0].sum() > 2 * halves[1].sum()
+
+
+def test_candidate_errors_do_not_depend_on_the_thread_count() -> None:
+    import numba
+
+    frames = {
+        f"m{i}": synthetic_frame(TRUTH, seed=60 + i, duration_s=3.0 + 2 * i, delta_amplitude=0.05)
+        for i in range(5)
+    }
+    data = pack(frames)
+    thetas = np.stack([_config("ukf").with_tuned({"sigma_vy": s}).theta() for s in (0.01, 0.05)])
+    before = numba.get_num_threads()
+    try:
+        runs = []
+        for threads in (1, numba.config.NUMBA_NUM_THREADS):
+            numba.set_num_threads(threads)
+            runs.append(candidate_errors("ukf", MODEL, thetas, data))
+    finally:
+        numba.set_num_threads(before)
+    np.testing.assert_array_equal(runs[0], runs[1])

@@ -707,8 +707,8 @@ def batch_errors(
 ) -> None:
     """Every candidate theta on every manoeuvre (concatenated, manoeuvre m spans
     offsets[m]:offsets[m+1]), in parallel over (candidate, manoeuvre) pairs, taken in the order
-    `order` (longest first balances the cores). out[s, m] holds error statistics E_*, NaN
-    for a diverged run. Pseudo-measurements, when given, are concatenated like the inputs;
+    `order` (filters.balanced_order: each thread takes one contiguous block of it). out[s, m]
+    holds error statistics E_*, NaN for a diverged run. Pseudo-measurements, when given, are concatenated like the inputs;
     omitted, the plain filter's kernel is compiled (the tuning inner loop stays as fast)."""
     n_sets = thetas.shape[0]
     n_man = offsets.shape[0] - 1

@@ -557,33 +557,49 @@ def candidate_errors(
     thetas = np.ascontiguousarray(np.atleast_2d(thetas), dtype=np.float64)
     n_sets = thetas.shape[0]
     n_man = len(data.ids)
-    # longest manoeuvres first, claimed one at a time: keeps both cores busy to the end
-    by_length = np.argsort(-data.lengths, kind="stable")
-    order = (np.arange(n_sets)[None, :] * n_man + by_length[:, None]).ravel().astype(np.int64)
+    task_lengths = np.tile(
+        data.lengths, n_sets
+    )  # task t: candidate t // n_man, manoeuvre t % n_man
+    order = balanced_order(task_lengths, nb.get_num_threads())
     out = np.empty((n_sets, n_man, K.N_ERR))
     # without pseudo data the arguments are omitted, which compiles the plain filter's kernel
     pseudo = (data.beta_pseudo, data.beta_pseudo_std) if data.has_pseudo else ()
-    with nb.parallel_chunksize(1):
-        K.batch_errors(
-            kind.is_ukf,
-            kind.nz,
-            vehicle.packed(),
-            thetas,
-            dt,
-            data.offsets,
-            order,
-            data.delta,
-            data.vx,
-            data.ay,
-            data.yaw_rate,
-            data.fy_front,
-            data.fy_rear,
-            data.beta,
-            data.nonlinear,
-            out,
-            *pseudo,
-        )
+    K.batch_errors(
+        kind.is_ukf,
+        kind.nz,
+        vehicle.packed(),
+        thetas,
+        dt,
+        data.offsets,
+        order,
+        data.delta,
+        data.vx,
+        data.ay,
+        data.yaw_rate,
+        data.fy_front,
+        data.fy_rear,
+        data.beta,
+        data.nonlinear,
+        out,
+        *pseudo,
+    )
     return out
+
+
+def balanced_order(lengths: np.ndarray, n_threads: int) -> np.ndarray:
+    """The tasks (their lengths, the work each takes) in an order whose contiguous equal-count
+    blocks, one per thread, carry nearly equal work. numba gives each thread one contiguous
+    block of a prange's iterations (measured: parallel_chunksize changed nothing), so the
+    longest-first order handed one core all the long manoeuvres (two-thread speedup 1.47 on
+    bench_filters' problem). Longest first, dealt to the blocks in a snake (0, 1, .., n-1,
+    n-1, .., 0, ...), each block then longest first."""
+    lengths = np.asarray(lengths)
+    n = len(lengths)
+    by_length = np.argsort(-lengths, kind="stable")
+    n_threads = max(1, min(int(n_threads), n))
+    period = np.r_[np.arange(n_threads), np.arange(n_threads)[::-1]]
+    block = period[np.arange(n) % (2 * n_threads)]
+    return np.concatenate([by_length[block == b] for b in range(n_threads)]).astype(np.int64)
 
 
 def candidate_kpis(errors: np.ndarray) -> dict[str, np.ndarray]:
