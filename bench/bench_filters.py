@@ -98,21 +98,26 @@ def _parallel_speedup(repeats: int) -> tuple[float, float]:
     thetas = np.stack(
         [c.with_tuned({"sigma_vy": float(rng.uniform(0.01, 0.1))}).theta() for _ in range(8)]
     )
-    candidate_errors("ukf", c.vehicle, thetas, data)
+    out = _one_and_two_threads(lambda: candidate_errors("ukf", c.vehicle, thetas, data), repeats)
+    return out[1] / out[2], out[1] / (thetas.shape[0] * data.n_samples)
+
+
+def _one_and_two_threads(work, repeats: int) -> dict[int, float]:
+    """Median seconds of `work()` on one and on two numba threads, after a warm-up call. One
+    and two threads alternate, so that a change in the machine's other load hits both."""
+    work()
     before = numba.get_num_threads()
     times: dict[int, list[float]] = {1: [], 2: []}
     try:
-        # one and two threads alternate, so that a change in the machine's other load hits both
         for _ in range(repeats):
             for threads in (1, 2):
                 numba.set_num_threads(threads)
                 t = time.perf_counter()
-                candidate_errors("ukf", c.vehicle, thetas, data)
+                work()
                 times[threads].append(time.perf_counter() - t)
     finally:
         numba.set_num_threads(before)
-    out = {k: statistics.median(v) for k, v in times.items()}
-    return out[1] / out[2], out[1] / (thetas.shape[0] * data.n_samples)
+    return {k: statistics.median(v) for k, v in times.items()}
 
 
 @numba.njit(parallel=True, cache=True)
@@ -129,22 +134,10 @@ def _spin(n_tasks: int, n_steps: int) -> float:
 
 def _machine_ceiling(repeats: int) -> float:
     """The two-thread speedup of `_spin` over one thread: what these two cores give to work
-    that shares nothing. If it is well below 2 (cores that are SMT siblings on the host, or a
-    CPU quota), no kernel reaches 1.8 here and the filters' figure is judged against it."""
-    _spin(2, 10)
-    before = numba.get_num_threads()
-    times: dict[int, list[float]] = {1: [], 2: []}
-    try:
-        for _ in range(repeats):
-            for threads in (1, 2):
-                numba.set_num_threads(threads)
-                with numba.parallel_chunksize(1):
-                    t = time.perf_counter()
-                    _spin(64, 400_000)
-                times[threads].append(time.perf_counter() - t)
-    finally:
-        numba.set_num_threads(before)
-    return statistics.median(times[1]) / statistics.median(times[2])
+    that shares nothing (well below 2: cores that are SMT siblings on the host, or a CPU
+    quota). The filters' figure is judged against it (filter_parallel_efficiency)."""
+    out = _one_and_two_threads(lambda: _spin(64, 400_000), repeats)
+    return out[1] / out[2]
 
 
 def run(repeats: int = 7) -> dict[str, float]:

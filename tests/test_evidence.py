@@ -14,28 +14,18 @@ from pipeline import evaluate, evidence, kpi
 from pipeline.clean import CleanConfig, clean_manoeuvre
 from pipeline.io.canonical import content_hash, read_dataset, read_frames, write_dataset
 from pipeline.schema import DT, TRUTH, TRUTH_COLUMNS, WHEEL_FORCES, Manoeuvre
-from tests.test_evaluate import evaluate_settings
+from tests.test_evaluate import evaluate_settings, manoeuvre
 
 NOISE_DEG = 0.1
 
 
 def truth_manoeuvre(mid: str, n: int, seed: int, ay_peak: float = 6.0) -> Manoeuvre:
     """A manoeuvre whose reference is its truth plus known white noise (NOISE_DEG rms)."""
-    shape = np.sin(np.pi * np.arange(n) / (n - 1))
-    truth = np.radians(3.0) * shape
+    m = manoeuvre(mid, "j_turn", n, ay_peak)
+    data = m.data.assign(**{TRUTH: m.data["beta"]})
     noise = np.radians(NOISE_DEG) * np.random.default_rng(seed).standard_normal(n)
-    data = {
-        "t": np.arange(n) * DT,
-        "vx": np.full(n, 20.0),
-        "ax": np.zeros(n),
-        "ay": ay_peak * shape,
-        "yaw_rate": 0.3 * shape,
-        "delta": 0.05 * shape,
-        **{c: 1000.0 * shape for c in WHEEL_FORCES},
-        "beta": truth + noise,
-        TRUTH: truth,
-    }
-    return Manoeuvre(mid, "j_turn", False, pd.DataFrame(data))
+    data["beta"] = data[TRUTH] + noise
+    return Manoeuvre(mid, m.type, m.esc, data)
 
 
 class Oracle:
