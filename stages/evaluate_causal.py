@@ -85,7 +85,7 @@ def main(argv: list[str] | None = None) -> int:
         seed=seed_of(params),
         power=settings.power,
     )
-    rows = protocol_rows(summary, rebuilt, settings.equivalence_pct)
+    rows = protocol_rows(summary, rebuilt, settings.equivalence_pct, settings.min_test_manoeuvres)
     table = protocol_markdown(rows, lowpass.group_delay_s, len(manoeuvres), filters)
     args.out.mkdir(parents=True, exist_ok=True)
     write_text(

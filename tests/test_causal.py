@@ -129,6 +129,9 @@ def test_the_protocol_table_states_a_known_cost_and_a_known_equivalence() -> Non
     payload = protocol.protocol_payload(list(rows.values()), 0.25, 12, ["ekf"])
     text = protocol.protocol_markdown(**protocol.markdown_args(payload))
     assert "| ffnn | rmse |" in text and "+20.0 [+20.0, +20.0]" in text and "250 ms" in text
+    # below evaluate.min_test_manoeuvres no change is decided, as no claim of the paper is
+    few = protocol.protocol_rows(summary, ["ffnn", "rnn"], 5.0, min_manoeuvres=13)
+    assert {r["verdict"] for r in few} == {"too few test manoeuvres"}
     findings = protocol.protocol_findings(payload)
     assert "decided: ffnn." in findings and "(+20.0 % [+20.0, +20.0]: holds)" in findings
     assert "**rnn**" in findings and "equivalent" in findings

@@ -13,7 +13,7 @@ import pytest
 from pipeline import evaluate, evidence, kpi
 from pipeline.clean import CleanConfig, clean_manoeuvre
 from pipeline.io.canonical import content_hash, read_dataset, read_frames, write_dataset
-from pipeline.schema import DT, TRUTH, TRUTH_COLUMNS, WHEEL_FORCES, Manoeuvre
+from pipeline.schema import DT, TRUTH, TRUTH_COLUMNS, Manoeuvre
 from tests.test_evaluate import evaluate_settings, manoeuvre
 
 NOISE_DEG = 0.1

@@ -12,7 +12,7 @@ import pandas as pd
 
 from pipeline import kpi
 from pipeline.kpi import KPIS, Contrast, KpiSummary
-from pipeline.reporting.claims import Claim, verdict
+from pipeline.reporting.claims import TOO_FEW, Claim, verdict
 
 CAUSAL = "@causal"
 
@@ -51,10 +51,14 @@ def protocol_summary(
     )
 
 
-def protocol_rows(summary: KpiSummary, names: Sequence[str], margin_pct: float) -> list[dict]:
+def protocol_rows(
+    summary: KpiSummary, names: Sequence[str], margin_pct: float, min_manoeuvres: int = 0
+) -> list[dict]:
     """Per estimator and KPI: zero-phase and causal means (deg), the change in % of the
     zero-phase value with its interval, and the verdict on "the causal protocol costs
-    accuracy" (holds: causal worse; reversed: causal better; equivalent within the margin)."""
+    accuracy" (holds: causal worse; reversed: causal better; equivalent within the margin;
+    below `min_manoeuvres` test manoeuvres, as for the paper's claims, none)."""
+    too_few = len(summary.manoeuvres) < min_manoeuvres
     out = []
     for name in names:
         entry = summary.contrasts.get(f"{name}{CAUSAL} vs {name}")
@@ -73,7 +77,7 @@ def protocol_rows(summary: KpiSummary, names: Sequence[str], margin_pct: float) 
                     "change_pct": -pct["value"],
                     "change_pct_lo": -pct["hi"],
                     "change_pct_hi": -pct["lo"],
-                    "verdict": _own_words(verdict(claim, pct, margin_pct)),
+                    "verdict": TOO_FEW if too_few else _own_words(verdict(claim, pct, margin_pct)),
                 }
             )
     return out
