@@ -137,11 +137,14 @@ search:               # Bayesian hyper-parameter search of the networks (pipelin
   # the same for both kinds is the fair comparison; a deadline that also stops the trial
   # running then, at its next optimiser step; null: n_trials alone), Hyperband's epochs
   # (min_epochs, x reduction_factor per rung, up to max_epochs), random training windows per
-  # epoch (null: all), every val_stride-th validation sample in the per-epoch loss,
+  # epoch (null: all), every val_stride-th validation sample in the per-epoch loss (a
+  # sequence LSTM runs every row whatever the stride: the FFNN's stride scores the same samples),
   # early-stopping patience (null: the paper's, 20 FFNN / 4 LSTM), the sampler's random
-  # start-up trials; then the best trial's configuration trained to convergence (early
-  # stopping, at most final_max_epochs and final_max_s seconds each) with `seeds` seeds, the
-  # best on val shipped.
+  # start-up trials; then the best trial's configuration trained to convergence (epochs of
+  # final_epoch_samples (null: epoch_samples), the learning rate halved after
+  # final_lr_patience + 1 epochs without a better val loss (null: constant), early stopping
+  # once it has seen a trial's max_epochs of samples, at most final_max_epochs and
+  # final_max_s seconds each) with `seeds` seeds, the best on val shipped.
   # lstm_modes / antisymmetric: what the search may choose (null: window and sequence, with
   # and without the mirror prior; the paper's budget keeps the paper's: [window], [false]);
   # paper_lstm_mode: the mode of the enqueued paper LSTM trial (null: window): sequence where
@@ -154,29 +157,34 @@ search:               # Bayesian hyper-parameter search of the networks (pipelin
     # <= 8 min for the four searches, seeds included, on a 2-core CPU with the
     # 216-manoeuvre dataset (~540k training samples)
     default:
-      ffnn: {n_trials: 60, timeout_s: 45, max_epochs: 9, min_epochs: 1, reduction_factor: 3,
-             epoch_samples: 50000, val_stride: 8, patience: 4, n_startup_trials: 8,
-             final_max_epochs: 40, final_max_s: 20, seeds: 3,
+      ffnn: {n_trials: 80, timeout_s: 60, max_epochs: 9, min_epochs: 1, reduction_factor: 3,
+             epoch_samples: 30000, val_stride: 8, patience: 4, n_startup_trials: 8,
+             final_max_epochs: 60, final_max_s: 15, final_epoch_samples: 150000,
+             final_lr_patience: 1, bootstrap_count: 2, seeds: 3,
              lstm_modes: null, antisymmetric: null,
              paper_lstm_mode: null, pruner: asha}
       # sequence mode only: a window-mode trial's first epoch alone takes ~12 s of the 45
-      # here (2 trials in all, measured), a sequence one ~2 s, so only this searches; the
-      # champion gets 30 s a seed (the four searches with seeds stay within ~480 s)
-      lstm: {n_trials: 60, timeout_s: 45, max_epochs: 9, min_epochs: 1, reduction_factor: 3,
-             epoch_samples: 10000, val_stride: 40, patience: 3, n_startup_trials: 8,
-             final_max_epochs: 40, final_max_s: 30, seeds: 3,
+      # here (2 trials in all, measured), a sequence one ~0.2 s, so only this searches; the
+      # champions get 15 s (FFNN) and 20 s (LSTM) a seed, so that the four searches with
+      # their seeds stay within 480 s
+      lstm: {n_trials: 80, timeout_s: 60, max_epochs: 9, min_epochs: 1, reduction_factor: 3,
+             epoch_samples: 30000, val_stride: 8, patience: 6, n_startup_trials: 8,
+             final_max_epochs: 60, final_max_s: 20, final_epoch_samples: 50000,
+             final_lr_patience: 1, bootstrap_count: 2, seeds: 3,
              lstm_modes: [sequence], antisymmetric: null,
              paper_lstm_mode: sequence, pruner: asha}
     # the end-to-end smoke test (profiles/tiny.yaml sets search.budget: tiny)
     tiny:
       ffnn: {n_trials: 2, timeout_s: null, max_epochs: 2, min_epochs: 1, reduction_factor: 3,
              epoch_samples: 5000, val_stride: 10, patience: null, n_startup_trials: 1,
-             final_max_epochs: 2, final_max_s: null, seeds: 2,
+             final_max_epochs: 2, final_max_s: null, final_epoch_samples: null,
+             final_lr_patience: null, bootstrap_count: 0, seeds: 2,
              lstm_modes: null, antisymmetric: null,
              paper_lstm_mode: null, pruner: hyperband}
       lstm: {n_trials: 1, timeout_s: null, max_epochs: 1, min_epochs: 1, reduction_factor: 3,
              epoch_samples: 2000, val_stride: 20, patience: null, n_startup_trials: 1,
-             final_max_epochs: 1, final_max_s: null, seeds: 2,
+             final_max_epochs: 1, final_max_s: null, final_epoch_samples: null,
+             final_lr_patience: null, bootstrap_count: 0, seeds: 2,
              lstm_modes: null, antisymmetric: null,
              paper_lstm_mode: sequence, pruner: hyperband}
     # the paper's training (every window, every epoch, patience-driven stop) with a real
@@ -184,12 +192,14 @@ search:               # Bayesian hyper-parameter search of the networks (pipelin
     paper:
       ffnn: {n_trials: 60, timeout_s: null, max_epochs: 400, min_epochs: 20, reduction_factor: 3,
              epoch_samples: null, val_stride: 1, patience: null, n_startup_trials: 10,
-             final_max_epochs: 400, final_max_s: null, seeds: 3,
+             final_max_epochs: 400, final_max_s: null, final_epoch_samples: null,
+             final_lr_patience: null, bootstrap_count: 0, seeds: 3,
              lstm_modes: [window], antisymmetric: [false],
              paper_lstm_mode: null, pruner: hyperband}
       lstm: {n_trials: 40, timeout_s: null, max_epochs: 100, min_epochs: 5, reduction_factor: 3,
              epoch_samples: null, val_stride: 1, patience: null, n_startup_trials: 10,
-             final_max_epochs: 100, final_max_s: null, seeds: 3,
+             final_max_epochs: 100, final_max_s: null, final_epoch_samples: null,
+             final_lr_patience: null, bootstrap_count: 0, seeds: 3,
              lstm_modes: [window], antisymmetric: [false],
              paper_lstm_mode: window, pruner: hyperband}
 

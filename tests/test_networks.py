@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import subprocess
 import sys
 import warnings
@@ -152,6 +153,50 @@ def test_early_stopping_stops_after_patience(frames: list[pd.DataFrame]) -> None
     result = training.train_network(spec, train, val, config, progress=False)
     assert result.stopped_early and result.epochs < 30
     assert result.epochs == result.best_epoch + 2
+
+
+def test_early_stopping_waits_for_min_epochs_and_the_rate_halves_on_a_plateau(
+    frames: list[pd.DataFrame],
+) -> None:
+    """min_epochs: patience may stop the run only from that epoch on; lr_patience: the
+    optimiser's rate halves after lr_patience + 1 epochs without a better val loss."""
+    spec = training.fit_spec(nets.paper_spec("ffnn"), frames[:7])
+    train = training.build_samples(frames[:7], spec)
+    val = training.build_samples(frames[7:], spec)
+    diverging = training.TrainConfig(lr=0.5, batch_size=64, patience=1, max_epochs=30)
+    early = training.train_network(spec, train, val, diverging, progress=False)
+    assert early.stopped_early and early.epochs < 12
+    held = training.train_network(
+        spec, train, val, dataclasses.replace(diverging, min_epochs=12), progress=False
+    )
+    assert held.epochs >= 12 and held.train_loss[: early.epochs] == early.train_loss
+
+    rates: list[float] = []
+    make = training.make_optimiser
+
+    def recording(module, config):
+        optimiser = make(module, config)
+        step = optimiser.step
+
+        def logged(*args, **kwargs):
+            rates.append(optimiser.param_groups[0]["lr"])
+            return step(*args, **kwargs)
+
+        optimiser.step = logged
+        return optimiser
+
+    config = dataclasses.replace(diverging, patience=100, max_epochs=16, lr_patience=0)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(training, "make_optimiser", recording)
+        result = training.train_network(spec, train, val, config, progress=False)
+    per_epoch = len(rates) // result.epochs
+    epoch_rates = rates[::per_epoch]
+    expected, best = [0.5], math.inf
+    for loss in result.val_loss[:-1]:  # torch's rule: better by a relative 1e-4
+        better = loss < best * (1 - 1e-4)
+        best = loss if better else best
+        expected.append(expected[-1] * (1.0 if better else 0.5))
+    assert epoch_rates == pytest.approx(expected) and min(expected) < 0.5
 
 
 def test_training_is_deterministic(frames: list[pd.DataFrame]) -> None:

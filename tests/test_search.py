@@ -272,6 +272,30 @@ def test_hyperband_stops_trials_at_its_rungs(frames, tmp_path, pruner: str) -> N
     assert not any("model_artifacts" in t for t in pruned)
 
 
+def test_bootstrap_trials_stop_at_the_first_rung_but_the_paper_trial_runs_in_full(
+    frames, tmp_path
+) -> None:
+    """bootstrap_count: the first k trials to reach a rung stop there (nothing to compare
+    them with yet), except the enqueued paper trial, the reference, which runs max_epochs."""
+    bootstrapped = budget(
+        n_trials=4,
+        max_epochs=4,
+        min_epochs=1,
+        reduction_factor=2,
+        epoch_samples=300,
+        val_stride=2,
+        n_startup_trials=10,
+        pruner="asha",
+        bootstrap_count=3,
+    )
+    assert search.make_pruner(bootstrapped)._bootstrap_count == 3
+    result = _run(frames, tmp_path, budget=bootstrapped, seed=3)
+    states = [(t["paper"], t["state"], t["epochs"]) for t in result.trials]
+    # the paper's trial and two more fill the first rung's bootstrap; the fourth competes
+    assert states[:3] == [(True, "COMPLETE", 4), (False, "PRUNED", 1), (False, "PRUNED", 1)]
+    assert result.best_number in (0, 3)
+
+
 def test_the_timeout_ends_the_trials_before_n_trials(frames, tmp_path) -> None:
     timed = budget(n_trials=50, max_epochs=5, epoch_samples=300, timeout_s=1e-3)
     result = _run(frames, tmp_path, budget=timed)
@@ -424,7 +448,9 @@ def test_the_search_stage_writes_the_model_report_and_mlflow_runs(tmp_path, monk
         assert parent.iloc[0][f"metrics.seed{run['index']}_val_rmse"] == pytest.approx(
             run["val_kpis_deg"]["rmse"]
         )
-    history = mlflow.MlflowClient().get_metric_history(children.iloc[0]["run_id"], "val_loss")
+    # the paper's trial, never pruned, logs each of its epochs
+    paper = children[children["tags.trial"] == "0"].iloc[0]
+    history = mlflow.MlflowClient().get_metric_history(paper["run_id"], "val_loss")
     assert [m.step for m in history] == [0, 1]
     models = mlflow.search_logged_models(experiment_ids=[parent.iloc[0]["experiment_id"]])
     assert list(models["name"]) == ["ffnn_tyre"]

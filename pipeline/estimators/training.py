@@ -52,6 +52,13 @@ class TrainConfig:
     # a wall-clock budget for the whole run: training stops at the first optimiser step past
     # it, mid-epoch (an epoch of a slow configuration can take longer than the budget itself)
     max_seconds: float | None = None
+    # early stopping may end the run only from this epoch on: an LSTM's validation loss is
+    # not monotone early in training, and patience alone stopped champion seeds at epoch 6
+    # of a configuration whose trial had run 9 (issue 14)
+    min_epochs: int = 0
+    # halve the learning rate after this many epochs beyond the next without a better
+    # validation loss (torch's ReduceLROnPlateau); None: a constant rate, as the paper
+    lr_patience: int | None = None
 
     def __post_init__(self) -> None:
         if self.optimiser not in OPTIMISERS:
@@ -414,6 +421,13 @@ def train_network(
     train = train.with_window(spec.window).to(device)
     val = val.with_window(spec.window).to(device)
     optimiser = make_optimiser(module, config)
+    plateau = (
+        None
+        if config.lr_patience is None
+        else torch.optim.lr_scheduler.ReduceLROnPlateau(
+            optimiser, factor=0.5, patience=config.lr_patience
+        )
+    )
     loss_fn = nn.MSELoss()
     # the epoch order comes from its own generator (on the CPU, so CUDA draws the same order)
     order = torch.Generator().manual_seed(config.seed)
@@ -460,6 +474,8 @@ def train_network(
             if not math.isfinite(train_loss) or not math.isfinite(val_loss):
                 log.warning("%s: non-finite loss at epoch %d, stopping", spec.name, epoch)
                 break
+            if plateau is not None:
+                plateau.step(val_loss)
             if val_loss < result.best_val_loss:
                 result.best_val_loss, result.best_epoch, stale = val_loss, epoch, 0
                 best_state = copy.deepcopy(module.state_dict())
@@ -472,7 +488,7 @@ def train_network(
                 break
             if on_epoch is not None:
                 on_epoch(epoch, train_loss, val_loss)
-            if stale >= config.patience:
+            if stale >= config.patience and epoch + 1 >= config.min_epochs:
                 result.stopped_early = True
                 break
             if time.perf_counter() >= stop_at and epoch + 1 < config.max_epochs:

@@ -81,7 +81,10 @@ VALIDATION_KPIS = "validation_kpis_deg"
 SEEDS_DIR = "seeds"
 # a sequence LSTM's per-epoch validation with val_stride > 1 runs the manoeuvres in pieces of
 # this many samples, each from a zero state 2 s earlier (SampleSet.pieces): the longest
-# validation manoeuvre (86 s) made one validation ~70 % of a sequence trial's epoch
+# validation manoeuvre (86 s) made one validation ~70 % of a sequence trial's epoch. It runs
+# every row (a scored sample needs the rows before it), so it costs 0.2-0.5 s on the default
+# data whatever the stride; scoring one piece in k instead (tried) was 4x cheaper but missed
+# the short events that make the errors: val MSE 0.03 against 0.14 over every row (issue 14)
 VAL_PIECE = 1000
 VAL_BURN_IN = 200
 
@@ -114,6 +117,20 @@ class SearchBudget:
     # hyperband: brackets that hedge against pruning at min_epochs; asha: its first bracket
     # alone (make_pruner), for a budget too short to run each bracket's first trial in full
     pruner: str = "hyperband"
+    # the champion's epochs (None: epoch_samples): patience counts epochs, and over a trial's
+    # small epochs (10k LSTM targets, 2 % of the training set) it stopped the seeds after a
+    # few noisy validations, 1.3-2.3 s into a 30-s allowance (issue 14)
+    final_epoch_samples: int | None = None
+    # the champion's learning rate halves after this many epochs beyond the next without a
+    # better validation loss (None: constant, the trials'): the LSTM's validation loss jumps
+    # 2-5x between epochs at a constant rate, so patience stopped seeds on noise; halving it
+    # on a plateau took all three seeds of the default run's champion to val MSE 0.03-0.04 in
+    # 16 epochs, against 0.06-0.30 (measured, issue 14)
+    final_lr_patience: int | None = None
+    # the pruner's first bootstrap_count trials at a rung stop there (Optuna's bootstrap_count):
+    # with none, the first trials of a study have nothing to lose against and each ran all
+    # max_epochs (7 of an LSTM study's 16 trials, measured); the paper's trial is exempt
+    bootstrap_count: int = 0
 
     def __post_init__(self) -> None:
         if self.pruner not in PRUNERS:
@@ -132,6 +149,9 @@ class SearchBudget:
             or self.seeds < 1
             or (self.timeout_s is not None and self.timeout_s <= 0)
             or (self.final_max_s is not None and self.final_max_s <= 0)
+            or (self.final_epoch_samples is not None and self.final_epoch_samples < 1)
+            or (self.final_lr_patience is not None and self.final_lr_patience < 0)
+            or self.bootstrap_count < 0
         ):
             raise ValueError(f"invalid search budget {self}")
 
@@ -223,7 +243,7 @@ class SearchSpace:
     lstm_modes: tuple[str, ...] = LSTM_MODES
     windows: tuple[int, ...] = (10, 15, 20, 25, 30, 40)
     chunk_lens: tuple[int, ...] = (50, 100, 200, 400)
-    seq_batch_sizes: tuple[int, ...] = (1024, 2048, 4096, 8192)
+    seq_batch_sizes: tuple[int, ...] = (1024, 2048, 4096)
 
 
 FFNN_SPACE = SearchSpace()
@@ -525,11 +545,13 @@ def make_pruner(budget: SearchBudget) -> optuna.pruners.BasePruner:
             min_resource=budget.min_epochs,
             reduction_factor=budget.reduction_factor,
             min_early_stopping_rate=0,
+            bootstrap_count=budget.bootstrap_count,
         )
     return optuna.pruners.HyperbandPruner(
         min_resource=budget.min_epochs,
         max_resource=budget.max_epochs,
         reduction_factor=budget.reduction_factor,
+        bootstrap_count=budget.bootstrap_count,
     )
 
 
@@ -596,6 +618,7 @@ def run_search(
 
     def objective(trial: optuna.Trial) -> float:
         params = suggest(trial, name, space)
+        paper = bool(trial.user_attrs.get("paper", False))
         base, train, val = samples.get(bool(params.get("antisymmetric", False)))
         spec, config = trial_config(base, params, budget, seed)
         pruned: optuna.TrialPruned | None = None
@@ -608,8 +631,10 @@ def run_search(
                 tracker.epoch(epoch, train_loss, val_loss)
                 # the resource Hyperband compares trials at: epochs trained so far
                 trial.report(val_loss, epoch + 1)
-                # a trial at its last epoch is finished: pruning it would only lose its network
-                if epoch + 1 < config.max_epochs and trial.should_prune():
+                # a trial at its last epoch is finished: pruning it would only lose its network;
+                # the paper's trial, the reference, always runs in full (its rung values
+                # still count for the others)
+                if epoch + 1 < config.max_epochs and trial.should_prune() and not paper:
                     raise optuna.TrialPruned(f"epoch {epoch}: val loss {val_loss:.4g}")
 
             try:
@@ -787,13 +812,27 @@ def train_champion(
     progress: bool = True,
 ) -> list[SeedRun]:
     """The best trial's configuration trained `budget.seeds` times (seeds seed, seed + 1, ...)
-    to convergence: early stopping on the validation loss with the budget's patience, at most
-    final_max_epochs. Each run's validation KPIs are in its spec.training too."""
+    to convergence: epochs of final_epoch_samples, the learning rate halved on a plateau of
+    final_lr_patience epochs, early stopping on the validation loss with the budget's patience
+    once it has seen as many samples as a trial's max_epochs, at most final_max_epochs and
+    final_max_s. Each run's validation KPIs are in its spec.training too."""
     runs = []
     base, train, val = samples.get(bool(params.get("antisymmetric", False)))
+    final_samples = budget.final_epoch_samples or budget.epoch_samples
+    per_epoch = min(len(train), final_samples or len(train))
+    trial_samples = budget.max_epochs * min(len(train), budget.epoch_samples or len(train))
+    min_epochs = math.ceil(trial_samples / per_epoch)
     for k in range(budget.seeds):
         spec, config = trial_config(base, dict(params), budget, seed + k)
-        config = replace(config, max_epochs=budget.final_max_epochs, max_seconds=budget.final_max_s)
+        config = replace(
+            config,
+            max_epochs=budget.final_max_epochs,
+            max_seconds=budget.final_max_s,
+            epoch_samples=final_samples,
+            # at least the winning trial's samples before patience may stop it
+            min_epochs=min_epochs,
+            lr_patience=budget.final_lr_patience,
+        )
         result = train_network(spec, train, val, config, None, device, progress)
         kpis = network_kpis(result.network, val_frames)
         result.network.spec.training = {**result.network.spec.training, VALIDATION_KPIS: kpis}
@@ -958,9 +997,7 @@ def search_network(
     budget = settings.budget_for(name)
     study_dir = Path(study_dir)
     trial_budget = {
-        k: v
-        for k, v in asdict(budget).items()
-        if k not in ("seeds", "final_max_epochs", "final_max_s")
+        k: v for k, v in asdict(budget).items() if not k.startswith("final_") and k != "seeds"
     }
     identity = {
         "budget": trial_budget,
