@@ -407,6 +407,7 @@ stages:
       - data.log_dir
       - search.budget
       - search.budgets
+      - causal.seeds
     outs:
       - reports/kpi_tables.md:
           cache: false

@@ -267,14 +267,21 @@ def budget_lines(params: Mapping[str, Any], n_test: int, n_powered: int) -> tupl
     search = params.get("search") or {}
     budget = (search.get("budgets") or {}).get(search.get("budget")) or {}
     kinds = [
-        f"{kind} {b.get('n_trials')} trials, the champion retrained with {b.get('seeds')} seeds"
+        f"{kind} {b.get('n_trials')} trials"
+        + (f" or {b['timeout_s']:g} s" if b.get("timeout_s") else "")
+        + f", the champion retrained with {b.get('seeds')} seeds"
         for kind, b in budget.items()
         if isinstance(b, dict)
     ]
+    causal_seeds = (params.get("causal") or {}).get("seeds")
     lines = [
         f"data: {source}",
         f"network search budget: '{search.get('budget')}' (params.yaml search.budgets)"
         + (f": {'; '.join(kinds)}" if kinds else ""),
+        "deployable (causal) protocol: each champion configuration retrained on causally "
+        "low-passed inputs with "
+        + (f"{causal_seeds} seeds" if causal_seeds else "as many seeds as its search")
+        + " (params.yaml causal.seeds), the best on val shipped",
         f"seed: {params.get('seed')}",
         f"test set: {n_test} manoeuvres"
         + (f"; powered test campaign: {n_powered} manoeuvres" if n_powered else ""),

@@ -16,7 +16,7 @@ import shutil
 from pathlib import Path
 
 from pipeline import tracking
-from pipeline.estimators.catalogue import NOT_APPLICABLE_FILE, NotApplicableError
+from pipeline.estimators.catalogue import NotApplicableError
 from pipeline.estimators.hybrids import COMBINATIONS, UKFInformedNetwork, save_hybrid
 from pipeline.estimators.networks import VARIANTS, load_network, save_network
 from pipeline.estimators.registry import load_estimator
@@ -31,7 +31,15 @@ from pipeline.tuning.causal import (
     ukf_informed_frames,
 )
 from pipeline.tuning.search import SearchSettings
-from stages.common import PARAMS_FILE, load_params, run_stage, seed_of, setup_logging, write_json
+from stages.common import (
+    PARAMS_FILE,
+    load_params,
+    run_stage,
+    seed_of,
+    setup_logging,
+    write_json,
+    write_not_applicable,
+)
 
 PATHS = {
     "clean": "data/clean",
@@ -73,7 +81,15 @@ def main(argv: list[str] | None = None) -> int:
     try:
         zero_phase = load_estimator(name, args.models)
     except NotApplicableError as err:  # a tyre variant on data without wheel forces
-        return _not_applicable(name, str(err), args, log)
+        return write_not_applicable(
+            "causal",
+            name,
+            str(err),
+            args.model,
+            args.report,
+            None,
+            log,
+        )
 
     split = read_split(args.split)
     clean = {k: read_dataset(args.clean, split[k]) for k in ("train", "val")}
@@ -127,18 +143,6 @@ def main(argv: list[str] | None = None) -> int:
             tracking.log_metrics(metrics)
         tracking.log_artifact(args.report, "report")
     log.info("%s: causal %s -> %s", name, "hybrid" if hybrid else "network", args.model)
-    return 0
-
-
-def _not_applicable(name: str, reason: str, args: argparse.Namespace, log) -> int:
-    log.warning("%s: %s", name, reason)
-    blob = json.dumps({"estimator": name, "not_applicable": reason}, indent=2) + "\n"
-    if args.model.exists():
-        shutil.rmtree(args.model)
-    args.model.mkdir(parents=True)
-    (args.model / NOT_APPLICABLE_FILE).write_text(blob)
-    args.report.parent.mkdir(parents=True, exist_ok=True)
-    args.report.write_text(blob)
     return 0
 
 

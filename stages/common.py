@@ -198,20 +198,21 @@ def write_not_applicable(
     reason: str,
     model: Path,
     report: Path,
-    study: Path,
+    study: Path | None,
     log: logging.Logger,
 ) -> int:
     """A stage whose estimator cannot be built on this data (a tyre variant without wheel
     forces) still writes every output dvc.yaml declares, each saying why, so `dvc repro`
-    succeeds and a second one is a no-op. `model` is the model file (a filter, *.json) or
-    folder; `study` the study's journal file (*.log, left empty: a study without trials) or
-    folder. Exit code 0."""
+    succeeds and a second one is a no-op; its MLflow run is tagged `not_applicable`. `model`
+    is the model file (a filter, *.json) or folder; `study` the study's journal file (*.log,
+    left empty: a study without trials) or folder, None for a stage without one. Exit
+    code 0."""
     from pipeline import tracking
     from pipeline.estimators.catalogue import NOT_APPLICABLE_FILE
 
     log.warning("%s: %s", name, reason)
     blob = json.dumps({"estimator": name, "not_applicable": reason}, indent=2) + "\n"
-    for path in (model, study):
+    for path in (model, study) if study is not None else (model,):
         if path.is_dir():
             shutil.rmtree(path)
         elif path.exists():

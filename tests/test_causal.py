@@ -90,6 +90,15 @@ def test_the_causal_stage_rebuilds_the_searched_network(tmp_path, monkeypatch) -
         (tmp_path / "models/causal/networks/rnn_tyre" / NOT_APPLICABLE_FILE).read_text()
     )
     assert "wheel-force" in marker["not_applicable"]
+    report = json.loads((tmp_path / "reports/causal/rnn_tyre.json").read_text())
+    assert report == {"estimator": "rnn_tyre", "not_applicable": marker["not_applicable"]}
+    import mlflow  # its run says so too, as every stage's not-applicable run does
+
+    mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    runs = mlflow.search_runs(
+        experiment_names=["sideslip-pipeline"], filter_string="tags.stage = 'causal'"
+    )
+    assert list(runs["tags.not_applicable"].dropna()) == [marker["not_applicable"]]
 
 
 def _table(names: list[str], scale: dict[str, float], n: int = 12) -> pd.DataFrame:

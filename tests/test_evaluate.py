@@ -369,4 +369,10 @@ def test_findings_state_what_the_numbers_rest_on():
     lines = evaluate.budget_lines(own, 12, 0)
     assert lines[0] == "data: the logs in logs/track"
     assert lines[1].endswith("ffnn 2 trials, the champion retrained with 3 seeds")
+    assert "with as many seeds as its search" in lines[2]
     assert lines[-1] == "test set: 12 manoeuvres"
+    timed = {"budget": "default", "budgets": {"default": {"lstm": {"n_trials": 80, "seeds": 3}}}}
+    timed["budgets"]["default"]["lstm"]["timeout_s"] = 60
+    lines = evaluate.budget_lines({**own, "search": timed, "causal": {"seeds": 2}}, 12, 0)
+    assert lines[1].endswith("lstm 80 trials or 60 s, the champion retrained with 3 seeds")
+    assert "with 2 seeds (params.yaml causal.seeds)" in lines[2]
