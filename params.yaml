@@ -157,19 +157,20 @@ search:               # Bayesian hyper-parameter search of the networks (pipelin
     # <= 8 min for the four searches, seeds included, on a 2-core CPU with the
     # 216-manoeuvre dataset (~540k training samples)
     default:
-      ffnn: {n_trials: 80, timeout_s: 60, max_epochs: 9, min_epochs: 1, reduction_factor: 3,
+      ffnn: {n_trials: 80, timeout_s: 70, max_epochs: 9, min_epochs: 1, reduction_factor: 3,
              epoch_samples: 30000, val_stride: 8, patience: 4, n_startup_trials: 8,
-             final_max_epochs: 60, final_max_s: 15, final_epoch_samples: 150000,
+             final_max_epochs: 60, final_max_s: 12, final_epoch_samples: 150000,
              final_lr_patience: 1, bootstrap_count: 2, seeds: 3,
              lstm_modes: null, antisymmetric: null,
              paper_lstm_mode: null, pruner: asha}
       # sequence mode only: a window-mode trial's first epoch alone takes ~12 s of the 45
-      # here (2 trials in all, measured), a sequence one ~0.2 s, so only this searches; the
-      # champions get 15 s (FFNN) and 20 s (LSTM) a seed, so that the four searches with
-      # their seeds stay within 480 s
-      lstm: {n_trials: 80, timeout_s: 60, max_epochs: 9, min_epochs: 1, reduction_factor: 3,
+      # here (2 trials in all, measured), a sequence one ~0.8 s with its validation, so only
+      # this searches; 70 s of trials (60 s gave 29-31 LSTM trials, 31-42 FFNN) and champions
+      # of 12 s (FFNN) and 16 s (LSTM) a seed keep the four searches within 480 s (438 s with
+      # 60 s and 15 / 20 s, measured)
+      lstm: {n_trials: 80, timeout_s: 70, max_epochs: 9, min_epochs: 1, reduction_factor: 3,
              epoch_samples: 30000, val_stride: 8, patience: 6, n_startup_trials: 8,
-             final_max_epochs: 60, final_max_s: 20, final_epoch_samples: 50000,
+             final_max_epochs: 60, final_max_s: 16, final_epoch_samples: 50000,
              final_lr_patience: 1, bootstrap_count: 2, seeds: 3,
              lstm_modes: [sequence], antisymmetric: null,
              paper_lstm_mode: sequence, pruner: asha}
