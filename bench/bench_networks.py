@@ -13,7 +13,9 @@ one thread when the load exceeds the cores; the machine is shared, so ``bench_ne
   __getitem__ returns one sample, batched by a DataLoader (the older baseline).
 - ``lstm_train_targets_per_s``: the paper's LSTM (I1, 100-80) in sequence mode (stateful
   truncated BPTT, chunk_len 200, warm-up 20, batch 2048 targets = 10 lanes): targets (samples
-  with a loss) per second. ``lstm_window_train_targets_per_s``: the same network in the paper's
+  with a loss) per second; ``lstm_wide_train_targets_per_s`` the same network at the search's
+  widest batch (4096 targets a step in 82 lanes of chunk_len 50), what the throughput of a
+  sequence trial ranges up to. ``lstm_window_train_targets_per_s``: the same network in the paper's
   window mode (window 20, batch 256): one target per window. ``lstm_sequence_speedup``: their
   ratio. ``rnn_train_samples_per_s`` is the window figure under its old name.
 - ``lstm_sequence_val_loss`` and ``lstm_window_val_loss``: the best validation MSE (standardised
@@ -53,6 +55,8 @@ LSTM_TARGETS = 40_000  # per timed sequence epoch
 WINDOW_SAMPLES = 6_000  # per timed window epoch
 EQUAL_TIME_S = 60.0
 SEQUENCE_BATCH = 2048
+# the search's widest sequence batch: 4096 targets a step in 82 lanes of 50 samples
+WIDE_BATCH, WIDE_CHUNK = 4096, 50
 
 
 def _load() -> float:
@@ -187,7 +191,7 @@ def run() -> dict[str, float | str]:
 
     # the validation loss is not part of these timings: one short manoeuvre set
     lstm_val_small = training.build_samples(val[:1], s.window)
-    sequence, window, sigmoid, loads = [], [], [], []
+    sequence, wide_lanes, window, sigmoid, loads = [], [], [], [], []
     for _ in range(REPEATS):
         loads.append(_load())
         seq = _fit(
@@ -215,12 +219,23 @@ def run() -> dict[str, float | str]:
             max_epochs=1,
             epoch_samples=WINDOW_SAMPLES // 2,
         )
+        wide = _fit(
+            dataclasses.replace(s.sequence, chunk_len=WIDE_CHUNK),
+            s.lstm_train,
+            lstm_val_small,
+            training.PAPER_LSTM,
+            max_epochs=1,
+            epoch_samples=LSTM_TARGETS,
+            batch_size=WIDE_BATCH,
+        )
         sequence.append(seq.samples_seen / seq.seconds)
+        wide_lanes.append(wide.samples_seen / wide.seconds)
         window.append(win.samples_seen / win.seconds)
         sigmoid.append(sig.samples_seen / sig.seconds)
     seq_s, win_s, sig_s = (statistics.median(v) for v in (sequence, window, sigmoid))
     figures |= {
         "lstm_train_targets_per_s": seq_s,
+        "lstm_wide_train_targets_per_s": statistics.median(wide_lanes),
         "lstm_window_train_targets_per_s": win_s,
         "lstm_sequence_speedup": statistics.median(
             a / b for a, b in zip(sequence, window, strict=True)
