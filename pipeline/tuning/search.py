@@ -119,13 +119,13 @@ class SearchBudget:
     pruner: str = "hyperband"
     # the champion's epochs (None: epoch_samples): patience counts epochs, and over a trial's
     # small epochs (10k LSTM targets, 2 % of the training set) it stopped the seeds after a
-    # few noisy validations, 1.3-2.3 s into a 30-s allowance (issue 14)
+    # few noisy validations, 2-5 s into a 30-s allowance (issue 14)
     final_epoch_samples: int | None = None
     # the champion's learning rate halves after this many epochs beyond the next without a
     # better validation loss (None: constant, the trials'): the LSTM's validation loss jumps
     # 2-5x between epochs at a constant rate, so patience stopped seeds on noise; halving it
-    # on a plateau took all three seeds of the default run's champion to val MSE 0.03-0.04 in
-    # 16 epochs, against 0.06-0.30 (measured, issue 14)
+    # on a plateau took all three seeds of one champion to 0.03-0.04 in 16 epochs, against
+    # 0.06-0.30 (val MSE on a subsample of the validation set, measured, issue 14)
     final_lr_patience: int | None = None
     # the pruner's first bootstrap_count trials at a rung stop there (Optuna's bootstrap_count):
     # with none, the first trials of a study have nothing to lose against and each ran all
