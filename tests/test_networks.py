@@ -144,13 +144,19 @@ def test_training_learns_and_early_stopping_keeps_the_best_epoch(
     )
 
 
-def test_early_stopping_stops_after_patience(frames: list[pd.DataFrame]) -> None:
+# a learning rate this large diverges or stalls: patience 1 must stop well before 30
+DIVERGING = training.TrainConfig(lr=0.5, batch_size=64, patience=1, max_epochs=30)
+
+
+def _ffnn_sets(frames: list[pd.DataFrame]):
+    """The paper FFNN's spec fitted on the first 7 frames, their samples and the rest's."""
     spec = training.fit_spec(nets.paper_spec("ffnn"), frames[:7])
-    train = training.build_samples(frames[:7], spec)
-    val = training.build_samples(frames[7:], spec)
-    # a learning rate this large diverges or stalls: patience 1 must stop well before 30
-    config = training.TrainConfig(lr=0.5, batch_size=64, patience=1, max_epochs=30)
-    result = training.train_network(spec, train, val, config, progress=False)
+    return spec, training.build_samples(frames[:7], spec), training.build_samples(frames[7:], spec)
+
+
+def test_early_stopping_stops_after_patience(frames: list[pd.DataFrame]) -> None:
+    spec, train, val = _ffnn_sets(frames)
+    result = training.train_network(spec, train, val, DIVERGING, progress=False)
     assert result.stopped_early and result.epochs < 30
     assert result.epochs == result.best_epoch + 2
 
@@ -160,14 +166,11 @@ def test_early_stopping_waits_for_min_epochs_and_the_rate_halves_on_a_plateau(
 ) -> None:
     """min_epochs: patience may stop the run only from that epoch on; lr_patience: the
     optimiser's rate halves after lr_patience + 1 epochs without a better val loss."""
-    spec = training.fit_spec(nets.paper_spec("ffnn"), frames[:7])
-    train = training.build_samples(frames[:7], spec)
-    val = training.build_samples(frames[7:], spec)
-    diverging = training.TrainConfig(lr=0.5, batch_size=64, patience=1, max_epochs=30)
-    early = training.train_network(spec, train, val, diverging, progress=False)
+    spec, train, val = _ffnn_sets(frames)
+    early = training.train_network(spec, train, val, DIVERGING, progress=False)
     assert early.stopped_early and early.epochs < 12
     held = training.train_network(
-        spec, train, val, dataclasses.replace(diverging, min_epochs=12), progress=False
+        spec, train, val, dataclasses.replace(DIVERGING, min_epochs=12), progress=False
     )
     assert held.epochs >= 12 and held.train_loss[: early.epochs] == early.train_loss
 
@@ -185,7 +188,7 @@ def test_early_stopping_waits_for_min_epochs_and_the_rate_halves_on_a_plateau(
         optimiser.step = logged
         return optimiser
 
-    config = dataclasses.replace(diverging, patience=100, max_epochs=16, lr_patience=0)
+    config = dataclasses.replace(DIVERGING, patience=100, max_epochs=16, lr_patience=0)
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(training, "make_optimiser", recording)
         result = training.train_network(spec, train, val, config, progress=False)

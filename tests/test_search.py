@@ -239,18 +239,21 @@ def test_a_killed_search_resumes_and_retries_the_interrupted_trial(frames, tmp_p
     assert sum(s in ("COMPLETE", "PRUNED") for s in states) == TINY.n_trials
 
 
+# rungs at 1, 2 and 4 epochs, every trial drawn at random (no sampler model yet)
+RUNGS = budget(
+    n_trials=10,
+    max_epochs=4,
+    min_epochs=1,
+    reduction_factor=2,
+    epoch_samples=300,
+    val_stride=2,
+    n_startup_trials=10,
+)
+
+
 @pytest.mark.parametrize("pruner", search.PRUNERS)
 def test_hyperband_stops_trials_at_its_rungs(frames, tmp_path, pruner: str) -> None:
-    pruning = budget(
-        n_trials=10,
-        max_epochs=4,
-        min_epochs=1,
-        reduction_factor=2,
-        epoch_samples=300,
-        val_stride=2,
-        n_startup_trials=10,
-        pruner=pruner,
-    )
+    pruning = replace(RUNGS, pruner=pruner)
     expected = {"hyperband": "HyperbandPruner", "asha": "SuccessiveHalvingPruner"}[pruner]
     assert type(search.make_pruner(pruning)).__name__ == expected
     result = _run(frames, tmp_path, budget=pruning, seed=3)
@@ -277,17 +280,7 @@ def test_bootstrap_trials_stop_at_the_first_rung_but_the_paper_trial_runs_in_ful
 ) -> None:
     """bootstrap_count: the first k trials to reach a rung stop there (nothing to compare
     them with yet), except the enqueued paper trial, the reference, which runs max_epochs."""
-    bootstrapped = budget(
-        n_trials=4,
-        max_epochs=4,
-        min_epochs=1,
-        reduction_factor=2,
-        epoch_samples=300,
-        val_stride=2,
-        n_startup_trials=10,
-        pruner="asha",
-        bootstrap_count=3,
-    )
+    bootstrapped = replace(RUNGS, n_trials=4, pruner="asha", bootstrap_count=3)
     assert search.make_pruner(bootstrapped)._bootstrap_count == 3
     result = _run(frames, tmp_path, budget=bootstrapped, seed=3)
     states = [(t["paper"], t["state"], t["epochs"]) for t in result.trials]

@@ -143,14 +143,23 @@ TOO_FEW = "too few test manoeuvres"
 VERDICTS = (HOLDS, REVERSED, EQUIVALENT, NOT_DECIDED, TOO_FEW)
 
 
-def verdict(claim: Claim, interval: Mapping[str, float], margin_pct: float = CLOSE_PCT) -> str:
+PAPER_LEANS = ("the paper's direction", "against the paper")
+
+
+def verdict(
+    claim: Claim,
+    interval: Mapping[str, float],
+    margin_pct: float = CLOSE_PCT,
+    leans: tuple[str, str] = PAPER_LEANS,
+) -> str:
     """One of VERDICTS for one KPI, from the paired bootstrap interval of the improvement.
 
     Contrasts and interactions: "equivalent" when the whole interval lies within +-margin_pct
     (a difference too small to matter, significant or not); else "holds" / "reversed" when it
     excludes zero in / against the paper's direction; else "not decided", with the direction
-    the point estimate leans to. A "close" claim holds when the interval lies within the
-    margin and is reversed when it lies wholly outside it."""
+    the point estimate leans to, in the words of `leans` (toward the claim, against it). A
+    "close" claim holds when the interval lies within the margin and is reversed when it lies
+    wholly outside it."""
     value, lo, hi = interval["value"], interval["lo"], interval["hi"]
     if not (math.isfinite(value) and math.isfinite(lo) and math.isfinite(hi)):
         return f"{NOT_DECIDED} (not measurable)"
@@ -171,8 +180,7 @@ def verdict(claim: Claim, interval: Mapping[str, float], margin_pct: float = CLO
         return HOLDS
     if hi < 0:
         return REVERSED
-    lean = "the paper's direction" if value > 0 else "against the paper"
-    return f"{NOT_DECIDED} (leans {lean})"
+    return f"{NOT_DECIDED} (leans {leans[0] if value > 0 else leans[1]})"
 
 
 def _word(v: str) -> str:

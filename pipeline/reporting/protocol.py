@@ -15,6 +15,8 @@ from pipeline.kpi import KPIS, Contrast, KpiSummary
 from pipeline.reporting.claims import TOO_FEW, Claim, verdict
 
 CAUSAL = "@causal"
+# the claim here is "the causal protocol costs accuracy": its direction is causal worse
+LEANS = ("causal worse", "causal better")
 
 
 def protocol_contrasts(names: Sequence[str]) -> list[Contrast]:
@@ -77,17 +79,10 @@ def protocol_rows(
                     "change_pct": -pct["value"],
                     "change_pct_lo": -pct["hi"],
                     "change_pct_hi": -pct["lo"],
-                    "verdict": TOO_FEW if too_few else _own_words(verdict(claim, pct, margin_pct)),
+                    "verdict": TOO_FEW if too_few else verdict(claim, pct, margin_pct, LEANS),
                 }
             )
     return out
-
-
-def _own_words(text: str) -> str:
-    """The claims module's lean, named for this claim: its direction is "causal worse"."""
-    return text.replace("the paper's direction", "causal worse").replace(
-        "against the paper", "causal better"
-    )
 
 
 def protocol_markdown(
