@@ -15,8 +15,8 @@ one thread when the load exceeds the cores; the machine is shared, so ``bench_ne
   truncated BPTT, chunk_len 200, warm-up 20, batch 2048 targets = 10 lanes): targets (samples
   with a loss) per second; ``lstm_wide_train_targets_per_s`` the same network at the search's
   widest batch (4096 targets a step in 82 lanes of chunk_len 50), what the throughput of a
-  sequence trial ranges up to. ``lstm_window_train_targets_per_s``: the same network in the paper's
-  window mode (window 20, batch 256): one target per window. ``lstm_sequence_speedup``: their
+  sequence trial ranges up to. ``lstm_window_train_targets_per_s``: the same network in the
+  paper's window mode (window 20, batch 256): one target per window. ``lstm_sequence_speedup``: their
   ratio. ``rnn_train_samples_per_s`` is the window figure under its old name.
 - ``lstm_sequence_val_loss`` and ``lstm_window_val_loss``: the best validation MSE (standardised
   units, whole validation manoeuvres) of each mode after the same wall-clock training
