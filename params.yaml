@@ -1,6 +1,10 @@
 # Every tunable number of the pipeline, one section per stage. Defaults follow the paper
 # (Bertipaglia et al., reference/paper.md) unless a comment says otherwise.
 seed: 20221
+# torch's and numba's threads in every stage: a count, never the machine's cores, since another
+# count splits reductions differently and changes the last bits (pipeline/reproducibility.py);
+# a machine with fewer cores runs the same count, only slower
+threads: 2
 
 vehicle:              # paper section 2.3 (BMW 3 series); another car: docs/filters.md
   mass: 1970.0        # kg
@@ -124,7 +128,6 @@ search:               # Bayesian hyper-parameter search of the networks (pipelin
   artifacts: null
   sampler: tpe        # tpe | gp
   device: auto        # auto: CUDA when present, else the CPU
-  threads: null       # null: all cores this process may use
   budget: default     # one of the budgets below: default | tiny | paper
   # shared (RDB) storage: a worker silent for grace_period_s is dead and its trial redone
   heartbeat_interval_s: 5
@@ -133,45 +136,43 @@ search:               # Bayesian hyper-parameter search of the networks (pipelin
   # that evaluate's 23 test manoeuvres with the four networks take <= ~30 s on 2 cores. Not
   # part of the study's identity: it acts on the best network after the search.
   uncertainty: {passes_ffnn: 50, passes_lstm: 20, stride: 10, seed: 0}
-  # per network kind: the trials (at most n_trials, stopped after timeout_s of wall-clock:
-  # the same for both kinds is the fair comparison; a deadline that also stops the trial
-  # running then, at its next optimiser step; null: n_trials alone), Hyperband's epochs
-  # (min_epochs, x reduction_factor per rung, up to max_epochs), random training windows per
-  # epoch (null: all), every val_stride-th validation sample in the per-epoch loss (a
-  # sequence LSTM runs every row whatever the stride: the FFNN's stride scores the same samples),
-  # early-stopping patience (null: the paper's, 20 FFNN / 4 LSTM), the sampler's random
-  # start-up trials; then the best trial's configuration trained to convergence (epochs of
-  # final_epoch_samples (null: epoch_samples), the learning rate halved after
-  # final_lr_patience + 1 epochs without a better val loss (null: constant), early stopping
-  # once it has seen a trial's max_epochs of samples, at most final_max_epochs and
-  # final_max_s seconds each) with `seeds` seeds, the best on val shipped.
+  # Budgets are counts (issue 22): trials, epochs and samples decide, so the same commit and
+  # params give the same networks on any machine, idle or busy. Per network kind: n_trials
+  # trials (timeout_s: a wall-clock safety cap, null: none; when it fires the search says so
+  # in its report, in MLflow (tag wall_clock_capped) and in findings.md, because that run is
+  # no longer reproducible), Hyperband's epochs (min_epochs, x reduction_factor per rung, up
+  # to max_epochs), random training windows per epoch (null: all), every val_stride-th
+  # validation sample in the per-epoch loss (a sequence LSTM runs every row whatever the
+  # stride: the FFNN's stride scores the same samples), early-stopping patience (null: the
+  # paper's, 20 FFNN / 4 LSTM), the sampler's random start-up trials; then the best trial's
+  # configuration trained to convergence `seeds` times (epochs of final_epoch_samples (null:
+  # epoch_samples), the learning rate halved after final_lr_patience + 1 epochs without a
+  # better val loss (null: constant), early stopping once it has seen a trial's max_epochs of
+  # samples, at most final_max_epochs; final_max_s: a safety cap as timeout_s), one torch
+  # thread a seed in seed_workers processes (a count of processes: the seeds' bits do not
+  # depend on it), the best on val shipped and every seed scored on test (findings.md).
   # lstm_modes / antisymmetric: what the search may choose (null: window and sequence, with
   # and without the mirror prior; the paper's budget keeps the paper's: [window], [false]);
-  # paper_lstm_mode: the mode of the enqueued paper LSTM trial (null: window): sequence where
-  # the budget is seconds, since a window trial costs ~16x per target and ate the whole
-  # 45-s budget alone (issue 14); the paper's budget trains it the paper's way.
+  # paper_lstm_mode: the mode of the enqueued paper LSTM trial (null: window): sequence in the
+  # default budget, since a window trial costs ~16x per target (issue 14); the paper's budget
+  # trains it the paper's way.
   # pruner: hyperband | asha (Hyperband's first bracket alone: every trial may stop after
-  # min_epochs; for budgets of seconds, where Hyperband's later brackets' first trials would
-  # each run max_epochs)
+  # min_epochs, where Hyperband's later brackets' first trials would each run max_epochs)
   budgets:
-    # <= 8 min for the four searches, seeds included, on a 2-core CPU with the
-    # 216-manoeuvre dataset (~540k training samples)
+    # at least the trials the last wall-clock budget ran on a quiet machine (35, 46, 34, 36)
     default:
-      ffnn: {n_trials: 80, timeout_s: 70, max_epochs: 9, min_epochs: 1, reduction_factor: 3,
+      ffnn: {n_trials: 46, timeout_s: null, max_epochs: 9, min_epochs: 1, reduction_factor: 3,
              epoch_samples: 30000, val_stride: 8, patience: 4, n_startup_trials: 8,
-             final_max_epochs: 60, final_max_s: 12, final_epoch_samples: 150000,
-             final_lr_patience: 1, bootstrap_count: 2, seeds: 3,
+             final_max_epochs: 12, final_max_s: null, final_epoch_samples: 100000,
+             final_lr_patience: 1, bootstrap_count: 2, seeds: 5, seed_workers: 2,
              lstm_modes: null, antisymmetric: null,
              paper_lstm_mode: null, pruner: asha}
-      # sequence mode only: a window-mode trial's first epoch alone takes ~12 s of the 45
-      # here (2 trials in all, measured), a sequence one ~0.8 s with its validation, so only
-      # this searches; 70 s of trials (60 s gave 29-31 LSTM trials, 31-42 FFNN) and champions
-      # of 12 s (FFNN) and 16 s (LSTM) a seed keep the four searches within 480 s (438 s with
-      # 60 s and 15 / 20 s, measured)
-      lstm: {n_trials: 80, timeout_s: 70, max_epochs: 9, min_epochs: 1, reduction_factor: 3,
+      # sequence mode only: a window-mode trial's first epoch alone took ~12 s, a sequence
+      # one ~0.8 s with its validation (measured, issue 14)
+      lstm: {n_trials: 36, timeout_s: null, max_epochs: 9, min_epochs: 1, reduction_factor: 3,
              epoch_samples: 30000, val_stride: 8, patience: 6, n_startup_trials: 8,
-             final_max_epochs: 60, final_max_s: 16, final_epoch_samples: 50000,
-             final_lr_patience: 1, bootstrap_count: 2, seeds: 3,
+             final_max_epochs: 40, final_max_s: null, final_epoch_samples: 50000,
+             final_lr_patience: 1, bootstrap_count: 2, seeds: 5, seed_workers: 2,
              lstm_modes: [sequence], antisymmetric: null,
              paper_lstm_mode: sequence, pruner: asha}
     # the end-to-end smoke test (profiles/tiny.yaml sets search.budget: tiny)
@@ -179,13 +180,13 @@ search:               # Bayesian hyper-parameter search of the networks (pipelin
       ffnn: {n_trials: 2, timeout_s: null, max_epochs: 2, min_epochs: 1, reduction_factor: 3,
              epoch_samples: 5000, val_stride: 10, patience: null, n_startup_trials: 1,
              final_max_epochs: 2, final_max_s: null, final_epoch_samples: null,
-             final_lr_patience: null, bootstrap_count: 0, seeds: 2,
+             final_lr_patience: null, bootstrap_count: 0, seeds: 2, seed_workers: 2,
              lstm_modes: null, antisymmetric: null,
              paper_lstm_mode: null, pruner: hyperband}
       lstm: {n_trials: 1, timeout_s: null, max_epochs: 1, min_epochs: 1, reduction_factor: 3,
              epoch_samples: 2000, val_stride: 20, patience: null, n_startup_trials: 1,
              final_max_epochs: 1, final_max_s: null, final_epoch_samples: null,
-             final_lr_patience: null, bootstrap_count: 0, seeds: 2,
+             final_lr_patience: null, bootstrap_count: 0, seeds: 2, seed_workers: 2,
              lstm_modes: null, antisymmetric: null,
              paper_lstm_mode: sequence, pruner: hyperband}
     # the paper's training (every window, every epoch, patience-driven stop) with a real
@@ -194,13 +195,13 @@ search:               # Bayesian hyper-parameter search of the networks (pipelin
       ffnn: {n_trials: 60, timeout_s: null, max_epochs: 400, min_epochs: 20, reduction_factor: 3,
              epoch_samples: null, val_stride: 1, patience: null, n_startup_trials: 10,
              final_max_epochs: 400, final_max_s: null, final_epoch_samples: null,
-             final_lr_patience: null, bootstrap_count: 0, seeds: 3,
+             final_lr_patience: null, bootstrap_count: 0, seeds: 5, seed_workers: 2,
              lstm_modes: [window], antisymmetric: [false],
              paper_lstm_mode: null, pruner: hyperband}
       lstm: {n_trials: 40, timeout_s: null, max_epochs: 100, min_epochs: 5, reduction_factor: 3,
              epoch_samples: null, val_stride: 1, patience: null, n_startup_trials: 10,
              final_max_epochs: 100, final_max_s: null, final_epoch_samples: null,
-             final_lr_patience: null, bootstrap_count: 0, seeds: 3,
+             final_lr_patience: null, bootstrap_count: 0, seeds: 5, seed_workers: 2,
              lstm_modes: [window], antisymmetric: [false],
              paper_lstm_mode: window, pruner: hyperband}
 

@@ -1,0 +1,6 @@
+"""The sideslip-estimation library (docs in README.md and docs/)."""
+
+from pipeline.reproducibility import pin_cpu_dispatch
+
+# before numpy, numba or torch load: their CPU dispatch is chosen at import (reproducibility.py)
+pin_cpu_dispatch()

@@ -14,6 +14,7 @@ from typing import Any
 
 import yaml
 
+from pipeline.reproducibility import configure_threads
 from pipeline.schema import DataError
 from pipeline.settings import SettingsError
 
@@ -21,8 +22,22 @@ PARAMS_FILE = Path("params.yaml")
 
 
 def load_params(path: Path = PARAMS_FILE) -> dict[str, Any]:
+    """params.yaml, with its process-wide setting applied: `threads` threads for torch and
+    numba (every stage reads its params first, after its imports, so this reaches them all)."""
     with path.open() as handle:
-        return yaml.safe_load(handle)
+        params = yaml.safe_load(handle)
+    if params.get("threads") is None:
+        logging.getLogger("stage").warning(
+            "%s has no 'threads': torch and numba take the machine's cores, and the results "
+            "are the same only on machines with as many",
+            path,
+        )
+        return params
+    try:
+        configure_threads(params["threads"])
+    except ValueError as err:
+        raise SettingsError(f"{path}: 'threads': {err}") from None
+    return params
 
 
 def setup_logging(stage: str) -> logging.Logger:
@@ -58,7 +73,9 @@ def seed_of(params: Mapping[str, Any]) -> int:
 # they would change its hash (and dvc.lock, and open a retrain pull request) when nothing else
 # did: write_json moves them to timings_path(report), which neither git nor DVC tracks. The
 # stages also log them to MLflow (tune_s, search_seconds, hybrid_seconds) and print them.
-WALL_CLOCK_KEYS = frozenset({"seconds", "elapsed_s", "bo_s", "predict_seconds"})
+# The same goes for the ids Optuna's artifact store draws for each upload (uuid4): a rerun of
+# the same commit stores the same networks under new ids, so they sit with the timings.
+WALL_CLOCK_KEYS = frozenset({"seconds", "elapsed_s", "bo_s", "predict_seconds", "model_artifacts"})
 
 
 def split_wall_clock(payload: Any) -> tuple[Any, Any]:

@@ -80,6 +80,8 @@ def main(argv: list[str] | None = None) -> int:
         if search is None:  # a worker: the run that writes the outputs takes the best
             return 0
         search.save(args.model)
+        # a wall-clock cap that fired makes this run unreproducible: say so where runs are compared
+        tracking.set_tag("wall_clock_capped", "; ".join(search.wall_clock_capped()) or "no")
         tracking.log_metrics(search.metrics())
         tracking.log_params({f"best.{k}": v for k, v in search.study.best_params.items()})
         example, output = model_example(search.network, val[0])

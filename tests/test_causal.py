@@ -30,7 +30,7 @@ def test_a_causal_retrain_runs_sample_by_sample_as_in_batch() -> None:
     from pipeline.estimators.steppers import predict_causal
 
     frames = training.toy_manoeuvres(6, 300, seed=3)
-    settings = from_params(search.SearchSettings, small_search(threads=1), "search")
+    settings = from_params(search.SearchSettings, small_search(), "search")
     lowpass = causal.causal_lowpass(LowPass(cutoff_hz=5.0, numtaps=31))
     assert lowpass.mode == "causal" and lowpass.group_delay_s > 0
     train, val = (

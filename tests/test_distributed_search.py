@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 import yaml
 
+from stages.common import read_timings
 from tests.pg import scratch_database
 from tests.test_search import _dataset
 
@@ -141,7 +142,8 @@ def test_two_workers_without_a_shared_file_system_keep_the_networks_in_s3(tmp_pa
     assert report["n_trials"] >= BUDGET and report["n_complete"] == len(finished)
     # the best trial's network comes back from S3 with the trial's architecture
     store = search.make_artifact_store("s3://studies/search", tmp_path / "unused")
-    best = search.download_network(store, report["best"]["model_artifacts"], tmp_path / "best")
+    ids = read_timings(roots[2] / "reports/search/ffnn.json")["best"]["model_artifacts"]
+    best = search.download_network(store, ids, tmp_path / "best")
     params = report["best"]["params"]
     hidden = [params[f"units_l{i}"] for i in range(params["n_layers"])]
     assert load_network(best).spec.hidden == hidden

@@ -13,6 +13,7 @@ import json
 import os
 import re
 import subprocess
+import sys
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -282,6 +283,57 @@ def test_a_hybrid_worker_joins_the_finished_study_and_writes_nothing(project):
     assert "trials to run" not in proc.stdout + proc.stderr
     assert model.read_text() == before
     assert n_trials() == trials
+
+
+def _tree_bytes(folder: Path) -> dict[str, bytes]:
+    return {
+        str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()
+    }
+
+
+@pytest.mark.slow
+def test_a_search_on_one_busy_core_writes_the_bits_of_one_on_two_idle_cores(project, tmp_path):
+    """Budgets are counts and thread counts are params: the LSTM search stage restricted to
+    one core that a busy loop shares (taskset) writes byte-identical networks, every seed
+    included, and report to the same stage on both cores."""
+    busy = subprocess.Popen(["taskset", "-c", "0", sys.executable, "-c", "while True: pass"])
+    try:
+        outs = {}
+        for label, prefix in (("busy", ["taskset", "-c", "0"]), ("idle", [])):
+            out = tmp_path / label
+            _run(
+                [
+                    *prefix,
+                    "ops/python",
+                    "-m",
+                    "stages.search",
+                    "rnn_tyre",
+                    "--data",
+                    "data/filtered",
+                    "--split",
+                    "data/split.json",
+                    "--model",
+                    str(out / "model"),
+                    "--report",
+                    str(out / "report.json"),
+                    "--study",
+                    str(out / "study"),
+                ],
+                project,
+                timeout=600,
+            )
+            if label == "busy":
+                busy.kill()
+            outs[label] = out
+    finally:
+        busy.kill()
+    busy_model, idle_model = (_tree_bytes(outs[k] / "model") for k in ("busy", "idle"))
+    assert any(name.startswith("seeds/1/") for name in busy_model)  # every seed is compared
+    assert busy_model.keys() == idle_model.keys()
+    assert [k for k in busy_model if busy_model[k] != idle_model[k]] == []
+    assert (outs["busy"] / "report.json").read_bytes() == (
+        outs["idle"] / "report.json"
+    ).read_bytes()
 
 
 @pytest.mark.slow

@@ -242,7 +242,7 @@ def _small_settings():
 
     hybrid = repo_section("hybrid")
     hybrid["fusion"].update(n_stage1=4, n_stage2=3, n_startup=3, n_startup_stage2=2)
-    search = repo_section("search", threads=1, budget="tiny")
+    search = repo_section("search", budget="tiny")
     return (
         from_params(HybridSettings, hybrid, "hybrid"),
         from_params(SearchSettings, search, "search"),

@@ -16,6 +16,7 @@ import numpy as np
 import optuna
 import pandas as pd
 import pytest
+import torch
 import yaml
 
 from pipeline.estimators import networks as nets
@@ -26,6 +27,7 @@ from pipeline.schema import NO_TYRE_FORCES, WHEEL_FORCES
 from pipeline.signal import LowPass
 from pipeline.tuning import search
 from pipeline.tuning.storage import make_storage
+from stages.common import read_timings
 from tests.repo_params import repo_section
 
 REPO = Path(__file__).resolve().parents[1]
@@ -359,6 +361,49 @@ def test_the_search_is_deterministic(frames, tmp_path) -> None:
     ]
 
 
+def test_a_search_stopped_and_resumed_draws_what_an_uninterrupted_one_draws(
+    frames, tmp_path
+) -> None:
+    """The sampler is re-seeded from the study's history before every trial: a process that
+    resumes a study (after a kill, or with a larger n_trials) does not restart its random
+    stream, so trials past the start-up ones are the same as in one uninterrupted run."""
+    six = budget(**{**vars(TINY), "n_trials": 6})
+    whole = _run(frames, tmp_path / "whole", budget=six, seed=4)
+    _run(frames, tmp_path / "parts", budget=TINY, seed=4)  # 3 trials, then the process ends
+    resumed = _run(frames, tmp_path / "parts", budget=six, seed=4)
+    # more than the start-up trials, so the sampler's model (and its random stream) chose some
+    assert TINY.n_startup_trials < 3 < six.n_trials
+    assert [(t["params"], t["value"]) for t in resumed.trials] == [
+        (t["params"], t["value"]) for t in whole.trials
+    ]
+
+
+def test_the_champions_seeds_are_the_same_in_one_process_or_two(frames, tmp_path) -> None:
+    """Each seed trains on one torch thread wherever it runs, so seed_workers changes the
+    time only, not the networks (and a busy or smaller machine changes neither)."""
+    name = "ffnn"
+    base = budget(n_trials=1, max_epochs=2, epoch_samples=500, val_stride=2, seeds=3)
+    samples = search.prepare_samples(
+        name, frames[:6], frames[6:], LowPass(), base, search.default_space(name, base), "cpu"
+    )
+    params = search.paper_params(name)
+    one = search.train_champion(params, samples, frames[6:], base, seed=7, progress=False)
+    two = search.train_champion(
+        params, samples, frames[6:], replace(base, seed_workers=2), seed=7, progress=False
+    )
+    assert [r.seed for r in one] == [r.seed for r in two] == [7, 8, 9]
+    for a, b in zip(one, two, strict=True):
+        assert a.val_loss == b.val_loss and a.epochs == b.epochs
+        for (key, wa), wb in zip(
+            a.network.module.state_dict().items(),
+            b.network.module.state_dict().values(),
+            strict=True,
+        ):
+            assert torch.equal(wa, wb), key
+    # the seeds differ from each other: the comparison above could have failed
+    assert len({r.val_loss for r in one}) == 3
+
+
 # --- the stage ------------------------------------------------------------------------------
 
 
@@ -393,8 +438,9 @@ def _dataset(root: Path, tyre_forces: bool) -> None:
     (root / "data" / "split.json").write_text(json.dumps(split))
     params = {
         "seed": 1,
+        "threads": 1,
         "filter": {"mode": "zero_phase", "cutoff_hz": 5.0, "numtaps": 51, "window": "hamming"},
-        "search": small_search(threads=1),
+        "search": small_search(),
     }
     (root / "params.yaml").write_text(yaml.safe_dump(params))
 
@@ -414,7 +460,12 @@ def test_the_search_stage_writes_the_model_report_and_mlflow_runs(tmp_path, monk
     assert report["n_trials"] == 2 and report["timed_out"] is False
     # the trials' networks are in the artifact store, not in a folder of trial networks
     artifacts = tmp_path / "studies" / "search" / "ffnn_tyre" / "artifacts"
-    assert {p.name for p in artifacts.iterdir()} >= set(report["best"]["model_artifacts"].values())
+    # the artifact ids are drawn anew by every run: beside the report, with its timings
+    assert "model_artifacts" not in report["best"]
+    ids = read_timings(tmp_path / "reports" / "search" / "ffnn_tyre.json")["best"][
+        "model_artifacts"
+    ]
+    assert {p.name for p in artifacts.iterdir()} >= set(ids.values())
     seeds = tmp_path / "models" / "networks" / "ffnn_tyre" / "seeds"
     assert sorted(p.name for p in seeds.iterdir()) == ["0", "1"]
     assert set(report["val_kpis_deg"]) == {"rmse", "rmse_nl", "me", "me_nl"}
@@ -483,7 +534,7 @@ def test_the_stage_skips_tyre_variants_without_forces(tmp_path, monkeypatch) -> 
 def _settings(**overrides):
     from pipeline.settings import from_params
 
-    return from_params(search.SearchSettings, small_search(threads=1, **overrides), "search")
+    return from_params(search.SearchSettings, small_search(**overrides), "search")
 
 
 def test_search_network_records_the_validation_kpis_in_the_spec(frames, tmp_path) -> None:

@@ -956,18 +956,17 @@ def load_network(path: str | Path, device: str | torch.device = "cpu") -> Traine
 
 
 def configure_torch(threads: int | None = None, deterministic: bool = True) -> int:
-    """Torch threads matched to the cores (or `threads`), deterministic kernels; returns the
-    thread count. Call once per process before training."""
-    if threads is None:
-        threads = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
-    n = int(threads or os.cpu_count() or 1)
-    torch.set_num_threads(n)
+    """Deterministic kernels and `threads` torch threads (None: the count the process has,
+    which a stage sets from params.yaml `threads`); returns the thread count. Call once per
+    process before training."""
+    if threads is not None:
+        torch.set_num_threads(int(threads))
     torch.use_deterministic_algorithms(deterministic, warn_only=True)
     if torch.cuda.is_available():
         torch.backends.cudnn.benchmark = False
         # cuBLAS needs a fixed workspace for deterministic GEMMs
         os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
-    return n
+    return int(torch.get_num_threads())
 
 
 def default_device() -> torch.device:

@@ -34,12 +34,14 @@ from pipeline.estimators.uncertainty import calibrate_uncertainty
 from pipeline.signal import LowPass, lowpass_frame
 from pipeline.tuning.search import (
     VALIDATION_KPIS,
+    WALL_CLOCK_CAPPED,
     SearchSettings,
     SeedRun,
     configure_torch,
     default_space,
     prepare_samples,
     train_champion,
+    wall_clock_caps,
 )
 
 log = logging.getLogger(__name__)
@@ -125,7 +127,7 @@ def retrain_causal(
     if lowpass.mode != "causal":
         raise ValueError(f"{name}: the causal protocol needs a causal low-pass, got {lowpass.mode}")
     start = time.perf_counter()
-    configure_torch(settings.threads)
+    configure_torch()  # the process's threads: a stage sets them from params.yaml `threads`
     device = settings.torch_device()
     budget = replace(settings.budget_for(name), seeds=seeds)
     space = default_space(name, budget)
@@ -141,7 +143,14 @@ def retrain_causal(
         stride=int(settings.uncertainty.stride),
         fitted_on="validation",
     )
-    network.spec.training = {**network.spec.training, VALIDATION_KPIS: shipped.val_kpis}
+    caps = wall_clock_caps(False, budget, runs)
+    for cap in caps:
+        log.warning("%s (causal): %s: not reproducible on another machine", name, cap)
+    network.spec.training = {
+        **network.spec.training,
+        VALIDATION_KPIS: shipped.val_kpis,
+        WALL_CLOCK_CAPPED: caps,
+    }
     seconds = time.perf_counter() - start
     log.info(
         "%s (causal): val rmse %.3f deg with seed %d, %.0f s",

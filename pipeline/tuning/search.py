@@ -58,6 +58,7 @@ from pipeline.estimators.training import (
     PAPER_LSTM,
     SampleSet,
     TrainConfig,
+    TrainResult,
     build_samples,
     fit_spec,
     train_network,
@@ -131,6 +132,9 @@ class SearchBudget:
     # with none, the first trials of a study have nothing to lose against and each ran all
     # max_epochs (7 of an LSTM study's 16 trials, measured); the paper's trial is exempt
     bootstrap_count: int = 0
+    # processes the champion's seeds train in, one torch thread each (a count of processes,
+    # not of cores: the seeds' bits are the same for any count, only the time differs)
+    seed_workers: int = 1
 
     def __post_init__(self) -> None:
         if self.pruner not in PRUNERS:
@@ -152,6 +156,7 @@ class SearchBudget:
             or (self.final_epoch_samples is not None and self.final_epoch_samples < 1)
             or (self.final_lr_patience is not None and self.final_lr_patience < 0)
             or self.bootstrap_count < 0
+            or self.seed_workers < 1
         ):
             raise ValueError(f"invalid search budget {self}")
 
@@ -192,7 +197,6 @@ class SearchSettings:
     artifacts: str | None
     sampler: str  # tpe | gp
     device: str  # auto (CUDA when present, else the CPU) or a torch device
-    threads: int | None  # None: all cores this process may use
     budget: str  # the name of the budget in use
     budgets: Mapping[str, KindBudgets]
     uncertainty: UncertaintySettings
@@ -373,6 +377,15 @@ def make_sampler(kind: str, seed: int, n_startup_trials: int) -> optuna.samplers
         return optuna.samplers.TPESampler(
             seed=seed, n_startup_trials=n_startup_trials, multivariate=True, group=True
         )
+
+
+def sampled_rank(study: optuna.Study) -> int:
+    """How many trials the sampler has drawn in an uninterrupted history of this study: the
+    finished trials, less the retries of interrupted ones (a retry repeats its parameters, and
+    the interrupted attempt it replaces is counted already)."""
+    trials = study.get_trials(deepcopy=False)
+    finished = [t for t in trials if t.state.is_finished()]
+    return len(finished) - sum(1 for t in finished if "retry_of" in t.user_attrs)
 
 
 def recover_interrupted(study: optuna.Study) -> int:
@@ -684,12 +697,21 @@ def run_search(
         # other processes may share the study: stop when it holds the budget, not when this
         # process has run `remaining` (Optuna's way for distributed optimisation)
         stop = optuna.study.MaxTrialsCallback(budget.n_trials, states=done)
+
+        # the sampler's randomness follows the study's history, not the process: a search
+        # stopped and resumed draws the trials an uninterrupted one draws (the tuning's TSBO
+        # re-seeds the same way)
+        def reseed(study: optuna.Study, _trial: Any = None) -> None:
+            rank = sampled_rank(study)
+            study.sampler = make_sampler(sampler, seed + rank, budget.n_startup_trials)
+
+        reseed(study)
         # Optuna's bar is a tqdm that writes cursor codes into a log file: only on a terminal
         study.optimize(
             objective,
             n_trials=remaining,
             timeout=budget.timeout_s,
-            callbacks=[stop],
+            callbacks=[stop, reseed],
             show_progress_bar=progress and sys.stderr.isatty(),
         )
         timed_out = len(study.get_trials(deepcopy=False, states=done)) < budget.n_trials
@@ -788,6 +810,7 @@ class SeedRun:
     stopped_early: bool
     seconds: float
     val_kpis: dict[str, float]
+    timed_out: bool = False  # the budget's final_max_s (a safety cap) ended it
 
     def summary(self) -> dict[str, Any]:
         return {
@@ -797,9 +820,66 @@ class SeedRun:
             "best_epoch": self.best_epoch,
             "epochs": self.epochs,
             "stopped_early": self.stopped_early,
+            "timed_out": self.timed_out,
             "seconds": self.seconds,
             "val_kpis_deg": self.val_kpis,
         }
+
+
+# the champion's seeds each train on one torch thread, in as many processes as the
+# budget's seed_workers: a seed's bits then depend on neither the process count nor the
+# machine's cores or load, and two one-thread trainings side by side gave 1.3-1.6x the
+# throughput of one two-thread training on this 2-core machine (issue 14, measured)
+SEED_THREADS = 1
+_SEED_DATA: dict[str, Any] = {}
+
+
+def _seed_worker_init(train: SampleSet, val: SampleSet, val_frames: Sequence[pd.DataFrame]) -> None:
+    torch.set_num_threads(SEED_THREADS)
+    _SEED_DATA.update(train=train, val=val, val_frames=val_frames)
+
+
+def _train_seed(spec: NetworkSpec, config: TrainConfig) -> tuple[TrainResult, dict[str, float]]:
+    """One seed's training in a seed worker, on the data its initialiser received."""
+    result = train_network(spec, _SEED_DATA["train"], _SEED_DATA["val"], config, None, "cpu", False)
+    return result, network_kpis(result.network, _SEED_DATA["val_frames"])
+
+
+def _train_seeds(
+    jobs: Sequence[tuple[NetworkSpec, TrainConfig]],
+    train: SampleSet,
+    val: SampleSet,
+    val_frames: Sequence[pd.DataFrame],
+    workers: int,
+    device: torch.device | str,
+    progress: bool,
+) -> list[tuple[TrainResult, dict[str, float]]]:
+    """Every job trained on SEED_THREADS torch threads: in `workers` spawned processes on the
+    CPU, in this process (threads restored after) with one worker or on a GPU."""
+    if workers > 1 and torch.device(device).type == "cpu" and len(jobs) > 1:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        # spawn, not fork: a forked child of a process whose OpenMP pool has run can hang
+        context = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(
+            min(workers, len(jobs)),
+            mp_context=context,
+            initializer=_seed_worker_init,
+            initargs=(train, val, list(val_frames)),
+        ) as pool:
+            return list(pool.map(_train_seed, *zip(*jobs, strict=True)))
+    threads = torch.get_num_threads()
+    if torch.device(device).type == "cpu":
+        torch.set_num_threads(SEED_THREADS)
+    try:
+        out = []
+        for spec, config in jobs:
+            result = train_network(spec, train, val, config, None, device, progress)
+            out.append((result, network_kpis(result.network, val_frames)))
+        return out
+    finally:
+        torch.set_num_threads(threads)
 
 
 def train_champion(
@@ -814,14 +894,15 @@ def train_champion(
     """The best trial's configuration trained `budget.seeds` times (seeds seed, seed + 1, ...)
     to convergence: epochs of final_epoch_samples, the learning rate halved on a plateau of
     final_lr_patience epochs, early stopping on the validation loss with the budget's patience
-    once it has seen as many samples as a trial's max_epochs, at most final_max_epochs and
-    final_max_s. Each run's validation KPIs are in its spec.training too."""
-    runs = []
+    once it has seen as many samples as a trial's max_epochs, at most final_max_epochs (and
+    final_max_s, a wall-clock safety cap: a seed it stops says so, `timed_out`), in
+    `budget.seed_workers` processes. Each run's validation KPIs are in its spec.training too."""
     base, train, val = samples.get(bool(params.get("antisymmetric", False)))
     final_samples = budget.final_epoch_samples or budget.epoch_samples
     per_epoch = min(len(train), final_samples or len(train))
     trial_samples = budget.max_epochs * min(len(train), budget.epoch_samples or len(train))
     min_epochs = math.ceil(trial_samples / per_epoch)
+    jobs = []
     for k in range(budget.seeds):
         spec, config = trial_config(base, dict(params), budget, seed + k)
         config = replace(
@@ -833,8 +914,17 @@ def train_champion(
             min_epochs=min_epochs,
             lr_patience=budget.final_lr_patience,
         )
-        result = train_network(spec, train, val, config, None, device, progress)
-        kpis = network_kpis(result.network, val_frames)
+        jobs.append((spec, config))
+    log.info(
+        "%s: %d seeds, %d at a time, %d torch thread each",
+        base.name,
+        budget.seeds,
+        min(budget.seed_workers, budget.seeds),
+        SEED_THREADS,
+    )
+    runs = []
+    trained = _train_seeds(jobs, train, val, val_frames, budget.seed_workers, device, progress)
+    for k, ((spec, _), (result, kpis)) in enumerate(zip(jobs, trained, strict=True)):
         result.network.spec.training = {**result.network.spec.training, VALIDATION_KPIS: kpis}
         runs.append(
             SeedRun(
@@ -847,6 +937,7 @@ def train_champion(
                 result.stopped_early,
                 result.seconds,
                 kpis,
+                timed_out=result.timed_out,
             )
         )
         log.info(
@@ -856,11 +947,35 @@ def train_champion(
             result.best_val_loss,
             result.best_epoch,
             result.epochs,
-            " (stopped early)" if result.stopped_early else "",
+            " (stopped early)"
+            if result.stopped_early
+            else " (stopped by final_max_s)"
+            if result.timed_out
+            else "",
             kpis["rmse"],
             result.seconds,
         )
     return runs
+
+
+# spec.training's record of the wall-clock caps that fired (evaluate reports them)
+WALL_CLOCK_CAPPED = "wall_clock_capped"
+
+
+def wall_clock_caps(
+    trials_timed_out: bool, budget: SearchBudget, seeds: Sequence[SeedRun]
+) -> list[str]:
+    """The wall-clock caps that ended a search's trials or its champion's seeds, in words."""
+    out = []
+    if trials_timed_out:
+        out.append(f"the trials stopped at timeout_s = {budget.timeout_s:g} s before n_trials")
+    capped = [run.seed for run in seeds if run.timed_out]
+    if capped:
+        out.append(
+            f"final_max_s = {budget.final_max_s:g} s stopped the champion's seeds "
+            + ", ".join(str(s) for s in capped)
+        )
+    return out
 
 
 @dataclass
@@ -899,6 +1014,11 @@ class NetworkSearch:
 
     def seed_spread(self) -> dict[str, dict[str, float]]:
         return seed_spread([run.val_kpis for run in self.seeds])
+
+    def wall_clock_capped(self) -> list[str]:
+        """What a wall-clock safety cap stopped (empty: the counts alone decided, so the
+        same commit and params give the same network on any machine)."""
+        return wall_clock_caps(self.study.timed_out, self.budget, self.seeds)
 
     def metrics(self) -> dict[str, float]:
         calibration = self.network.spec.uncertainty
@@ -944,6 +1064,7 @@ class NetworkSearch:
             "budget": asdict(self.budget),
             **self.study.counts(),
             "timed_out": self.study.timed_out,
+            WALL_CLOCK_CAPPED: self.wall_clock_capped(),
             "trials_s": self.study.seconds,
             "best": {
                 "trial": self.study.best_number,
@@ -992,7 +1113,8 @@ def search_network(
     nor the champion's training or the calibration), so a rerun resumes it. A `worker` runs
     trials until the study holds its budget and returns None."""
     start = time.perf_counter()
-    threads = configure_torch(settings.threads)
+    # the process's torch threads: a stage sets them from params.yaml `threads`
+    threads = configure_torch()
     device = settings.torch_device()
     budget = settings.budget_for(name)
     study_dir = Path(study_dir)
@@ -1072,7 +1194,14 @@ def search_network(
         fitted_on="validation",
     )
     calibration_s = time.perf_counter() - calibration_start
-    network.spec.training = {**network.spec.training, VALIDATION_KPIS: kpis}
+    caps = wall_clock_caps(result.timed_out, budget, runs)
+    for cap in caps:
+        log.warning("%s: %s: this network is not reproducible on another machine", name, cap)
+    network.spec.training = {
+        **network.spec.training,
+        VALIDATION_KPIS: kpis,
+        WALL_CLOCK_CAPPED: caps,
+    }
     search = NetworkSearch(
         name,
         settings,

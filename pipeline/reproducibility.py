@@ -1,0 +1,84 @@
+"""The same bits on every x86-64 machine: the CPU-dependent code paths pinned.
+
+Three libraries pick their floating-point code by the CPU they find at run time, and the
+choices differ in the last bits of a result (measured on this project's default data: numpy
+2.4's float64 exp, log and arctan give other bits with AVX-512 than with AVX2, and the
+simulated campaign's peak |beta| moved from ...45954 to ...49853 between two machines):
+
+- numba compiles for the host CPU (``NUMBA_CPU_NAME``) and keys its on-disk cache by it;
+- numpy dispatches its ufunc loops to the widest SIMD extension it finds (X86_V4 = AVX-512);
+- torch's ATen kernels, MKL and oneDNN each dispatch by ISA as well.
+
+`pin_cpu_dispatch` fixes each of them at a level every x86-64 machine with AVX2 and FMA
+(x86-64-v3, every server CPU since 2013) has. It must run before numpy, numba and torch are
+first imported, so ``pipeline/__init__.py`` calls it: importing any part of the pipeline
+(every stage does, first) pins the process. A variable the user has set is left as it is, so
+setting one (even to "") opts out of that pin, and of the guarantee that comes with it.
+
+Thread counts are the other source of last-bit differences (a reduction split over another
+number of threads adds in another order): they are params (``threads:`` in params.yaml),
+applied by `configure_threads`, never taken from the machine.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from collections.abc import MutableMapping
+
+# variable -> value; each a dispatch level that x86-64-v3 (AVX2 + FMA) machines all have
+PINNED_ENV: dict[str, str] = {
+    # LLVM's generic x86-64: the same machine code on every CPU (the filters' kernels are
+    # scalar recursions, so wider vectors bought them nothing measurable)
+    "NUMBA_CPU_NAME": "generic",
+    # numpy's runtime dispatch stops at X86_V3 (AVX2): names a CPU lacks are skipped
+    "NPY_DISABLE_CPU_FEATURES": "X86_V4 AVX512_ICL AVX512_SPR",
+    # torch: ATen's vectorised kernels, MKL's conditional numerical reproducibility, oneDNN
+    "ATEN_CPU_CAPABILITY": "avx2",
+    "MKL_CBWR": "AVX2",
+    "ONEDNN_MAX_CPU_ISA": "AVX2",
+    # OpenBLAS (numpy's and scipy's BLAS) picks its kernels by core type and splits
+    # reductions over as many threads as there are cores
+    "OPENBLAS_CORETYPE": "Haswell",
+    "OPENBLAS_NUM_THREADS": "1",
+}
+
+# imported before the pin, these have already chosen their code paths
+_DISPATCHING = ("numpy", "numba", "torch")
+
+
+def pin_cpu_dispatch(environ: MutableMapping[str, str] | None = None) -> list[str]:
+    """Set every PINNED_ENV variable that is not set yet; returns the names of the libraries
+    that were imported before (for them, the pin comes too late in this process)."""
+    environ = os.environ if environ is None else environ
+    for name, value in PINNED_ENV.items():
+        environ.setdefault(name, value)
+    return [name for name in _DISPATCHING if name in sys.modules]
+
+
+def unpinned(environ: MutableMapping[str, str] | None = None) -> dict[str, str]:
+    """The PINNED_ENV variables whose value differs from the pin (the user's opt-outs)."""
+    environ = os.environ if environ is None else environ
+    return {
+        name: environ.get(name, "")
+        for name, value in PINNED_ENV.items()
+        if environ.get(name) != value
+    }
+
+
+def configure_threads(threads: int) -> int:
+    """`threads` threads for torch and numba in this process (where they are imported: a
+    stage that does not use one does not pay for importing it); returns the count."""
+    if not isinstance(threads, int) or isinstance(threads, bool) or threads < 1:
+        raise ValueError(f"threads must be a positive integer, got {threads!r}")
+    if "torch" in sys.modules:
+        import torch
+
+        torch.set_num_threads(threads)
+    if "numba" in sys.modules:
+        import numba
+
+        # numba starts at most NUMBA_NUM_THREADS workers; the filters' results do not
+        # depend on the count (tests/test_filters.py), only their speed does
+        numba.set_num_threads(min(threads, int(numba.config.NUMBA_NUM_THREADS)))
+    return threads
