@@ -11,6 +11,9 @@ stages:
     do:
       cmd: ops/python -m stages.simulate ${item} --out data/raw/${item}
       deps:
+        - pipeline/__init__.py
+        - pipeline/reproducibility.py
+        - stages/__init__.py
         - pipeline/estimators/catalogue.py
         - pipeline/schema.py
         - pipeline/settings.py
@@ -27,6 +30,9 @@ stages:
   ingest:
     cmd: ops/python -m stages.ingest --out data/canonical --report reports/ingest.json
     deps:
+      - pipeline/__init__.py
+      - pipeline/reproducibility.py
+      - stages/__init__.py
       - ${data.log_dir}
       - ${data.channel_map}
       - pipeline/clean.py
@@ -55,6 +61,9 @@ stages:
       --report reports/clean.json --dataset reports/dataset.json
       --plot reports/plots/dataset_beta_ay.png
     deps:
+      - pipeline/__init__.py
+      - pipeline/reproducibility.py
+      - stages/__init__.py
       - data/canonical
       - pipeline/clean.py
       - pipeline/dataset.py
@@ -80,6 +89,9 @@ stages:
   filter:
     cmd: ops/python -m stages.filter --clean data/clean --out data/filtered --report reports/filter.json
     deps:
+      - pipeline/__init__.py
+      - pipeline/reproducibility.py
+      - stages/__init__.py
       - data/clean
       - pipeline/estimators/catalogue.py
       - pipeline/io/canonical.py
@@ -99,6 +111,9 @@ stages:
   split:
     cmd: ops/python -m stages.split --clean data/clean --out data/split.json
     deps:
+      - pipeline/__init__.py
+      - pipeline/reproducibility.py
+      - stages/__init__.py
       - data/clean
       - pipeline/estimators/catalogue.py
       - pipeline/io/canonical.py
@@ -119,6 +134,9 @@ stages:
   identify:
     cmd: ops/python -m stages.identify --data data/clean --split data/split.json --out models/vehicle.json
     deps:
+      - pipeline/__init__.py
+      - pipeline/reproducibility.py
+      - stages/__init__.py
       - data/clean
       - data/split.json
       - pipeline/estimators/catalogue.py
@@ -145,6 +163,9 @@ stages:
       --vehicle models/vehicle.json --model models/filters/${item.estimator}.json
       --report reports/tuning/${item.estimator}.json --study studies/tune/${item.estimator}.log
     deps:
+      - pipeline/__init__.py
+      - pipeline/reproducibility.py
+      - stages/__init__.py
       - data/clean
       - data/split.json
       - models/vehicle.json
@@ -163,6 +184,7 @@ stages:
       - stages/common.py
       - stages/tune.py
     params:
+      - threads
       - seed
       - tune
     # the model and the study are cached (pushed to the remote): the stage keeps a persisted
@@ -183,6 +205,9 @@ stages:
       --model models/networks/${item.estimator} --report reports/search/${item.estimator}.json
       --study studies/search/${item.estimator}
     deps:
+      - pipeline/__init__.py
+      - pipeline/reproducibility.py
+      - stages/__init__.py
       - data/filtered
       - data/split.json
       - pipeline/estimators/calibration.py
@@ -200,6 +225,7 @@ stages:
       - stages/common.py
       - stages/search.py
     params:
+      - threads
       - seed
       - filter
       - search
@@ -220,6 +246,9 @@ stages:
       --model models/hybrids/${item.estimator} --report reports/hybrid/${item.estimator}.json
       --study studies/hybrid/${item.estimator}
     deps:
+      - pipeline/__init__.py
+      - pipeline/reproducibility.py
+      - stages/__init__.py
       - data/clean
       - data/filtered
       - data/split.json
@@ -239,6 +268,7 @@ stages:
       - stages/common.py
       - stages/hybrid.py
     params:
+      - threads
       - seed
       - filter
       - search
@@ -262,6 +292,9 @@ stages:
       --model models/causal/networks/${item.estimator}
       --report reports/causal/${item.estimator}.json
     deps:
+      - pipeline/__init__.py
+      - pipeline/reproducibility.py
+      - stages/__init__.py
       - data/clean
       - data/split.json
       - models/networks/${item.estimator}
@@ -279,6 +312,7 @@ stages:
       - stages/causal.py
       - stages/common.py
     params:
+      - threads
       - seed
       - filter
       - search
@@ -298,6 +332,9 @@ stages:
       --model models/causal/hybrids/${item.estimator}
       --report reports/causal/${item.estimator}.json
     deps:
+      - pipeline/__init__.py
+      - pipeline/reproducibility.py
+      - stages/__init__.py
       - data/clean
       - data/split.json
       - models/filters
@@ -320,6 +357,7 @@ stages:
       - stages/causal.py
       - stages/common.py
     params:
+      - threads
       - seed
       - filter
       - search
@@ -334,6 +372,9 @@ stages:
       ops/python -m stages.evaluate_causal --data data/clean --split data/split.json
       --models models --causal models/causal --out reports/causal_eval
     deps:
+      - pipeline/__init__.py
+      - pipeline/reproducibility.py
+      - stages/__init__.py
       - data/clean
       - data/split.json
       - models/filters
@@ -358,6 +399,7 @@ stages:
       - stages/common.py
       - stages/evaluate_causal.py
     params:
+      - threads
       - seed
       - evaluate
       - filter
@@ -378,6 +420,9 @@ stages:
       ops/python -m stages.evaluate --data data/clean --split data/split.json --models models
       --reports reports --causal-protocol reports/causal_eval/protocol.json
     deps:
+      - pipeline/__init__.py
+      - pipeline/reproducibility.py
+      - stages/__init__.py
       - data/clean
       - data/split.json
       - models/filters
@@ -401,6 +446,7 @@ stages:
       - stages/common.py
       - stages/evaluate.py
     params:
+      - threads
       - seed
       - evaluate
       - data.simulate
@@ -439,6 +485,9 @@ stages:
     cmd: ops/python -m stages.log_results --reports reports --models models
     always_changed: true
     deps:
+      - pipeline/__init__.py
+      - pipeline/reproducibility.py
+      - stages/__init__.py
       - reports/metrics.json
       - reports/uncertainty.json
       - reports/kpi_details.json
