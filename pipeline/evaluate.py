@@ -124,16 +124,24 @@ class EvaluationResult:
         return self.summary.metrics()
 
     def uncertainty_metrics(self) -> dict[str, dict[str, float]]:
-        """reports/uncertainty.json: the flat interval metrics per estimator with a std."""
+        """reports/uncertainty.json: the flat interval metrics per estimator with a std, and
+        the NEES consistency test (pipeline.kpi.summarise_uncertainty): ANEES, its
+        chi-square bounds at the effective degrees of freedom anees_dof, and nees_consistent
+        1.0 inside them, 0.0 outside (numbers only: the file is a DVC metric and feeds
+        MLflow; the verdict's direction is anees against the bounds)."""
         out = {}
         for name, entry in self.uncertainty.items():
             if not entry.get("available"):
                 continue
+            lo, hi = entry["anees_bounds"]
             out[name] = {
                 "coverage": entry["coverage"]["value"],
                 "mean_width_deg": entry["mean_width"]["value"],
                 "anees": entry["anees"]["value"],
-                "anees_upper_bound": entry["anees_bounds"][1],
+                "anees_dof": entry["anees_dof"],
+                "anees_lower_bound": lo,
+                "anees_upper_bound": hi,
+                "nees_consistent": float(entry["consistency"] == "consistent"),
             }
         return out
 

@@ -446,7 +446,7 @@ def power_table(summary: KpiSummary, power: float) -> dict[str, Any]:
 # --------------------------------------------------------------------------------------------
 # uncertainty: is the estimator's standard deviation honest?
 
-UNCERTAINTY_COLUMNS = ("n_std", "n_covered", "width_sum", "nees_sum")
+UNCERTAINTY_COLUMNS = ("n_std", "n_covered", "width_sum", "nees_sum", "nees_n_eff")
 UNCERTAINTY_KPIS = ("coverage", "mean_width", "anees")
 
 
@@ -457,6 +457,43 @@ def z_value(confidence: float) -> float:
     return float(norm.ppf(0.5 + confidence / 2.0))
 
 
+def nees_effective_samples(normalised_error: np.ndarray) -> float:
+    """The effective number of independent samples in the time average of NEES = z^2, for a
+    normalised estimation error z = e / std sampled in time (one manoeuvre).
+
+    The time-average test of Bar-Shalom, Li and Kirubarajan (2001, sec. 5.4) takes the K
+    samples of one run as K independent chi-square(1) draws, true for white errors only; a
+    filter's error is strongly autocorrelated. For a zero-mean Gaussian z with autocorrelation rho_j, Isserlis' theorem
+    gives corr(z_k^2, z_{k+j}^2) = rho_j^2, so the variance of the time-averaged NEES is
+    2 tau / K with the integrated autocorrelation time of z^2,
+
+        tau = 1 + 2 sum_{j >= 1} rho_j^2,     n_eff = K / tau, clipped to [1, K],
+
+    and K * ANEES / tau is approximately chi-square with n_eff degrees of freedom. rho_j is
+    the sample autocorrelation of z about zero (its mean under the consistency hypothesis,
+    so a bias that persists over the manoeuvre counts as correlation, not as independent
+    draws), the sum is truncated with Geyer's initial positive sequence on rho (stop before
+    the first lag pair rho_2m + rho_2m+1 <= 0): beyond it the estimates are noise whose
+    squares would only add. An AR(1) error with phi = 0.99 has tau = (1 + phi^2) /
+    (1 - phi^2) = 99.5; summing rho rather than rho^2 (the effective size of the mean of z)
+    would double it and make the test too lenient."""
+    z = np.asarray(normalised_error, dtype=float)
+    n = z.size
+    if n < 2:
+        return float(n)
+    energy = float(np.dot(z, z))
+    if not energy > 0.0:
+        # no error at all: no variation to measure a correlation time from; one draw
+        return 1.0
+    spectrum = np.fft.rfft(z, 2 * n)  # zero-padded: the linear, not circular, correlation
+    rho = np.fft.irfft(spectrum * np.conj(spectrum), 2 * n)[:n] / energy
+    pairs = rho[0 : 2 * (n // 2) : 2] + rho[1 : 2 * (n // 2) : 2]
+    non_positive = np.flatnonzero(pairs <= 0.0)
+    stop = 2 * int(non_positive[0]) if non_positive.size else 2 * (n // 2)
+    tau = 1.0 + 2.0 * float(np.sum(rho[1:stop] ** 2))
+    return float(np.clip(n / tau, 1.0, n))
+
+
 def manoeuvre_uncertainty(
     beta: np.ndarray, beta_hat: np.ndarray, beta_std: np.ndarray, confidence: float = 0.95
 ) -> dict[str, float]:
@@ -465,8 +502,12 @@ def manoeuvre_uncertainty(
     ``n_std`` samples have a finite, positive standard deviation (and a scored estimate);
     ``n_covered`` of them lie inside beta_hat +- z * std; ``width_sum`` adds the interval
     widths 2 z std in degrees; ``nees_sum`` adds e^2 / std^2, the normalised estimation error
-    squared of the scalar beta (chi-square with one degree of freedom for a consistent
-    estimator). An estimator without uncertainty has n_std = 0.
+    squared of the scalar beta (chi-square with one degree of freedom per sample for a
+    consistent estimator); ``nees_n_eff`` is the effective number of independent samples in
+    it (nees_effective_samples), so that the manoeuvre's time-averaged NEES nees_sum / n_std
+    is approximately chi-square(nees_n_eff) / nees_n_eff. Samples without a std are left out
+    and the rest treated as one series. An estimator without uncertainty has n_std = 0 and
+    nees_n_eff = 0.
     """
     beta = np.asarray(beta, dtype=float)
     beta_hat = np.asarray(beta_hat, dtype=float)
@@ -480,32 +521,59 @@ def manoeuvre_uncertainty(
         valid = np.isfinite(beta) & np.isfinite(beta_hat) & np.isfinite(beta_std) & (beta_std > 0)
     error = beta_hat[valid] - beta[valid]
     std = beta_std[valid]
+    normalised = error / std
     z = z_value(confidence)
     return {
         "n_std": int(valid.sum()),
         "n_covered": int(np.sum(np.abs(error) <= z * std)),
         "width_sum": float(np.sum(np.degrees(2.0 * z * std))),
-        "nees_sum": float(np.sum((error / std) ** 2)),
+        "nees_sum": float(np.sum(normalised**2)),
+        "nees_n_eff": nees_effective_samples(normalised) if normalised.size else 0.0,
     }
 
 
-def nees_bounds(n_manoeuvres: int, confidence: float = 0.95) -> tuple[float, float]:
-    """Two-sided chi-square bounds of the average NEES over ``n_manoeuvres`` test runs.
+def nees_bounds(dof: float, confidence: float = 0.95) -> tuple[float, float]:
+    """Two-sided chi-square bounds chi2.ppf((1 -+ c) / 2, dof) / dof of an average NEES
+    that is chi-square(dof) / dof for a consistent estimator (Bar-Shalom's test).
 
-    Bar-Shalom's consistency test over Monte-Carlo runs: with N independent runs the average of
-    N chi-square(1) values lies within chi2.ppf((1 -+ c) / 2, N) / N. The samples inside one
-    manoeuvre are strongly correlated, so a manoeuvre is counted as one run (its time-averaged
-    NEES as one draw): the widest, most forgiving bounds, so a filter outside them is
-    inconsistent beyond doubt."""
+    ``dof`` need not be a whole number: the ANEES of a test set has the effective degrees of
+    freedom of anees_dof, N independent runs of a scalar state have dof = N."""
     from scipy.stats import chi2
 
-    if n_manoeuvres < 1:
+    if not dof > 0:
         return float("nan"), float("nan")
     tail = (1.0 - confidence) / 2.0
-    return (
-        float(chi2.ppf(tail, n_manoeuvres) / n_manoeuvres),
-        float(chi2.ppf(1.0 - tail, n_manoeuvres) / n_manoeuvres),
-    )
+    return float(chi2.ppf(tail, dof) / dof), float(chi2.ppf(1.0 - tail, dof) / dof)
+
+
+def anees_dof(n_eff: np.ndarray) -> float:
+    """The effective degrees of freedom of ANEES, the mean over manoeuvres of each
+    manoeuvre's time-averaged NEES, from each manoeuvre's nees_n_eff.
+
+    Each manoeuvre's average is ~ chi-square(n_m) / n_m, variance 2 / n_m, and the
+    manoeuvres are independent, so the mean of M of them has variance 2 sum(1 / n_m) / M^2;
+    chi-square(d) / d with the same mean 1 and variance (Satterthwaite) has
+
+        d = M^2 / sum_m (1 / n_m),
+
+    which is sum_m n_m when every manoeuvre has the same n_m and less otherwise: with equal
+    weights, the manoeuvres with the fewest independent samples dominate the mean's spread."""
+    n_eff = np.asarray(n_eff, dtype=float)
+    n_eff = n_eff[np.isfinite(n_eff) & (n_eff > 0)]
+    if n_eff.size == 0:
+        return float("nan")
+    return float(n_eff.size**2 / np.sum(1.0 / n_eff))
+
+
+def nees_verdict(anees: float, bounds: tuple[float, float]) -> str:
+    """consistent inside the bounds; above them the stated std is too small (overconfident),
+    below them too large (underconfident); undecided without an ANEES or bounds."""
+    lo, hi = bounds
+    if not (np.isfinite(anees) and np.isfinite(lo) and np.isfinite(hi)):
+        return "undecided"
+    if lo <= anees <= hi:
+        return "consistent"
+    return "overconfident" if anees > hi else "underconfident"
 
 
 def _uncertainty_aggregate(values: Mapping[str, np.ndarray], counts: np.ndarray):
@@ -532,9 +600,12 @@ def summarise_uncertainty(
     seed: int = 0,
 ) -> dict[str, dict[str, object]]:
     """Per estimator with a standard deviation: 95 % interval coverage (fraction of test
-    samples inside), mean interval width (deg) and ANEES with its chi-square bounds, each with
-    the bootstrap interval over manoeuvres (same draws as the KPI bootstrap for this seed).
-    Estimators without uncertainty are listed with ``available: False``."""
+    samples inside), mean interval width (deg) and ANEES, each with the bootstrap interval
+    over manoeuvres (same draws as the KPI bootstrap for this seed), and the NEES
+    consistency test: ANEES against nees_bounds at the effective degrees of freedom
+    ``anees_dof`` (anees_dof of the manoeuvres' nees_n_eff), with its verdict
+    ``consistency`` (nees_verdict). Estimators without uncertainty are listed with
+    ``available: False``."""
     estimators = tuple(dict.fromkeys(per_manoeuvre["estimator"]))
     manoeuvres = tuple(dict.fromkeys(per_manoeuvre["manoeuvre_id"]))
     indexed = per_manoeuvre.set_index(["estimator", "manoeuvre_id"])
@@ -549,23 +620,18 @@ def summarise_uncertainty(
     reps = _uncertainty_aggregate(values, bootstrap_counts(len(manoeuvres), n_resamples, seed))
     out: dict[str, dict[str, object]] = {}
     for e, name in enumerate(estimators):
-        n_with = int((values["n_std"][e] > 0).sum())
-        if values["n_std"][e].sum() == 0:
+        present = values["n_std"][e] > 0
+        if not present.any():
             out[name] = {"available": False}
             continue
-        entry: dict[str, object] = {"available": True, "n_manoeuvres": n_with}
+        entry: dict[str, object] = {"available": True, "n_manoeuvres": int(present.sum())}
         for key in UNCERTAINTY_KPIS:
             entry[key] = _interval(point[key][0, e], reps[key][:, e], confidence).as_dict()
-        lo, hi = nees_bounds(n_with, confidence)
-        anees = entry["anees"]["value"]
-        entry["anees_bounds"] = [lo, hi]
-        entry["consistency"] = (
-            "consistent"
-            if lo <= anees <= hi
-            else "overconfident"
-            if anees > hi
-            else "underconfident"
-        )
+        dof = anees_dof(values["nees_n_eff"][e][present])
+        bounds = nees_bounds(dof, confidence)
+        entry["anees_dof"] = dof
+        entry["anees_bounds"] = list(bounds)
+        entry["consistency"] = nees_verdict(entry["anees"]["value"], bounds)
         out[name] = entry
     return out
 

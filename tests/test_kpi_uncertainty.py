@@ -87,5 +87,7 @@ def test_summary_tells_consistent_from_over_and_underconfident():
     assert out["underconfident"]["mean_width"]["value"] == pytest.approx(
         10 * honest["mean_width"]["value"], rel=1e-9
     )
+    # white errors: every one of the 30 x 500 samples an independent NEES draw
+    assert 0.9 * 30 * 500 < honest["anees_dof"] <= 30 * 500
     lo, hi = honest["anees_bounds"]
-    assert (lo, hi) == pytest.approx(kpi.nees_bounds(30))
+    assert (lo, hi) == pytest.approx(kpi.nees_bounds(honest["anees_dof"]))

@@ -280,6 +280,7 @@ def test_the_texts_say_the_threshold_and_confidence_they_were_given(evaluated):
     interval = {"value": 0.9, "lo": 0.8, "hi": 1.0}
     entry = dict.fromkeys(("coverage", "mean_width", "anees"), interval)
     entry |= {"available": True, "anees_bounds": [0.5, 1.5], "consistency": "consistent"}
+    entry |= {"anees_dof": 200.0}
     uncertainty = {"ekf": entry}
     text = findings.findings_markdown(summary, {}, (), uncertainty, interval_confidence=0.9)
     assert "EKF (covariance, calibrated on val): its 90 % interval covers 90.0 %" in text

@@ -101,7 +101,8 @@ def uncertainty_findings(
             f"{100 * cov['value']:.1f} % of the test samples "
             f"[{100 * cov['lo']:.1f}, {100 * cov['hi']:.1f}], mean width "
             f"{entry['mean_width']['value']:.3f} deg; ANEES {entry['anees']['value']:.3g} "
-            f"(bounds [{lo:.2f}, {hi:.2f}]): {entry['consistency']}"
+            f"(chi-square bounds [{lo:.2f}, {hi:.2f}] at {entry['anees_dof']:.0f} effective "
+            f"degrees of freedom): {entry['consistency']}"
         )
     return out
 

@@ -333,25 +333,29 @@ def uncertainty_table(uncertainty: Mapping[str, Mapping[str, object]], interval_
         f"Coverage: share of test samples whose reference beta lies inside beta_hat +- "
         f"z std ({interval_pct} % Gaussian interval; a calibrated estimator covers "
         f"{interval_pct} %). Width: the mean full width 2 z std. ANEES: the mean over "
-        "manoeuvres of the time-averaged e^2 / std^2 (1 for a consistent estimator), against "
-        "the two-sided chi-square bounds with one run per manoeuvre (pipeline.kpi.nees_bounds)"
-        "; ANEES above the bounds: the stated std is too small (overconfident). "
+        "manoeuvres of the time-averaged NEES e^2 / std^2 (1 for a consistent estimator). "
+        "NEES test: ANEES against the two-sided chi-square bounds chi2(d) / d, d the "
+        "effective degrees of freedom: the errors are autocorrelated, so each manoeuvre counts "
+        "its effective number of independent samples (n / tau, tau the integrated "
+        "autocorrelation time of the NEES), combined over manoeuvres by Satterthwaite "
+        "(pipeline.kpi.nees_effective_samples, anees_dof). ANEES above the bounds: the stated "
+        "std is too small (overconfident); below: too large (underconfident). "
         "[bootstrap interval over manoeuvres].",
         "",
-        "| Estimator | std from | Coverage [%] | Width [deg] | ANEES | chi-square bounds | |",
-        "|---|---|---|---|---|---|---|",
+        "| Estimator | std from | Coverage [%] | Width [deg] | ANEES | d | chi-square bounds | |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for name, entry in uncertainty.items():
         source = uncertainty_source(name)
         if not entry.get("available"):
-            lines.append(f"| {label(name)} | none | n/a | n/a | n/a | n/a | |")
+            lines.append(f"| {label(name)} | none | n/a | n/a | n/a | n/a | n/a | |")
             continue
         lo, hi = entry["anees_bounds"]
         lines.append(
             f"| {label(name)} | {source} | {_interval_cell(entry['coverage'], '.1f', 100.0)} | "
             f"{_interval_cell(entry['mean_width'], '.3f')} | "
-            f"{_interval_cell(entry['anees'], '.3g')} | [{lo:.2f}, {hi:.2f}] | "
-            f"{entry['consistency']} |"
+            f"{_interval_cell(entry['anees'], '.3g')} | {entry['anees_dof']:.0f} | "
+            f"[{lo:.2f}, {hi:.2f}] | {entry['consistency']} |"
         )
     return "\n".join(lines)
 
