@@ -8,6 +8,9 @@ the default profile's. Target: byod_repro_s <= 240 s on the 2-core machine.
 
 Baseline for the ratio: the duration of the driving, so byod_realtime_factor says how many
 seconds of driving the whole pipeline handles per wall second.
+
+A whole repro per repeat: one by default (bench_pipeline's REPRO_REPEATS, so the figures say
+"repeats": 1); `python -m bench --repeats N bench_byod` runs N, each from a fresh copy.
 """
 
 from __future__ import annotations
@@ -18,14 +21,16 @@ from pathlib import Path
 
 import pandas as pd
 
-from bench.bench_pipeline import _repro
+from bench.bench_pipeline import REPRO_REPEATS, _repro
+from bench.measure import Figure, plain, repeat
 from bench.project import init_repos, scratch_project
 from pipeline.sim.campaign import USER_MIX, write_campaign
 
 CAMPAIGN = Path("data/raw/my_campaign")
 
 
-def run() -> dict[str, float]:
+def _one_repro(facts: dict[str, float]) -> dict[str, float]:
+    """One repeat: a fresh scratch project and campaign, its whole repro from a clean state."""
     root = scratch_project(
         {
             "data": {
@@ -45,15 +50,18 @@ def run() -> dict[str, float]:
         manifest = pd.read_parquet(root / "data/clean/manifest.parquet")
         driving = float(manifest["duration_s"].sum())
         (Path("reports") / "bench_byod.log").write_text(log[-200_000:])
-        return {
-            "byod_repro_s": total,
-            "byod_realtime_factor": driving / total,
-            "byod_driving_s": float(files.duration_s),
-            "byod_n_manoeuvres": float(len(manifest)),
-        }
+        # the same campaign (seed 7) every repeat: recorded once
+        facts |= {"byod_driving_s": float(files.duration_s), "byod_n_manoeuvres": len(manifest)}
+        return {"byod_repro_s": total, "byod_realtime_factor": driving / total}
     finally:
         shutil.rmtree(root, ignore_errors=True)
 
 
+def run(repeats: int = REPRO_REPEATS) -> dict[str, Figure | float]:
+    facts: dict[str, float] = {}
+    figures = repeat(lambda: _one_repro(facts), repeats)
+    return {**figures, **{k: float(v) for k, v in facts.items()}}
+
+
 if __name__ == "__main__":
-    print(json.dumps(run(), indent=2))
+    print(json.dumps(plain(run()), indent=2))

@@ -14,7 +14,11 @@ sample allows (the named baseline: below 1 is real-time capable on this machine)
 same samples (what one-at-a-time costs against evaluating a whole manoeuvre at once).
 
 ``evaluate_s``: the stage's work on the test set (read, run every available estimator, KPIs
-with the bootstrap, tables, findings, figures) without MLflow, median of repeats.
+with the bootstrap, tables, findings, figures) without MLflow.
+
+Every timing is the median of ``repeats`` (default 3) with its min and max: a step figure's
+repeat is one pass of a fresh stepper over the stream (its median and p99 step) followed by one
+batch ``predict`` (``step_vs_batch`` is taken per repeat).
 
 An estimator without a trained model is skipped with a note (``<estimator>_note``); with
 ``--stand-ins`` an untrained model of the same architecture (paper sizes, default filter
@@ -25,7 +29,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import statistics
 import tempfile
 import time
 from pathlib import Path
@@ -35,6 +38,7 @@ import numpy as np
 import pandas as pd
 import yaml
 
+from bench.measure import REPEATS, Figure, plain, ratio, repeat, timed
 from pipeline.estimators.catalogue import entry
 from pipeline.estimators.networks import NetworkStep
 from pipeline.estimators.registry import (
@@ -92,20 +96,24 @@ def _stand_in(name: str, models_dir: Path, frame: pd.DataFrame) -> None:
     save_network(TrainedNetwork(spec, build_module(spec)), model_path(name, models_dir))
 
 
-def _time_steps(step, rows: list[tuple], repeats: int) -> tuple[float, float]:
-    """Median and p99 of per-step wall times (us), pooled over repeats."""
-    times = []
-    for _ in range(repeats):
-        state = step()
-        for row in rows:
-            start = time.perf_counter_ns()
-            state(*row)
-            times.append(time.perf_counter_ns() - start)
-    us = np.asarray(times) / 1e3
-    return float(np.median(us)), float(np.percentile(us, 99))
+def _step_repeat(make, rows: list[tuple], estimator: Any, frame: pd.DataFrame) -> dict[str, float]:
+    """One repeat: median and p99 of the per-step wall times (us) of a fresh stepper over
+    ``rows``, then the per-sample time (us) of the batch ``predict`` over the same frame, timed
+    in turn so that their ratio is per repeat."""
+    state = make()
+    times = np.empty(len(rows))
+    for i, row in enumerate(rows):
+        start = time.perf_counter_ns()
+        state(*row)
+        times[i] = time.perf_counter_ns() - start
+    us = times / 1e3
+    start = time.perf_counter()
+    estimator.predict(frame)
+    batch_us = (time.perf_counter() - start) / len(frame) * 1e6
+    return {"step_us": float(np.median(us)), "p99": float(np.percentile(us, 99)), "batch": batch_us}
 
 
-def step_latency(estimator: Any, frame: pd.DataFrame, repeats: int = 3) -> dict[str, float]:
+def step_latency(estimator: Any, frame: pd.DataFrame, repeats: int = REPEATS) -> dict[str, Figure]:
     n = len(frame)
     if hasattr(estimator, "candidate"):  # a hybrid: filter inputs and the measured channels
         fy_front, fy_rear = (
@@ -137,24 +145,19 @@ def step_latency(estimator: Any, frame: pd.DataFrame, repeats: int = 3) -> dict[
     warm = make()  # compile (numba) and allocate once, outside the timing
     for row in rows[:50]:
         warm(*row)
-    median, p99 = _time_steps(make, rows, repeats)
-    batch = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        estimator.predict(frame)
-        batch.append((time.perf_counter() - start) / n * 1e6)
-    batch_us = statistics.median(batch)
+    estimator.predict(frame)  # the batch path's first-call costs, likewise
+    out = repeat(lambda: _step_repeat(make, rows, estimator, frame), repeats)
     return {
-        "step_us": median,
-        "step_p99_us": p99,
-        "budget_fraction": p99 / BUDGET_US,
-        "step_vs_batch": median / batch_us,
+        "step_us": out["step_us"],
+        "step_p99_us": out["p99"],
+        "budget_fraction": out["p99"].map(lambda us: us / BUDGET_US),
+        "step_vs_batch": ratio(out["step_us"], out["batch"]),
     }
 
 
 def evaluate_seconds(
     data_dir: Path, split: Path, models_dir: Path, repeats: int, params: Path = Path("params.yaml")
-) -> float:
+) -> Figure:
     from pipeline.evaluate import EvaluateSettings, evaluate_estimators
     from pipeline.io.canonical import read_dataset, read_split
     from pipeline.reporting.write import write_reports
@@ -162,15 +165,14 @@ def evaluate_seconds(
 
     blob = yaml.safe_load(params.read_text())
     settings = from_params(EvaluateSettings, blob["evaluate"], "evaluate")
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
+
+    def once() -> None:
         manoeuvres = read_dataset(data_dir, read_split(split)["test"])
         result = evaluate_estimators(manoeuvres, models_dir, settings, blob["seed"], False)
         with tempfile.TemporaryDirectory() as tmp:
             write_reports(result, tmp)
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
+
+    return timed(once, repeats)
 
 
 def run(
@@ -178,7 +180,7 @@ def run(
     data_dir: str | Path = "data/clean",
     split: str | Path = "data/split.json",
     stand_ins: bool = False,
-    repeats: int = 3,
+    repeats: int = REPEATS,
 ) -> dict[str, Any]:
     import torch
 
@@ -231,6 +233,6 @@ def run(
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--stand-ins", action="store_true", help="time untrained stand-ins")
-    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--repeats", type=int, default=REPEATS)
     args = parser.parse_args()
-    print(json.dumps(run(stand_ins=args.stand_ins, repeats=args.repeats), indent=2))
+    print(json.dumps(plain(run(stand_ins=args.stand_ins, repeats=args.repeats)), indent=2))

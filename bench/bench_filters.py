@@ -8,20 +8,22 @@
   (`pipeline.estimators.filters.candidate_errors`) on two threads against one. Target >= 1.8.
 - `cpu_parallel_ceiling`: the same ratio for a compute-bound loop that shares nothing, what
   this machine's two cores allow; `filter_parallel_efficiency` = speedup / ceiling.
-Medians of repeats (one and two threads alternating), in one process; the *_tyre variants are
-reported alongside, and `filter_bench_loadavg` says how busy the machine was.
+Medians of `repeats` (default 7) with their min and max, in one process: in each repeat the
+compiled filter and filterpy run in turn, one and two threads alternate, and each ratio is
+taken per repeat. The *_tyre variants are reported alongside. A figure's load_1min in
+bench.json says how busy the machine was: above ~0.5 per core, other processes share the cores
+and the two-thread figures are lower bounds.
 """
 
 from __future__ import annotations
 
 import json
-import os
-import statistics
 import time
 
 import numba
 import numpy as np
 
+from bench.measure import Figure, plain, ratio, repeat
 from pipeline.estimators import _kernels as K
 from pipeline.estimators.filters import KINDS, FilterConfig, candidate_errors, pack
 from pipeline.vehicle import Vehicle, synthetic_frame
@@ -43,7 +45,12 @@ def _config(name: str) -> FilterConfig:
     )
 
 
-def _compiled_step_s(name: str, frame, repeats: int) -> float:
+def _step_seconds(name: str, frame, short, repeats: int) -> tuple[Figure, Figure]:
+    """Seconds per step of the compiled filter (one core, the whole frame) and of filterpy (the
+    `short` frame: ~0.1 ms a step, a shorter run suffices), timed in turn in each repeat so that
+    their ratio is per repeat."""
+    from tests.test_filters import _filterpy_run
+
     c = _config(name)
     kind = c.kind
     cols = [np.ascontiguousarray(frame[k].to_numpy()) for k in ("delta", "vx", "ay", "yaw_rate")]
@@ -64,28 +71,23 @@ def _compiled_step_s(name: str, frame, repeats: int) -> float:
         beta,
         no_diag,
     )
-    K.run_manoeuvre(*args)
-    times = []
-    for _ in range(repeats):
+    K.run_manoeuvre(*args)  # compile
+    # filterpy's first call is far slower (seen: 1.8 ms a step, then 0.03 ms): outside the timing
+    _filterpy_run(c, short.iloc[:100])
+
+    def once() -> dict[str, float]:
         t = time.perf_counter()
         K.run_manoeuvre(*args)
-        times.append(time.perf_counter() - t)
-    return statistics.median(times) / n
-
-
-def _filterpy_step_s(name: str, frame, repeats: int) -> float:
-    from tests.test_filters import _filterpy_run
-
-    c = _config(name)
-    times = []
-    for _ in range(repeats):
+        ours = (time.perf_counter() - t) / n
         t = time.perf_counter()
-        _filterpy_run(c, frame)
-        times.append(time.perf_counter() - t)
-    return statistics.median(times) / len(frame)
+        _filterpy_run(c, short)
+        return {"ours": ours, "theirs": (time.perf_counter() - t) / len(short)}
+
+    out = repeat(once, repeats)
+    return out["ours"], out["theirs"]
 
 
-def _parallel_speedup(repeats: int) -> tuple[float, float]:
+def _parallel_speedup(repeats: int) -> tuple[Figure, Figure]:
     frames = {
         f"m{i}": synthetic_frame(
             TRUTH, seed=i, duration_s=20.0 + 15 * (i % 4), delta_amplitude=0.06
@@ -99,25 +101,30 @@ def _parallel_speedup(repeats: int) -> tuple[float, float]:
         [c.with_tuned({"sigma_vy": float(rng.uniform(0.01, 0.1))}).theta() for _ in range(8)]
     )
     out = _one_and_two_threads(lambda: candidate_errors("ukf", c.vehicle, thetas, data), repeats)
-    return out[1] / out[2], out[1] / (thetas.shape[0] * data.n_samples)
+    per_step = thetas.shape[0] * data.n_samples
+    return ratio(out[1], out[2]), out[1].map(lambda s: s / per_step)
 
 
-def _one_and_two_threads(work, repeats: int) -> dict[int, float]:
-    """Median seconds of `work()` on one and on two numba threads, after a warm-up call. One
-    and two threads alternate, so that a change in the machine's other load hits both."""
+def _one_and_two_threads(work, repeats: int) -> dict[int, Figure]:
+    """Seconds of `work()` on one and on two numba threads, after a warm-up call. One and two
+    threads alternate in each repeat, so that a change in the machine's other load hits both."""
     work()
     before = numba.get_num_threads()
-    times: dict[int, list[float]] = {1: [], 2: []}
+
+    def once() -> dict[str, float]:
+        times = {}
+        for threads in (1, 2):
+            numba.set_num_threads(threads)
+            t = time.perf_counter()
+            work()
+            times[str(threads)] = time.perf_counter() - t
+        return times
+
     try:
-        for _ in range(repeats):
-            for threads in (1, 2):
-                numba.set_num_threads(threads)
-                t = time.perf_counter()
-                work()
-                times[threads].append(time.perf_counter() - t)
+        out = repeat(once, repeats)
     finally:
         numba.set_num_threads(before)
-    return {k: statistics.median(v) for k, v in times.items()}
+    return {int(k): v for k, v in out.items()}
 
 
 @numba.njit(parallel=True, cache=True)
@@ -132,36 +139,34 @@ def _spin(n_tasks: int, n_steps: int) -> float:
     return total
 
 
-def _machine_ceiling(repeats: int) -> float:
+def _machine_ceiling(repeats: int) -> Figure:
     """The two-thread speedup of `_spin` over one thread: what these two cores give to work
     that shares nothing (well below 2: cores that are SMT siblings on the host, or a CPU
     quota). The filters' figure is judged against it (filter_parallel_efficiency)."""
     out = _one_and_two_threads(lambda: _spin(64, 400_000), repeats)
-    return out[1] / out[2]
+    return ratio(out[1], out[2])
 
 
-def run(repeats: int = 7) -> dict[str, float]:
+def run(repeats: int = 7) -> dict[str, Figure | float]:
     frame = synthetic_frame(TRUTH, seed=7, duration_s=30.0, delta_amplitude=0.07)
-    short = frame.iloc[:1000]  # filterpy takes ~0.1 ms a step: a shorter run suffices
-    figures: dict[str, float] = {}
+    short = frame.iloc[:1000]
+    figures: dict[str, Figure | float] = {}
     for name in KINDS:
-        ours = _compiled_step_s(name, frame, repeats)
-        theirs = _filterpy_step_s(name, short, max(1, repeats // 2))
-        figures[f"{name}_kernel_step_us"] = ours * 1e6  # not the causal latency: bench_evaluate
-        figures[f"{name}_filterpy_step_us"] = theirs * 1e6
-        figures[f"{name}_speedup_vs_filterpy"] = theirs / ours
+        ours, theirs = _step_seconds(name, frame, short, repeats)
+        # not the causal latency: bench_evaluate
+        figures[f"{name}_kernel_step_us"] = ours.map(lambda s: s * 1e6)
+        figures[f"{name}_filterpy_step_us"] = theirs.map(lambda s: s * 1e6)
+        figures[f"{name}_speedup_vs_filterpy"] = ratio(theirs, ours)
     speedup, batch_step = _parallel_speedup(repeats)
     figures["filter_parallel_speedup"] = speedup
     ceiling = _machine_ceiling(repeats)
     figures["cpu_parallel_ceiling"] = ceiling
-    figures["filter_parallel_efficiency"] = speedup / ceiling  # 1: the kernel loses nothing
-    figures["filter_batch_step_us_one_core"] = batch_step * 1e6
+    # 1: the kernel loses nothing; the two ratios' repeats paired in order
+    figures["filter_parallel_efficiency"] = ratio(speedup, ceiling)
+    figures["filter_batch_step_us_one_core"] = batch_step.map(lambda s: s * 1e6)
     figures["filter_cpu_count"] = float(numba.config.NUMBA_NUM_THREADS)
-    # the 1-minute load average when the measurement ended: above ~0.5 per core, other
-    # processes share the cores and the two-thread figure is a lower bound
-    figures["filter_bench_loadavg"] = os.getloadavg()[0]
     return figures
 
 
 if __name__ == "__main__":
-    print(json.dumps(run(), indent=2))
+    print(json.dumps(plain(run()), indent=2))

@@ -1,8 +1,9 @@
 """Training throughput of the sideslip networks, the LSTM's two modes, and the activation choice.
 
-Figures (medians of REPEATS, all in this process, on the torch threads configure_torch gives;
-one thread when the load exceeds the cores; the machine is shared, so ``bench_networks_load_1min`` records os.getloadavg() at the start and
-``*_load`` beside each throughput figure; ratios are within one process and the same load):
+Figures (the throughputs and their ratios: medians of ``repeats``, default 3, with their min
+and max, all in this process, on the torch threads configure_torch gives; one thread when the
+load exceeds the cores; the machine is shared, so each figure's load_1min in bench.json is the
+highest load seen before a repeat; a ratio is taken per repeat, its two sides timed in turn):
 
 - ``ffnn_train_samples_per_s``: the paper's FFNN (I1, 250-100, batch 1024, dropout 0.2) through
   pipeline.estimators.training (FastDropout, fused Adam, the epoch's rows gathered once).
@@ -37,7 +38,6 @@ import dataclasses
 import json
 import math
 import os
-import statistics
 import time
 from pathlib import Path
 
@@ -46,10 +46,10 @@ import torch
 from torch import nn
 from torch.utils.data import DataLoader, Dataset
 
+from bench.measure import REPEATS, Figure, load_1min, plain, ratio, repeat
 from pipeline.estimators import networks as nets
 from pipeline.estimators import training
 
-REPEATS = 3
 FFNN_SAMPLES = 100_000  # per timed epoch
 LSTM_TARGETS = 40_000  # per timed sequence epoch
 WINDOW_SAMPLES = 6_000  # per timed window epoch
@@ -57,10 +57,6 @@ EQUAL_TIME_S = 60.0
 SEQUENCE_BATCH = 2048
 # the search's widest sequence batch: 4096 targets a step in 82 lanes of 50 samples
 WIDE_BATCH, WIDE_CHUNK = 4096, 50
-
-
-def _load() -> float:
-    return os.getloadavg()[0]
 
 
 class OneSampleDataset(Dataset):
@@ -157,43 +153,41 @@ def _fit(spec, train, val, base, **config) -> training.TrainResult:
     )
 
 
-def run() -> dict[str, float | str]:
-    load = _load()
+def run(repeats: int = REPEATS) -> dict[str, Figure | float | str]:
     # oversubscribed (the machine is shared): two torch threads then spin against each other
     # and run several times slower than one
-    nets.configure_torch(1 if load > (os.cpu_count() or 1) else None)
-    figures: dict[str, float | str] = {"bench_networks_load_1min": load}
+    nets.configure_torch(1 if load_1min() > (os.cpu_count() or 1) else None)
+    figures: dict[str, Figure | float | str] = {}
     train, val, note = _data()
     figures["bench_networks_data"] = note
     s = _Spec(train, val)
     tiny_val = s.ffnn_val.strided(50)
 
-    ffnn, legacy, loader, loads = [], [], [], []
     n = min(FFNN_SAMPLES, len(s.ffnn_train))
-    for _ in range(REPEATS):
-        loads.append(_load())
+
+    def ffnn_repeat() -> dict[str, float]:
         result = _fit(
             s.ffnn, s.ffnn_train, tiny_val, training.PAPER_FFNN, max_epochs=1, epoch_samples=n
         )
-        ffnn.append(result.samples_seen / result.seconds)
-        legacy.append(_legacy_epoch(s.ffnn, s.ffnn_train, n))
-        loader.append(_dataloader_epoch(s.ffnn, s.ffnn_train, min(n, 30_000)))
+        return {
+            "ffnn": result.samples_seen / result.seconds,
+            "legacy": _legacy_epoch(s.ffnn, s.ffnn_train, n),
+            "loader": _dataloader_epoch(s.ffnn, s.ffnn_train, min(n, 30_000)),
+        }
+
+    ffnn = repeat(ffnn_repeat, repeats)
     figures |= {
-        "ffnn_train_samples_per_s": statistics.median(ffnn),
-        "ffnn_legacy_train_samples_per_s": statistics.median(legacy),
-        "ffnn_speedup_vs_legacy": statistics.median(
-            f / b for f, b in zip(ffnn, legacy, strict=True)
-        ),
-        "ffnn_dataloader_samples_per_s": statistics.median(loader),
-        "ffnn_speedup_vs_dataloader": statistics.median(ffnn) / statistics.median(loader),
-        "ffnn_train_load": statistics.median(loads),
+        "ffnn_train_samples_per_s": ffnn["ffnn"],
+        "ffnn_legacy_train_samples_per_s": ffnn["legacy"],
+        "ffnn_speedup_vs_legacy": ratio(ffnn["ffnn"], ffnn["legacy"]),
+        "ffnn_dataloader_samples_per_s": ffnn["loader"],
+        "ffnn_speedup_vs_dataloader": ratio(ffnn["ffnn"], ffnn["loader"]),
     }
 
     # the validation loss is not part of these timings: one short manoeuvre set
     lstm_val_small = training.build_samples(val[:1], s.window)
-    sequence, wide_lanes, window, sigmoid, loads = [], [], [], [], []
-    for _ in range(REPEATS):
-        loads.append(_load())
+
+    def lstm_repeat() -> dict[str, float]:
         seq = _fit(
             s.sequence,
             s.lstm_train,
@@ -228,22 +222,22 @@ def run() -> dict[str, float | str]:
             epoch_samples=LSTM_TARGETS,
             batch_size=WIDE_BATCH,
         )
-        sequence.append(seq.samples_seen / seq.seconds)
-        wide_lanes.append(wide.samples_seen / wide.seconds)
-        window.append(win.samples_seen / win.seconds)
-        sigmoid.append(sig.samples_seen / sig.seconds)
-    seq_s, win_s, sig_s = (statistics.median(v) for v in (sequence, window, sigmoid))
+        return {
+            "sequence": seq.samples_seen / seq.seconds,
+            "wide": wide.samples_seen / wide.seconds,
+            "window": win.samples_seen / win.seconds,
+            "sigmoid": sig.samples_seen / sig.seconds,
+        }
+
+    lstm = repeat(lstm_repeat, repeats)
     figures |= {
-        "lstm_train_targets_per_s": seq_s,
-        "lstm_wide_train_targets_per_s": statistics.median(wide_lanes),
-        "lstm_window_train_targets_per_s": win_s,
-        "lstm_sequence_speedup": statistics.median(
-            a / b for a, b in zip(sequence, window, strict=True)
-        ),
-        "lstm_train_load": statistics.median(loads),
-        "rnn_train_samples_per_s": win_s,
-        "rnn_sigmoid_train_samples_per_s": sig_s,
-        "rnn_sigmoid_slowdown": win_s / sig_s,
+        "lstm_train_targets_per_s": lstm["sequence"],
+        "lstm_wide_train_targets_per_s": lstm["wide"],
+        "lstm_window_train_targets_per_s": lstm["window"],
+        "lstm_sequence_speedup": ratio(lstm["sequence"], lstm["window"]),
+        "rnn_train_samples_per_s": lstm["window"],
+        "rnn_sigmoid_train_samples_per_s": lstm["sigmoid"],
+        "rnn_sigmoid_slowdown": ratio(lstm["window"], lstm["sigmoid"]),
     }
 
     # equal wall-clock: each mode trains for EQUAL_TIME_S (small epochs, so the stop is close)
@@ -269,11 +263,12 @@ def run() -> dict[str, float | str]:
         figures["lstm_sequence_val_loss"] / figures["lstm_window_val_loss"]  # type: ignore[operator]
     )
     figures["torch_threads"] = float(torch.get_num_threads())
+    # the equal-time losses are recorded once (not timings); a diverged one is NaN in bench.json
     return {
-        k: (v if isinstance(v, str) or math.isfinite(v) else float("nan"))
+        k: (v if not isinstance(v, float) or math.isfinite(v) else float("nan"))
         for k, v in figures.items()
     }
 
 
 if __name__ == "__main__":
-    print(json.dumps(run(), indent=2))
+    print(json.dumps(plain(run()), indent=2))

@@ -15,7 +15,9 @@ Figures, medians over seeds: `<method>_final_train_cost_deg` and `<method>_final
 (the incumbent after all evaluations), `<method>_evals_to_1pct` (evaluations until the
 incumbent's training cost is within 1 % of the best any run found), `tsbo_vs_<method>_cost_ratio`
 (validation, < 1: TSBO better) and `tsbo_vs_<method>_train_cost_ratio`; per-seed finals in
-`tuning_bench_per_seed`. Curves: reports/tuning_benchmark.png and an MLflow run `bench_tuning`.
+`tuning_bench_per_seed`; `<method>_s`, the wall seconds of a method's run, is the median over
+the seeds with their min and max (the costs are results, recorded once). Curves:
+reports/tuning_benchmark.png and an MLflow run `bench_tuning`.
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from bench.measure import Figure, plain
 from pipeline.tuning.objective import FilterObjective
 from pipeline.tuning.storage import make_storage
 from pipeline.tuning.tsbo import TSBOSettings, random_search, skopt_tsbo, tsbo
@@ -164,7 +167,8 @@ def run(
             for c in train_curves[m]
         ]
         figures[f"{m}_evals_to_1pct"] = float(statistics.median(reach))
-        figures[f"{m}_s"] = statistics.median(seconds[m])
+        # the one timing here: its repeats are the seeds (each a different run of the method)
+        figures[f"{m}_s"] = Figure.of(seconds[m])
     for m in METHODS[1:]:
         figures[f"tsbo_vs_{m}_cost_ratio"] = (
             figures["tsbo_final_val_cost_deg"] / figures[f"{m}_final_val_cost_deg"]
@@ -250,8 +254,9 @@ def _log(val_curves, train_curves, figures: dict, problem: str) -> None:
             for i, v in enumerate(_median_curve(runs))
             if math.isfinite(v)
         ]
+        values = {k: (v.value if isinstance(v, Figure) else v) for k, v in figures.items()}
         metrics += [
-            Metric(k, float(v), now, 0) for k, v in figures.items() if isinstance(v, float | int)
+            Metric(k, float(v), now, 0) for k, v in values.items() if isinstance(v, float | int)
         ]
         for start in range(0, len(metrics), 1000):
             client.log_batch(run_id, metrics=metrics[start : start + 1000])
@@ -259,4 +264,4 @@ def _log(val_curves, train_curves, figures: dict, problem: str) -> None:
 
 
 if __name__ == "__main__":
-    print(json.dumps(run(), indent=2))
+    print(json.dumps(plain(run()), indent=2))
