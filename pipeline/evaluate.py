@@ -192,9 +192,12 @@ class EvaluationResult:
             out[schema.POWERED_TEST] = powered.as_dict() if powered else evidence.absent_truth()
         return out
 
-    def kpi_tables_markdown(self) -> str:
-        """reports/kpi_tables.md: the paper's tables, the powered test campaign's beside them
-        where there is one, then the robust summaries."""
+    def kpi_tables_markdown(self, causal_run: bool = False) -> str:
+        """reports/kpi_tables.md: the paper's tables (with the causal protocol's numbers beside
+        the zero-phase ones where protocol.json was read), the powered test campaign's beside
+        them where there is one, then the robust summaries. `causal_run`: this result is the
+        causal protocol's own (reports/causal_eval/kpi_tables.md)."""
+        causal = protocol.CausalNumbers.from_payload(self.protocol) if self.protocol else None
         text = tables.kpi_tables_markdown(
             self.summary,
             self.skipped,
@@ -204,6 +207,8 @@ class EvaluationResult:
             self.settings.ay_nl,
             seeds=self.seeds,
             controls=self.controls,
+            causal=causal,
+            causal_run=causal_run,
         )
         if self.powered:
             text += "\n" + tables.side_by_side_markdown(self.summary, self.powered.summary)
@@ -211,8 +216,6 @@ class EvaluationResult:
             self.truth, self.powered.truth if self.powered else None, self.powered is not None
         )
         text += "\n" + tables.robust_tables_markdown(self.per_manoeuvre, self.summary)
-        if self.protocol is not None:
-            text += "\n" + protocol.protocol_markdown(**protocol.markdown_args(self.protocol))
         return text
 
     def findings_markdown(self) -> str:

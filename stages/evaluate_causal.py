@@ -1,10 +1,11 @@
 """evaluate_causal: every estimator on the test set as it would run in a car (the deployable
 protocol, pipeline.tuning.causal): the filters as tuned, the networks and hybrids rebuilt by
-the causal stages. Writes to --out: kpi_tables.md (the causal-against-zero-phase table, then
-the paper's tables under the causal protocol), findings.md (the paper's claims decided under
-it), metrics.json (metrics.json's schema) and protocol.json (the paired changes against
-the same estimators under the paper's zero-phase protocol, scored here on the same
-manoeuvres; evaluate reads it into reports/kpi_tables.md and findings.md).
+the causal stages. Writes to --out: kpi_tables.md (the paper's tables under the causal
+protocol, the causal-against-zero-phase change after Table 3), findings.md (the paper's claims
+decided under it), metrics.json (metrics.json's schema) and protocol.json (the paired changes
+against the same estimators under the paper's zero-phase protocol, scored here on the same
+manoeuvres, the causal KPIs with their bootstrap intervals and the hybrids' causal differences
+from the best other; evaluate reads it into reports/kpi_tables.md and findings.md).
 
     python -m stages.evaluate_causal --data data/clean --split data/split.json --models models \
         --causal models/causal --out reports/causal_eval
@@ -15,13 +16,15 @@ from __future__ import annotations
 import argparse
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 from pipeline.estimators import catalogue
 from pipeline.evaluate import EvaluateSettings, evaluate_estimators
 from pipeline.io.canonical import read_dataset, read_split
 from pipeline.reporting.protocol import (
-    protocol_markdown,
+    causal_kpis,
+    hybrid_contrasts,
     protocol_payload,
     protocol_rows,
     protocol_summary,
@@ -86,14 +89,22 @@ def main(argv: list[str] | None = None) -> int:
         power=settings.power,
     )
     rows = protocol_rows(summary, rebuilt, settings.equivalence_pct, settings.min_test_manoeuvres)
-    table = protocol_markdown(rows, lowpass.group_delay_s, len(manoeuvres), filters)
+    payload = protocol_payload(
+        rows,
+        lowpass.group_delay_s,
+        len(manoeuvres),
+        filters,
+        # the causal KPIs' own intervals, for evaluate's tables to show beside the zero-phase
+        kpis=causal_kpis(summary, rebuilt),
+        contrasts=hybrid_contrasts(result.summary),
+        confidence=settings.confidence,
+    )
     args.out.mkdir(parents=True, exist_ok=True)
+    # the causal result with the payload: its tables take the change table from it (and only
+    # that: their numbers are already the causal ones); its findings stay without
     write_text(
         args.out / "kpi_tables.md",
-        "# Under the deployable (causal) protocol\n\n"
-        + table
-        + "\n"
-        + result.kpi_tables_markdown(),
+        replace(result, protocol=payload).kpi_tables_markdown(causal_run=True),
     )
     write_text(
         args.out / "findings.md",
@@ -102,10 +113,7 @@ def main(argv: list[str] | None = None) -> int:
         + result.findings_markdown(),
     )
     write_json(args.out / "metrics.json", result.metrics())
-    write_json(
-        args.out / "protocol.json",
-        protocol_payload(rows, lowpass.group_delay_s, len(manoeuvres), filters),
-    )
+    write_json(args.out / "protocol.json", payload)
     log.info("wrote %s/ in %.1f s (%s)", args.out, time.perf_counter() - start, ", ".join(rebuilt))
     return 0
 

@@ -135,9 +135,17 @@ def test_the_protocol_table_states_a_known_cost_and_a_known_equivalence() -> Non
     assert ffnn["change_pct_lo"] == pytest.approx(20.0) and ffnn["verdict"] == "holds"
     assert ffnn["causal_deg"] == pytest.approx(1.2 * ffnn["zero_phase_deg"])
     assert rnn["change_pct"] == pytest.approx(0.0) and rnn["verdict"] == "equivalent"
-    payload = protocol.protocol_payload(list(rows.values()), 0.25, 12, ["ekf"])
-    text = protocol.protocol_markdown(**protocol.markdown_args(payload))
-    assert "| ffnn | rmse |" in text and "+20.0 [+20.0, +20.0]" in text and "250 ms" in text
+    payload = protocol.protocol_payload(
+        list(rows.values()), 0.25, 12, ["ekf"], kpis=protocol.causal_kpis(summary, ["ffnn"])
+    )
+    numbers = protocol.CausalNumbers.from_payload(payload)
+    # the causal KPI's own interval, from the same resamples as the zero-phase one
+    causal_rmse = summary.aggregates["ffnn@causal"]["mean"]["rmse"]
+    assert numbers.interval("ffnn", "mean", "rmse") == causal_rmse.as_dict()
+    assert numbers.interval("rnn", "mean", "rmse") is None  # only what it was given
+    text = protocol.change_markdown(numbers)
+    assert "| FFNN | +20.0 [+20.0, +20.0] holds |" in text and "250 ms" in text
+    assert "| RNN | +0.0 [" in text and "equivalent" in text
     # below evaluate.min_test_manoeuvres no change is decided, as no claim of the paper is
     few = protocol.protocol_rows(summary, ["ffnn", "rnn"], 5.0, min_manoeuvres=13)
     assert {r["verdict"] for r in few} == {"too few test manoeuvres"}

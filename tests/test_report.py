@@ -283,3 +283,211 @@ def test_the_texts_say_the_threshold_and_confidence_they_were_given(evaluated):
     uncertainty = {"ekf": entry}
     text = findings.findings_markdown(summary, {}, (), uncertainty, interval_confidence=0.9)
     assert "EKF (covariance, calibrated on val): its 90 % interval covers 90.0 %" in text
+
+
+# --- the deployable (causal) protocol's numbers in the same tables -------------------------
+
+FILTERS = ("ekf", "ekf_tyre", "ukf", "ukf_tyre")
+# the causal protocol's error scale against the zero-phase one: the FFNN 10 % worse, the RNN
+# 10 % better (so that the causal RNN is the best IMU-only network), the hybrid 20 % worse
+CAUSAL_FACTOR = {"ffnn": 1.1, "ffnn_tyre": 1.1, "rnn": 0.9, "rnn_tyre": 1.1}
+CAUSAL_FACTOR |= {"hybrid": 1.2, "hybrid_tyre": 1.1}
+
+
+def _cells(text: str, title: str) -> list[str]:
+    """The cells after the first column of the row `| title |` (exactly one such row)."""
+    rows = [line for line in text.splitlines() if line.startswith(f"| {title} |")]
+    assert len(rows) == 1, (title, rows)
+    return [c.strip() for c in rows[0].strip("|").split("|")][1:]
+
+
+def _iv(summary: kpi.KpiSummary, name: str, kpi_name: str, agg: str = "mean") -> str:
+    iv = summary.aggregates[name][agg][kpi_name]
+    return f"{iv.value:.3f} [{iv.lo:.3f}, {iv.hi:.3f}]"
+
+
+def _bold(cell: str) -> str:
+    """A cell as the best of its row shows it: its value in bold."""
+    value, _, interval = cell.partition(" ")
+    return f"**{value}** {interval}"
+
+
+def _section(text: str, start: str, end: str) -> str:
+    return text.split(start)[1].split(end)[0]
+
+
+@pytest.fixture(scope="module")
+def two_protocols():
+    """The zero-phase summary, the causal run's summary and evaluate_causal's protocol.json
+    payload (through JSON, as evaluate reads it), from two scorings of the same manoeuvres."""
+    import json
+
+    from pipeline.reporting import protocol
+    from pipeline.reporting.write import json_safe
+
+    manoeuvres = [manoeuvre(f"m{i}", "j_turn", 2.0 + i, n=200 + 10 * i) for i in range(6)]
+    scale = {**SCALE, "hybrid": 0.3, "hybrid_tyre": 0.6}
+    causal_scale = {n: s * CAUSAL_FACTOR.get(n, 1.0) for n, s in scale.items()}
+    zero_phase, causal = (
+        evaluate.run_estimators(
+            {n: ScaledErrorEstimator(n, s) for n, s in scales.items()}, manoeuvres, progress=False
+        ).per_manoeuvre
+        for scales in (scale, causal_scale)
+    )
+    summary = kpi.summarise(zero_phase, n_resamples=200, seed=0)
+    causal_summary = kpi.summarise(causal, n_resamples=200, seed=0)
+    rebuilt = [n for n in scale if n not in FILTERS]
+    paired = protocol.protocol_summary(zero_phase, causal, rebuilt, 200, 0.95, 0, 0.8)
+    payload = protocol.protocol_payload(
+        protocol.protocol_rows(paired, rebuilt, 5.0),
+        0.25,
+        len(manoeuvres),
+        FILTERS,
+        kpis=protocol.causal_kpis(paired, rebuilt),
+        contrasts=protocol.hybrid_contrasts(causal_summary),
+    )
+    payload = json.loads(json.dumps(json_safe(payload)))
+    return summary, causal_summary, payload, zero_phase
+
+
+def test_tables_2_and_3_carry_each_network_and_hybrid_under_both_protocols(two_protocols):
+    from pipeline.reporting.protocol import CausalNumbers
+
+    summary, causal, payload, _ = two_protocols
+    text = tables.kpi_tables_markdown(summary, {}, causal=CausalNumbers.from_payload(payload))
+    # Table 1: one row per KPI, the filters' numbers, stated to hold under both protocols
+    table1 = _section(text, "## Table 1", "## Table 2")
+    assert "hold under both protocols" in table1 and "causal |" not in table1
+    assert _cells(table1, "RMSE")[0] == _iv(summary, "ekf", "rmse")
+    # Table 2: a zero-phase row (evaluate's) and a causal row (protocol.json's) per KPI; the
+    # causal intervals are the causal run's own (the same resamples)
+    table2 = _section(text, "## Table 2", "## Table 3")
+    assert "the zero-phase row is the paper's" in table2
+    for k, title in (("rmse", "RMSE"), ("me_nl", "ME_nl")):
+        zp, ca = _cells(table2, f"{title}, zero-phase"), _cells(table2, f"{title}, causal")
+        assert zp[0] == _iv(summary, "ffnn", k) and ca[0] == _iv(causal, "ffnn", k)
+        assert zp[2] == _iv(summary, "rnn", k) and ca[2] == _iv(causal, "rnn", k)
+        # FFNN Tyre the best of both rows, each row bold on its own value
+        assert zp[1] == _bold(_iv(summary, "ffnn_tyre", k))
+        assert ca[1] == _bold(_iv(causal, "ffnn_tyre", k))
+    # Table 3: the hybrids' causal numbers, the filters the same in both rows, the best
+    # data-driven chosen among the causal networks (the causal RNN beats the causal FFNN)
+    table3 = _section(text, "## Table 3", "## The deployable protocol's cost")
+    zp, ca = _cells(table3, "RMSE, zero-phase"), _cells(table3, "RMSE, causal")
+    assert zp[0] == _iv(summary, "hybrid", "rmse") and ca[0] == _iv(causal, "hybrid", "rmse")
+    assert zp[1] == ca[1] == f"{_iv(summary, 'ukf', 'rmse')} (UKF)"
+    assert zp[2] == f"{_iv(summary, 'ffnn', 'rmse')} (FFNN)"
+    assert ca[2] == f"{_iv(causal, 'rnn', 'rmse')} (RNN)"
+    assert ca[3] == _iv(causal, "hybrid_tyre", "rmse")
+    # the difference from the best other under each protocol
+    diff = causal.contrasts["hybrid vs all others"]["mean"]["rmse"]["diff"]
+    cell = _cells(table3, "Hybrid - best other, causal")[0]
+    assert cell == f"**{diff['value']:+.3f}** [{diff['lo']:+.3f}, {diff['hi']:+.3f}] vs FFNN Tyre"
+    assert _cells(table3, "Hybrid Tyre - best other, zero-phase")[0].endswith("vs FFNN Tyre")
+    # the paired change right after Table 3, one row per rebuilt estimator; no closing section
+    change = _section(text, "## The deployable protocol's cost", "## Pooled")
+    assert _cells(change, "FFNN")[0] == "+10.0 [+10.0, +10.0] holds"
+    assert _cells(change, "RNN")[1] == "-10.0 [-10.0, -10.0] reversed"
+    assert _cells(change, "Hybrid")[3] == "+20.0 [+20.0, +20.0] holds"
+    assert "input filtering" not in text and text.count("## The deployable protocol") == 1
+    # the pooled networks' table too
+    pooled = text.split("## Pooled")[1]
+    assert _cells(pooled, "ME, causal")[1] == _bold(_iv(causal, "ffnn_tyre", "me", "pooled"))
+    assert _cells(pooled, "ME, zero-phase")[1] == _bold(_iv(summary, "ffnn_tyre", "me", "pooled"))
+    assert _cells(pooled, "RMSE")[3] == _bold(_iv(summary, "ukf_tyre", "rmse", "pooled"))
+
+
+def test_without_a_protocol_the_tables_render_as_before(two_protocols):
+    from pipeline.reporting.protocol import CausalNumbers
+
+    summary, _, payload, _ = two_protocols
+    text = tables.kpi_tables_markdown(summary, {})
+    assert "zero-phase" not in text and "causal" not in text.replace("the causal first", "")
+    table2 = _section(text, "## Table 2", "## Table 3")
+    assert _cells(table2, "RMSE")[0] == _iv(summary, "ffnn", "rmse")
+    table3 = _section(text, "## Table 3", "## Pooled")
+    assert _cells(table3, "Hybrid - best other")[0].endswith("vs FFNN Tyre")
+    # a protocol.json that rebuilt nothing changes nothing
+    empty = CausalNumbers.from_payload({**payload, "changes": [], "causal_kpis": {}})
+    assert tables.kpi_tables_markdown(summary, {}, causal=empty) == text
+
+
+def test_an_older_protocol_json_gives_the_causal_means_without_intervals(two_protocols):
+    from pipeline.reporting.protocol import CausalNumbers
+
+    summary, causal, payload, _ = two_protocols
+    old = {k: v for k, v in payload.items() if k not in ("causal_kpis", "causal_contrasts")}
+    text = tables.kpi_tables_markdown(summary, {}, causal=CausalNumbers.from_payload(old))
+    table2 = _section(text, "## Table 2", "## Table 3")
+    assert (
+        _cells(table2, "RMSE, causal")[0]
+        == f"{causal.aggregates['ffnn']['mean']['rmse'].value:.3f}"
+    )
+    table3 = _section(text, "## Table 3", "## The deployable protocol's cost")
+    assert "best other, causal" not in table3 and "and each difference too" not in table3
+    # no pooled causal numbers in it: the pooled tables as before
+    assert "causal |" not in text.split("## Pooled")[1]
+
+
+def test_the_causal_runs_own_tables_say_their_protocol(two_protocols):
+    from pipeline.reporting.protocol import CausalNumbers
+
+    _, causal, payload, _ = two_protocols
+    numbers = CausalNumbers.from_payload(payload)
+    text = tables.kpi_tables_markdown(causal, {}, causal=numbers, causal_run=True)
+    assert text.startswith("# Sideslip estimation KPIs on the test set under the deployable")
+    table2 = _section(text, "## Table 2", "## Table 3")
+    assert "Under the deployable (causal) protocol" in table2 and "zero-phase |" not in table2
+    assert _cells(table2, "RMSE")[0] == _iv(causal, "ffnn", "rmse")
+    assert "hold under both protocols" in _section(text, "## Table 1", "## Table 2")
+    change = _section(text, "## The deployable protocol's cost", "## Pooled")
+    assert "the zero-phase ones in reports/kpi_tables.md" in change
+    assert _cells(change, "FFNN")[0] == "+10.0 [+10.0, +10.0] holds"
+
+
+def test_evaluate_puts_protocol_json_into_its_tables(two_protocols):
+    """EvaluationResult.kpi_tables_markdown reads the payload it was given (stages/evaluate.py
+    sets it from protocol.json) into Tables 2 and 3, not into a section at the end."""
+    from dataclasses import replace
+    from types import SimpleNamespace
+
+    from pipeline.settings import from_params
+
+    summary, causal, payload, per_manoeuvre = two_protocols
+    settings = {
+        "estimators": list(SCALE),
+        "ay_nl": 4.0,
+        "bootstrap_resamples": 200,
+        "confidence": 0.95,
+        "hist_bin_deg": 0.25,
+        "interval_confidence": 0.95,
+        "min_test_manoeuvres": 1,
+        "equivalence_pct": 5.0,
+        "power": 0.8,
+    }
+    result = evaluate.EvaluationResult(
+        settings=from_params(evaluate.EvaluateSettings, settings, "evaluate"),
+        seed=0,
+        skipped={},
+        scored=SimpleNamespace(per_manoeuvre=per_manoeuvre),  # type: ignore[arg-type]
+        summary=summary,
+        uncertainty={},
+        n_manoeuvres_nl=6,
+        plots=None,  # type: ignore[arg-type]
+    )
+    before = result.kpi_tables_markdown()
+    assert "RMSE, causal" not in before and "## The deployable protocol" not in before
+    result.protocol = payload
+    text = result.kpi_tables_markdown()
+    assert _cells(_section(text, "## Table 2", "## Table 3"), "RMSE, causal")[0] == _iv(
+        causal, "ffnn", "rmse"
+    )
+    assert text.index("## The deployable protocol's cost") < text.index("## Pooled")
+    assert text.rstrip().endswith(before.rstrip().splitlines()[-1])  # the robust tables close it
+    # evaluate_causal's own kpi_tables.md: its causal result with the payload it writes
+    own = replace(result, summary=causal, protocol=payload).kpi_tables_markdown(causal_run=True)
+    assert "under the deployable (causal) protocol\n" in own.splitlines()[0] + "\n"
+    assert _cells(_section(own, "## Table 2", "## Table 3"), "RMSE")[0] == _iv(
+        causal, "ffnn", "rmse"
+    )
+    assert "causal |" not in own and "## The deployable protocol's cost" in own

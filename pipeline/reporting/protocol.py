@@ -1,11 +1,16 @@
 """What the deployable (causal) protocol changes: each network and hybrid retrained on causally
 low-passed inputs against the same estimator under the paper's zero-phase protocol, paired
 over the same test manoeuvres, with the verdict words of the paper's claims. The filters
-read the cleaned log and are causal under both protocols: they are the same estimator."""
+read the cleaned log and are causal under both protocols: they are the same estimator.
+
+evaluate_causal writes it to reports/causal_eval/protocol.json; evaluate reads it back as
+``CausalNumbers`` to put the causal KPIs beside the zero-phase ones in its tables."""
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import pandas as pd
@@ -13,6 +18,7 @@ import pandas as pd
 from pipeline import kpi
 from pipeline.kpi import KPIS, Contrast, KpiSummary
 from pipeline.reporting.claims import TOO_FEW, Claim, verdict
+from pipeline.reporting.paper import HYBRID, KPI_LABELS, label
 
 CAUSAL = "@causal"
 # the claim here is "the causal protocol costs accuracy": its direction is causal worse
@@ -85,34 +91,32 @@ def protocol_rows(
     return out
 
 
-def protocol_markdown(
-    rows: Sequence[Mapping[str, Any]],
-    group_delay_s: float,
-    n_manoeuvres: int,
-    filters: Sequence[str],
-) -> str:
-    """The table "zero-phase vs causal" and what it says, for kpi_tables.md of the causal run."""
-    lines = [
-        "## The deployable protocol: causal against zero-phase input filtering",
-        "",
-        f"The same {n_manoeuvres} test manoeuvres. The networks (and the hybrids' networks) "
-        f"retrained with their search's champion configuration on inputs low-passed causally "
-        f"(the same FIR forward only, group delay {group_delay_s * 1000:.0f} ms); "
-        f"{', '.join(filters) or 'the filters'} read the cleaned log under both protocols "
-        "and are the same estimators. Change = (causal - zero-phase) / zero-phase, mean over "
-        "manoeuvres, 95 % paired bootstrap interval; verdict on 'the causal protocol costs "
-        "accuracy' (holds: worse; reversed: better; equivalent: within the margin).",
-        "",
-        "| Estimator | KPI | zero-phase [deg] | causal [deg] | change [%] | verdict |",
-        "|---|---|---|---|---|---|",
-    ]
-    for r in rows:
-        lines.append(
-            f"| {r['estimator']} | {r['kpi']} | {r['zero_phase_deg']:.3f} | {r['causal_deg']:.3f} "
-            f"| {r['change_pct']:+.1f} [{r['change_pct_lo']:+.1f}, {r['change_pct_hi']:+.1f}] "
-            f"| {r['verdict']} |"
-        )
-    return "\n".join(lines) + "\n"
+def causal_kpis(
+    summary: KpiSummary, names: Sequence[str]
+) -> dict[str, dict[str, dict[str, dict[str, float]]]]:
+    """Each rebuilt estimator's causal KPIs with their bootstrap intervals, {name: {aggregate:
+    {kpi: {value, lo, hi}}}} (kpi_details.json's schema), from protocol_summary: its resamples
+    are evaluate's (the same seed and manoeuvres), so these intervals are the ones the
+    zero-phase values carry in reports/kpi_tables.md."""
+    return {
+        name: {
+            agg: {k: iv.as_dict() for k, iv in by_kpi.items()}
+            for agg, by_kpi in summary.aggregates[f"{name}{CAUSAL}"].items()
+        }
+        for name in names
+        if f"{name}{CAUSAL}" in summary.aggregates
+    }
+
+
+def hybrid_contrasts(summary: KpiSummary) -> dict[str, dict[str, Any]]:
+    """The causal run's "<hybrid> vs all others" contrasts (mean over manoeuvres), for the
+    difference table under Table 3."""
+    out = {}
+    for hybrid in HYBRID:
+        entry = summary.contrasts.get(f"{hybrid} vs all others")
+        if entry is not None:
+            out[f"{hybrid} vs all others"] = {"mean": entry["mean"]}
+    return out
 
 
 def protocol_payload(
@@ -120,24 +124,124 @@ def protocol_payload(
     group_delay_s: float,
     n_manoeuvres: int,
     filters: Sequence[str],
+    kpis: Mapping[str, Any] | None = None,
+    contrasts: Mapping[str, Any] | None = None,
+    confidence: float = 0.95,
 ) -> dict[str, Any]:
-    """reports/causal_eval/protocol.json: what evaluate reads back for its tables and findings."""
+    """reports/causal_eval/protocol.json: what evaluate reads back for its tables and findings
+    (`kpis`: causal_kpis; `contrasts`: hybrid_contrasts of the causal run)."""
     return {
         "group_delay_s": group_delay_s,
         "n_manoeuvres": n_manoeuvres,
+        "confidence": confidence,
         "filters_unchanged": list(filters),
         "changes": [dict(r) for r in rows],
+        "causal_kpis": dict(kpis or {}),
+        "causal_contrasts": dict(contrasts or {}),
     }
 
 
-def markdown_args(payload: Mapping[str, Any]) -> dict[str, Any]:
-    """protocol_markdown's arguments from a protocol.json payload."""
-    return {
-        "rows": payload["changes"],
-        "group_delay_s": payload["group_delay_s"],
-        "n_manoeuvres": payload["n_manoeuvres"],
-        "filters": payload["filters_unchanged"],
-    }
+def _nan_for_null(value: Any) -> Any:
+    """JSON's null back to NaN (write_json writes NaN as null), through dicts and lists."""
+    if value is None:
+        return math.nan
+    if isinstance(value, dict):
+        return {k: _nan_for_null(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_nan_for_null(v) for v in value]
+    return value
+
+
+@dataclass(frozen=True)
+class CausalNumbers:
+    """protocol.json read back: what the tables of reports/kpi_tables.md show beside the
+    zero-phase numbers. `kpis` holds the rebuilt estimators only; the filters (`filters`) are
+    the same estimators under both protocols."""
+
+    group_delay_s: float
+    n_manoeuvres: int
+    confidence: float
+    filters: tuple[str, ...]
+    changes: tuple[Mapping[str, Any], ...]
+    # kpis[name][aggregate][kpi] -> {"value", "lo", "hi"} (deg)
+    kpis: Mapping[str, Mapping[str, Mapping[str, Mapping[str, float]]]]
+    # contrasts["<hybrid> vs all others"]["mean"][kpi] -> summarise's contrast entry
+    contrasts: Mapping[str, Mapping[str, Any]]
+
+    @classmethod
+    def from_payload(cls, payload: Mapping[str, Any]) -> CausalNumbers:
+        changes = tuple(_nan_for_null(dict(r)) for r in payload["changes"])
+        kpis = payload.get("causal_kpis")
+        if kpis is None:
+            # a protocol.json from before the intervals were written: its means alone
+            kpis = {}
+            for r in changes:
+                by_kpi = kpis.setdefault(r["estimator"], {}).setdefault("mean", {})
+                by_kpi[r["kpi"]] = {"value": r["causal_deg"], "lo": math.nan, "hi": math.nan}
+        return cls(
+            group_delay_s=float(payload["group_delay_s"]),
+            n_manoeuvres=int(payload["n_manoeuvres"]),
+            confidence=float(payload.get("confidence", 0.95)),
+            filters=tuple(payload["filters_unchanged"]),
+            changes=changes,
+            kpis=_nan_for_null(kpis),
+            contrasts=_nan_for_null(payload.get("causal_contrasts") or {}),
+        )
+
+    def interval(self, name: str, aggregate: str, kpi_name: str) -> Mapping[str, float] | None:
+        """A rebuilt estimator's causal KPI {value, lo, hi}, None where there is none."""
+        return self.kpis.get(name, {}).get(aggregate, {}).get(kpi_name)
+
+    def has(self, names: Sequence[str], aggregate: str = "mean") -> bool:
+        """Whether any of `names` has a causal number of `aggregate` (a row worth showing)."""
+        return any(self.interval(n, aggregate, k) is not None for n in names for k in KPIS)
+
+
+def _pct(value: float) -> str:
+    return f"{value + 0.0:+.1f}"  # + 0.0: an exact -0.0 (no change, negated) reads +0.0
+
+
+def _change_cell(row: Mapping[str, Any]) -> str:
+    if not math.isfinite(row["change_pct"]):
+        return "n/a"
+    text = _pct(row["change_pct"])
+    if math.isfinite(row["change_pct_lo"]):
+        text += f" [{_pct(row['change_pct_lo'])}, {_pct(row['change_pct_hi'])}]"
+    return f"{text} {row['verdict']}"
+
+
+def change_markdown(causal: CausalNumbers, causal_run: bool = False) -> str:
+    """The section "causal against zero-phase": per rebuilt estimator and KPI the paired change
+    of the deployable protocol with its interval and verdict; the two protocols' values
+    themselves are in Tables 2 and 3 above it (`causal_run`: the causal ones; the zero-phase
+    ones in reports/kpi_tables.md)."""
+    conf = int(round(100 * causal.confidence))
+    filters = ", ".join(label(f) for f in causal.filters) or "the filters"
+    values = (
+        "the causal values are in Tables 2 and 3, the zero-phase ones in reports/kpi_tables.md"
+        if causal_run
+        else "the zero-phase and causal values are in Tables 2 and 3"
+    )
+    lines = [
+        "## The deployable protocol's cost: causal against zero-phase",
+        "",
+        f"The same {causal.n_manoeuvres} test manoeuvres; {values}. The networks (and the "
+        "hybrids' networks) retrained with their search's champion configuration on inputs "
+        "low-passed causally (the same FIR forward only, group delay "
+        f"{causal.group_delay_s * 1000:.0f} ms); {filters} read the cleaned log under both "
+        "protocols and are the same estimators. Change = (causal - zero-phase) "
+        f"/ zero-phase in %, mean over manoeuvres, [{conf} % paired bootstrap interval], then "
+        "the verdict on 'the causal protocol costs accuracy' (holds: causal worse; reversed: "
+        "causal better; equivalent: within the margin).",
+        "",
+        "| Change [%] | " + " | ".join(KPI_LABELS[k] for k in KPIS) + " |",
+        "|---" * (len(KPIS) + 1) + "|",
+    ]
+    for name in dict.fromkeys(r["estimator"] for r in causal.changes):
+        own = {r["kpi"]: r for r in causal.changes if r["estimator"] == name}
+        cells = [_change_cell(own[k]) if k in own else "n/a" for k in KPIS]
+        lines.append(f"| {label(name)} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
 
 
 def protocol_findings(payload: Mapping[str, Any]) -> str:

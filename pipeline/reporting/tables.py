@@ -2,7 +2,10 @@
 
 Table 1 (model-based) and Table 2 (data-driven) in the paper's layout, Table 3 (each hybrid
 against the best of the others, beyond the paper), the interval table of the estimators'
-uncertainties, and the pooled tables. Strings only: pipeline.reporting.write writes them.
+uncertainties, and the pooled tables. Given the deployable protocol's numbers
+(pipeline.reporting.protocol.CausalNumbers), Tables 2 and 3 and the pooled tables carry each
+network's and hybrid's causal value in a row under its zero-phase one, and the paired change
+follows Table 3. Strings only: pipeline.reporting.write writes them.
 """
 
 from __future__ import annotations
@@ -23,7 +26,12 @@ from pipeline.reporting.paper import (
     label,
     uncertainty_source,
 )
+from pipeline.reporting.protocol import CausalNumbers, change_markdown
 from pipeline.robust import medians, paired_wins, per_type
+
+# the row labels' protocol names, after the KPI's: "RMSE, zero-phase" and "RMSE, causal"
+ZERO_PHASE = "zero-phase"
+CAUSAL = "causal"
 
 
 def _cell(interval: Mapping[str, float], bold: bool) -> str:
@@ -35,35 +43,96 @@ def _cell(interval: Mapping[str, float], bold: bool) -> str:
     return value
 
 
+def _value(
+    summary: KpiSummary, causal: CausalNumbers | None, name: str, aggregate: str, kpi: str
+) -> Mapping[str, float] | None:
+    """An estimator's {value, lo, hi} under the zero-phase protocol (causal None) or the causal
+    one; None where it has none. A filter is the same estimator under both protocols."""
+    if causal is None or name in causal.filters:
+        if name not in summary.aggregates:
+            return None
+        return summary.aggregates[name][aggregate][kpi].as_dict()
+    return causal.interval(name, aggregate, kpi)
+
+
+def _protocol_rows(
+    kpi: str, causal: CausalNumbers | None
+) -> list[tuple[str, CausalNumbers | None]]:
+    """A KPI's row titles with the protocol each row is under: one plain row without causal
+    numbers, a zero-phase and a causal row with them."""
+    if causal is None:
+        return [(KPI_LABELS[kpi], None)]
+    return [(f"{KPI_LABELS[kpi]}, {ZERO_PHASE}", None), (f"{KPI_LABELS[kpi]}, {CAUSAL}", causal)]
+
+
 def kpi_table(
     summary: KpiSummary,
     columns: Sequence[str],
     aggregate: str = "mean",
     skipped: Mapping[str, str] | None = None,
+    causal: CausalNumbers | None = None,
 ) -> str:
     """One table in the paper's layout: KPIs as rows, estimators as columns, the best of each
-    row in bold and the bootstrap interval beside each value."""
+    row in bold and the bootstrap interval beside each value. With `causal` numbers for any
+    of the columns, each KPI takes a zero-phase row (the summary's) and a causal row under it,
+    each with its own best in bold."""
     skipped = skipped or {}
+    if causal is not None and not causal.has(columns, aggregate):
+        causal = None  # e.g. Table 1: the filters' one row holds under both protocols
     header = "| KPIs [deg] | " + " | ".join(label(c) for c in columns) + " |"
     lines = [header, "|---" * (len(columns) + 1) + "|"]
     for kpi in KPIS:
-        values = {
-            c: summary.aggregates[c][aggregate][kpi].as_dict()
-            for c in columns
-            if c in summary.aggregates
-        }
-        finite = [v["value"] for v in values.values() if math.isfinite(v["value"])]
-        best = min(finite) if finite else None
-        cells = []
-        for c in columns:
-            if c not in values:
-                cells.append("n/a" + ("*" if c in skipped else ""))
-            elif not math.isfinite(values[c]["value"]):
-                cells.append("n/a")
-            else:
-                cells.append(_cell(values[c], values[c]["value"] == best))
-        lines.append(f"| {KPI_LABELS[kpi]} | " + " | ".join(cells) + " |")
+        for title, under in _protocol_rows(kpi, causal):
+            values = {
+                c: v
+                for c in columns
+                if (v := _value(summary, under, c, aggregate, kpi)) is not None
+            }
+            finite = [v["value"] for v in values.values() if math.isfinite(v["value"])]
+            best = min(finite) if finite else None
+            cells = []
+            for c in columns:
+                if c not in values:
+                    cells.append("n/a" + ("*" if c in skipped else ""))
+                elif not math.isfinite(values[c]["value"]):
+                    cells.append("n/a")
+                else:
+                    cells.append(_cell(values[c], values[c]["value"] == best))
+            lines.append(f"| {title} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def _protocol_intro(causal: CausalNumbers | None, causal_run: bool) -> list[str]:
+    """The paragraph under the title that says which protocol the numbers are under."""
+    delay = f" (group delay {causal.group_delay_s * 1000:.0f} ms)" if causal is not None else ""
+    if causal_run:
+        return [
+            "Every number here is under the deployable (causal) protocol, as the estimators "
+            "would run in a car (pipeline/tuning/causal.py): each network, the hybrids' "
+            "included, retrained with its search's champion configuration on inputs low-passed "
+            f"causally, the FIR run forward only{delay}. The filters read the cleaned log and "
+            "are causal under both protocols. reports/kpi_tables.md sets the paper's "
+            "zero-phase numbers beside these.",
+            "",
+        ]
+    if causal is None:
+        return []
+    return [
+        "Two protocols. Zero-phase, the paper's: the networks' inputs low-passed forward and "
+        "backward, so that each sample reads future ones. Causal, the deployable one "
+        "(pipeline/tuning/causal.py, reports/causal_eval/): each network, the hybrids' "
+        "included, retrained with its search's champion configuration on inputs low-passed by "
+        f"the same FIR run forward only{delay}, as it would run in a car. The filters read the "
+        "cleaned log and are causal under both.",
+        "",
+    ]
+
+
+def _caption(zero_phase_and_causal: str, causal_run: str, rows: bool, run: bool) -> list[str]:
+    """A table's protocol sentence: `zero_phase_and_causal` above a table with causal rows,
+    `causal_run` in the causal run's own tables, nothing otherwise (the tables as before)."""
+    text = causal_run if run else zero_phase_and_causal if rows else ""
+    return [text, ""] if text else []
 
 
 def kpi_tables_markdown(
@@ -75,17 +144,36 @@ def kpi_tables_markdown(
     ay_nl: float = NL_AY_THRESHOLD,
     seeds: Mapping[str, Mapping[str, object]] | None = None,
     controls: evidence.ControlResult | None = None,
+    causal: CausalNumbers | None = None,
+    causal_run: bool = False,
 ) -> str:
     """reports/kpi_tables.md: Table 1 (model-based) and Table 2 (data-driven), mean over
     manoeuvres as in the paper, Table 3 (hybrids, with their smoothing controls when given)
     and the interval table when there are hybrids and uncertainties, the networks' seed spread
-    when there are seeds, then the KPIs pooled over all samples."""
+    when there are seeds, then the KPIs pooled over all samples.
+
+    With `causal` (protocol.json read back), Tables 2 and 3 and the pooled tables give each
+    network and hybrid a causal row under its zero-phase one and the paired change follows
+    Table 3. `causal_run`: these are the causal protocol's own tables
+    (reports/causal_eval/kpi_tables.md), `summary` is causal, and `causal` gives only the
+    change table."""
     skipped = skipped or {}
+    if causal is not None and not (causal.kpis or causal.changes):
+        causal = None  # nothing rebuilt: nothing to set beside the zero-phase numbers
+    rows = None if causal_run else causal  # the numbers of the causal rows
+    with_rows = rows is not None
     interval_pct = int(round(100 * interval_confidence))
     conf = int(round(100 * summary.confidence))
     m = len(summary.manoeuvres)
+    title = "# Sideslip estimation KPIs on the test set"
+    if causal_run:
+        title += " under the deployable (causal) protocol"
+    both = (
+        "The filters read the cleaned log and are causal: these numbers hold under both "
+        "protocols, the paper's zero-phase one and the deployable causal one."
+    )
     parts = [
-        "# Sideslip estimation KPIs on the test set",
+        title,
         "",
         f"Test set: {m} manoeuvres"
         + (f", {n_nl} of them with samples at |ay| >= {ay_nl:g} m/s^2" if n_nl is not None else "")
@@ -94,16 +182,28 @@ def kpi_tables_markdown(
         f"{summary.n_resamples} resamples, seed {summary.seed}] beside each value. Manoeuvres "
         "without non-linear samples are left out of the _nl means.",
         "",
+        *_protocol_intro(causal, causal_run),
         "## Table 1: model-based approaches",
         "",
+        *_caption(both, both, causal is not None, causal_run),
         kpi_table(summary, MODEL_BASED, "mean", skipped),
         "",
         "## Table 2: data-driven approaches",
         "",
-        kpi_table(summary, DATA_DRIVEN, "mean", skipped),
+        *_caption(
+            "Each KPI under both protocols: the zero-phase row is the paper's (the networks "
+            "read the future of their inputs), the causal row the deployable one (the networks "
+            "retrained on causally low-passed inputs).",
+            "Under the deployable (causal) protocol: each network retrained on causally "
+            "low-passed inputs.",
+            with_rows and rows.has(DATA_DRIVEN),
+            causal_run,
+        ),
+        kpi_table(summary, DATA_DRIVEN, "mean", skipped, rows),
         "",
     ]
     if any(h in summary.aggregates for h in HYBRID):
+        has_controls = controls is not None and controls.summary is not None
         parts += [
             "## Table 3 (beyond the paper): hybrid against the best of the others",
             "",
@@ -112,12 +212,38 @@ def kpi_tables_markdown(
             "minus the best of all eight others (negative: the hybrid is better) with its paired "
             f"{conf} % bootstrap interval; the best of the others is chosen anew in every resample.",
             "",
-            hybrid_table(summary, controls),
+            *_caption(
+                "Each KPI under both protocols, as in Table 2"
+                + (", and each difference too" if with_rows and rows.contrasts else "")
+                + ": in the causal rows the hybrids and the data-driven estimators are the ones "
+                "retrained on causally low-passed inputs, the model-based ones the same filters."
+                + (
+                    " The network-informed UKF and smoothing-control columns are the zero-phase "
+                    "hybrid's (- in the causal rows); the causal protocol's own, from its own "
+                    "fused filter, are in reports/causal_eval/kpi_tables.md."
+                    if has_controls
+                    else ""
+                ),
+                "Under the deployable (causal) protocol: the hybrids and the data-driven "
+                "estimators retrained on causally low-passed inputs, the model-based ones the "
+                "same filters as in reports/kpi_tables.md"
+                + (
+                    "; the smoothing controls from the causal fused filters."
+                    if has_controls
+                    else "."
+                ),
+                with_rows and rows.has(HYBRID),
+                causal_run,
+            ),
+            hybrid_table(summary, controls, rows),
             "",
-            hybrid_difference_table(summary, controls),
+            hybrid_difference_table(summary, controls, rows),
             "",
             *control_notes(controls),
         ]
+    if causal is not None and causal.changes:
+        # right after the tables whose two rows it compares
+        parts += [change_markdown(causal, causal_run)]
     if uncertainty:
         parts += [
             f"## Uncertainty: the {interval_pct} % intervals on the test set",
@@ -142,9 +268,16 @@ def kpi_tables_markdown(
         "Every sample weighs the same (long manoeuvres count more); ME is the largest error of "
         "the whole test set.",
         "",
+        *_caption(
+            "The filters' numbers hold under both protocols; the networks' zero-phase and "
+            "causal rows as in Table 2.",
+            "Under the deployable (causal) protocol, as above.",
+            with_rows and rows.has(DATA_DRIVEN, "pooled"),
+            causal_run,
+        ),
         kpi_table(summary, MODEL_BASED, "pooled", skipped),
         "",
-        kpi_table(summary, DATA_DRIVEN, "pooled", skipped),
+        kpi_table(summary, DATA_DRIVEN, "pooled", skipped, rows),
         "",
     ]
     if skipped:
@@ -161,13 +294,18 @@ HYBRID_BASELINES = (
 )
 
 
-def _best_of(summary: KpiSummary, group: Sequence[str], kpi: str) -> tuple[str, float] | None:
+def _best_of(
+    summary: KpiSummary, group: Sequence[str], kpi: str, causal: CausalNumbers | None = None
+) -> tuple[str, Mapping[str, float]] | None:
+    """The group's lowest mean of `kpi` under the zero-phase (causal None) or causal protocol,
+    as (name, {value, lo, hi})."""
     values = [
-        (name, summary.aggregates[name]["mean"][kpi].value)
+        (name, v)
         for name in group
-        if name in summary.aggregates and math.isfinite(summary.aggregates[name]["mean"][kpi].value)
+        if (v := _value(summary, causal, name, "mean", kpi)) is not None
+        and math.isfinite(v["value"])
     ]
-    return min(values, key=lambda item: item[1]) if values else None
+    return min(values, key=lambda item: item[1]["value"]) if values else None
 
 
 def _control_columns(
@@ -188,10 +326,16 @@ def _control_columns(
     return out
 
 
-def hybrid_table(summary: KpiSummary, controls: evidence.ControlResult | None = None) -> str:
+def hybrid_table(
+    summary: KpiSummary,
+    controls: evidence.ControlResult | None = None,
+    causal: CausalNumbers | None = None,
+) -> str:
     """Table 3: each hybrid next to the best model-based and best data-driven estimator of its
     measurement set, mean over manoeuvres; with `controls`, also beside its network-informed
-    UKF and the smoothing control (pipeline.evidence)."""
+    UKF and the smoothing control (pipeline.evidence). With `causal` numbers for a hybrid,
+    each KPI takes a zero-phase and a causal row; the controls' cells of the causal row are
+    "-" (the controls are the zero-phase hybrid's)."""
     # (title, group of estimators whose best is shown) or (title, {kpi: interval})
     columns: list[tuple[str, Sequence[str] | Mapping[str, Mapping[str, object]]]] = []
     for hybrid in HYBRID:
@@ -208,22 +352,28 @@ def hybrid_table(summary: KpiSummary, controls: evidence.ControlResult | None = 
         "| KPIs [deg] | " + " | ".join(title for title, _ in columns) + " |",
         "|---" * (len(columns) + 1) + "|",
     ]
+    if causal is not None and not causal.has([h for h in HYBRID if h in summary.aggregates]):
+        causal = None
     for kpi in KPIS:
-        cells = []
-        for _, group in columns:
-            if isinstance(group, Mapping):
-                entry = group[kpi]
-                finite = math.isfinite(float(entry["value"]))
-                cells.append(_cell(entry, False) if finite else "n/a")
-                continue
-            best = _best_of(summary, group, kpi)
-            if best is None:
-                cells.append("n/a")
-                continue
-            name, _ = best
-            cell = _cell(summary.aggregates[name]["mean"][kpi].as_dict(), False)
-            cells.append(cell if len(group) == 1 else f"{cell} ({label(name)})")
-        lines.append(f"| {KPI_LABELS[kpi]} | " + " | ".join(cells) + " |")
+        for title, under in _protocol_rows(kpi, causal):
+            cells = []
+            for _, group in columns:
+                if isinstance(group, Mapping):
+                    if under is not None:
+                        cells.append("-")  # the zero-phase hybrid's candidate or control
+                        continue
+                    entry = group[kpi]
+                    finite = math.isfinite(float(entry["value"]))
+                    cells.append(_cell(entry, False) if finite else "n/a")
+                    continue
+                best = _best_of(summary, group, kpi, under)
+                if best is None:
+                    cells.append("n/a")
+                    continue
+                name, value = best
+                cell = _cell(value, False)
+                cells.append(cell if len(group) == 1 else f"{cell} ({label(name)})")
+            lines.append(f"| {title} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -242,10 +392,17 @@ def _diff_cells(entry_by_kpi: Mapping[str, Mapping[str, object]], named: bool) -
 
 
 def hybrid_difference_table(
-    summary: KpiSummary, controls: evidence.ControlResult | None = None
+    summary: KpiSummary,
+    controls: evidence.ControlResult | None = None,
+    causal: CausalNumbers | None = None,
 ) -> str:
     """Hybrid minus the best of the eight others per KPI (deg), with the paired interval; with
-    `controls`, also the hybrid and its network-informed UKF minus the smoothing control."""
+    `controls`, also the hybrid and its network-informed UKF minus the smoothing control. With
+    `causal` contrasts, each hybrid's causal difference under its zero-phase one (the rows
+    named by protocol)."""
+    causal_contrasts = causal.contrasts if causal is not None else {}
+    # the protocol in the row names only where a causal row is there to tell apart
+    zero_phase = f", {ZERO_PHASE}" if causal_contrasts else ""
     lines = [
         "| Difference [deg] | " + " | ".join(KPI_LABELS[k] for k in KPIS) + " |",
         "|---" * (len(KPIS) + 1) + "|",
@@ -254,7 +411,13 @@ def hybrid_difference_table(
         contrast = summary.contrasts.get(f"{hybrid} vs all others")
         if contrast is not None:
             cells = _diff_cells(contrast["mean"], named=True)
-            lines.append(f"| {label(hybrid)} - best other | " + " | ".join(cells) + " |")
+            lines.append(
+                f"| {label(hybrid)} - best other{zero_phase} | " + " | ".join(cells) + " |"
+            )
+        contrast = causal_contrasts.get(f"{hybrid} vs all others")
+        if contrast is not None:
+            cells = _diff_cells(contrast["mean"], named=True)
+            lines.append(f"| {label(hybrid)} - best other, {CAUSAL} | " + " | ".join(cells) + " |")
         if controls is None or controls.summary is None or hybrid not in controls.settings:
             continue
         setting = controls.settings[hybrid]
@@ -266,7 +429,9 @@ def hybrid_difference_table(
                 continue  # no separate network-informed UKF: the hybrid's own row says it
             entry = controls.summary.contrasts[source]["mean"]
             cells = _diff_cells(entry, named=False)
-            lines.append(f"| {who} - {setting['control']} | " + " | ".join(cells) + " |")
+            lines.append(
+                f"| {who} - {setting['control']}{zero_phase} | " + " | ".join(cells) + " |"
+            )
     return "\n".join(lines)
 
 
