@@ -1,0 +1,82 @@
+"""The CPU-dispatch pin and the thread counts that make a run's bits the machine's no more."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from pipeline.reproducibility import PINNED_ENV, configure_threads, pin_cpu_dispatch, unpinned
+
+REPO = Path(__file__).resolve().parents[1]
+
+PROBE = """
+import json, sys
+import stages.common  # what every stage imports first
+import numba, numpy, torch
+from numpy._core._multiarray_umath import __cpu_features__ as npy
+params = stages.common.load_params(__import__('pathlib').Path(sys.argv[1]))
+print(json.dumps({
+    "numba_cpu": numba.config.CPU_NAME,
+    "numpy_x86_v4": npy.get("X86_V4", False),
+    "torch_capability": torch.backends.cpu.get_cpu_capability(),
+    "torch_threads": torch.get_num_threads(),
+    "numba_threads": numba.get_num_threads(),
+}))
+"""
+
+
+def _probe(tmp_path: Path, params: dict, **env: str) -> dict:
+    path = tmp_path / "params.yaml"
+    path.write_text(yaml.safe_dump(params))
+    clean = {k: v for k, v in os.environ.items() if k not in PINNED_ENV}
+    proc = subprocess.run(
+        [sys.executable, "-c", PROBE, str(path)],
+        cwd=REPO,
+        env={**clean, **env},
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+    )
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def test_a_stage_process_runs_the_pinned_code_paths_and_the_params_threads(tmp_path) -> None:
+    seen = _probe(tmp_path, {"threads": 1})
+    assert seen["numba_cpu"] == "generic"
+    assert seen["numpy_x86_v4"] is False  # AVX-512 loops off, also where the CPU has them
+    assert seen["torch_capability"] in ("AVX2", "DEFAULT")
+    assert seen["torch_threads"] == 1 and seen["numba_threads"] == 1
+
+
+def test_a_variable_the_user_set_is_left_alone(tmp_path) -> None:
+    seen = _probe(tmp_path, {"threads": 1}, NUMBA_CPU_NAME="host")
+    assert seen["numba_cpu"] == "host"
+    env = {"NUMBA_CPU_NAME": "host"}
+    pin_cpu_dispatch(env)
+    assert env["NUMBA_CPU_NAME"] == "host"
+    assert {k: env[k] for k in PINNED_ENV if k != "NUMBA_CPU_NAME"} == {
+        k: v for k, v in PINNED_ENV.items() if k != "NUMBA_CPU_NAME"
+    }
+    assert unpinned(env) == {"NUMBA_CPU_NAME": "host"}
+
+
+@pytest.mark.parametrize("bad", [0, -2, 1.5, True, None, "2"])
+def test_threads_must_be_a_positive_count(bad) -> None:
+    with pytest.raises(ValueError, match="positive integer"):
+        configure_threads(bad)
+
+
+def test_the_repository_params_fix_the_thread_count() -> None:
+    params = yaml.safe_load((REPO / "params.yaml").read_text())
+    assert isinstance(params["threads"], int) and params["threads"] >= 1
+    # no budget of the repository is bounded by wall-clock seconds
+    for name, kinds in params["search"]["budgets"].items():
+        for kind, budget in kinds.items():
+            assert budget["timeout_s"] is None and budget["final_max_s"] is None, (name, kind)
