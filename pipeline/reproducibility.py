@@ -28,8 +28,9 @@ from collections.abc import MutableMapping
 
 # variable -> value; each a dispatch level that x86-64-v3 (AVX2 + FMA) machines all have
 PINNED_ENV: dict[str, str] = {
-    # LLVM's generic x86-64: the same machine code on every CPU (the filters' kernels are
-    # scalar recursions, so wider vectors bought them nothing measurable)
+    # LLVM's generic x86-64: the same machine code on every CPU. The filters' kernels are
+    # scalar recursions: per step, generic 0.24 (EKF) / 0.39-0.41 (UKF) us against the host's
+    # 0.27 / 0.36-0.63 us, two interleaved runs of bench_filters each, within their noise
     "NUMBA_CPU_NAME": "generic",
     # numpy's runtime dispatch stops at X86_V3 (AVX2): names a CPU lacks are skipped
     "NPY_DISABLE_CPU_FEATURES": "X86_V4 AVX512_ICL AVX512_SPR",
