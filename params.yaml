@@ -1,10 +1,15 @@
 # Every tunable number of the pipeline, one section per stage. Defaults follow the paper
 # (Bertipaglia et al., reference/paper.md) unless a comment says otherwise.
 seed: 20221
-# torch's and numba's threads in every stage: a count, never the machine's cores, since another
+# torch's and numba's threads in every stage: counts, never the machine's cores, since another
 # count splits reductions differently and changes the last bits (pipeline/reproducibility.py);
-# a machine with fewer cores runs the same count, only slower
-threads: 2
+# a machine with fewer cores runs the same counts, only slower
+threads:
+  # one: beside any other process, two torch threads on two cores ran the paper LSTM's epoch
+  # in 30.2 s against 2.6 s with one (OpenMP's threads wait on each other; measured on this
+  # 2-core machine); the champion's seeds use both cores as processes (search.budgets seed_workers)
+  torch: 1
+  numba: 2            # the filters' batch kernel, whose results do not depend on it (tested)
 
 vehicle:              # paper section 2.3 (BMW 3 series); another car: docs/filters.md
   mass: 1970.0        # kg

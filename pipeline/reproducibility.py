@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import os
 import sys
-from collections.abc import MutableMapping
+from collections.abc import Mapping, MutableMapping
 
 # variable -> value; each a dispatch level that x86-64-v3 (AVX2 + FMA) machines all have
 PINNED_ENV: dict[str, str] = {
@@ -67,19 +67,23 @@ def unpinned(environ: MutableMapping[str, str] | None = None) -> dict[str, str]:
     }
 
 
-def configure_threads(threads: int) -> int:
-    """`threads` threads for torch and numba in this process (where they are imported: a
-    stage that does not use one does not pay for importing it); returns the count."""
-    if not isinstance(threads, int) or isinstance(threads, bool) or threads < 1:
-        raise ValueError(f"threads must be a positive integer, got {threads!r}")
+def configure_threads(threads: Mapping[str, int]) -> dict[str, int]:
+    """`threads["torch"]` torch threads and `threads["numba"]` numba threads in this process
+    (where each is imported: a stage that does not use one does not pay for importing it);
+    returns the counts."""
+    if not isinstance(threads, Mapping) or set(threads) != {"torch", "numba"}:
+        raise ValueError(f"threads must map torch and numba to counts, got {threads!r}")
+    for name, count in threads.items():
+        if not isinstance(count, int) or isinstance(count, bool) or count < 1:
+            raise ValueError(f"threads.{name} must be a positive integer, got {count!r}")
     if "torch" in sys.modules:
         import torch
 
-        torch.set_num_threads(threads)
+        torch.set_num_threads(threads["torch"])
     if "numba" in sys.modules:
         import numba
 
         # numba starts at most NUMBA_NUM_THREADS workers; the filters' results do not
         # depend on the count (tests/test_filters.py), only their speed does
-        numba.set_num_threads(min(threads, int(numba.config.NUMBA_NUM_THREADS)))
-    return threads
+        numba.set_num_threads(min(threads["numba"], int(numba.config.NUMBA_NUM_THREADS)))
+    return dict(threads)

@@ -48,7 +48,7 @@ def _probe(tmp_path: Path, params: dict, **env: str) -> dict:
 
 
 def test_a_stage_process_runs_the_pinned_code_paths_and_the_params_threads(tmp_path) -> None:
-    seen = _probe(tmp_path, {"threads": 1})
+    seen = _probe(tmp_path, {"threads": {"torch": 1, "numba": 1}})
     assert seen["numba_cpu"] == "generic"
     assert seen["numpy_x86_v4"] is False  # AVX-512 loops off, also where the CPU has them
     assert seen["torch_capability"] in ("AVX2", "DEFAULT")
@@ -56,7 +56,7 @@ def test_a_stage_process_runs_the_pinned_code_paths_and_the_params_threads(tmp_p
 
 
 def test_a_variable_the_user_set_is_left_alone(tmp_path) -> None:
-    seen = _probe(tmp_path, {"threads": 1}, NUMBA_CPU_NAME="host")
+    seen = _probe(tmp_path, {"threads": {"torch": 1, "numba": 1}}, NUMBA_CPU_NAME="host")
     assert seen["numba_cpu"] == "host"
     env = {"NUMBA_CPU_NAME": "host"}
     pin_cpu_dispatch(env)
@@ -68,14 +68,16 @@ def test_a_variable_the_user_set_is_left_alone(tmp_path) -> None:
 
 
 @pytest.mark.parametrize("bad", [0, -2, 1.5, True, None, "2"])
-def test_threads_must_be_a_positive_count(bad) -> None:
+def test_threads_must_be_positive_counts(bad) -> None:
     with pytest.raises(ValueError, match="positive integer"):
+        configure_threads({"torch": 1, "numba": bad})
+    with pytest.raises(ValueError, match="map torch and numba"):
         configure_threads(bad)
 
 
 def test_the_repository_params_fix_the_thread_count() -> None:
     params = yaml.safe_load((REPO / "params.yaml").read_text())
-    assert isinstance(params["threads"], int) and params["threads"] >= 1
+    assert all(isinstance(n, int) and n >= 1 for n in params["threads"].values())
     # no budget of the repository is bounded by wall-clock seconds
     for name, kinds in params["search"]["budgets"].items():
         for kind, budget in kinds.items():

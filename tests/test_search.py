@@ -438,7 +438,7 @@ def _dataset(root: Path, tyre_forces: bool) -> None:
     (root / "data" / "split.json").write_text(json.dumps(split))
     params = {
         "seed": 1,
-        "threads": 1,
+        "threads": {"torch": 1, "numba": 1},
         "filter": {"mode": "zero_phase", "cutoff_hz": 5.0, "numtaps": 51, "window": "hamming"},
         "search": small_search(),
     }
