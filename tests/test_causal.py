@@ -124,8 +124,9 @@ def test_the_protocol_table_states_a_known_cost_and_a_known_equivalence() -> Non
     zero_phase = _table(["ffnn", "rnn"], {})
     # the causal FFNN 20 % worse on every manoeuvre, the causal RNN the same as its zero-phase
     causal_table = _table(["ffnn", "rnn"], {"ffnn": 1.2})
+    # the 8 changes are Holm-adjusted together: the smallest p, 2 / (B + 1), below 0.05 / 8
     summary = protocol.protocol_summary(
-        zero_phase, causal_table, ["ffnn", "rnn"], 200, 0.95, 0, 0.8
+        zero_phase, causal_table, ["ffnn", "rnn"], 2000, 0.95, 0, 0.8
     )
     rows = {
         (r["estimator"], r["kpi"]): r for r in protocol.protocol_rows(summary, ["ffnn", "rnn"], 5.0)
@@ -141,6 +142,15 @@ def test_the_protocol_table_states_a_known_cost_and_a_known_equivalence() -> Non
     # below evaluate.min_test_manoeuvres no change is decided, as no claim of the paper is
     few = protocol.protocol_rows(summary, ["ffnn", "rnn"], 5.0, min_manoeuvres=13)
     assert {r["verdict"] for r in few} == {"too few test manoeuvres"}
+    # with too few resamples for Holm's first step the costs stay undecided, the unadjusted
+    # verdict beside them
+    coarse = protocol.protocol_summary(zero_phase, causal_table, ["ffnn", "rnn"], 200, 0.95, 0, 0.8)
+    row = protocol.protocol_rows(coarse, ["ffnn", "rnn"], 5.0)[0]
+    assert row["unadjusted"] == "holds" and row["p_holm"] > 0.05
+    assert row["verdict"] == "not decided (leans causal worse)"
+    assert "not decided (leans causal worse) (unadjusted: holds)" in protocol.protocol_markdown(
+        [row], 0.25, 12, []
+    )
     findings = protocol.protocol_findings(payload)
     assert "decided: ffnn." in findings and "(+20.0 % [+20.0, +20.0]: holds)" in findings
     assert "**rnn**" in findings and "equivalent" in findings

@@ -265,7 +265,9 @@ def test_the_smoothing_control_sits_beside_the_hybrid_with_a_verdict():
         scored.predictions,
         stripped,
         ay_threshold=4.0,
-        n_resamples=200,
+        # findings.md adjusts the controls' 8 decisions (Holm): the smallest p, 2 / (B + 1),
+        # must lie below 0.05 / 8
+        n_resamples=2000,
         confidence=0.95,
         seed=0,
         min_manoeuvres=10,

@@ -20,6 +20,10 @@ SCALE = {
 }
 
 
+# enough resamples for a Holm-adjusted verdict over the report's decisions (params.yaml's)
+HOLM_RESAMPLES = 10000
+
+
 class ScaledErrorEstimator:
     """Test double: error = scale * a fixed per-manoeuvre error pattern (deg)."""
 
@@ -70,7 +74,9 @@ def evaluated():
     ]
     estimators = {n: ScaledErrorEstimator(n, s) for n, s in SCALE.items()}
     result = evaluate.run_estimators(estimators, manoeuvres, progress=False)
-    summary = kpi.summarise(result.per_manoeuvre, n_resamples=200, seed=0)
+    # findings.md's headline verdicts are Holm-adjusted over ~50 decisions: the smallest
+    # bootstrap p, 2 / (B + 1), must be below 0.05 / 50
+    summary = kpi.summarise(result.per_manoeuvre, n_resamples=HOLM_RESAMPLES, seed=0)
     return manoeuvres, result, summary
 
 
@@ -242,7 +248,7 @@ def test_table3_sets_each_hybrid_against_the_best_others_and_the_interval_table(
     estimators["hybrid"] = WithStd("hybrid", 0.3, std_deg=1.0)
     estimators["hybrid_tyre"] = WithStd("hybrid_tyre", 0.6, std_deg=0.01)
     result = evaluate.run_estimators(estimators, manoeuvres, progress=False)
-    summary = kpi.summarise(result.per_manoeuvre, n_resamples=200, seed=0)
+    summary = kpi.summarise(result.per_manoeuvre, n_resamples=HOLM_RESAMPLES, seed=0)
     uncertainty = kpi.summarise_uncertainty(result.per_manoeuvre, n_resamples=200, seed=0)
     text = tables.kpi_tables_markdown(summary, {}, None, uncertainty)
     table3 = text.split("## Table 3")[1].split("## Uncertainty")[0]

@@ -2,8 +2,10 @@
 
 Each `Claim` names a contrast (or an interaction) of pipeline.kpi's summary, the KPIs it is
 about and the direction the paper found; `check_claims` gives every claim per-KPI numbers, the
-paper's own figure and a verdict from the paired bootstrap interval. Data only: the findings
-report (pipeline.reporting.findings) writes them as markdown.
+paper's own figure, a verdict from the paired bootstrap interval with its p-value, and the
+verdicts on each retrained seed; `family_wise` adjusts the verdicts of one report's claims
+together (Holm). Data only: the findings report (pipeline.reporting.findings) writes them as
+markdown; docs/evaluation.md says how to read them.
 """
 
 from __future__ import annotations
@@ -12,7 +14,10 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
-from pipeline.kpi import KPIS, KpiSummary
+import numpy as np
+
+from pipeline.estimators import catalogue
+from pipeline.kpi import KPIS, KpiSummary, bootstrap_p_values
 from pipeline.reporting.paper import paper_pct
 
 
@@ -144,6 +149,19 @@ VERDICTS = (HOLDS, REVERSED, EQUIVALENT, NOT_DECIDED, TOO_FEW)
 
 
 PAPER_LEANS = ("the paper's direction", "against the paper")
+DECIDED = (HOLDS, REVERSED, EQUIVALENT)
+
+
+def _lean(
+    direction: str, value: float, margin_pct: float, leans: tuple[str, str] = PAPER_LEANS
+) -> str:
+    """The "not decided" of a claim in `direction` whose point estimate is `value`: where it
+    leans (a "close" claim: whether it lies within the margin)."""
+    if direction == "close":
+        lean = "within" if abs(value) <= margin_pct else "outside"
+        return f"{NOT_DECIDED} (point estimate {lean} +-{margin_pct:g} %)"
+    sign = -1.0 if direction == "worse" else 1.0
+    return f"{NOT_DECIDED} (leans {leans[0] if sign * value > 0 else leans[1]})"
 
 
 def verdict(
@@ -169,22 +187,50 @@ def verdict(
             return HOLDS
         if lo > margin_pct or hi < -margin_pct:
             return REVERSED
-        lean = "within" if abs(value) <= margin_pct else "outside"
-        return f"{NOT_DECIDED} (point estimate {lean} +-{margin_pct:g} %)"
+        return _lean(claim.direction, value, margin_pct, leans)
     if within:
         return EQUIVALENT
     # on improvement_pct (contrasts) or its difference (interactions): > 0 is "candidate better"
     sign = -1.0 if claim.direction == "worse" else 1.0
-    value, lo, hi = sign * value, *sorted((sign * lo, sign * hi))
+    lo, hi = sorted((sign * lo, sign * hi))
     if lo > 0:
         return HOLDS
     if hi < 0:
         return REVERSED
-    return f"{NOT_DECIDED} (leans {leans[0] if value > 0 else leans[1]})"
+    return _lean(claim.direction, value, margin_pct, leans)
+
+
+def decision_p(direction: str, word: str, p_values: Mapping[str, float]) -> float:
+    """The p-value of the conclusion a verdict draws (kpi.bootstrap_p_values, the duals of its
+    interval): no difference rejected for holds / reversed of a directional claim, the
+    equivalence test for "equivalent" and a "close" claim's holds, the test of lying beyond
+    the margin for a "close" claim reversed. A claim not decided takes the smaller p of the
+    conclusions open to it: it stays undecided whatever the adjustment, but counts in the
+    family and its place in Holm's order."""
+    if direction == "close":
+        by_word = {HOLDS: "within", REVERSED: "outside"}
+    else:
+        by_word = {HOLDS: "zero", REVERSED: "zero", EQUIVALENT: "within"}
+    word = _word(word)
+    if word in by_word:
+        return float(p_values[by_word[word]])
+    if word == NOT_DECIDED:
+        return float(min(p_values[k] for k in set(by_word.values())))
+    return float("nan")
 
 
 def _word(v: str) -> str:
     return NOT_DECIDED if v.startswith(NOT_DECIDED) else v
+
+
+MIXED = "mixed"
+
+
+def verdict_word(v: str) -> str:
+    """The word of a KPI's verdict or a claim's overall one: one of VERDICTS, or MIXED for a
+    claim whose KPIs have different words ("holds on rmse; not decided on me")."""
+    v = _word(v)
+    return MIXED if v not in VERDICTS and " on " in v else v
 
 
 def _overall(verdicts: Sequence[str], kpis: Sequence[str] = ()) -> str:
@@ -213,6 +259,21 @@ def _not_run(claim: Claim, skipped: Mapping[str, str]) -> dict[str, object]:
     }
 
 
+def _groups(summary: KpiSummary, claim: Claim) -> tuple[str, ...]:
+    """Every estimator the claim's contrast (both contrasts of an interaction) compares."""
+    if claim.interaction:
+        entry = summary.interactions[claim.source]
+        sources = [summary.contrasts[entry["first"]], summary.contrasts[entry["second"]]]
+    else:
+        sources = [summary.contrasts[claim.source]]
+    names = [n for c in sources for n in (*c["candidate_group"], *c["baseline_group"])]
+    return tuple(dict.fromkeys(names))
+
+
+def _replicates(summary: KpiSummary, source: str, aggregate: str, kpi: str) -> np.ndarray:
+    return summary.replicates.get((source, aggregate, kpi), np.array([]))
+
+
 def check_claims(
     summary: KpiSummary,
     aggregate: str = "mean",
@@ -220,20 +281,36 @@ def check_claims(
     min_manoeuvres: int = 0,
     skipped: Mapping[str, str] | None = None,
     margin_pct: float = CLOSE_PCT,
+    per_seed: Sequence[KpiSummary] = (),
 ) -> list[dict[str, object]]:
-    """Each claim with per-KPI numbers, the paper's own figure, and a verdict. Below
-    `min_manoeuvres` test manoeuvres the bootstrap interval means little: the numbers stay,
-    the verdict is TOO_FEW. `margin_pct` is the equivalence margin (evaluate.equivalence_pct)."""
+    """Each claim with per-KPI numbers, the paper's own figure, a verdict and its p-value
+    (`decision_p`). Below `min_manoeuvres` test manoeuvres the bootstrap interval means
+    little: the numbers stay, the verdict is TOO_FEW. `margin_pct` is the equivalence margin
+    (evaluate.equivalence_pct).
+
+    `per_seed`: the same test set with every retrained network at its s-th seed (manoeuvre-only
+    bootstraps, pipeline.kpi.at_seed), s = 0, 1, ...; a claim that compares an estimator with
+    seeds (summary.seeds) then has each KPI's verdict on every seed (`seed_verdicts`) and the
+    claim's on every seed (`seed_overall`). These are unadjusted verdicts: how often the
+    claim holds seed by seed, beside the headline of the two-level interval."""
     too_few = len(summary.manoeuvres) < min_manoeuvres
+    seeded_results = (
+        [check_claims(s, aggregate, claims, min_manoeuvres, skipped, margin_pct) for s in per_seed]
+        if summary.seeds
+        else []
+    )
     out = []
-    for claim in claims:
+    for i, claim in enumerate(claims):
         table = summary.interactions if claim.interaction else summary.contrasts
         if claim.source not in table:
             out.append(_not_run(claim, skipped or {}))
             continue
         entry = table[claim.source]
+        estimators = _groups(summary, claim)
+        seeded = [n for n in estimators if n in summary.seeds]
+        on_seeds = [r[i] for r in seeded_results] if seeded else []
         rows = []
-        for kpi in claim.kpis:
+        for j, kpi in enumerate(claim.kpis):
             if claim.interaction:
                 interval = entry[aggregate][kpi]
                 first = summary.contrasts[entry["first"]][aggregate][kpi]
@@ -254,25 +331,140 @@ def check_claims(
                     "baseline_value": numbers["baseline_value"],
                     "diff": numbers["diff"],
                 }
-            rows.append(
+            word = TOO_FEW if too_few else verdict(claim, interval, margin_pct)
+            p_values = bootstrap_p_values(
+                _replicates(summary, claim.source, aggregate, kpi), margin_pct
+            )
+            row = {
+                "kpi": kpi,
+                "pct": interval,
+                "paper_pct": paper,
+                "verdict": word,
+                "p": float("nan") if too_few else decision_p(claim.direction, word, p_values),
+                **detail,
+            }
+            if on_seeds:
+                row["seed_verdicts"] = [r["kpis"][j]["verdict"] for r in on_seeds]
+            rows.append(row)
+        result: dict[str, object] = {
+            "claim": claim.text,
+            "source": claim.source,
+            "direction": claim.direction,
+            "estimators": list(estimators),
+            "kpis": rows,
+            "overall": _overall([r["verdict"] for r in rows], claim.kpis),
+        }
+        if seeded:
+            result["seeds"] = {n: int(summary.seeds[n]) for n in seeded}
+        if on_seeds:
+            result["seed_overall"] = [r["overall"] for r in on_seeds]
+        out.append(result)
+    return out
+
+
+def holm(p_values: Sequence[float]) -> list[float]:
+    """Holm's (1979) step-down adjusted p-values, in the order given: the i-th smallest p
+    times (m - i + 1), made non-decreasing along that order and capped at 1; a hypothesis is
+    rejected at family-wise level alpha when its adjusted p is <= alpha. NaN (a decision that
+    was not made) stays NaN and does not count in m."""
+    p = np.asarray(p_values, dtype=float)
+    out = np.full(p.shape, np.nan)
+    tested = np.flatnonzero(np.isfinite(p))
+    m = tested.size
+    order = tested[np.argsort(p[tested], kind="stable")]
+    running = 0.0
+    for rank, index in enumerate(order):
+        running = max(running, min(1.0, (m - rank) * p[index]))
+        out[index] = running
+    return [float(v) for v in out]
+
+
+def is_decided(word: str) -> bool:
+    return _word(word) in DECIDED
+
+
+def adjusted_verdict(
+    direction: str,
+    word: str,
+    value: float,
+    p_holm: float,
+    alpha: float,
+    margin_pct: float = CLOSE_PCT,
+    leans: tuple[str, str] = PAPER_LEANS,
+) -> str:
+    """A KPI-level verdict after the family-wise adjustment: the unadjusted `word` where it
+    decided and its Holm p is <= alpha (or where it decided nothing), else "not decided" with
+    the point estimate's lean in the words of `leans`."""
+    if is_decided(word) and not p_holm <= alpha:
+        return _lean(direction, value, margin_pct, leans)
+    return word
+
+
+def family_wise(
+    groups: Sequence[Sequence[Mapping[str, object]]],
+    alpha: float,
+    margin_pct: float = CLOSE_PCT,
+    leans: Sequence[tuple[str, str]] | None = None,
+) -> tuple[list[list[dict[str, object]]], int]:
+    """The claims of one report (groups of check_claims results: the paper's, the hybrids',
+    the smoothing controls') adjusted together: Holm over every KPI-level decision with a
+    p-value (m of them), at family-wise level `alpha` (1 - evaluate.confidence).
+
+    Each KPI row's `verdict` becomes the adjusted one (its unadjusted verdict when it was
+    decided and its Holm p is <= alpha, else "not decided" with the point estimate's lean in
+    the group's `leans` words) and keeps the unadjusted one as `unadjusted`, with `p_holm`;
+    `overall` becomes the adjusted claim verdict, `unadjusted_overall` the other. Returns the
+    groups and m."""
+    leans = list(leans) if leans is not None else [PAPER_LEANS] * len(groups)
+    flat = [row for group in groups for r in group for row in r.get("kpis", [])]
+    adjusted_p = holm([row["p"] for row in flat])
+    by_row = {id(row): p for row, p in zip(flat, adjusted_p, strict=True)}
+    m = sum(1 for p in adjusted_p if math.isfinite(p))
+    out = []
+    for group, words in zip(groups, leans, strict=True):
+        new_group = []
+        for result in group:
+            if "kpis" not in result:
+                new_group.append(dict(result))
+                continue
+            rows = []
+            for row in result["kpis"]:
+                p_holm = by_row[id(row)]
+                word = adjusted_verdict(
+                    str(result["direction"]),
+                    str(row["verdict"]),
+                    row["pct"]["value"],
+                    p_holm,
+                    alpha,
+                    margin_pct,
+                    words,
+                )
+                rows.append(
+                    {**row, "verdict": word, "unadjusted": row["verdict"], "p_holm": p_holm}
+                )
+            kpis = [r["kpi"] for r in rows]
+            new_group.append(
                 {
-                    "kpi": kpi,
-                    "pct": interval,
-                    "paper_pct": paper,
-                    "verdict": TOO_FEW if too_few else verdict(claim, interval, margin_pct),
-                    **detail,
+                    **result,
+                    "kpis": rows,
+                    "overall": _overall([r["verdict"] for r in rows], kpis),
+                    "unadjusted_overall": result["overall"],
                 }
             )
-        out.append(
-            {
-                "claim": claim.text,
-                "source": claim.source,
-                "direction": claim.direction,
-                "kpis": rows,
-                "overall": _overall([r["verdict"] for r in rows], claim.kpis),
-            }
-        )
-    return out
+        out.append(new_group)
+    return out, m
+
+
+def involves_networks(result: Mapping[str, object]) -> bool:
+    """Whether a claim compares an estimator other than a filter (a network, a hybrid or a
+    control built on a network): only then does the protocol of the input low-pass matter,
+    the filters read the cleaned log under both."""
+    return not all(is_filter(n) for n in result.get("estimators", ()))
+
+
+def is_filter(name: str) -> bool:
+    """A model-based estimator of the catalogue (a control's name is not one)."""
+    return name in catalogue.CATALOGUE and catalogue.entry(name).family == catalogue.MODEL_BASED
 
 
 def _paper_interaction(summary: KpiSummary, first: str, second: str, kpi: str) -> float | None:

@@ -8,11 +8,12 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+import numpy as np
 import pandas as pd
 
 from pipeline import kpi
 from pipeline.kpi import KPIS, Contrast, KpiSummary
-from pipeline.reporting.claims import TOO_FEW, Claim, verdict
+from pipeline.reporting.claims import TOO_FEW, Claim, adjusted_verdict, decision_p, holm, verdict
 
 CAUSAL = "@causal"
 # the claim here is "the causal protocol costs accuracy": its direction is causal worse
@@ -59,17 +60,24 @@ def protocol_rows(
     """Per estimator and KPI: zero-phase and causal means (deg), the change in % of the
     zero-phase value with its interval, and the verdict on "the causal protocol costs
     accuracy" (holds: causal worse; reversed: causal better; equivalent within the margin;
-    below `min_manoeuvres` test manoeuvres, as for the paper's claims, none)."""
+    below `min_manoeuvres` test manoeuvres, as for the paper's claims, none).
+
+    The rows are one family: `verdict` is Holm-adjusted over them at 1 - the summary's
+    confidence (`p`, `p_holm`), `unadjusted` the verdict of the interval alone."""
     too_few = len(summary.manoeuvres) < min_manoeuvres
     out = []
     for name in names:
-        entry = summary.contrasts.get(f"{name}{CAUSAL} vs {name}")
+        source = f"{name}{CAUSAL} vs {name}"
+        entry = summary.contrasts.get(source)
         if entry is None:
             continue
         for k in KPIS:
             pct = entry["mean"][k]["improvement_pct"]
             # improvement_pct > 0: causal better; the claim "causal is worse" wants < 0
             claim = Claim(f"{name}: causal costs accuracy", "", (k,), "worse")
+            word = TOO_FEW if too_few else verdict(claim, pct, margin_pct, LEANS)
+            reps = summary.replicates.get((source, "mean", k), np.array([]))
+            p_values = kpi.bootstrap_p_values(reps, margin_pct)
             out.append(
                 {
                     "estimator": name,
@@ -79,10 +87,27 @@ def protocol_rows(
                     "change_pct": -pct["value"],
                     "change_pct_lo": -pct["hi"],
                     "change_pct_hi": -pct["lo"],
-                    "verdict": TOO_FEW if too_few else verdict(claim, pct, margin_pct, LEANS),
+                    "unadjusted": word,
+                    "p": float("nan") if too_few else decision_p("worse", word, p_values),
                 }
             )
+    alpha = 1.0 - summary.confidence
+    for row, p_holm in zip(out, holm([r["p"] for r in out]), strict=True):
+        row["p_holm"] = p_holm
+        # the improvement's sign, as verdict() reads it: causal better is positive
+        row["verdict"] = adjusted_verdict(
+            "worse", row["unadjusted"], -row["change_pct"], p_holm, alpha, margin_pct, LEANS
+        )
     return out
+
+
+def _verdict_cell(row: Mapping[str, Any]) -> str:
+    """The adjusted verdict, the unadjusted one beside it where it differs (protocol.json
+    written before the adjustment has only the one)."""
+    unadjusted = row.get("unadjusted", row["verdict"])
+    if unadjusted == row["verdict"]:
+        return str(row["verdict"])
+    return f"{row['verdict']} (unadjusted: {unadjusted})"
 
 
 def protocol_markdown(
@@ -101,7 +126,9 @@ def protocol_markdown(
         f"{', '.join(filters) or 'the filters'} read the cleaned log under both protocols "
         "and are the same estimators. Change = (causal - zero-phase) / zero-phase, mean over "
         "manoeuvres, 95 % paired bootstrap interval; verdict on 'the causal protocol costs "
-        "accuracy' (holds: worse; reversed: better; equivalent: within the margin).",
+        "accuracy' (holds: worse; reversed: better; equivalent: within the margin), "
+        "family-wise adjusted over the rows of this table (Holm), the unadjusted verdict in "
+        "brackets where it differs.",
         "",
         "| Estimator | KPI | zero-phase [deg] | causal [deg] | change [%] | verdict |",
         "|---|---|---|---|---|---|",
@@ -110,7 +137,7 @@ def protocol_markdown(
         lines.append(
             f"| {r['estimator']} | {r['kpi']} | {r['zero_phase_deg']:.3f} | {r['causal_deg']:.3f} "
             f"| {r['change_pct']:+.1f} [{r['change_pct_lo']:+.1f}, {r['change_pct_hi']:+.1f}] "
-            f"| {r['verdict']} |"
+            f"| {_verdict_cell(r)} |"
         )
     return "\n".join(lines) + "\n"
 
@@ -152,8 +179,10 @@ def protocol_findings(payload: Mapping[str, Any]) -> str:
         f"{payload['group_delay_s'] * 1000:.0f} ms), scored on the same "
         f"{payload['n_manoeuvres']} test manoeuvres; the filters are the same under both "
         "protocols. Verdicts on 'the causal protocol costs accuracy' (holds: worse; reversed: "
-        "better; equivalent: within the margin). The paper's claims decided under the causal "
-        "protocol: reports/causal_eval/findings.md.",
+        "better; equivalent: within the margin), family-wise adjusted over the changes of all "
+        "rebuilt estimators and KPIs (Holm), the unadjusted verdict in brackets where it "
+        "differs; over manoeuvres, not the networks' seeds. The paper's claims decided under "
+        "the causal protocol: reports/causal_eval/findings.md.",
         "",
     ]
     for name in dict.fromkeys(r["estimator"] for r in rows):
@@ -165,7 +194,7 @@ def protocol_findings(payload: Mapping[str, Any]) -> str:
                 parts.append(
                     f"{k} {r['zero_phase_deg']:.3f} -> {r['causal_deg']:.3f} deg "
                     f"({r['change_pct']:+.1f} % [{r['change_pct_lo']:+.1f}, "
-                    f"{r['change_pct_hi']:+.1f}]: {r['verdict']})"
+                    f"{r['change_pct_hi']:+.1f}]: {_verdict_cell(r)})"
                 )
         lines.append(f"- **{name}**: " + "; ".join(parts))
     worse = sorted({r["estimator"] for r in rows if r["kpi"] == "rmse" and r["verdict"] == "holds"})
