@@ -232,7 +232,9 @@ causal:               # the deployable protocol (pipeline/tuning/causal.py, stag
 evaluate:
   estimators: [ekf, ekf_tyre, ukf, ukf_tyre, ffnn, ffnn_tyre, rnn, rnn_tyre, hybrid, hybrid_tyre]
   ay_nl: 4.0                  # m/s^2, the non-linear region (paper section 4.2)
-  bootstrap_resamples: 2000   # resamples over test manoeuvres
+  # resamples over test manoeuvres (and the networks' seeds): findings.md's Holm adjustment over
+  # ~80 decisions needs p <= 0.05 / 80 = 6e-4, and the smallest bootstrap p is 2 / (B + 1)
+  bootstrap_resamples: 10000
   confidence: 0.95
   hist_bin_deg: 0.25          # Fig. 6 and 8
   interval_confidence: 0.95   # the Gaussian interval whose coverage and width are reported

@@ -18,7 +18,7 @@ import pandas as pd
 from pipeline import evidence, kpi, robust, schema
 from pipeline.estimators import catalogue
 from pipeline.estimators.registry import Estimator, model_path
-from pipeline.reporting import claims, figures, findings, protocol, tables
+from pipeline.reporting import figures, findings, protocol, tables
 from pipeline.schema import DataError, Manoeuvre
 from pipeline.scoring import (  # re-exported: the evaluate stage's scoring
     PREDICTION_COLUMNS as PREDICTION_COLUMNS,
@@ -103,6 +103,12 @@ class EvaluationResult:
     budget: tuple[str, ...] = ()  # what the numbers rest on, for findings.md (budget_lines)
     # reports/seeds.json: each searched network's seeds on the test set (seed_test_kpis)
     seeds: dict[str, dict[str, Any]] = field(default_factory=dict)
+    # the same test set with every network at its s-th seed, s below the smallest number of
+    # seeds of any network (manoeuvre-only bootstraps): the claims' verdicts seed by seed
+    per_seed: tuple[kpi.KpiSummary, ...] = ()
+    # the protocol the claims are decided under (findings.PROTOCOLS): the paper's zero-phase
+    # input low-pass, or the deployable causal one (stages/evaluate_causal.py)
+    decided_under: str = findings.ZERO_PHASE
     # the KPIs against the simulator's noise-free beta; None where the data has none
     truth: evidence.TruthResult | None = None
     # the hybrids beside their fused candidate and the smoothing control of its network
@@ -137,13 +143,13 @@ class EvaluationResult:
             }
         return out
 
-    def claim_verdicts(
-        self, which: Sequence[claims.Claim] = claims.CLAIMS
-    ) -> list[dict[str, object]]:
-        """The paper's claims (or the hybrids', claims.HYBRID_CLAIMS) with their verdicts."""
-        return claims.check_claims(
+    def claim_verdicts(self) -> findings.ReportClaims:
+        """The paper's claims, the hybrids' and the smoothing controls' with their verdicts,
+        family-wise adjusted together (findings.report_claims)."""
+        return findings.report_claims(
             self.summary,
-            claims=which,
+            per_seed=self.per_seed,
+            controls=self.controls,
             min_manoeuvres=self.settings.min_test_manoeuvres,
             skipped=self.skipped,
             margin_pct=self.settings.equivalence_pct,
@@ -168,10 +174,12 @@ class EvaluationResult:
 
     def details(self, plot_files: Sequence[str]) -> dict[str, Any]:
         """reports/kpi_details.json, given where the figures were written."""
+        decided = self.claim_verdicts()
         return {
             **self.summary.as_dict(),
-            "findings": self.claim_verdicts(),
-            "hybrid_findings": self.claim_verdicts(claims.HYBRID_CLAIMS),
+            "findings": decided.paper,
+            "hybrid_findings": decided.hybrid,
+            "family_wise": decided.as_dict(),
             "uncertainty": self.uncertainty,
             "interval_confidence": self.settings.interval_confidence,
             "skipped": self.skipped,
@@ -231,6 +239,9 @@ class EvaluationResult:
             truth=self.truth,
             controls=self.controls,
             powered_controls=self.powered.controls if self.powered else None,
+            per_seed=self.per_seed,
+            powered_per_seed=self.powered.per_seed if self.powered else (),
+            protocol=self.decided_under,
         )
         if self.protocol is not None:
             text += "\n" + protocol.protocol_findings(self.protocol)
@@ -299,8 +310,9 @@ def evaluate_estimators(
     seed_kpis: bool = True,
 ) -> EvaluationResult:
     """The selected estimators that can run on these (test) manoeuvres, scored, summarised
-    with bootstrap intervals over manoeuvres (seeded), their claims decided and their figures
-    drawn. No trained estimator at all is bad input (DataError).
+    with bootstrap intervals over manoeuvres (seeded) and, for a network with a seeds/ folder
+    (`seed_kpis`), over its seeds too, their claims decided and their figures drawn. No
+    trained estimator at all is bad input (DataError).
 
     Where the manoeuvres carry the simulator's noise-free beta, it is taken off before any
     estimator runs and only scores their estimates afterwards (`truth`)."""
@@ -326,13 +338,39 @@ def evaluate_estimators(
         progress=progress,
         interval_confidence=settings.interval_confidence,
     )
-    log.info("bootstrap: %d resamples over manoeuvres", settings.bootstrap_resamples)
     bootstrap = {
         "n_resamples": settings.bootstrap_resamples,
         "confidence": settings.confidence,
         "seed": seed,
     }
-    summary = kpi.summarise(scored.per_manoeuvre, **bootstrap, power=settings.power)
+    # every seed of every searched network on these manoeuvres: the second level of the
+    # bootstrap and the claims' verdicts seed by seed
+    seeds, rows = {}, []
+    for name in estimators if seed_kpis else ():
+        folder = model_path(name, models_dir) / kpi.SEEDS_DIR
+        if folder.is_dir():
+            networks = load_seeds(folder)
+            own = score_seeds(name, networks, manoeuvres, settings.ay_nl)
+            seeds[name] = seed_test_kpis(
+                name, estimators[name], networks, manoeuvres, settings.ay_nl, own
+            )
+            rows.append(own)
+    seed_rows = pd.concat(rows, ignore_index=True) if rows else None
+    log.info(
+        "bootstrap: %d resamples over manoeuvres%s",
+        settings.bootstrap_resamples,
+        f" and the seeds of {', '.join(seeds)}" if seeds else "",
+    )
+    summary = kpi.summarise(
+        scored.per_manoeuvre, **bootstrap, power=settings.power, seeds=seed_rows
+    )
+    # seed s of every network at once, s up to the fewest seeds any network has, so that each
+    # per-seed test set is one complete set of shipped-like estimators
+    n_common = min(kpi.seed_counts(seed_rows).values(), default=0)
+    per_seed = tuple(
+        kpi.summarise(kpi.at_seed(scored.per_manoeuvre, seed_rows, s), **bootstrap)
+        for s in range(n_common)
+    )
     uncertainty = kpi.summarise_uncertainty(scored.per_manoeuvre, **bootstrap)
     n_nl = int((scored.per_manoeuvre.groupby("manoeuvre_id")["n_nl"].max() > 0).sum())
     plots = (
@@ -341,14 +379,8 @@ def evaluate_estimators(
         else figures.PlotSet()
     )
     metrics = summary.metrics()
-    seeds = {}
-    for name in estimators if seed_kpis else ():
-        folder = model_path(name, models_dir) / kpi.SEEDS_DIR
-        if folder.is_dir():
-            seeds[name] = seed_test_kpis(
-                name, estimators[name], load_seeds(folder), manoeuvres, settings.ay_nl
-            )
-            seeds[name]["shipped"] = metrics[name]
+    for name in seeds:
+        seeds[name]["shipped"] = metrics[name]
     truth_result = evidence.truth_kpis(
         scored.predictions, truth, metrics, settings.ay_nl, **bootstrap
     )
@@ -374,6 +406,7 @@ def evaluate_estimators(
         n_nl,
         plots,
         seeds=seeds,
+        per_seed=per_seed,
         truth=truth_result,
         controls=controls if hybrids else None,
     )
@@ -389,20 +422,40 @@ def load_seeds(folder: str | Path) -> dict[int, Estimator]:
     return {int(p.name): load_network(p) for p in paths}
 
 
+def score_seeds(
+    name: str,
+    seeds: Mapping[int, Estimator],
+    manoeuvres: Sequence[Manoeuvre],
+    ay_nl: float,
+) -> pd.DataFrame:
+    """Every seed of network `name` scored on the manoeuvres: per_manoeuvre.csv's rows with
+    estimator `name` and the seed's index in kpi.SEED_COLUMN (kpi.summarise's `seeds`)."""
+    scored = run_estimators(
+        {f"{name}@{k}": e for k, e in seeds.items()}, manoeuvres, ay_threshold=ay_nl, progress=False
+    )
+    table = scored.per_manoeuvre
+    index = {f"{name}@{k}": int(k) for k in seeds}
+    return table.assign(**{kpi.SEED_COLUMN: table["estimator"].map(index), "estimator": name})
+
+
 def seed_test_kpis(
     name: str,
     shipped: Estimator,
     seeds: Mapping[int, Estimator],
     manoeuvres: Sequence[Manoeuvre],
     ay_nl: float,
+    scored: pd.DataFrame | None = None,
 ) -> dict[str, Any]:
     """The test KPIs (deg, mean over manoeuvres as metrics.json) of every seed of network
     `name`, their median, range and spread, and which seed was shipped (the one trained with
-    the shipped network's seed): how much of a difference between two networks is seed noise."""
-    scored = run_estimators(
-        {f"{name}@{k}": e for k, e in seeds.items()}, manoeuvres, ay_threshold=ay_nl, progress=False
+    the shipped network's seed): how much of a difference between two networks is seed noise.
+    `scored`: the seeds' rows of `score_seeds` where they were already run."""
+    if scored is None:
+        scored = score_seeds(name, seeds, manoeuvres, ay_nl)
+    by_seed = scored.assign(
+        estimator=scored["estimator"] + "@" + scored[kpi.SEED_COLUMN].astype(str)
     )
-    means = kpi.summarise(scored.per_manoeuvre, [], [], n_resamples=1).metrics()
+    means = kpi.summarise(by_seed, [], [], n_resamples=1).metrics()
     per_seed = {str(k): means[f"{name}@{k}"] for k in seeds}
     trained_with = getattr(shipped, "spec", None)
     shipped_seed = None

@@ -58,7 +58,6 @@ def main(argv: list[str] | None = None) -> int:
             settings,
             seed_of(params),
             draw_plots=False,
-            seed_kpis=False,
         )
     result.budget = budget_lines(params, len(manoeuvres), len(powered_ids))
     if args.causal_protocol is not None and args.causal_protocol.exists():

@@ -20,6 +20,7 @@ from pathlib import Path
 from pipeline.estimators import catalogue
 from pipeline.evaluate import EvaluateSettings, evaluate_estimators
 from pipeline.io.canonical import read_dataset, read_split
+from pipeline.reporting import findings
 from pipeline.reporting.protocol import (
     protocol_markdown,
     protocol_payload,
@@ -61,9 +62,12 @@ def main(argv: list[str] | None = None) -> int:
         for kind in ("networks", "hybrids"):
             if (args.causal / kind).is_dir():
                 (merged / kind).symlink_to((args.causal / kind).resolve())
+        # the networks' seeds where the causal stages kept them (models/causal/networks/
+        # <name>/seeds/): the claims below are then decided over them as evaluate's are
         result = evaluate_estimators(
-            manoeuvres, merged, settings, seed_of(params), draw_plots=False, seed_kpis=False
+            manoeuvres, merged, settings, seed_of(params), draw_plots=False
         )
+    result.decided_under = findings.CAUSAL
     rebuilt = [n for n in result.estimators if catalogue.entry(n).family != catalogue.MODEL_BASED]
     filters = [n for n in result.estimators if n not in rebuilt]
     # the same estimators under the paper's protocol, on the same manoeuvres

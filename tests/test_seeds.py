@@ -52,3 +52,59 @@ def test_each_seed_is_scored_on_the_test_manoeuvres(tmp_path) -> None:
     table = seed_table({"ffnn": entry})
     assert f"{np.median(rmse):.3f} [{min(rmse):.3f}, {max(rmse):.3f}]" in table
     assert table.splitlines()[2].split(" | ")[1] == "2"  # two seeds
+
+
+def test_evaluate_resamples_the_seeds_and_decides_the_claims_seed_by_seed(tmp_path) -> None:
+    """evaluate_estimators with a searched network on disk: the bootstrap draws its seeds
+    (kpi.summarise's seeds), the point estimates stay the shipped network's, and each claim
+    comparing it has a verdict per seed."""
+    from pipeline.estimators.filters import FilterConfig, save_filter
+    from pipeline.estimators.registry import model_path
+    from pipeline.evaluate import EvaluateSettings, evaluate_estimators
+    from pipeline.settings import from_params
+
+    nets.configure_torch(1)
+    frames = training.toy_manoeuvres(7, 300, seed=5)
+    spec = training.fit_spec(nets.paper_spec("ffnn"), frames[:3])
+    samples = training.build_samples(frames[:3], spec)
+    folder = model_path("ffnn", tmp_path / "models")
+    for k in (0, 1, 2):
+        config = replace(training.PAPER_FFNN, max_epochs=1, epoch_samples=600, seed=k)
+        result = training.train_network(replace(spec), samples, samples, config, progress=False)
+        nets.save_network(result.network, folder / kpi.SEEDS_DIR / str(k))
+        if k == 2:  # the shipped one
+            nets.save_network(result.network, folder)
+    save_filter(FilterConfig(name="ekf"), model_path("ekf", tmp_path / "models"))
+    test = [Manoeuvre(f"t{i}", "slalom", True, f) for i, f in enumerate(frames[3:])]
+    values = {
+        "estimators": ["ekf", "ffnn"],
+        "ay_nl": 4.0,
+        "bootstrap_resamples": 200,
+        "confidence": 0.95,
+        "hist_bin_deg": 0.25,
+        "interval_confidence": 0.95,
+        "min_test_manoeuvres": 2,
+        "equivalence_pct": 5.0,
+        "power": 0.8,
+    }
+    settings = from_params(EvaluateSettings, values, "evaluate")
+    result = evaluate_estimators(test, tmp_path / "models", settings, 0, False, draw_plots=False)
+    assert result.summary.seeds == {"ffnn": 3}
+    assert result.summary.as_dict()["bootstrap"]["unit"] == "manoeuvre and seed"
+    # metrics.json: the shipped network's, which is seed 2
+    assert result.metrics()["ffnn"] == pytest.approx(result.seeds["ffnn"]["seeds"]["2"])
+    assert len(result.per_seed) == 3
+    for k, summary in enumerate(result.per_seed):
+        assert not summary.seeds
+        assert summary.metrics()["ffnn"] == pytest.approx(result.seeds["ffnn"]["seeds"][str(k)])
+        assert summary.metrics()["ekf"] == result.metrics()["ekf"]
+    decided = result.claim_verdicts()
+    dd = next(r for r in decided.paper if r["source"] == "data-driven vs model-based (IMU)")
+    assert dd["seeds"] == {"ffnn": 3} and len(dd["seed_overall"]) == 3
+    assert all(len(row["seed_verdicts"]) == 3 for row in dd["kpis"])
+    text = result.findings_markdown()
+    assert "Seeds (FFNN 3; resampled in the intervals): " in text
+    assert "the paper's protocol" in text
+    details = result.details([])
+    assert details["family_wise"]["method"] == "holm"
+    assert details["family_wise"]["m"] == len(details["family_wise"]["decisions"]) > 0
