@@ -224,8 +224,16 @@ def test_findings_lines_say_the_adjusted_verdict_the_seeds_and_the_protocol():
         "(FFNN 5; resampled in the intervals): holds on 1 of 5 seeds, not decided on 4. "
         f"Decided under {findings.PROTOCOLS[findings.CAUSAL]}."
     )
+    # on a KPI's line the unadjusted verdict only where it differs
     assert lines[4].endswith(
-        "(unadjusted: not decided (leans the paper's direction); holds on 1 of 5 seeds, "
-        "not decided on 4)"
+        ": not decided (leans the paper's direction) (holds on 1 of 5 seeds, not decided on 4)"
     )
     assert "; p " in lines[4] and ", Holm p " in lines[4]
+    # the shipped seed alone (its smallest p 2 / 2001), adjusted with 99 other decisions
+    only = kpi.summarise(table, [CONTRAST[0]], [], n_resamples=2000, seed=3)
+    decided = claims.check_claims(only, claims=[claim])
+    ballast = [_result("better", [(0.0, 0.9, "not decided (leans against the paper)")])] * 99
+    (results, _), m = claims.family_wise([decided, ballast], 0.05)
+    assert m == 100
+    text = findings._claim_lines(1, results[0], m)[4]
+    assert text.endswith(": not decided (leans the paper's direction) (unadjusted: holds)")

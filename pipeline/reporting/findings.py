@@ -176,7 +176,7 @@ def _claim_lines(
         kpi_label = KPI_LABELS[row["kpi"]]
         tail = _fmt_p(row) + f": {row['verdict']}"
         extra = []
-        if "unadjusted" in row:
+        if "unadjusted" in row and row["unadjusted"] != row["verdict"]:
             extra.append(f"unadjusted: {row['unadjusted']}")
         if "seed_verdicts" in row:
             extra.append(seed_count_text(row["seed_verdicts"], len(row["seed_verdicts"])))
@@ -319,7 +319,8 @@ def findings_markdown(
         f"(evaluate.min_test_manoeuvres). The headline verdict (bold) is family-wise adjusted: "
         f"Holm over all m = {decided.m} KPI-level decisions of this report (the numbered "
         f"claims), at {100 - conf} % family-wise error, each decision with the bootstrap "
-        f"p-value of its conclusion; the unadjusted verdict is beside it, named so. 'Seeds' "
+        f"p-value of its conclusion; the unadjusted verdict is beside it, named so (on a KPI's "
+        f"line where it differs). 'Seeds' "
         f"counts the verdicts (unadjusted, over manoeuvres) with every network at its first, "
         f"second, ... seed. docs/evaluation.md says how to read all this. "
         f"'Detectable' is the smallest true improvement this "
