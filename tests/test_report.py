@@ -20,6 +20,10 @@ SCALE = {
 }
 
 
+# enough resamples for a Holm-adjusted verdict over the report's decisions (params.yaml's)
+HOLM_RESAMPLES = 10000
+
+
 class ScaledErrorEstimator:
     """Test double: error = scale * a fixed per-manoeuvre error pattern (deg)."""
 
@@ -70,7 +74,9 @@ def evaluated():
     ]
     estimators = {n: ScaledErrorEstimator(n, s) for n, s in SCALE.items()}
     result = evaluate.run_estimators(estimators, manoeuvres, progress=False)
-    summary = kpi.summarise(result.per_manoeuvre, n_resamples=200, seed=0)
+    # findings.md's headline verdicts are Holm-adjusted over ~50 decisions: the smallest
+    # bootstrap p, 2 / (B + 1), must be below 0.05 / 50
+    summary = kpi.summarise(result.per_manoeuvre, n_resamples=HOLM_RESAMPLES, seed=0)
     return manoeuvres, result, summary
 
 
@@ -242,7 +248,7 @@ def test_table3_sets_each_hybrid_against_the_best_others_and_the_interval_table(
     estimators["hybrid"] = WithStd("hybrid", 0.3, std_deg=1.0)
     estimators["hybrid_tyre"] = WithStd("hybrid_tyre", 0.6, std_deg=0.01)
     result = evaluate.run_estimators(estimators, manoeuvres, progress=False)
-    summary = kpi.summarise(result.per_manoeuvre, n_resamples=200, seed=0)
+    summary = kpi.summarise(result.per_manoeuvre, n_resamples=HOLM_RESAMPLES, seed=0)
     uncertainty = kpi.summarise_uncertainty(result.per_manoeuvre, n_resamples=200, seed=0)
     text = tables.kpi_tables_markdown(summary, {}, None, uncertainty)
     table3 = text.split("## Table 3")[1].split("## Uncertainty")[0]
@@ -387,9 +393,13 @@ def test_tables_2_and_3_carry_each_network_and_hybrid_under_both_protocols(two_p
     assert _cells(table3, "Hybrid Tyre - best other, zero-phase")[0].endswith("vs FFNN Tyre")
     # the paired change right after Table 3, one row per rebuilt estimator; no closing section
     change = _section(text, "## The deployable protocol's cost", "## Pooled")
-    assert _cells(change, "FFNN")[0] == "+10.0 [+10.0, +10.0] holds"
-    assert _cells(change, "RNN")[1] == "-10.0 [-10.0, -10.0] reversed"
-    assert _cells(change, "Hybrid")[3] == "+20.0 [+20.0, +20.0] holds"
+    # the verdicts Holm-adjusted over the rows, the interval's own beside them where it differs
+    # (the planted table's few resamples cannot reach Holm's first step)
+    assert _cells(change, "FFNN")[0].startswith("+10.0 [+10.0, +10.0] ")
+    assert _cells(change, "FFNN")[0].endswith("(unadjusted: holds)")
+    assert _cells(change, "RNN")[1].startswith("-10.0 [-10.0, -10.0] ")
+    assert _cells(change, "RNN")[1].endswith("(unadjusted: reversed)")
+    assert _cells(change, "Hybrid")[3].endswith("(unadjusted: holds)")
     assert "input filtering" not in text and text.count("## The deployable protocol") == 1
     # the pooled networks' table too
     pooled = text.split("## Pooled")[1]
@@ -443,7 +453,7 @@ def test_the_causal_runs_own_tables_say_their_protocol(two_protocols):
     assert "hold under both protocols" in _section(text, "## Table 1", "## Table 2")
     change = _section(text, "## The deployable protocol's cost", "## Pooled")
     assert "the zero-phase ones in reports/kpi_tables.md" in change
-    assert _cells(change, "FFNN")[0] == "+10.0 [+10.0, +10.0] holds"
+    assert _cells(change, "FFNN")[0].startswith("+10.0 [+10.0, +10.0] ")
 
 
 def test_evaluate_puts_protocol_json_into_its_tables(two_protocols):
