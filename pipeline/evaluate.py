@@ -6,6 +6,7 @@ claims and draw the figures, as one ``EvaluationResult`` that says its own repor
 
 from __future__ import annotations
 
+import json
 import logging
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -276,7 +277,35 @@ class EvaluationResult:
         }
 
 
-def budget_lines(params: Mapping[str, Any], n_test: int, n_powered: int) -> tuple[str, ...]:
+def wall_clock_caps(models_dir: str | Path, names: Sequence[str]) -> dict[str, list[str]]:
+    """Per network or hybrid of `names` under `models_dir` (both protocols' folders), the
+    wall-clock safety caps that stopped its search or its seeds, as the specs of its networks
+    record them (pipeline.tuning.search.WALL_CLOCK_CAPPED); only those where one fired."""
+    out: dict[str, list[str]] = {}
+    root = Path(models_dir)
+    for name in names:
+        for suffix, base in (("", root), (" (causal)", root / "causal")):
+            for folder in (base / "networks" / name, base / "hybrids" / name):
+                caps = [
+                    cap
+                    for spec in sorted(folder.rglob("spec.json"))
+                    if folder.is_dir()
+                    for cap in json.loads(spec.read_text())
+                    .get("training", {})
+                    .get("wall_clock_capped")
+                    or []
+                ]
+                if caps:
+                    out[f"{name}{suffix}"] = sorted(set(caps))
+    return out
+
+
+def budget_lines(
+    params: Mapping[str, Any],
+    n_test: int,
+    n_powered: int,
+    capped: Mapping[str, Sequence[str]] | None = None,
+) -> tuple[str, ...]:
     """findings.md's statement of what its numbers rest on: the data source, the search
     budget and seeds, the test set sizes (params: the whole params.yaml)."""
     data = params.get("data") or {}
@@ -307,6 +336,14 @@ def budget_lines(params: Mapping[str, Any], n_test: int, n_powered: int) -> tupl
         f"seed: {params.get('seed')}",
         f"test set: {n_test} manoeuvres"
         + (f"; powered test campaign: {n_powered} manoeuvres" if n_powered else ""),
+        "reproducibility: "
+        + (
+            "NOT reproducible on another machine, a wall-clock cap ended "
+            + "; ".join(f"{name}: {', '.join(caps)}" for name, caps in sorted(capped.items()))
+            if capped
+            else "every budget ran on its counts alone (no wall-clock cap fired), so the same "
+            "commit and params give these numbers on any x86-64-v3 machine (README)"
+        ),
     ]
     return tuple(lines)
 

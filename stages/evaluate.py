@@ -17,7 +17,12 @@ import json
 import time
 from pathlib import Path
 
-from pipeline.evaluate import EvaluateSettings, budget_lines, evaluate_estimators
+from pipeline.evaluate import (
+    EvaluateSettings,
+    budget_lines,
+    evaluate_estimators,
+    wall_clock_caps,
+)
 from pipeline.io.canonical import read_dataset, read_powered_test, read_split
 from pipeline.reporting.write import write_reports
 from pipeline.settings import from_params
@@ -59,7 +64,8 @@ def main(argv: list[str] | None = None) -> int:
             seed_of(params),
             draw_plots=False,
         )
-    result.budget = budget_lines(params, len(manoeuvres), len(powered_ids))
+    capped = wall_clock_caps(args.models, result.estimators)
+    result.budget = budget_lines(params, len(manoeuvres), len(powered_ids), capped)
     if args.causal_protocol is not None and args.causal_protocol.exists():
         result.protocol = json.loads(args.causal_protocol.read_text())
     write_reports(result, args.reports)

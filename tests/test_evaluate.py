@@ -360,7 +360,8 @@ def test_findings_state_what_the_numbers_rest_on():
     lines = evaluate.budget_lines(params, 23, 115)
     assert lines[0].startswith("data: simulated campaign(s) proving_ground")
     assert "'default'" in lines[1] and "seed: 5" in lines
-    assert lines[-1] == "test set: 23 manoeuvres; powered test campaign: 115 manoeuvres"
+    assert lines[-2] == "test set: 23 manoeuvres; powered test campaign: 115 manoeuvres"
+    assert lines[-1].startswith("reproducibility: every budget ran on its counts alone")
     own = {
         **params,
         "data": {"simulate": [], "log_dir": "logs/track"},
@@ -370,9 +371,29 @@ def test_findings_state_what_the_numbers_rest_on():
     assert lines[0] == "data: the logs in logs/track"
     assert lines[1].endswith("ffnn 2 trials, the champion retrained with 3 seeds")
     assert "with as many seeds as its search" in lines[2]
-    assert lines[-1] == "test set: 12 manoeuvres"
+    assert lines[-2] == "test set: 12 manoeuvres"
     timed = {"budget": "default", "budgets": {"default": {"lstm": {"n_trials": 80, "seeds": 3}}}}
     timed["budgets"]["default"]["lstm"]["timeout_s"] = 60
     lines = evaluate.budget_lines({**own, "search": timed, "causal": {"seeds": 2}}, 12, 0)
     assert lines[1].endswith("lstm 80 trials or 60 s, the champion retrained with 3 seeds")
     assert "with 2 seeds (params.yaml causal.seeds)" in lines[2]
+    capped = {"rnn": ["the trials stopped at timeout_s = 60 s before n_trials"]}
+    lines = evaluate.budget_lines({**own, "search": timed}, 12, 0, capped)
+    assert lines[-1] == (
+        "reproducibility: NOT reproducible on another machine, a wall-clock cap ended "
+        "rnn: the trials stopped at timeout_s = 60 s before n_trials"
+    )
+
+
+def test_the_wall_clock_caps_are_read_from_the_networks_specs(tmp_path) -> None:
+    def spec(folder: Path, caps: list[str]) -> None:
+        folder.mkdir(parents=True)
+        (folder / "spec.json").write_text(json.dumps({"training": {"wall_clock_capped": caps}}))
+
+    spec(tmp_path / "networks" / "ffnn", [])
+    spec(tmp_path / "networks" / "rnn", ["final_max_s = 16 s stopped the champion's seeds 3"])
+    spec(tmp_path / "causal" / "hybrids" / "hybrid" / "network", ["the trials stopped"])
+    assert evaluate.wall_clock_caps(tmp_path, ["ffnn", "rnn", "hybrid", "ekf"]) == {
+        "rnn": ["final_max_s = 16 s stopped the champion's seeds 3"],
+        "hybrid (causal)": ["the trials stopped"],
+    }

@@ -251,7 +251,12 @@ class SearchSpace:
 
 
 FFNN_SPACE = SearchSpace()
-LSTM_SPACE = SearchSpace(max_layers=2, units=(16, 256), batch_sizes=(128, 256, 512, 1024))
+# LSTM widths up to 128 (the paper's are 100/80 and 100/50): with budgets of trials rather than
+# seconds every trial runs in full, and two of 22 trials over 128 units, 181/.. and 190/67,
+# ran their 9 epochs in 180 and 78 s against the paper trial's 14 s (measured on this 2-core
+# machine beside a test run), a third of the 36-trial search; the last wall-clock searches'
+# champions had 30/93 and 53 units
+LSTM_SPACE = SearchSpace(max_layers=2, units=(16, 128), batch_sizes=(128, 256, 512, 1024))
 
 
 def default_space(name: str, budget: SearchBudget | None = None) -> SearchSpace:
