@@ -368,7 +368,9 @@ def evaluate_estimators(
     # per-seed test set is one complete set of shipped-like estimators
     n_common = min(kpi.seed_counts(seed_rows).values(), default=0)
     per_seed = tuple(
-        kpi.summarise(kpi.at_seed(scored.per_manoeuvre, seed_rows, s), **bootstrap)
+        kpi.summarise(
+            kpi.at_seed(scored.per_manoeuvre, seed_rows, s), **bootstrap, power=settings.power
+        )
         for s in range(n_common)
     )
     uncertainty = kpi.summarise_uncertainty(scored.per_manoeuvre, **bootstrap)
