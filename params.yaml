@@ -164,11 +164,13 @@ search:               # Bayesian hyper-parameter search of the networks (pipelin
   # pruner: hyperband | asha (Hyperband's first bracket alone: every trial may stop after
   # min_epochs, where Hyperband's later brackets' first trials would each run max_epochs)
   budgets:
-    # at least the trials the last wall-clock budget ran on a quiet machine (35, 46, 34, 36)
+    # at least the trials the last wall-clock budget ran on a quiet machine (35, 46, 34, 36);
+    # FFNN champions of at most 20 epochs of 100k samples: with 12, four of five seeds had
+    # their best epoch at 9-11 of 12 (measured), still improving
     default:
       ffnn: {n_trials: 46, timeout_s: null, max_epochs: 9, min_epochs: 1, reduction_factor: 3,
              epoch_samples: 30000, val_stride: 8, patience: 4, n_startup_trials: 8,
-             final_max_epochs: 12, final_max_s: null, final_epoch_samples: 100000,
+             final_max_epochs: 20, final_max_s: null, final_epoch_samples: 100000,
              final_lr_patience: 1, bootstrap_count: 2, seeds: 5, seed_workers: 2,
              lstm_modes: null, antisymmetric: null,
              paper_lstm_mode: null, pruner: asha}
