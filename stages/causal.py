@@ -18,7 +18,7 @@ from pathlib import Path
 from pipeline import tracking
 from pipeline.estimators.catalogue import NotApplicableError
 from pipeline.estimators.hybrids import COMBINATIONS, UKFInformedNetwork, save_hybrid
-from pipeline.estimators.networks import VARIANTS, load_network, save_network
+from pipeline.estimators.networks import VARIANTS, load_network
 from pipeline.estimators.registry import load_estimator
 from pipeline.io.canonical import read_dataset, read_split
 from pipeline.settings import from_params
@@ -134,7 +134,7 @@ def main(argv: list[str] | None = None) -> int:
     if hybrid:
         save_hybrid(name, {estimator.candidate: estimator}, estimator.candidate, args.model, report)
     else:
-        save_network(network, args.model)
+        retrained.save(args.model)
     write_json(args.report, report)
     run_params = {"estimator": name, "seed": seed, "seeds": seeds, "filter": lowpass.to_dict()}
     with tracking.stage_run("causal", run_params, [args.split, args.clean], estimator=name):

@@ -20,6 +20,7 @@ import logging
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Any
 
 import pandas as pd
@@ -29,10 +30,11 @@ from pipeline.estimators.hybrids import (
     UKFInformedNetwork,
     with_ukf_features,
 )
-from pipeline.estimators.networks import TrainedNetwork
+from pipeline.estimators.networks import TrainedNetwork, save_network
 from pipeline.estimators.uncertainty import calibrate_uncertainty
 from pipeline.signal import LowPass, lowpass_frame
 from pipeline.tuning.search import (
+    SEEDS_DIR,
     VALIDATION_KPIS,
     WALL_CLOCK_CAPPED,
     SearchSettings,
@@ -62,6 +64,15 @@ class CausalNetwork:
     seeds: list[SeedRun]
     shipped: int
     seconds: float
+
+    def save(self, folder: str | Path) -> Path:
+        """The shipped network at `folder`, every seed's under seeds/<index>/ (uncalibrated,
+        as the search stage keeps them: evaluate resamples them in its intervals)."""
+        folder = Path(folder)
+        save_network(self.network, folder)
+        for run in self.seeds:
+            save_network(run.network, folder / SEEDS_DIR / str(run.index))
+        return folder
 
     def report(self) -> dict[str, Any]:
         calibration = self.network.spec.uncertainty
