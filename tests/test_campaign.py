@@ -181,3 +181,26 @@ def test_parse_types_and_the_car() -> None:
     assert HATCHBACK_TYRE.fz0 <= HATCHBACK.mass * HATCHBACK.g / 4
     k_us = understeer_gradient(HATCHBACK, HATCHBACK_TYRE, HATCHBACK_TYRE)
     assert k_us > understeer_gradient(DEFAULT_VEHICLE)
+
+
+def test_an_mdf4_log_is_the_same_bytes_whenever_it_is_written(tmp_path) -> None:
+    """The header's start and the file history hold a fixed time, not the clock's: the same
+    simulation writes the same files (and data/raw keeps its hash in dvc.lock)."""
+    import time
+
+    from asammdf import MDF
+
+    from pipeline.sim.vendor import MDF_START_TIME, write_mdf4
+
+    t = np.arange(200) / 100.0
+    groups = {"IMU": {"IMU_AccX": (t, np.sin(t), "m/s^2")}}
+    write_mdf4(tmp_path / "a.mf4", groups)
+    time.sleep(1.1)  # past the second: a clock time would differ
+    write_mdf4(tmp_path / "b.mf4", groups)
+    assert (tmp_path / "a.mf4").read_bytes() == (tmp_path / "b.mf4").read_bytes()
+    mdf = MDF(tmp_path / "a.mf4")
+    try:
+        assert mdf.header.start_time == MDF_START_TIME and len(mdf.file_history) == 1
+        np.testing.assert_array_equal(mdf.get("IMU_AccX").samples, np.sin(t))
+    finally:
+        mdf.close()

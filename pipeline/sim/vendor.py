@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
@@ -56,15 +57,24 @@ def channel_map_yaml(vehicle: VehicleParams = DEFAULT_VEHICLE) -> str:
     return "\n".join(lines) + "\n"
 
 
+# the measurement's start in the MDF header: asammdf writes the clock's time there, which made
+# every simulation's files (and so data/raw's hash in dvc.lock) new bytes on every run
+MDF_START_TIME = datetime(2022, 6, 1, tzinfo=UTC)
+
+
 def write_mdf4(
     path: str | Path,
     groups: dict[str, dict[str, tuple[np.ndarray, np.ndarray, str]]],
     comment: str = "",
+    start_time: datetime = MDF_START_TIME,
 ) -> None:
-    """One MDF 4.10 file with one channel group per acquisition group."""
+    """One MDF 4.10 file with one channel group per acquisition group, started at
+    `start_time` (the same bytes for the same groups)."""
     from asammdf import MDF, Signal
+    from asammdf.blocks.v4_blocks import FileHistory
 
     mdf = MDF(version="4.10")
+    mdf.header.start_time = start_time
     try:
         for group, channels in groups.items():
             signals = [
@@ -79,6 +89,14 @@ def write_mdf4(
             mdf.append(signals, comment=f"{group}")
         if comment:
             mdf.header.comment = comment
-        mdf.save(Path(path), overwrite=True, compression=0)
+        # the file-history entry asammdf adds on save carries the clock's time: ours the start's
+        history = FileHistory()
+        history.abs_time = int(start_time.timestamp()) * 1_000_000_000
+        history.comment = (
+            "<FHcomment><TX>created</TX><tool_id>pipeline.sim</tool_id>"
+            "<tool_vendor>sideslip-pipeline</tool_vendor><tool_version>1</tool_version></FHcomment>"
+        )
+        mdf.file_history.append(history)
+        mdf.save(Path(path), overwrite=True, compression=0, add_history_block=False)
     finally:
         mdf.close()
