@@ -75,7 +75,9 @@ def seed_of(params: Mapping[str, Any]) -> int:
 # stages also log them to MLflow (tune_s, search_seconds, hybrid_seconds) and print them.
 # The same goes for the ids Optuna's artifact store draws for each upload (uuid4): a rerun of
 # the same commit stores the same networks under new ids, so they sit with the timings.
-WALL_CLOCK_KEYS = frozenset({"seconds", "elapsed_s", "bo_s", "predict_seconds", "model_artifacts"})
+WALL_CLOCK_KEYS = frozenset(
+    {"seconds", "elapsed_s", "bo_s", "predict_seconds", "trials_s", "model_artifacts"}
+)
 
 
 def split_wall_clock(payload: Any) -> tuple[Any, Any]:
