@@ -60,8 +60,8 @@ def test_evaluate_resamples_the_seeds_and_decides_the_claims_seed_by_seed(tmp_pa
     comparing it has a verdict per seed."""
     from pipeline.estimators.filters import FilterConfig, save_filter
     from pipeline.estimators.registry import model_path
-    from pipeline.evaluate import EvaluateSettings, evaluate_estimators
-    from pipeline.settings import from_params
+    from pipeline.evaluate import evaluate_estimators
+    from tests.test_evaluate import evaluate_settings
 
     nets.configure_torch(1)
     frames = training.toy_manoeuvres(7, 300, seed=5)
@@ -76,18 +76,9 @@ def test_evaluate_resamples_the_seeds_and_decides_the_claims_seed_by_seed(tmp_pa
             nets.save_network(result.network, folder)
     save_filter(FilterConfig(name="ekf"), model_path("ekf", tmp_path / "models"))
     test = [Manoeuvre(f"t{i}", "slalom", True, f) for i, f in enumerate(frames[3:])]
-    values = {
-        "estimators": ["ekf", "ffnn"],
-        "ay_nl": 4.0,
-        "bootstrap_resamples": 200,
-        "confidence": 0.95,
-        "hist_bin_deg": 0.25,
-        "interval_confidence": 0.95,
-        "min_test_manoeuvres": 2,
-        "equivalence_pct": 5.0,
-        "power": 0.8,
-    }
-    settings = from_params(EvaluateSettings, values, "evaluate")
+    settings = evaluate_settings(
+        estimators=["ekf", "ffnn"], bootstrap_resamples=200, min_test_manoeuvres=2
+    )
     result = evaluate_estimators(test, tmp_path / "models", settings, 0, False, draw_plots=False)
     assert result.summary.seeds == {"ffnn": 3}
     assert result.summary.as_dict()["bootstrap"]["unit"] == "manoeuvre and seed"
