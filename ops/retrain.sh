@@ -35,8 +35,12 @@ OUT=${RETRAIN_OUT:-.retrain}
 say() { printf '[retrain] %s\n' "$*"; }
 is_url() { [[ "$1" == *://* ]]; }
 
-# an empty secret reaches the environment as "": that means the default, not a URI named ""
-[ -n "${MLFLOW_TRACKING_URI:-}" ] || unset MLFLOW_TRACKING_URI
+# an empty secret or variable reaches the environment as "": that means the default, not a
+# URI named "" (boto3 raises "Invalid endpoint" on endpoint_url="", so an empty
+# MLFLOW_S3_ENDPOINT_URL failed every run that logs to AWS S3 itself)
+for name in MLFLOW_TRACKING_URI MLFLOW_S3_ENDPOINT_URL AWS_ENDPOINT_URL; do
+  [ -n "${!name:-}" ] || unset "$name"
+done
 mkdir -p "$OUT"
 rm -f "$OUT/branch"
 

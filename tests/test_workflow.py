@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -87,6 +88,40 @@ def test_retrain_is_scheduled_and_runs_make_retrain_against_secrets():
     kept = next(s for s in steps if s.get("uses", "").startswith("actions/upload-artifact"))
     assert kept["if"] == "always()" and "mlflow.db" in kept["with"]["path"]
     assert workflow["permissions"] == {"contents": "write", "pull-requests": "write"}
+
+
+def _retrain_environment(tmp_path: Path, **values: str) -> str:
+    """Which of the endpoint variables ops/retrain.sh hands on to its first Python step, run
+    with `values` in its environment (a fake interpreter prints them and stops the script)."""
+    fake = tmp_path / "python"
+    fake.write_text(
+        "#!/bin/sh\n"
+        "for v in MLFLOW_TRACKING_URI MLFLOW_S3_ENDPOINT_URL AWS_ENDPOINT_URL; do\n"
+        '  printenv "$v" >/dev/null && printf "%s=%s " "$v" "$(printenv "$v")"\n'
+        "done\n"
+        "echo end; exit 1\n"
+    )
+    fake.chmod(0o755)
+    env = {k: v for k, v in os.environ.items() if k not in ("DVC_REMOTE", *values)}
+    env.update(PYTHON=str(fake), DVC="/bin/false", RETRAIN_OUT=str(tmp_path / "out"), **values)
+    proc = subprocess.run(
+        ["bash", "ops/retrain.sh"], cwd=REPO, env=env, capture_output=True, text=True
+    )
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    return proc.stderr.split("cannot list the DVC remote: ", 1)[1].strip()
+
+
+def test_retrain_drops_an_empty_endpoint_and_keeps_a_set_one(tmp_path):
+    # boto3.client("s3", endpoint_url="") raises "Invalid endpoint": an unset repository
+    # variable reaches the job as "", which failed every run that logs to AWS S3 itself
+    empty = _retrain_environment(
+        tmp_path, MLFLOW_S3_ENDPOINT_URL="", AWS_ENDPOINT_URL="", MLFLOW_TRACKING_URI=""
+    )
+    assert empty == "end"
+    kept = _retrain_environment(tmp_path, MLFLOW_S3_ENDPOINT_URL="http://127.0.0.1:9000")
+    assert kept == "MLFLOW_S3_ENDPOINT_URL=http://127.0.0.1:9000 end"
+    # and the workflow no longer exports the variable unconditionally
+    assert "MLFLOW_S3_ENDPOINT_URL" not in _load(RETRAIN)["jobs"]["retrain"].get("env", {})
 
 
 def test_tests_run_on_push_and_pull_request_with_postgres():

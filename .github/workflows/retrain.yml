@@ -52,7 +52,6 @@ jobs:
       AWS_ACCESS_KEY_ID: ${{ secrets.AWS_ACCESS_KEY_ID }}
       AWS_SECRET_ACCESS_KEY: ${{ secrets.AWS_SECRET_ACCESS_KEY }}
       AWS_DEFAULT_REGION: ${{ vars.AWS_DEFAULT_REGION || 'us-east-1' }}
-      MLFLOW_S3_ENDPOINT_URL: ${{ vars.MLFLOW_S3_ENDPOINT_URL }}
     steps:
       - uses: actions/checkout@v5
         with:
@@ -82,7 +81,10 @@ jobs:
           MLFLOW_TRACKING_URI: ${{ secrets.MLFLOW_TRACKING_URI }}
           MLFLOW_TRACKING_USERNAME: ${{ secrets.MLFLOW_TRACKING_USERNAME }}
           MLFLOW_TRACKING_PASSWORD: ${{ secrets.MLFLOW_TRACKING_PASSWORD }}
+          S3_ENDPOINT: ${{ vars.MLFLOW_S3_ENDPOINT_URL }}
         run: |
+          # only when set: an empty MLFLOW_S3_ENDPOINT_URL makes boto3 raise "Invalid endpoint"
+          [ -z "$S3_ENDPOINT" ] || echo "MLFLOW_S3_ENDPOINT_URL=$S3_ENDPOINT" >> "$GITHUB_ENV"
           if [ -n "$MLFLOW_TRACKING_URI" ]; then
             {
               echo "MLFLOW_TRACKING_URI=$MLFLOW_TRACKING_URI"
