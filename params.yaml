@@ -76,9 +76,16 @@ split:
   val: 0.15
   test: 0.10
 
-gate:                 # the regression gate (python -m stages.gate): a KPI regresses when
-  relative: 0.05      # new > old * (1 + relative) + absolute
-  absolute: 0.01      # deg
+gate:                 # the regression gate (python -m stages.gate, pipeline/gate.py)
+  # paired (the champion's models at hand, --baseline-models): candidate and champion on the
+  # same test manoeuvres; a KPI regresses when its paired interval lies wholly above the margin
+  # max(absolute, the rerun difference, z sqrt(2) x the seeds' std on the test set)
+  absolute: 0.01      # deg, the smallest margin
+  confidence: 0.95
+  bootstrap_resamples: 2000
+  min_manoeuvres: 10  # fewer common test manoeuvres: nothing decided
+  # unpaired (two metrics.json files only): a KPI regresses when new > old * (1 + relative) + absolute
+  relative: 0.05
 
 identify:             # axle tyre parameters from the training set (pipeline/identify.py)
   method: auto        # forces (least squares on measured axle forces) | imu (steady cornering) | auto

@@ -1,10 +1,15 @@
 """The regression gate command (not a DVC stage: it judges a finished `dvc repro`).
 
-    python -m stages.gate --baseline main            # a git revision's reports/metrics.json
-    python -m stages.gate --baseline old/metrics.json
+    python -m stages.gate --baseline main --baseline-models .retrain/champion_models   # paired
+    python -m stages.gate --baseline old/metrics.json                                # unpaired
 
-Exit code 1 with a readable table when any KPI of any estimator worsens beyond the tolerance
-in params.yaml (`gate:`); 0 otherwise. The table is also written to reports/gate.md.
+With --baseline-models (the champion's models/, as the retrain pulled them before its repro):
+the champion is scored on this run's test manoeuvres and each KPI's paired bootstrap interval
+against this run's reports/per_manoeuvre.csv is judged against the retraining noise of
+reports/seeds.json and bench.json's rerun difference (pipeline.gate.paired_gate). Without it,
+this run's metrics.json against the baseline's with params.yaml's `gate.relative` tolerance.
+Exit code 1 with a readable table on a regression, 0 otherwise; the table also goes to
+reports/gate.md.
 
 When it passes, the MLflow registry's alias `champion` (and `challenger`) moves to the
 registered version of the best estimator of this evaluation (pipeline.results.best_estimator:
@@ -22,10 +27,13 @@ import subprocess
 import sys
 from pathlib import Path
 
-from pipeline.gate import Tolerance, compare, markdown_table
+import pandas as pd
+
+from pipeline import gate
+from pipeline.io.canonical import read_dataset, read_split
 from pipeline.schema import DataError
 from pipeline.settings import from_params
-from stages.common import load_params, run_stage, setup_logging
+from stages.common import load_params, run_stage, seed_of, setup_logging
 
 METRICS = Path("reports/metrics.json")
 OUT = Path("reports/gate.md")
@@ -48,35 +56,60 @@ def load_baseline(ref: str, metrics_path: Path = METRICS) -> dict:
     return json.loads(proc.stdout)
 
 
+def _paired(args: argparse.Namespace, params: dict, settings: gate.GateSettings) -> tuple:
+    reports = Path(args.metrics).parent
+    current = pd.read_csv(reports / "per_manoeuvre.csv")
+    names = list(dict.fromkeys(current["estimator"]))
+    test = read_dataset(args.data, read_split(args.split)["test"])
+    ay_nl = float(params["evaluate"]["ay_nl"])
+    champion = gate.champion_table(args.baseline_models, test, names, ay_nl)
+    seeds = reports / "seeds.json"
+    bench = json.loads(args.bench.read_text()) if args.bench.exists() else {}
+    rerun = float(bench.get("repro_max_kpi_diff_deg", {}).get("value", 0.0))
+    noise = gate.RetrainNoise.from_seeds(
+        json.loads(seeds.read_text()) if seeds.exists() else {}, rerun, gate.seed_proxies()
+    )
+    rows = gate.paired_gate(current, champion, noise, settings, seed_of(params))
+    return rows, gate.paired_markdown(rows, settings.confidence, rerun)
+
+
 def main() -> None:
     log = setup_logging("gate")
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--baseline", required=True, help="a metrics JSON file or a git revision")
+    parser.add_argument("--baseline-models", type=Path, help="the champion's models/ (paired)")
     parser.add_argument("--metrics", default=str(METRICS), help="the metrics to judge")
+    parser.add_argument("--data", type=Path, default=Path("data/clean"))
+    parser.add_argument("--split", type=Path, default=Path("data/split.json"))
+    parser.add_argument("--bench", type=Path, default=Path("reports/bench.json"))
     parser.add_argument(
         "--no-promote",
         action="store_true",
         help="leave the MLflow registry's aliases alone when the gate passes",
     )
     args = parser.parse_args()
-    tolerance = from_params(Tolerance, load_params().get("gate"), "gate")
+    params = load_params()
+    settings = from_params(gate.GateSettings, params.get("gate"), "gate")
     current_path = Path(args.metrics)
     if not current_path.exists():
         raise DataError(str(current_path), None, "no metrics to judge: run dvc repro first")
-    rows = compare(json.loads(current_path.read_text()), load_baseline(args.baseline), tolerance)
-    table = markdown_table(rows)
+    if args.baseline_models is not None:
+        rows, table = _paired(args, params, settings)
+        how = f"the champion's models {args.baseline_models} on this test set (paired)"
+    else:
+        baseline = load_baseline(args.baseline)
+        rows = gate.compare(json.loads(current_path.read_text()), baseline, settings)
+        table, how = gate.markdown_table(rows), f"{args.baseline}'s metrics (unpaired)"
     OUT.parent.mkdir(parents=True, exist_ok=True)
-    OUT.write_text(f"# Regression gate against {args.baseline}\n\n{table}\n")
+    OUT.write_text(f"# Regression gate against {how}\n\n{table}\n")
     print(table)
     regressed = [r for r in rows if r.regressed]
     if regressed:
-        log.error(
-            "%d KPI(s) worse than the baseline beyond tolerance %s", len(regressed), tolerance
-        )
+        log.error("%d KPI(s) regressed against %s", len(regressed), how)
         sys.exit(1)
-    log.info("no KPI worse than the baseline beyond tolerance %s", tolerance)
+    log.info("no KPI regressed against %s", how)
     if not args.no_promote and MODELS.is_dir():
         promote(json.loads(current_path.read_text()), current_path.parent, MODELS, log)
 
