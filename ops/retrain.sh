@@ -22,8 +22,10 @@
 #   MLFLOW_TRACKING_URI  the tracking server (default: mlflow.db in the repository)
 #   DVC                  the dvc executable (default: .venv/bin/dvc)
 #
-# Exit codes: the failing step's (a pull that fails against a remote that holds something,
-# the gate's 1 on a regression, a failed push); a run that changes nothing commits nothing.
+# Exit codes: the failing step's (a pull that fails against a remote that holds something, a
+# failed push); 1 when the gate found a regression, after the push, the commit and the body
+# (marked failing; .retrain/gate_status holds the gate's code); a run that changes nothing
+# commits nothing.
 set -euo pipefail
 cd "$(git rev-parse --show-toplevel)"
 
@@ -83,16 +85,33 @@ if [ -n "${DATA_REFRESH:-}" ]; then
   bash -c "$DATA_REFRESH"
 fi
 
+# the champion's models, as pulled for $BASELINE_REV, before repro replaces them: the gate
+# scores them on the new test set (a paired comparison, pipeline/gate.py)
+rm -rf "$OUT/champion_models"
+if [ -d models ]; then
+  cp -r models "$OUT/champion_models"
+fi
+
 say "dvc repro"
 "$DVC" repro
 
+# a failing gate still pushes, commits and writes the body (marked failing): no run is lost;
+# the script's exit code is the gate's
+GATE=0
 if git cat-file -e "$BASELINE_REV:reports/metrics.json" 2>/dev/null; then
   say "regression gate against $BASELINE_REV"
-  "$PYTHON" -m stages.gate --baseline "$BASELINE_REV"
+  champion=()
+  [ -d "$OUT/champion_models" ] && champion=(--baseline-models "$OUT/champion_models")
+  "$PYTHON" -m stages.gate --baseline "$BASELINE_REV" "${champion[@]}" || GATE=$?
+  if [ "$GATE" -ne 0 ] && [ "$GATE" -ne 1 ]; then
+    say "the gate itself failed (exit $GATE)" >&2
+    exit "$GATE"
+  fi
 else
   say "no reports/metrics.json at $BASELINE_REV: first run, the gate has no baseline"
   echo "No reports/metrics.json at $BASELINE_REV: no baseline to gate against." > reports/gate.md
 fi
+echo "$GATE" > "$OUT/gate_status"
 
 if [ -n "$REMOTE" ]; then
   say "pushing data, models and the run cache"
@@ -101,6 +120,11 @@ fi
 
 # the pull request's body: what the KPIs and params did, the gate's verdict, the key plots
 {
+  if [ "$GATE" -ne 0 ]; then
+    echo "> **The regression gate failed**: at least one KPI is worse than the champion beyond"
+    echo "> its retraining noise (table below). Do not merge without reading it."
+    echo
+  fi
   echo "## KPIs against $BASELINE_REV"
   echo
   kpis=$("$DVC" metrics diff --md "$BASELINE_REV" || true)
@@ -132,7 +156,7 @@ git ls-files -z --modified --others --exclude-standard -- '*.dvc' '.gitignore' '
   xargs -0 -r git add --
 if git diff --cached --quiet; then
   say "nothing changed: no commit, no branch"
-  exit 0
+  exit "$GATE"
 fi
 git checkout -q -b "$BRANCH"
 git -c user.name="${GIT_AUTHOR_NAME:-sideslip-retrain}" \
@@ -141,3 +165,7 @@ git -c user.name="${GIT_AUTHOR_NAME:-sideslip-retrain}" \
   -m "$(sed -n '/^## KPIs/,/^## Params/p' "$OUT/pr_body.md" | sed '1d;$d')"
 echo "$BRANCH" > "$OUT/branch"
 say "committed on branch $BRANCH; the pull request's body is $OUT/pr_body.md"
+if [ "$GATE" -ne 0 ]; then
+  say "the regression gate failed: pushed and committed all the same, the body says so"
+fi
+exit "$GATE"

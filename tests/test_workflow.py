@@ -84,7 +84,10 @@ def test_retrain_is_scheduled_and_runs_make_retrain_against_secrets():
     assert mlflow["env"]["MLFLOW_TRACKING_URI"] == "${{ secrets.MLFLOW_TRACKING_URI }}"
     pr = next(s for s in steps if "gh pr create" in s.get("run", ""))
     assert "--body-file .retrain/pr_body.md" in pr["run"]
-    assert pr["if"] == "steps.retrain.outputs.branch != ''"  # no branch, no pull request
+    # no branch, no pull request; a failed gate (the step's exit 1) still opens one, marked
+    assert pr["if"] == "${{ !cancelled() && steps.retrain.outputs.branch != '' }}"
+    assert "[gate failed]" in pr["run"] and pr["env"]["GATE"] == "${{ steps.retrain.outputs.gate }}"
+    assert "rc=0" in retrain["run"] and "make retrain || rc=$?" in retrain["run"]
     kept = next(s for s in steps if s.get("uses", "").startswith("actions/upload-artifact"))
     assert kept["if"] == "always()" and "mlflow.db" in kept["with"]["path"]
     assert workflow["permissions"] == {"contents": "write", "pull-requests": "write"}

@@ -111,25 +111,32 @@ jobs:
             echo "::error::the DVC_REMOTE secret is not set: the run would rebuild everything and keep nothing"
             exit 1
           fi
-          make retrain
+          # a failing gate (exit 1) has still pushed and committed: open its pull request,
+          # marked failing, and fail the job after that
+          rc=0
+          make retrain || rc=$?
           if [ -f .retrain/branch ]; then
             echo "branch=$(cat .retrain/branch)" >> "$GITHUB_OUTPUT"
           fi
+          echo "gate=$(cat .retrain/gate_status 2>/dev/null || echo 0)" >> "$GITHUB_OUTPUT"
+          exit "$rc"
 
       - name: All plots against the baseline
-        if: steps.retrain.outputs.branch != ''
+        if: ${{ !cancelled() && steps.retrain.outputs.branch != '' }}
         run: .venv/bin/dvc plots diff "${{ github.sha }}" -o .retrain/plots
 
       - name: Open the pull request
-        if: steps.retrain.outputs.branch != ''
+        if: ${{ !cancelled() && steps.retrain.outputs.branch != '' }}
         env:
           GH_TOKEN: ${{ secrets.RETRAIN_TOKEN || github.token }}
           BRANCH: ${{ steps.retrain.outputs.branch }}
           BASE: ${{ github.ref_name }}
+          GATE: ${{ steps.retrain.outputs.gate }}
         run: |
+          title="Scheduled retrain ${{ github.run_id }}"
+          [ "$GATE" = "0" ] || title="[gate failed] $title"
           git push origin "$BRANCH"
-          gh pr create --base "$BASE" --head "$BRANCH" \
-            --title "Scheduled retrain ${{ github.run_id }}" --body-file .retrain/pr_body.md
+          gh pr create --base "$BASE" --head "$BRANCH" --title "$title" --body-file .retrain/pr_body.md
 
       - name: Keep the reports, the plots and the tracking store
         if: always()
@@ -141,5 +148,6 @@ jobs:
           path: |
             reports/
             .retrain/
+            !.retrain/champion_models/
             mlflow.db
             mlruns/
