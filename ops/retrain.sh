@@ -57,13 +57,17 @@ fi
 # the pull is skipped only on a remote that holds nothing (a first run against it), detected
 # by listing it through DVC (ops/remote_state.py), never because the pull failed
 REMOTE=yes
+FIRST=
 if ! state=$("$PYTHON" ops/remote_state.py); then
   say "cannot list the DVC remote: $state" >&2
   exit 1
 fi
 where=${state#* }
 case ${state%% *} in
-  empty) say "the remote $where is empty: a first run against it, nothing to pull" ;;
+  empty)
+    say "the remote $where is empty: a first run against it, nothing to pull"
+    FIRST=yes
+    ;;
   data)
     say "pulling data, models and the run cache from $where"
     # --allow-missing: outputs of this dvc.lock that were never pushed are rebuilt by repro;
@@ -98,7 +102,13 @@ say "dvc repro"
 # a failing gate still pushes, commits and writes the body (marked failing): no run is lost;
 # the script's exit code is the gate's
 GATE=0
-if git cat-file -e "$BASELINE_REV:reports/metrics.json" 2>/dev/null; then
+if [ -n "$FIRST" ]; then
+  # the committed reports were made elsewhere (a developer's machine), with models the remote
+  # never held: this run becomes the baseline the next one is gated against
+  say "first run against an empty remote: no champion to gate against, this run is the baseline"
+  echo "First run against an empty remote: this run sets the baseline; nothing was gated." \
+    > reports/gate.md
+elif git cat-file -e "$BASELINE_REV:reports/metrics.json" 2>/dev/null; then
   say "regression gate against $BASELINE_REV"
   champion=()
   [ -d "$OUT/champion_models" ] && champion=(--baseline-models "$OUT/champion_models")

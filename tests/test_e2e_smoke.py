@@ -124,6 +124,8 @@ def test_retrain_pushed_to_s3_and_committed_on_a_branch(project, s3):
     assert not [f for f in changed if "/timings/" in f or f.endswith("gate.md")], changed
     body = (project / ".retrain/pr_body.md").read_text()
     assert "## KPIs against HEAD" in body and "ukf_tyre.rmse" in body
+    # an empty bucket: the committed reports were made elsewhere, so this run is the baseline
+    assert "First run against an empty remote" in body and "gate failed" not in body
     assert "reports/plots/evaluate/fig6.png" in body
 
 
@@ -159,6 +161,10 @@ def test_a_fresh_clone_restores_everything_from_s3_and_reruns_nothing(project, s
     assert re.findall(r"Running stage '([^']+)'", log) == ["log_results"], log
     assert "Stage 'identify' didn't change, skipping" in log, log
     assert "regression gate against HEAD" in log
+    # against the champion's models, pulled before the repro, on this test set
+    gate = (clone / "reports/gate.md").read_text()
+    assert "champion_models on this test set (paired)" in gate.splitlines()[0], gate
+    assert (clone / ".retrain/gate_status").read_text().strip() == "0"
     # nothing changed: no commit, so no branch and no pull request
     assert "nothing changed: no commit, no branch" in log
     assert not (clone / ".retrain/branch").exists()
