@@ -59,3 +59,79 @@ def test_mdf4_mixed_rates_and_jitter_resample_to_100hz(tmp_path):
         expected = np.interp(frame["t"], truth["t"], truth[column])[inner]
         error = np.max(np.abs(frame[column].to_numpy()[inner] - expected))
         assert error < 0.01 * scale, (column, error)
+
+
+def _nested_log(path, truth, fmt: str) -> None:
+    """A test bench's MAT file: the INS channels in OxTSData, the CAN ones in vehicleData, a
+    second `ax` in vehicleData.can (so the bare name is ambiguous), the time one level deeper."""
+    vendor = logfactory.to_vendor(truth)
+    ins = {k: vendor[k].to_numpy() for k in vendor.columns if k.startswith(("IMU", "Corrsys"))}
+    can = {k: vendor[k].to_numpy() for k in vendor.columns if k in ("VehSpd", "SteerWhlAng")}
+    wft = {k: vendor[k].to_numpy() for k in vendor.columns if k.startswith("WFT")}
+    tree = {
+        "OxTSData": {**ins, "ax": vendor["IMU_AccX"].to_numpy(), "clock": {"t_s": vendor["Time"]}},
+        "vehicleData": {**can, "can": {"ax": np.zeros(len(vendor))}, "wft": wft},
+    }
+    if fmt == "mat5":
+        from scipy.io import savemat
+
+        savemat(path, tree)
+        return
+    import h5py
+
+    def write(group, node) -> None:
+        for key, value in node.items():
+            if isinstance(value, dict):
+                write(group.create_group(key), value)
+            else:
+                group.create_dataset(key, data=np.asarray(value)[None, :])
+
+    with h5py.File(path, "w") as handle:
+        write(handle, tree)
+
+
+@pytest.mark.parametrize("fmt", ["mat5", "mat73"])
+def test_nested_mat_structs_are_read_by_path_at_any_depth(tmp_path, fmt):
+    import yaml
+
+    from pipeline.io.channel_map import parse_channel_map
+    from pipeline.schema import DataError
+
+    truth = logfactory.canonical_manoeuvre()
+    path = tmp_path / "run.mat"
+    _nested_log(path, truth, fmt)
+    raw = logfactory.channel_map_dict(time_name="OxTSData.clock.t_s")
+    # full paths, a shorter path suffix and a bare name that only one struct holds
+    raw["channels"]["vx"]["channel"] = "vehicleData.VehSpd"
+    raw["channels"]["ax"]["channel"] = "OxTSData.ax"
+    raw["channels"]["fx_fl"]["channel"] = "wft.WFT_FL_Fx"
+    frame = read_log(path, parse_channel_map(raw))
+    for column in truth.columns:
+        np.testing.assert_allclose(frame[column], truth[column], rtol=1e-9, atol=1e-12)
+
+    # `ax` alone is two variables: an error that names both, not a silent pick
+    raw["channels"]["ax"]["channel"] = "ax"
+    with pytest.raises(DataError, match="ambiguous") as err:
+        read_log(path, parse_channel_map(raw))
+    assert "OxTSData.ax" in str(err.value) and "vehicleData.can.ax" in str(err.value)
+    # a misspelt path: the error offers what the file does hold
+    raw["channels"]["ax"]["channel"] = "OxTSData.accX"
+    with pytest.raises(DataError, match="required channel missing") as err:
+        read_log(path, parse_channel_map(yaml.safe_load(yaml.safe_dump(raw))))
+    assert "closest names in the file: " in str(err.value) and "OxTSData." in str(err.value)
+
+
+def test_a_missing_channel_of_any_format_lists_the_closest_names(tmp_path):
+    from pipeline.schema import DataError
+
+    truth = logfactory.canonical_manoeuvre(n=300)
+    path = logfactory.write_log(truth, tmp_path / "run.csv", "csv")
+    raw = logfactory.channel_map_dict()
+    raw["channels"]["yaw_rate"]["channel"] = "IMU_YawRte"
+    from pipeline.io.channel_map import parse_channel_map
+
+    with pytest.raises(DataError, match="closest names in the file: IMU_YawRate"):
+        read_log(path, parse_channel_map(raw))
+    raw["channels"]["yaw_rate"]["channel"] = "zzz"
+    with pytest.raises(DataError, match=r"the file holds \d+ channels, e\.g\. "):
+        read_log(path, parse_channel_map(raw))

@@ -26,7 +26,7 @@ import csv
 import gc
 import re
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
@@ -125,12 +125,31 @@ def _numeric(
     return numbers.to_numpy(dtype=float)
 
 
+def missing_channel(
+    source: str, name: str, column: str, available: Iterable[str], what: str
+) -> DataError:
+    """The error of a channel the log does not hold, with the names it holds that come
+    closest (or, with none close, the first few it holds)."""
+    import difflib
+
+    names = [str(n) for n in available]
+    close = difflib.get_close_matches(name, names, n=5, cutoff=0.5)
+    if close:
+        hint = f"; closest names in the file: {', '.join(close)}"
+    elif names:
+        shown = ", ".join(sorted(names)[:10])
+        hint = f"; the file holds {len(names)} channels, e.g. {shown}"
+    else:
+        hint = "; the file holds no channel"
+    return DataError(source, name, what + hint, canonical=column)
+
+
 def _table_channels(
     table: pd.DataFrame, channel_map: ChannelMap, source: str, repairs: list[str] | None = None
 ) -> dict[str, RawChannel]:
     time_name = channel_map.time.channel
     if time_name not in table.columns:
-        raise DataError(source, time_name, "time channel missing", canonical=TIME)
+        raise missing_channel(source, time_name, TIME, table.columns, "time channel missing")
     # text in the time channel is never repaired: a sample without a time has no place
     t = channel_map.time.to_si(_numeric(table[time_name], source, time_name, TIME, None))
     out = {}
@@ -188,7 +207,28 @@ def _read_tabular(
             raise _read_failure(path, fmt, err) from None
         if table.empty:
             raise DataError(str(path), None, "no data rows")
-    return _table_channels(table, channel_map, str(path), repairs)
+    return RawChannels(_table_channels(table, channel_map, str(path), repairs), table.columns)
+
+
+class RawChannels(dict):
+    """A reader's mapped channels by their log name, and every channel name the file holds
+    (`available`: what a missing channel's error offers instead)."""
+
+    def __init__(self, channels: dict[str, RawChannel], available: Iterable[str]) -> None:
+        super().__init__(channels)
+        self.available = tuple(available)
+
+
+def _struct_leaves(value: Any, path: str, out: dict[str, np.ndarray]) -> None:
+    """The numeric leaves of a MAT v5 value by dotted path, at any depth of struct nesting
+    (scipy's mat_struct); struct arrays, cells and text are not channels."""
+    if hasattr(value, "_fieldnames"):
+        for field_name in value._fieldnames:
+            _struct_leaves(getattr(value, field_name), f"{path}.{field_name}", out)
+        return
+    array = np.atleast_1d(np.asarray(value))
+    if array.dtype.kind in "biuf":
+        out[path] = array
 
 
 def _mat_variables_v5(path: Path) -> dict[str, np.ndarray]:
@@ -197,13 +237,8 @@ def _mat_variables_v5(path: Path) -> dict[str, np.ndarray]:
     content = loadmat(path, squeeze_me=True, struct_as_record=False)
     variables: dict[str, np.ndarray] = {}
     for key, value in content.items():
-        if key.startswith("__"):
-            continue
-        if hasattr(value, "_fieldnames"):  # one level of struct nesting, e.g. data.VehSpd
-            for field_name in value._fieldnames:
-                variables[field_name] = np.atleast_1d(getattr(value, field_name))
-        else:
-            variables[key] = np.atleast_1d(value)
+        if not key.startswith("__"):
+            _struct_leaves(value, key, variables)
     return variables
 
 
@@ -214,11 +249,34 @@ def _mat_variables_v73(path: Path) -> dict[str, np.ndarray]:
     with h5py.File(path, "r") as handle:
 
         def visit(name: str, node: object) -> None:
+            # MATLAB keeps the targets of cell and string references under #refs#
             if isinstance(node, h5py.Dataset) and not name.startswith("#"):
-                variables[name.split("/")[-1]] = np.asarray(node[()]).ravel()
+                array = np.asarray(node[()])
+                if array.dtype.kind in "biuf":
+                    variables[name.replace("/", ".")] = array.ravel()
 
         handle.visititems(visit)
     return variables
+
+
+def resolve_channel(available: Iterable[str], name: str, source: str, column: str) -> str | None:
+    """The variable of a nested log (MAT struct fields, HDF5 groups: dotted paths such as
+    `OxTSData.vxCG_mps`) that a channel map's `name` means: the path itself, else the one
+    variable whose path ends in `.name` (a bare field name, or a shorter path). Two or more
+    such variables are an error that lists them; none is None (the channel is missing)."""
+    names = list(available)
+    if name in names:
+        return name
+    candidates = sorted(n for n in names if n.endswith("." + name))
+    if len(candidates) > 1:
+        raise DataError(
+            source,
+            name,
+            f"ambiguous: {len(candidates)} variables end in '{name}' ({', '.join(candidates)}); "
+            "give the channel map the full path",
+            canonical=column,
+        )
+    return candidates[0] if candidates else None
 
 
 def _read_mat(
@@ -230,10 +288,21 @@ def _read_mat(
         variables = _mat_variables_v73(path) if h5py.is_hdf5(path) else _mat_variables_v5(path)
     except Exception as err:
         raise _read_failure(path, "MAT", err) from None
+    # each channel map name onto its variable: the table's columns are the map's names
+    wanted = {TIME: channel_map.time.channel} | {
+        column: spec.channel for column, spec in channel_map.channels.items()
+    }
+    resolved: dict[str, np.ndarray] = {}
+    for column, name in wanted.items():
+        found = resolve_channel(variables, name, str(path), column)
+        if found is not None:
+            resolved[name] = variables[found].ravel()
     time_name = channel_map.time.channel
-    n_time = variables[time_name].size if time_name in variables else None
+    if time_name not in resolved:
+        raise missing_channel(str(path), time_name, TIME, variables, "time channel missing")
+    n_time = resolved[time_name].size
     for column, spec in channel_map.channels.items():
-        values = variables.get(spec.channel)
+        values = resolved.get(spec.channel)
         if n_time is not None and values is not None and values.size != n_time:
             # one time vector per file: a channel of another length cannot be placed on it
             raise DataError(
@@ -242,8 +311,8 @@ def _read_mat(
                 f"{values.size} samples, but the time channel '{time_name}' has {n_time}",
                 canonical=column,
             )
-    table = pd.DataFrame({k: v.ravel() for k, v in variables.items() if v.size == n_time})
-    return _table_channels(table, channel_map, str(path), repairs)
+    table = pd.DataFrame({k: v for k, v in resolved.items() if v.size == n_time})
+    return RawChannels(_table_channels(table, channel_map, str(path), repairs), variables)
 
 
 def _quiet_asammdf(previous: Callable[[Any], None]) -> Callable[[Any], None]:
@@ -298,9 +367,10 @@ def _read_mdf4(path: Path, channel_map: ChannelMap) -> dict[str, RawChannel]:
                     canonical=column,
                 ) from None
             out[name] = RawChannel(np.asarray(sig.timestamps, float), values, str(sig.unit or ""))
+        available = [n for n in mdf.channels_db if not n.startswith("$")]
     finally:
         mdf.close()
-    return out
+    return RawChannels(out, available)
 
 
 def read_raw_channels(
@@ -419,8 +489,12 @@ def to_canonical(
     for column, spec in channel_map.channels.items():
         if spec.channel not in raw:
             if column in REQUIRED:
-                raise DataError(
-                    source, spec.channel, "required channel missing from the log", canonical=column
+                raise missing_channel(
+                    source,
+                    spec.channel,
+                    column,
+                    getattr(raw, "available", raw),
+                    "required channel missing from the log",
                 )
             continue
         channel = raw[spec.channel]
