@@ -495,9 +495,16 @@ stages:
       - reports/findings.md
       - reports/per_manoeuvre.csv
       - reports/plots/evaluate
+      - reports/causal_eval/metrics.json
+      # the stages' validation KPIs, which the challengers are chosen on
+      - reports/tuning
+      - reports/search
+      - reports/hybrid
+      - reports/causal
       - models/filters
       - models/networks
       - models/hybrids
+      - models/causal
       - pipeline/clean.py
       - pipeline/estimators
       - pipeline/io

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -234,15 +234,168 @@ def kpi_table(evaluation: Evaluation) -> str:
     return "\n".join([*lines, *notes])
 
 
-def best_estimator(metrics: Mapping[str, Mapping[str, float]]) -> str:
-    """The estimator with the lowest geometric mean of the four KPIs (the gate's metrics,
-    reports/metrics.json; the hybrid stage's scale-free rule, so the maximum errors do not
-    decide alone); ties go to the first in catalogue order."""
-    from pipeline.estimators.hybrids import selection_score
+# ------------------------------------------------------------------ registered models
 
-    scores = {name: selection_score(dict(kpis), KPIS) for name, kpis in metrics.items()}
-    finite = {k: v for k, v in scores.items() if math.isfinite(v)}
-    if not finite:
-        raise ValueError("no estimator with a finite KPI to rank")
+# one registered model per input signature and protocol, so that an alias never jumps between
+# an IMU-only model and one that needs twelve more wheel-force columns, or between a model that
+# reads the future (zero-phase inputs) and one that runs in a car
+PROTOCOLS = ("zero_phase", "causal")
+SIGNATURES = {catalogue.IMU: "imu", catalogue.IMU_TYRE: "imu_tyre"}
+CAUSAL_METRICS = Path("causal_eval/metrics.json")  # evaluate_causal's KPIs, under reports/
+# what the merge workflow can digest without DVC (git-tracked, written by evaluate): the key
+# that finds an evaluation's versions again (stages/promote.py)
+DIGESTED_REPORTS = ("metrics.json", "per_manoeuvre.csv", "causal_eval/metrics.json")
+# the reports (under reports/) that hold each stage's validation KPIs
+STAGE_REPORTS = ("tuning", "search", "hybrid", "causal")
+
+
+def reports_digest(reports: str | Path) -> str:
+    """The digest of an evaluation's git-tracked reports (DIGESTED_REPORTS): what a checkout
+    without DVC's outputs (the merge workflow's) computes to find the evaluation's versions."""
+    import hashlib
+
+    digest = hashlib.md5()
+    for name in DIGESTED_REPORTS:
+        path = Path(reports) / name
+        if path.is_file():
+            digest.update(name.encode())
+            digest.update(path.read_bytes())
+    return digest.hexdigest()
+
+
+def registered_model_name(name: str, protocol: str) -> str:
+    """sideslip-<signature>-<protocol>, e.g. sideslip-imu_tyre-causal."""
+    if protocol not in PROTOCOLS:
+        raise ValueError(f"protocol '{protocol}' not in {PROTOCOLS}")
+    return f"sideslip-{SIGNATURES[catalogue.entry(name).measurements]}-{protocol}"
+
+
+def registered_model_names() -> tuple[str, ...]:
+    return tuple(f"sideslip-{s}-{p}" for s in SIGNATURES.values() for p in PROTOCOLS)
+
+
+def protocol_model_path(name: str, models: str | Path, protocol: str) -> Path:
+    """Where the estimator of a protocol lies: the filters are causal under both (models/
+    filters), the causal networks and hybrids are retrained under models/causal/."""
+    entry = catalogue.entry(name)
+    if protocol == "causal" and entry.model_kind != "filters":
+        return entry.model_path(Path(models) / "causal")
+    return entry.model_path(models)
+
+
+def validation_rmse(name: str, reports: str | Path, protocol: str) -> float | None:
+    """The estimator's RMSE on the validation set (deg, mean over manoeuvres) as its own stage
+    reported it: what the challenger is chosen on, never the test set. None without a report."""
+    reports = Path(reports)
+    kind = catalogue.entry(name).model_kind
+    if kind == "filters":
+        path, keys = reports / "tuning" / f"{name}.json", ("validation", "rmse")
+    elif protocol == "causal":
+        path, keys = reports / "causal" / f"{name}.json", ("val_kpis_deg", "rmse")
+    elif kind == "networks":
+        path, keys = reports / "search" / f"{name}.json", ("val_kpis_deg", "rmse")
+    else:
+        path = reports / "hybrid" / f"{name}.json"
+        if not path.is_file():
+            return None
+        blob = json.loads(path.read_text())
+        value = (blob.get("val_scores") or {}).get(blob.get("choice"), {}).get("rmse")
+        return float(value) if value is not None else None
+    if not path.is_file():
+        return None
+    value: Any = json.loads(path.read_text())
+    for key in keys:
+        value = value.get(key) if isinstance(value, Mapping) else None
+    return float(value) if isinstance(value, int | float) and math.isfinite(value) else None
+
+
+@dataclass(frozen=True)
+class ModelEntry:
+    """One version to register: an evaluated estimator under one protocol."""
+
+    estimator: str
+    protocol: str
+    registered_model: str
+    model_path: Path
+    test_kpis: dict[str, float]  # deg, mean over the test manoeuvres (metrics.json)
+    validation_rmse: float | None
+
+    @property
+    def measurements(self) -> str:
+        return catalogue.entry(self.estimator).measurements
+
+
+def model_entries(
+    evaluation: Evaluation, reports: str | Path, models: str | Path
+) -> list[ModelEntry]:
+    """Every evaluated estimator under each protocol whose model and KPIs exist: the zero-phase
+    ones from metrics.json, the causal ones from evaluate_causal's metrics.json."""
+    reports = Path(reports)
+    kpis = {"zero_phase": evaluation.kpis()}
+    causal = reports / CAUSAL_METRICS
+    kpis["causal"] = json.loads(causal.read_text()) if causal.is_file() else {}
+    out = []
+    for result in evaluation.evaluated():
+        for protocol in PROTOCOLS:
+            path = protocol_model_path(result.name, models, protocol)
+            values = _finite(kpis[protocol].get(result.name, {}))
+            if not values or not path.exists():
+                continue
+            out.append(
+                ModelEntry(
+                    result.name,
+                    protocol,
+                    registered_model_name(result.name, protocol),
+                    path,
+                    values,
+                    validation_rmse(result.name, reports, protocol),
+                )
+            )
+    return out
+
+
+def challengers(entries: Sequence[ModelEntry]) -> dict[str, ModelEntry]:
+    """Per registered model, the entry with the lowest validation RMSE (ties: catalogue
+    order): the candidate the merge of its pull request makes champion. The test set plays
+    no part in the choice."""
     order = {name: i for i, name in enumerate(catalogue.ESTIMATORS)}
-    return min(finite, key=lambda k: (finite[k], order.get(k, len(order))))
+    out: dict[str, ModelEntry] = {}
+    for entry in entries:
+        if entry.validation_rmse is None:
+            continue
+        best = out.get(entry.registered_model)
+        key = (entry.validation_rmse, order.get(entry.estimator, len(order)))
+        if best is None or key < (best.validation_rmse, order.get(best.estimator, len(order))):
+            out[entry.registered_model] = entry
+    return out
+
+
+PROTOCOL_WORDS = {
+    "zero_phase": "zero-phase (the paper's protocol: the networks' inputs are low-passed "
+    "forwards and backwards, so they read up to 0.25 s of the future; not deployable as is)",
+    "causal": "causal (deployable: every input only from the past, as it runs in a car)",
+}
+
+
+def model_card(entry: ModelEntry, source: str, commit: str, inputs: Sequence[str]) -> str:
+    """The registered version's description: what it is, what it reads (channels and units),
+    what it was trained and judged on, and its limits."""
+    from pipeline.schema import UNITS
+
+    label = catalogue.label(entry.estimator)
+    kpis = ", ".join(f"{k} {v:.3f}" for k, v in entry.test_kpis.items())
+    channels = ", ".join(f"{c} [{UNITS.get(c, '?')}]" for c in inputs)
+    val = "n/a" if entry.validation_rmse is None else f"{entry.validation_rmse:.3f} deg"
+    return "\n".join(
+        [
+            f"{label} ({entry.estimator}), {catalogue.entry(entry.estimator).family}, "
+            f"measurements: {entry.measurements}.",
+            f"Protocol: {PROTOCOL_WORDS[entry.protocol]}.",
+            f"Inputs: one row per 100 Hz sample of a cleaned manoeuvre, SI units: {channels}. "
+            "Outputs: beta_hat and beta_std [rad].",
+            f"Data: {source}, commit {commit}; validation RMSE {val} "
+            f"(what the challenger is chosen on); test KPIs [deg, mean over manoeuvres]: {kpis}.",
+            "Limits: judged on the test manoeuvres of this campaign only; a car, tyre or "
+            "sensor set unlike it needs its own retraining and evaluation.",
+        ]
+    )

@@ -15,7 +15,7 @@ import os
 import subprocess
 import time
 import warnings
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -341,7 +341,7 @@ def log_torch_model(name: str, module: Any, example: Any, output: Any, folder: s
 
 EVALUATION_STAGE = "evaluation"  # the parent run of one evaluation
 RESULTS_STAGE = "evaluate"  # its children, one per estimator (the README's filter)
-REGISTERED_MODEL = "sideslip"  # one version per estimator per evaluation
+CAUSAL_STAGE = "evaluate_causal"  # its children of the deployable protocol
 CHAMPION, CHALLENGER = "champion", "challenger"
 
 
@@ -381,26 +381,47 @@ def evaluation_children(parent_run_id: str) -> list[Any]:
 
 
 def log_evaluation(
-    evaluation: Any, models: Mapping[str, Any] | None = None, challenger: str | None = None
+    evaluation: Any,
+    models: Mapping[tuple[str, str], Any],
+    entries: Sequence[Any],
+    challengers: Mapping[str, Any],
+    test_set: Any | None = None,
+    reports_digest: str = "",
+    cards: Mapping[tuple[str, str], str] | None = None,
 ) -> tuple[str, bool]:
     """One evaluation (pipeline.results.Evaluation) as a parent run with its report files as
-    artifacts and one child per estimator (params, KPIs, tags); each estimator in `models`
-    (name -> pipeline.mlflow_model.PackagedModel) also as a pyfunc model registered as a
-    version of REGISTERED_MODEL, and `challenger` moved to the version of the estimator named.
-    Nothing is logged when a finished parent with the same digest exists. Returns (parent run
-    id, whether it was logged now)."""
+    artifacts and one child per estimator (params, KPIs, tags); each of `entries`
+    (pipeline.results.ModelEntry: an estimator under a protocol) with its packaged model in
+    `models` ((estimator, protocol) -> pipeline.mlflow_model.PackagedModel) also as a pyfunc
+    model, registered as a version of its signature's and protocol's registered model, its
+    KPIs linked to the model and to `test_set` (a DataFrame of the test manoeuvres, logged as
+    a dataset), its model card (`cards`, pipeline.results.model_card) as the version's
+    description. `challenger` moves, per
+    registered model, to the version of `challengers` (chosen on validation); `champion` is
+    left alone (stages/promote.py moves it). Nothing is logged when a finished parent with the
+    same digest exists. Returns (parent run id, whether it was logged now)."""
     found = find_evaluation(evaluation.digest)
     if found is not None:
         return found.info.run_id, False
     mlflow = _mlflow()
-    models = models or {}
     common = {
         "results_digest": evaluation.digest,
+        "reports_digest": reports_digest,
         "evaluation": evaluation.run_name,
         "git_commit": evaluation.commit,
         "data_source": evaluation.source,
     }
-    versions = {}
+    dataset = None
+    if test_set is not None:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # see log_dataset
+            dataset = mlflow.data.from_pandas(
+                test_set, source=evaluation.source, name=f"test set ({evaluation.source})"
+            )
+    by_estimator: dict[str, list[Any]] = {}
+    for entry in entries:
+        by_estimator.setdefault(entry.estimator, []).append(entry)
+    versions: dict[tuple[str, str], str] = {}
     with mlflow.start_run(
         run_name=evaluation.run_name,
         experiment_id=experiment_id(),
@@ -408,39 +429,75 @@ def log_evaluation(
     ) as parent:
         log_params(evaluation.params)
         log_metrics(evaluation.metrics)
+        if dataset is not None:
+            mlflow.log_input(dataset, context="test")
         for path in evaluation.artifacts:
             if Path(path).is_dir():
                 mlflow.log_artifacts(str(path), artifact_path=f"reports/{Path(path).name}")
             else:
                 mlflow.log_artifact(str(path), artifact_path="reports")
         for result in evaluation.estimators:
-            with mlflow.start_run(
-                run_name=f"{RESULTS_STAGE}@{result.name}",
-                nested=True,
-                experiment_id=parent.info.experiment_id,
-                tags={"stage": RESULTS_STAGE, **common, **result.tags},
-            ):
-                log_params(result.params)
-                log_metrics(result.metrics)
-                if result.name in models:
-                    versions[result.name] = log_estimator_model(
-                        result.name, models[result.name], result.params, common
+            own = {e.protocol: e for e in by_estimator.get(result.name, [])}
+            for protocol, stage in (("zero_phase", RESULTS_STAGE), ("causal", CAUSAL_STAGE)):
+                entry = own.get(protocol)
+                if protocol == "causal" and entry is None:
+                    continue  # no causal model of this estimator: no second run
+                with mlflow.start_run(
+                    run_name=f"{stage}@{result.name}",
+                    nested=True,
+                    experiment_id=parent.info.experiment_id,
+                    tags={"stage": stage, "protocol": protocol, **common, **result.tags},
+                ):
+                    log_params(result.params)
+                    metrics = result.metrics if protocol == "zero_phase" else {}
+                    if entry is None:
+                        log_metrics(metrics)
+                        continue
+                    metrics = metrics or {f"kpi/{k}": v for k, v in entry.test_kpis.items()}
+                    challenger = challengers.get(entry.registered_model) is entry
+                    tags = {
+                        **common,
+                        "protocol": protocol,
+                        "measurements": entry.measurements,
+                        "challenger": str(challenger).lower(),
+                        "validation_rmse": str(entry.validation_rmse),
+                    }
+                    versions[(result.name, protocol)] = log_estimator_model(
+                        entry,
+                        models[(result.name, protocol)],
+                        result.params,
+                        tags,
+                        metrics,
+                        dataset,
+                        (cards or {}).get((result.name, protocol), ""),
                     )
-    if challenger in versions:
-        set_alias(CHALLENGER, versions[challenger])
+    for model_name, entry in challengers.items():
+        version = versions.get((entry.estimator, entry.protocol))
+        if version is not None:
+            set_alias(model_name, CHALLENGER, version)
     return parent.info.run_id, True
 
 
 def log_estimator_model(
-    name: str, model: Any, params: Mapping[str, Any], tags: Mapping[str, str]
+    entry: Any,
+    model: Any,
+    params: Mapping[str, Any],
+    tags: Mapping[str, str],
+    metrics: Mapping[str, float],
+    dataset: Any | None = None,
+    description: str = "",
 ) -> str:
     """A trained estimator packaged as a pyfunc model (pipeline.mlflow_model.PackagedModel) on
-    the active run, named `name`, registered as a new version of REGISTERED_MODEL with the tags
-    `estimator` and those given; its tuned parameters are the model's params. The signature
-    names the canonical input channels (SI units) and the outputs (rad). Returns the
-    version."""
+    the active run, named `<estimator>-<protocol>`, registered as a new version of
+    `entry.registered_model` with `tags`; its tuned parameters are the model's params, its KPIs
+    `metrics` are logged to the run after the model so that they belong to it (and to
+    `dataset`), `description` (its model card) the version's. The signature names the
+    canonical input channels (SI units, also in the model's metadata) and the outputs (rad).
+    Returns the version."""
     from mlflow.models import ModelSignature
     from mlflow.types import ColSpec, Schema
+
+    from pipeline.schema import UNITS
 
     mlflow = _mlflow()
     # MLflow draws a progress bar per artifact copied, cursor codes in a `dvc repro` log
@@ -449,6 +506,7 @@ def log_estimator_model(
         inputs=Schema([ColSpec("double", c) for c in model.inputs]),
         outputs=Schema([ColSpec("double", c) for c in model.outputs]),
     )
+    units = {c: UNITS.get(c, "rad") for c in (*model.inputs, *model.outputs)}
     pyfunc_log = logging.getLogger("mlflow.pyfunc")
     level = pyfunc_log.level
     # its warning about pickling the python model, once per model: the pickle holds only the
@@ -458,23 +516,30 @@ def log_estimator_model(
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # pip-requirements hints about the local project
             info = mlflow.pyfunc.log_model(
-                name=name,
+                name=f"{entry.estimator}-{entry.protocol}",
                 python_model=model.python_model,
                 artifacts=dict(model.artifacts),
                 signature=signature,
                 # pinned rather than inferred (inference imports the model in a subprocess,
                 # seconds per model); the project itself must be installed where it loads
                 pip_requirements=_requirements(),
+                metadata={"units": units, "protocol": entry.protocol},
                 params={k: str(v)[:500] for k, v in params.items()},
-                tags={"estimator": name},
-                registered_model_name=REGISTERED_MODEL,
+                tags={"estimator": entry.estimator, "protocol": entry.protocol},
+                registered_model_name=entry.registered_model,
             )
     finally:
         pyfunc_log.setLevel(level)
+    if metrics:
+        mlflow.log_metrics(dict(metrics), model_id=info.model_id, dataset=dataset)
     version = str(info.registered_model_version)
     client = mlflow.MlflowClient()
-    for key, value in {"estimator": name, **tags}.items():
-        client.set_model_version_tag(REGISTERED_MODEL, version, key, str(value))
+    # the LoggedModel that holds the KPIs; this store leaves the version's model_id unset
+    own = {"estimator": entry.estimator, "model_id": info.model_id}
+    for key, value in {**own, **tags}.items():
+        client.set_model_version_tag(entry.registered_model, version, key, str(value))
+    if description:
+        client.update_model_version(entry.registered_model, version, description=description)
     return version
 
 
@@ -490,23 +555,28 @@ def _requirements() -> list[str]:
     return out
 
 
-def set_alias(alias: str, version: str) -> None:
-    _mlflow().MlflowClient().set_registered_model_alias(REGISTERED_MODEL, alias, version)
+def set_alias(model_name: str, alias: str, version: str) -> None:
+    _mlflow().MlflowClient().set_registered_model_alias(model_name, alias, version)
 
 
-def promote(digest: str, best: str) -> str | None:
-    """After the gate passed: `champion` and `challenger` to the registered version of
-    estimator `best` (pipeline.results.best_estimator over the gate's metrics) of the
-    evaluation logged for `digest`. Returns that version, or None when the evaluation or that
-    estimator's model was not logged (nothing to move to)."""
+def promote(reports_digest: str, model_names: Sequence[str]) -> dict[str, str]:
+    """After the pull request of an evaluation is merged: `champion` of each registered model
+    to the version that evaluation logged as its challenger (the one chosen on validation),
+    found by the digest of its git-tracked reports. Returns {model: version} of the moves;
+    a model without such a version keeps its champion."""
     client = _mlflow().MlflowClient()
-    versions = client.search_model_versions(
-        f"name = '{REGISTERED_MODEL}' and tags.results_digest = '{digest}'"
-    )
-    matching = [v.version for v in versions if v.tags.get("estimator") == best]
-    if not matching:
-        return None
-    version = str(max(int(v) for v in matching))
-    set_alias(CHAMPION, version)
-    set_alias(CHALLENGER, version)
-    return version
+    moved = {}
+    for name in model_names:
+        try:
+            found = client.search_model_versions(
+                f"name = '{name}' and tags.reports_digest = '{reports_digest}'"
+            )
+        except Exception as err:  # a model never registered on this server
+            if "RESOURCE_DOES_NOT_EXIST" in str(err):
+                continue
+            raise
+        chosen = [v.version for v in found if v.tags.get("challenger") == "true"]
+        if chosen:
+            moved[name] = str(max(int(v) for v in chosen))
+            set_alias(name, CHAMPION, moved[name])
+    return moved

@@ -11,18 +11,14 @@ this run's metrics.json against the baseline's with params.yaml's `gate.relative
 Exit code 1 with a readable table on a regression, 0 otherwise; the table also goes to
 reports/gate.md.
 
-When it passes, the MLflow registry's alias `champion` (and `challenger`) moves to the
-registered version of the best estimator of this evaluation (pipeline.results.best_estimator:
-the lowest geometric mean of its four KPIs in the metrics judged), the version the log_results
-stage registered for these reports and models (pipeline.tracking.promote). Without a models/
-folder, or with --no-promote, the registry is left alone.
+The gate moves no alias: log_results sets `challenger` (chosen on validation) and
+stages/promote.py moves `champion` when the pull request is merged.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import logging
 import subprocess
 import sys
 from pathlib import Path
@@ -37,7 +33,6 @@ from stages.common import load_params, run_stage, seed_of, setup_logging
 
 METRICS = Path("reports/metrics.json")
 OUT = Path("reports/gate.md")
-MODELS = Path("models")
 
 
 def load_baseline(ref: str, metrics_path: Path = METRICS) -> dict:
@@ -84,11 +79,6 @@ def main() -> None:
     parser.add_argument("--data", type=Path, default=Path("data/clean"))
     parser.add_argument("--split", type=Path, default=Path("data/split.json"))
     parser.add_argument("--bench", type=Path, default=Path("reports/bench.json"))
-    parser.add_argument(
-        "--no-promote",
-        action="store_true",
-        help="leave the MLflow registry's aliases alone when the gate passes",
-    )
     args = parser.parse_args()
     params = load_params()
     settings = from_params(gate.GateSettings, params.get("gate"), "gate")
@@ -110,37 +100,6 @@ def main() -> None:
         log.error("%d KPI(s) regressed against %s", len(regressed), how)
         sys.exit(1)
     log.info("no KPI regressed against %s", how)
-    if not args.no_promote and MODELS.is_dir():
-        promote(json.loads(current_path.read_text()), current_path.parent, MODELS, log)
-
-
-def promote(metrics: dict, reports: Path, models: Path, log: logging.Logger) -> str | None:
-    """Move `champion` to the best estimator's registered version of the evaluation of these
-    reports and models; None (and a warning) when log_results did not register it."""
-    from pipeline import tracking
-    from pipeline.results import best_estimator
-    from stages.log_results import results_digest
-
-    best = best_estimator(metrics)
-    digest = results_digest(reports, models)
-    version = tracking.promote(digest, best)
-    if version is None:
-        log.warning(
-            "no registered model of %s for these reports (digest %s): run `dvc repro` "
-            "(its log_results stage registers them); the aliases stay where they were",
-            best,
-            digest[:12],
-        )
-    else:
-        log.info(
-            "MLflow: %s@%s and @%s -> version %s (%s)",
-            tracking.REGISTERED_MODEL,
-            tracking.CHAMPION,
-            tracking.CHALLENGER,
-            version,
-            best,
-        )
-    return version
 
 
 if __name__ == "__main__":

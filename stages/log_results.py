@@ -21,10 +21,12 @@ import tempfile
 from pathlib import Path
 from urllib.parse import quote, urlencode
 
+import pandas as pd
+
 from pipeline import mlflow_model, results, tracking
 from stages.common import PARAMS_FILE, load_params, run_stage, setup_logging
 
-MODEL_KINDS = ("filters", "networks", "hybrids")
+MODEL_KINDS = ("filters", "networks", "hybrids", "causal")
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -38,7 +40,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 def inputs(reports: Path, models: Path) -> list[Path]:
     """Every file the stage reads (its deps in dvc.yaml)."""
     paths = [reports / name for name in results.REPORT_FILES]
-    paths += [reports / results.PLOTS_DIR, *(models / kind for kind in MODEL_KINDS)]
+    paths += [reports / results.PLOTS_DIR, reports / results.CAUSAL_METRICS]
+    paths += [*(models / kind for kind in MODEL_KINDS)]
+    # the stages' own reports, for the validation KPIs the challenger is chosen on (their
+    # timings/ folders hold wall-clock figures: not content)
+    paths += sorted(
+        p for folder in results.STAGE_REPORTS for p in (reports / folder).glob("*.json")
+    )
     return [p for p in paths if p.exists()]
 
 
@@ -46,6 +54,16 @@ def results_digest(reports: Path, models: Path) -> str:
     """The key of an evaluation in the store: the content of what this stage reads, which is
     what dvc.lock records of it."""
     return tracking.files_digest(inputs(reports, models))
+
+
+def test_set(reports: Path) -> pd.DataFrame | None:
+    """The test manoeuvres (id, type, ESC) of evaluate's per_manoeuvre.csv: the dataset the
+    models' KPIs are linked to."""
+    path = reports / "per_manoeuvre.csv"
+    if not path.is_file():
+        return None
+    table = pd.read_csv(path, usecols=["manoeuvre_id", "type", "esc"])
+    return table.drop_duplicates("manoeuvre_id").reset_index(drop=True)
 
 
 def ui_base() -> str:
@@ -118,13 +136,38 @@ def main(argv: list[str] | None = None) -> int:
         commit=tracking.short_commit(),
         source=source,
     )
+    entries = results.model_entries(evaluation, args.reports, args.models)
+    challengers = results.challengers(entries)
     with tempfile.TemporaryDirectory() as workdir:
         models = {
-            r.name: mlflow_model.package(r.name, r.model_path, workdir)
-            for r in evaluation.evaluated()
+            (e.estimator, e.protocol): mlflow_model.package(
+                e.estimator, e.model_path, Path(workdir) / e.protocol
+            )
+            for e in entries
         }
-        best = results.best_estimator(evaluation.kpis())
-        parent, logged = tracking.log_evaluation(evaluation, models, challenger=best)
+        parent, logged = tracking.log_evaluation(
+            evaluation,
+            models,
+            entries,
+            challengers,
+            test_set=test_set(args.reports),
+            reports_digest=results.reports_digest(args.reports),
+            cards={
+                (e.estimator, e.protocol): results.model_card(
+                    e, source, evaluation.commit, models[(e.estimator, e.protocol)].inputs
+                )
+                for e in entries
+            },
+        )
+    for name, entry in sorted(challengers.items()):
+        log.info(
+            "%s@%s: %s (validation RMSE %.3f deg; champion moves there when its pull request "
+            "is merged: python -m stages.promote)",
+            name,
+            tracking.CHALLENGER,
+            entry.estimator,
+            entry.validation_rmse,
+        )
     if logged:
         log.info("logged evaluation %s as run %s", evaluation.digest[:12], parent)
     else:

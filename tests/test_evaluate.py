@@ -219,6 +219,12 @@ def test_stage_writes_every_report_and_one_mlflow_run_per_estimator(tmp_path, mo
     # never touches MLflow, so nothing here set it)
     mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")
     assert not mlflow.search_runs(experiment_names=["sideslip-pipeline"]).shape[0]
+    # the stages' validation KPIs the challenger is chosen on (the test set plays no part)
+    (tmp_path / "reports/tuning").mkdir()
+    for name, rmse in (("ekf", 0.2), ("ukf", 0.1)):
+        (tmp_path / f"reports/tuning/{name}.json").write_text(
+            json.dumps({"validation": {"rmse": rmse}})
+        )
     (tmp_path / "params.yaml").write_text(yaml.safe_dump({**params, "data": {"log_dir": "x/c1"}}))
     argv = ["--reports", "reports", "--models", "models", "--params", "params.yaml"]
     log_results.main(argv)
@@ -250,17 +256,32 @@ def test_stage_writes_every_report_and_one_mlflow_run_per_estimator(tmp_path, mo
         a.path for a in mlflow.MlflowClient().list_artifacts(parent["run_id"].iloc[0], "reports")
     }
     assert {"reports/metrics.json", "reports/kpi_tables.md", "reports/evaluate"} <= artifacts
-    # the gate, passing, moves champion to the best estimator's version of this evaluation
-    import logging
+    # one registered model per signature and protocol; each version's KPIs belong to its
+    # model and to the test set; challenger is the lowest validation RMSE, champion unmoved
+    client = mlflow.MlflowClient()
+    versions = client.search_model_versions("name = 'sideslip-imu-zero_phase'")
+    assert sorted(v.tags["estimator"] for v in versions) == ["ekf", "ffnn", "ukf"]
+    ukf_version = next(v for v in versions if v.tags["estimator"] == "ukf")
+    ukf_version = client.get_model_version("sideslip-imu-zero_phase", ukf_version.version)
+    model_id = ukf_version.tags["model_id"]
+    assert ukf_version.source == f"models:/{model_id}"
+    kpis = {m.key: m for m in mlflow.get_logged_model(model_id).metrics}
+    assert kpis["kpi/rmse"].value == pytest.approx(metrics["ukf"]["rmse"])
+    assert kpis["kpi/rmse"].dataset_name == "test set (c1)"
+    assert ukf_version.tags["validation_rmse"] == "0.1"
+    challenger = client.get_model_version_by_alias("sideslip-imu-zero_phase", "challenger")
+    assert challenger.version == ukf_version.version
+    with pytest.raises(Exception, match="champion"):
+        client.get_model_version_by_alias("sideslip-imu-zero_phase", "champion")
+    # the merge workflow's step: champion to the challenger of the checked-out reports
+    from stages import promote
 
-    from pipeline.results import best_estimator
-    from stages import gate
-
-    version = gate.promote(metrics, Path("reports"), Path("models"), logging.getLogger("t"))
-    champion = mlflow.MlflowClient().get_model_version_by_alias("sideslip", "champion")
-    assert str(champion.version) == version
-    assert champion.tags["estimator"] == best_estimator(metrics)
-    assert champion.run_id in set(scored["run_id"])
+    assert promote.main(["--reports", "reports"]) == 0
+    champion = client.get_model_version_by_alias("sideslip-imu-zero_phase", "champion")
+    assert champion.version == ukf_version.version and champion.run_id in set(scored["run_id"])
+    promote.main(["--rollback", "sideslip-imu-zero_phase", str(versions[-1].version)])
+    rolled = client.get_model_version_by_alias("sideslip-imu-zero_phase", "champion")
+    assert rolled.version == versions[-1].version
 
 
 def evaluate_settings(**changes) -> evaluate.EvaluateSettings:

@@ -230,7 +230,7 @@ def test_the_gate_command_scores_the_champion_on_this_test_set(tmp_path, planted
     (tmp_path / "params.yaml").write_text((REPO / "params.yaml").read_text())
     proc = subprocess.run(
         [sys.executable, "-m", "stages.gate", "--baseline", "HEAD"]
-        + ["--baseline-models", "champion", "--no-promote"],
+        + ["--baseline-models", "champion"],
         cwd=tmp_path,
         env={**os.environ, "PYTHONPATH": str(REPO)},
         capture_output=True,

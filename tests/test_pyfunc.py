@@ -18,7 +18,12 @@ from pipeline.estimators.training import fit_spec, toy_manoeuvres
 from pipeline.io.channel_map import load_channel_map
 from pipeline.io.logs import read_log
 from pipeline.mlflow_model import package
-from pipeline.results import best_estimator
+from pipeline.results import (
+    ModelEntry,
+    model_card,
+    registered_model_name,
+    registered_model_names,
+)
 from pipeline.signal import LowPass, lowpass_frame
 from tests.test_predict import _write_log, _write_map
 
@@ -69,25 +74,40 @@ def test_the_pyfunc_model_predicts_what_sideslip_predict_does(project, store):
     models, log, channel_map = project
     frame = _cleaned_frame(log, channel_map)
     digest = "d" * 32
+    entries = {
+        name: ModelEntry(
+            name,
+            "zero_phase",
+            registered_model_name(name, "zero_phase"),
+            model_path(name, models),
+            {"rmse": 0.1 + i / 10},
+            0.2 + i / 10,
+        )
+        for i, name in enumerate(NAMES)
+    }
     with mlflow.start_run(experiment_id=tracking.experiment_id()):
         versions = {
             name: tracking.log_estimator_model(
-                name,
-                package(name, model_path(name, models), store / "work"),
+                entry,
+                package(name, entry.model_path, store / "work"),
                 {"sigma_vy": 0.05},
-                {"results_digest": digest},
+                {"reports_digest": digest, "challenger": str(name == "hybrid").lower()},
+                {"kpi/rmse": entry.test_kpis["rmse"]},
+                description=model_card(entry, "c1", "abc1234", ["vx", "ay"]),
             )
-            for name in NAMES
+            for name, entry in entries.items()
         }
     for name in NAMES[::-1]:  # ekf_tyre last: it reads the wheel forces
         expected = predict.predict_log(name, log, channel_map, models).frame
-        loaded = mlflow.pyfunc.load_model(f"models:/{tracking.REGISTERED_MODEL}/{versions[name]}")
+        uri = f"models:/{entries[name].registered_model}/{versions[name]}"
+        loaded = mlflow.pyfunc.load_model(uri)
         names = [c.name for c in loaded.metadata.get_input_schema().inputs]
         assert names == list(predict.required_inputs(predict.load_model(name, models)))
         assert [c.name for c in loaded.metadata.get_output_schema().inputs] == [
             "beta_hat",
             "beta_std",
         ]
+        assert loaded.metadata.metadata["units"]["vx"] == "m/s"
         # the whole cleaned frame goes in: the signature picks the channels it names
         out = loaded.predict(frame)
         assert len(out) == len(expected)
@@ -98,24 +118,25 @@ def test_the_pyfunc_model_predicts_what_sideslip_predict_does(project, store):
     with pytest.raises(Exception, match="fy_fl"):  # a channel it needs is missing
         loaded.predict(frame.drop(columns=["fy_fl"]))
     logged = mlflow.search_logged_models(experiment_ids=[tracking.experiment_id()])
-    assert set(logged["name"]) == set(NAMES)
-    ekf = mlflow.get_logged_model(logged[logged["name"] == "ekf_tyre"]["model_id"].iloc[0])
+    assert set(logged["name"]) == {f"{n}-zero_phase" for n in NAMES}
+    ekf = mlflow.get_logged_model(
+        logged[logged["name"] == "ekf_tyre-zero_phase"]["model_id"].iloc[0]
+    )
     assert ekf.params == {"sigma_vy": "0.05"}
+    # the KPIs belong to the model (logged after it), so its registered version shows them
+    assert {m.key: m.value for m in ekf.metrics} == {"kpi/rmse": pytest.approx(0.1)}
+    client = mlflow.MlflowClient()
+    card = client.get_model_version(entries["ffnn"].registered_model, versions["ffnn"]).description
+    assert "Protocol: zero-phase" in card and "vx [m/s], ay [m/s^2]" in card
 
-    # the gate's promotion: champion (and challenger) to the best estimator's version
-    metrics = {
-        "ekf_tyre": {"rmse": 0.3, "rmse_nl": 0.4, "me": 1.0, "me_nl": 1.1},
-        "ffnn": {"rmse": 0.2, "rmse_nl": 0.3, "me": 0.9, "me_nl": 1.0},
-        "hybrid": {"rmse": 0.25, "rmse_nl": 0.35, "me": 0.5, "me_nl": 0.6},
-    }
-    assert best_estimator(metrics) == "hybrid"  # the geometric mean, not the rmse alone
-    assert tracking.promote(digest, best_estimator(metrics)) == versions["hybrid"]
-    assert tracking.promote("other digest", "hybrid") is None
-    champion = mlflow.pyfunc.load_model(f"models:/{tracking.REGISTERED_MODEL}@champion")
+    # the merge's promotion: champion to the challenger (chosen on validation) of the digest
+    moved = tracking.promote(digest, registered_model_names())
+    assert moved == {"sideslip-imu-zero_phase": versions["hybrid"]}  # none chosen for imu_tyre
+    assert tracking.promote("other digest", registered_model_names()) == {}
+    champion = mlflow.pyfunc.load_model("models:/sideslip-imu-zero_phase@champion")
     expected = predict.predict_log("hybrid", log, channel_map, models).frame
     np.testing.assert_allclose(
         champion.predict(frame)["beta_hat"], expected["beta_hat"], rtol=0, atol=1e-9
     )
-    client = mlflow.MlflowClient()
-    version = client.get_model_version_by_alias(tracking.REGISTERED_MODEL, "challenger")
-    assert str(version.version) == versions["hybrid"] and version.tags["estimator"] == "hybrid"
+    version = client.get_model_version_by_alias("sideslip-imu-zero_phase", "champion")
+    assert version.tags["estimator"] == "hybrid"

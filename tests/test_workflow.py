@@ -21,6 +21,7 @@ REPO = Path(__file__).resolve().parents[1]
 WORKFLOWS = REPO / ".github/workflows"
 RETRAIN = WORKFLOWS / "retrain.yml"
 TEST = WORKFLOWS / "test.yml"
+PROMOTE = WORKFLOWS / "promote.yml"
 
 
 def _actionlint() -> str:
@@ -40,7 +41,7 @@ def _steps(workflow: dict, job: str) -> list[dict]:
     return workflow["jobs"][job]["steps"]
 
 
-@pytest.mark.parametrize("workflow", [RETRAIN, TEST], ids=lambda p: p.name)
+@pytest.mark.parametrize("workflow", [RETRAIN, TEST, PROMOTE], ids=lambda p: p.name)
 def test_actionlint_accepts_the_workflow(workflow):
     proc = subprocess.run([_actionlint(), str(workflow)], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stdout + proc.stderr
@@ -249,3 +250,17 @@ def test_progress_bars_stay_off_a_log_file():
                 calls.append((path.name, node.value.lineno, ok))
     assert len(calls) >= 9
     assert all(ok for *_, ok in calls), [c for c in calls if not c[2]]
+
+
+def test_champion_moves_only_in_the_merge_workflow():
+    """`champion` is set by stages.promote, run on a push to main that changes the reports (a
+    merged retrain), and by nothing in the retrain itself."""
+    workflow = _load(PROMOTE)
+    assert workflow["on"]["push"]["branches"] == ["main"]
+    assert "reports/metrics.json" in workflow["on"]["push"]["paths"]
+    runs = [s.get("run", "") for s in _steps(workflow, "promote")]
+    assert any("python -m stages.promote" in r for r in runs)
+    # the retrain and its gate set no alias (log_results sets challenger only)
+    for path in (RETRAIN, REPO / "ops/retrain.sh", REPO / "stages/gate.py"):
+        text = path.read_text()
+        assert "stages.promote" not in text and "set_alias" not in text, path
