@@ -17,6 +17,7 @@ import time
 import warnings
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 EXPERIMENT = "sideslip-pipeline"
@@ -78,6 +79,38 @@ def _mlflow():
     return mlflow
 
 
+# Why MLflow tracking is off in this process, or None. stage_run sets it when the tracking
+# server does not answer: an outage then costs the stage's MLflow records (its run, params,
+# trials), never its DVC outputs, and every logging call below does nothing. The evaluation
+# itself is replayed from the files by `python -m stages.log_results` once the server is back.
+_offline: str | None = None
+OFFLINE_RUN = SimpleNamespace(
+    info=SimpleNamespace(run_id="offline (tracking server down)", experiment_id=None)
+)
+
+
+def offline() -> str | None:
+    return _offline
+
+
+def probe(timeout_s: float = 5.0) -> str | None:
+    """None when the tracking store can be reached (a local one always; a server that answers
+    at all, whatever the status: a login page is not an outage), else why not."""
+    uri = tracking_uri()
+    if not uri.startswith(("http://", "https://")):
+        return None
+    import urllib.error
+    import urllib.request
+
+    try:
+        urllib.request.urlopen(uri.rstrip("/") + "/health", timeout=timeout_s).close()
+    except urllib.error.HTTPError:
+        return None
+    except (OSError, ValueError) as err:
+        return f"the tracking server {uri} does not answer ({err})"
+    return None
+
+
 @contextlib.contextmanager
 def _sqlite_init_lock() -> Iterator[None]:
     """Held while a process first opens a SQLite tracking store: MLflow creates its schema on
@@ -127,7 +160,20 @@ def stage_run(
     estimator: str | None = None,
     run_name: str | None = None,
 ) -> Iterator[Any]:
-    """An MLflow run for one stage execution, with the pipeline's tags and params logged."""
+    """An MLflow run for one stage execution, with the pipeline's tags and params logged; with
+    the tracking server down, a warning and no run (`offline`): the stage runs all the same."""
+    global _offline
+    _offline = probe()
+    if _offline is not None:
+        logging.getLogger(__name__).warning(
+            "MLflow tracking is off for %s: %s. Its outputs are written as usual; its run, "
+            "params and trials are not logged (the evaluation is: run `python -m "
+            "stages.log_results` once the server is back)",
+            stage,
+            _offline,
+        )
+        yield OFFLINE_RUN
+        return
     mlflow = _mlflow()
     inputs = [p for p in inputs if Path(p).exists()]
     tags = {
@@ -151,6 +197,9 @@ def child_run(
 ) -> Iterator[Any]:
     """A nested run under the active one (one per tuning trial or search trial), with the
     parent's `stage` and `estimator` tags, so the README's tag filters find the trials too."""
+    if _offline is not None:
+        yield OFFLINE_RUN
+        return
     mlflow = _mlflow()
     parent = mlflow.active_run()
     experiment = parent.info.experiment_id if parent else experiment_id()
@@ -169,6 +218,8 @@ def child_run(
 
 def log_dataset(manifest: Any, name: str, source: str, context: str) -> None:
     """Record a dataset (its manifest) as a run input, so MLflow shows its digest."""
+    if _offline is not None:
+        return
     mlflow = _mlflow()
     with warnings.catch_warnings():
         # a local path 'can be interpreted in multiple ways', and the manifest's integer
@@ -179,10 +230,14 @@ def log_dataset(manifest: Any, name: str, source: str, context: str) -> None:
 
 
 def set_tag(key: str, value: str) -> None:
+    if _offline is not None:
+        return
     _mlflow().set_tag(key, value[:5000])
 
 
 def log_metrics(metrics: Mapping[str, float], step: int | None = None) -> None:
+    if _offline is not None:
+        return
     mlflow = _mlflow()
     mlflow.log_metrics({k: float(v) for k, v in metrics.items()}, step=step)
 
@@ -190,6 +245,8 @@ def log_metrics(metrics: Mapping[str, float], step: int | None = None) -> None:
 def log_artifact(path: str | Path, artifact_path: str | None = None) -> None:
     """A file on the active run, under `artifact_path` (a model and a report of the same name
     must not share one: the second would replace the first)."""
+    if _offline is not None:
+        return
     _mlflow().log_artifact(str(path), artifact_path=artifact_path)
 
 
@@ -204,6 +261,8 @@ def settings_params(settings: Any, drop: Iterable[str] = ()) -> dict[str, Any]:
 
 def log_params(params: Mapping[str, Any]) -> None:
     """Params of the active run (values as text, MLflow's 500-character cap)."""
+    if _offline is not None:
+        return
     flat = {k: str(v)[:500] for k, v in flatten(params).items()}
     items = list(flat.items())
     for start in range(0, len(items), 100):  # MLflow caps a batch at 100 params
@@ -211,6 +270,8 @@ def log_params(params: Mapping[str, Any]) -> None:
 
 
 def log_artifacts(folder: str | Path, artifact_path: str | None = None) -> None:
+    if _offline is not None:
+        return
     _mlflow().log_artifacts(str(folder), artifact_path=artifact_path)
 
 
@@ -243,6 +304,9 @@ class TrialRuns:
     def trial(self, number: int, params: dict[str, Any], study: str = "") -> Iterator[str]:
         from mlflow.entities import Param
 
+        if _offline is not None:
+            yield OFFLINE_RUN.info.run_id
+            return
         mlflow = _mlflow()
         parent = mlflow.active_run()
         client = mlflow.MlflowClient()
@@ -288,6 +352,8 @@ class TrialRuns:
     ) -> None:
         from mlflow.entities import Metric, RunTag
 
+        if _offline is not None:
+            return
         if self._run_id is None:
             raise RuntimeError("a trial's results are logged inside its trial() context")
         now = int(time.time() * 1000)
@@ -307,7 +373,7 @@ class TrialRuns:
 
         run_id = self.run_ids.get(name)
         values = {k: float(v) for k, v in metrics.items() if v is not None and math.isfinite(v)}
-        if run_id is None or not values:
+        if run_id is None or not values or _offline is not None:
             return
         now = int(time.time() * 1000)
         _mlflow().MlflowClient().log_batch(
@@ -319,6 +385,8 @@ def log_torch_model(name: str, module: Any, example: Any, output: Any, folder: s
     """A trained network on the active run: as an MLflow PyTorch model (`example` in, `output`
     out, for its signature) and as the pipeline's own folder `folder` (which applies the
     low-pass and normalisation itself), under `<name>_network`."""
+    if _offline is not None:
+        return
     import torch
     from mlflow.models import infer_signature
 

@@ -136,6 +136,19 @@ def main(argv: list[str] | None = None) -> int:
         commit=tracking.short_commit(),
         source=source,
     )
+    down = tracking.probe()
+    if down is not None:
+        # the evaluation lives in these files: logging it later replays it whole
+        log.warning(
+            "%s: the evaluation is not logged. Everything else of this repro is written; "
+            "once the server is back, log it with: python -m stages.log_results --reports %s "
+            "--models %s",
+            down,
+            args.reports,
+            args.models,
+        )
+        print(results.kpi_table(evaluation))
+        return 0
     entries = results.model_entries(evaluation, args.reports, args.models)
     challengers = results.challengers(entries)
     with tempfile.TemporaryDirectory() as workdir:

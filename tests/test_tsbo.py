@@ -254,6 +254,56 @@ def workdir(tmp_path, monkeypatch):
     return tmp_path
 
 
+def _closed_port() -> int:
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def test_a_tracking_outage_costs_the_runs_not_the_stage(workdir, monkeypatch, capsys) -> None:
+    """The tracking server down (nothing listens on its port): the tune stage still writes its
+    model, report and study, with one warning that says what was not logged and how the
+    evaluation is logged later; with the server back, the next stage logs again."""
+    from pipeline import tracking
+    from stages import tune
+
+    monkeypatch.setattr(tracking, "_offline", None)  # restored after the test
+    down = f"http://127.0.0.1:{_closed_port()}"
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", down)
+    assert tracking.probe() is not None and down in tracking.probe()
+    assert tune.main(["ukf"]) == 0
+    assert (workdir / "models/filters/ukf.json").is_file()
+    assert json.loads((workdir / "reports/tuning/ukf.json").read_text())["n_evaluations"] == 9
+    # the stage's log (setup_logging: stderr)
+    warning = [line for line in capsys.readouterr().err.splitlines() if "tracking is off" in line]
+    assert len(warning) == 1 and down in warning[0] and "stages.log_results" in warning[0]
+    assert not (workdir / "mlflow.db").exists()
+    # back up (a local store here): the next stage run logs as usual
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{workdir / 'mlflow.db'}")
+    assert tune.main(["ekf"]) == 0 and tracking.offline() is None
+    assert (workdir / "mlflow.db").exists()
+
+
+def test_the_probe_calls_any_answer_a_server(tmp_path, monkeypatch) -> None:
+    import http.server
+    import threading
+
+    from pipeline import tracking
+
+    server = http.server.HTTPServer(("127.0.0.1", 0), http.server.BaseHTTPRequestHandler)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    try:
+        # it answers 501 to everything: a server that answers is not an outage
+        monkeypatch.setenv("MLFLOW_TRACKING_URI", f"http://127.0.0.1:{server.server_port}")
+        assert tracking.probe() is None
+    finally:
+        server.shutdown()
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{tmp_path / 'x.db'}")
+    assert tracking.probe() is None
+
+
 def test_tune_stage_outputs_resume_and_mlflow(workdir) -> None:
     import mlflow
 
