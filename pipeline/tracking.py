@@ -152,6 +152,9 @@ def experiment_id() -> str:
     )
 
 
+LONG_STAGES = ("tune", "search", "hybrid", "causal")
+
+
 @contextlib.contextmanager
 def stage_run(
     stage: str,
@@ -186,7 +189,13 @@ def stage_run(
     if estimator:
         tags["estimator"] = estimator
     name = run_name or (f"{stage}@{estimator}" if estimator else stage)
-    with mlflow.start_run(run_name=name, tags=tags, experiment_id=experiment_id()) as run:
+    with mlflow.start_run(
+        run_name=name,
+        tags=tags,
+        experiment_id=experiment_id(),
+        # CPU, memory (and GPU where there is one) every 10 s of the stages that take minutes
+        log_system_metrics=stage in LONG_STAGES,
+    ) as run:
         log_params(params)
         yield run
 
@@ -227,6 +236,18 @@ def log_dataset(manifest: Any, name: str, source: str, context: str) -> None:
         warnings.simplefilter("ignore", UserWarning)
         dataset = mlflow.data.from_pandas(manifest, source=source, name=name)
         mlflow.log_input(dataset, context=context)
+
+
+def log_split(
+    manifest: Any, split: Mapping[str, Any], source: str, subsets=("train", "val")
+) -> None:
+    """The manoeuvres a stage fits and selects on as the run's inputs, one dataset per subset
+    (the manifest's rows of its ids; context = the subset), so that a run says what it saw."""
+    for subset in subsets:
+        ids = set(split.get(subset, ()))
+        if ids:
+            rows = manifest[manifest["manoeuvre_id"].isin(ids)].reset_index(drop=True)
+            log_dataset(rows, subset, source, subset)
 
 
 def set_tag(key: str, value: str) -> None:

@@ -20,7 +20,7 @@ from pipeline.estimators.catalogue import NotApplicableError
 from pipeline.estimators.hybrids import COMBINATIONS, UKFInformedNetwork, save_hybrid
 from pipeline.estimators.networks import VARIANTS, load_network
 from pipeline.estimators.registry import load_estimator
-from pipeline.io.canonical import read_dataset, read_split
+from pipeline.io.canonical import read_dataset, read_manifest, read_split
 from pipeline.settings import from_params
 from pipeline.signal import LowPass
 from pipeline.tuning.causal import (
@@ -138,6 +138,7 @@ def main(argv: list[str] | None = None) -> int:
     write_json(args.report, report)
     run_params = {"estimator": name, "seed": seed, "seeds": seeds, "filter": lowpass.to_dict()}
     with tracking.stage_run("causal", run_params, [args.split, args.clean], estimator=name):
+        tracking.log_split(read_manifest(args.clean), split, str(args.clean))
         tracking.set_tag("protocol", "causal")
         if metrics:
             tracking.log_metrics(metrics)

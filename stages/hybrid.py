@@ -14,7 +14,7 @@ import dataclasses
 from pipeline import tracking
 from pipeline.estimators.filters import load_filter
 from pipeline.estimators.hybrids import COMBINATIONS, hybrid_variant
-from pipeline.io.canonical import read_dataset, read_split
+from pipeline.io.canonical import read_dataset, read_manifest, read_split
 from pipeline.schema import DataError
 from pipeline.settings import from_params
 from pipeline.signal import LowPass
@@ -75,6 +75,7 @@ def main(argv: list[str] | None = None) -> int:
     run_params |= {"ukf": combo.filter_name, "budget": budget, "sampler": search.sampler}
     run_params |= tracking.settings_params(settings)
     with tracking.stage_run("hybrid", run_params, [args.split, args.clean], estimator=name):
+        tracking.log_split(read_manifest(args.clean), split, str(args.clean))
         hybrid = build_hybrid(
             name,
             clean["train"],

@@ -16,7 +16,7 @@ import dataclasses
 
 from pipeline import tracking
 from pipeline.estimators.networks import VARIANTS
-from pipeline.io.canonical import read_dataset, read_split
+from pipeline.io.canonical import read_dataset, read_manifest, read_split
 from pipeline.settings import from_params
 from pipeline.signal import LowPass
 from pipeline.tuning.search import SearchSettings, model_example, search_network
@@ -66,6 +66,7 @@ def main(argv: list[str] | None = None) -> int:
         **dataclasses.asdict(settings.budget_for(name)),
     }
     with tracking.stage_run("search", run_params, [args.split, args.data], estimator=name):
+        tracking.log_split(read_manifest(args.data), split, str(args.data))
         search = search_network(
             name,
             train,

@@ -15,7 +15,7 @@ import time
 
 from pipeline import tracking
 from pipeline.estimators.filters import KINDS, save_filter
-from pipeline.io.canonical import read_frames, read_split
+from pipeline.io.canonical import read_frames, read_manifest, read_split
 from pipeline.schema import DataError
 from pipeline.settings import from_params
 from pipeline.tuning.tune import TuneSettings, tune_filter
@@ -70,6 +70,7 @@ def main(argv: list[str] | None = None) -> int:
     run_name = f"tune@{name} worker" if args.worker else None
     tracker = tracking.TrialRuns(name) if settings.log_trials else None
     with tracking.stage_run("tune", settings_params, inputs, name, run_name) as run:
+        tracking.log_split(read_manifest(args.data), split, str(args.data))
         if args.worker:
             tracking.set_tag("worker", "true")
         tuning = tune_filter(

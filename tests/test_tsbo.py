@@ -304,8 +304,10 @@ def test_the_probe_calls_any_answer_a_server(tmp_path, monkeypatch) -> None:
     assert tracking.probe() is None
 
 
-def test_tune_stage_outputs_resume_and_mlflow(workdir) -> None:
+def test_tune_stage_outputs_resume_and_mlflow(workdir, monkeypatch) -> None:
     import mlflow
+
+    monkeypatch.setenv("MLFLOW_SYSTEM_METRICS_SAMPLING_INTERVAL", "1")
 
     from pipeline.estimators.filters import load_filter
     from stages import tune
@@ -327,6 +329,11 @@ def test_tune_stage_outputs_resume_and_mlflow(workdir) -> None:
     # the rerun evaluated nothing, so it logged no trial: each evaluation is one run, once
     assert len(parents) == 2 and len(runs) == 2 + 9
     assert np.isclose(parents["metrics.val_rmse"].iloc[0], report["validation"]["rmse"])
+    # a long stage's run has system metrics and the manoeuvres it fitted and selected on
+    assert "metrics.system/cpu_utilization_percentage" in parents.columns
+    run = mlflow.get_run(parents["run_id"].iloc[0])
+    contexts = {i.tags[0].value: i.dataset.name for i in run.inputs.dataset_inputs}
+    assert contexts == {"train": "train", "val": "val"}
     children = runs[runs["tags.mlflow.parentRunId"].notna()].sort_values("start_time")
     assert (children["tags.mlflow.parentRunId"] == parents["run_id"].iloc[0]).all()
     assert (children["tags.stage"] == "tune").all() and (
