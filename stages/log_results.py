@@ -38,7 +38,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 def inputs(reports: Path, models: Path) -> list[Path]:
-    """Every file the stage reads (its deps in dvc.yaml)."""
+    """Every file the stage reads: its deps in dvc.yaml, and the stages' reports whose
+    validation KPIs choose the challengers. Those are not deps: a folder dep would hash their
+    timings/ too, whose wall-clock figures would change dvc.lock on every run; evaluate comes
+    after all of them anyway."""
     paths = [reports / name for name in results.REPORT_FILES]
     paths += [reports / results.PLOTS_DIR, reports / results.CAUSAL_METRICS]
     paths += [*(models / kind for kind in MODEL_KINDS)]
