@@ -47,7 +47,10 @@ def plain_shell_env() -> dict[str, str]:
     return {**env, "PATH": os.pathsep.join(path)}
 
 
-def shell(line: str, cwd: Path, timeout: int = 600) -> subprocess.CompletedProcess:
+# a hang's limit, not a speed test: the campaign's whole repro took 525 s on an idle 2-core
+# machine (the causal protocol and its registered models included), more beside the suite's
+# other worker
+def shell(line: str, cwd: Path, timeout: int = 1500) -> subprocess.CompletedProcess:
     return subprocess.run(
         ["bash", "-c", line],
         cwd=cwd,

@@ -78,7 +78,8 @@ def _experiment_on_s3(root: Path, s3: S3) -> None:
 def project(tmp_path_factory, s3) -> Path:
     root = scratch_project(tmp_path_factory.mktemp("project"))
     _experiment_on_s3(root, s3)
-    _run(["bash", "ops/retrain.sh"], root, timeout=900, extra_env=_retrain_env(s3, "retrain/test"))
+    # a hang's limit: 12-13 min beside two full runs here, well under that alone
+    _run(["bash", "ops/retrain.sh"], root, timeout=1800, extra_env=_retrain_env(s3, "retrain/test"))
     return root
 
 
