@@ -252,15 +252,9 @@ STAGE_REPORTS = ("tuning", "search", "hybrid", "causal")
 def reports_digest(reports: str | Path) -> str:
     """The digest of an evaluation's git-tracked reports (DIGESTED_REPORTS): what a checkout
     without DVC's outputs (the merge workflow's) computes to find the evaluation's versions."""
-    import hashlib
+    from pipeline.tracking import files_digest
 
-    digest = hashlib.md5()
-    for name in DIGESTED_REPORTS:
-        path = Path(reports) / name
-        if path.is_file():
-            digest.update(name.encode())
-            digest.update(path.read_bytes())
-    return digest.hexdigest()
+    return files_digest(p for name in DIGESTED_REPORTS if (p := Path(reports) / name).is_file())
 
 
 def registered_model_name(name: str, protocol: str) -> str:

@@ -45,8 +45,6 @@ def inputs(reports: Path, models: Path) -> list[Path]:
     paths = [reports / name for name in results.REPORT_FILES]
     paths += [reports / results.PLOTS_DIR, reports / results.CAUSAL_METRICS]
     paths += [*(models / kind for kind in MODEL_KINDS)]
-    # the stages' own reports, for the validation KPIs the challenger is chosen on (their
-    # timings/ folders hold wall-clock figures: not content)
     paths += sorted(
         p for folder in results.STAGE_REPORTS for p in (reports / folder).glob("*.json")
     )
@@ -59,7 +57,7 @@ def results_digest(reports: Path, models: Path) -> str:
     return tracking.files_digest(inputs(reports, models))
 
 
-def test_set(reports: Path) -> pd.DataFrame | None:
+def test_manoeuvres(reports: Path) -> pd.DataFrame | None:
     """The test manoeuvres (id, type, ESC) of evaluate's per_manoeuvre.csv: the dataset the
     models' KPIs are linked to."""
     path = reports / "per_manoeuvre.csv"
@@ -166,7 +164,7 @@ def main(argv: list[str] | None = None) -> int:
             models,
             entries,
             challengers,
-            test_set=test_set(args.reports),
+            test_set=test_manoeuvres(args.reports),
             reports_digest=results.reports_digest(args.reports),
             cards={
                 (e.estimator, e.protocol): results.model_card(
