@@ -115,6 +115,7 @@ stages:
       - pipeline/reproducibility.py
       - stages/__init__.py
       - data/clean
+      - pipeline/clean.py
       - pipeline/estimators/catalogue.py
       - pipeline/io/canonical.py
       - pipeline/schema.py

@@ -1,10 +1,14 @@
 """Cleaning: the paper's speed threshold and statistical outlier removal that spares real dynamics.
 
-Each manoeuvre stays one contiguous, uniformly sampled series, because the filters and the LSTM
-run through time: a short run of bad samples (a sensor spike, a NaN burst of a few samples) is
+Each kept series is contiguous and uniformly sampled, because the filters and the LSTM run
+through time: a short run of bad samples (a sensor spike, a NaN burst of a few samples) is
 replaced by linear interpolation between its good neighbours; a longer invalid stretch (speed
-below the threshold, a long NaN burst) ends the series there, and the longest valid stretch is
-kept. Every removed or replaced sample is counted per channel and reason.
+below the threshold, a logger dropout or NaN burst too long to bridge) splits the manoeuvre
+there. Every valid stretch of at least `min_samples` is kept as a segment of its own,
+`<manoeuvre_id>~<k>` (k from 1, only when there are two or more), which the split keeps in one
+subset with its siblings (`segment_origin`), so that no sample outside a hole is lost and no
+manoeuvre leaks across subsets. Every removed or replaced sample is counted per channel and
+reason.
 
 A spike is a sample whose deviation from a moving median exceeds n_sigma robust standard
 deviations (Hampel rule, MAD scaled by 1.4826) in a run no longer than `max_spike_s`, and that
@@ -17,6 +21,7 @@ confirmed by the inputs but never confirms them.
 from __future__ import annotations
 
 import logging
+import re
 from collections import Counter
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -45,6 +50,22 @@ MAD_TO_SIGMA = 1.4826
 _LATERAL = ("ay", "yaw_rate", "delta", REFERENCE, *(f"fy_{w}" for w in WHEELS))
 _LONGITUDINAL = ("ax", "vx", *(f"fx_{w}" for w in WHEELS))
 _VERTICAL = (*(f"fz_{w}" for w in WHEELS), "ay", "ax")
+
+
+SEGMENT_SEP = "~"
+_SEGMENT = re.compile(rf"(.+){SEGMENT_SEP}(\d+)")
+
+
+def segment_id(manoeuvre_id: str, k: int) -> str:
+    """The id of the k-th segment (from 1) of a manoeuvre that a hole split."""
+    return f"{manoeuvre_id}{SEGMENT_SEP}{k}"
+
+
+def segment_origin(manoeuvre_id: str) -> str:
+    """The manoeuvre a segment was cut from (the id itself for one that was not split): the
+    unit the split assigns to one subset."""
+    match = _SEGMENT.fullmatch(manoeuvre_id)
+    return match.group(1) if match else manoeuvre_id
 
 
 def related_channels(channel: str) -> tuple[str, ...]:
@@ -83,6 +104,8 @@ class CleanReport:
     n_out: int = 0
     removed: dict[str, dict[str, int]] = field(default_factory=dict)
     excluded: str | None = None
+    # [start_s, end_s] of each kept segment in the input's time, when a hole split it
+    segments: list[list[float]] = field(default_factory=list)
 
     def count(self, channel: str, reason: str, n: int) -> None:
         if n:
@@ -90,12 +113,15 @@ class CleanReport:
             self.removed[channel][reason] = self.removed[channel].get(reason, 0) + int(n)
 
     def to_dict(self) -> dict:
-        return {
+        entry = {
             "n_in": self.n_in,
             "n_out": self.n_out,
             "removed": self.removed,
             "excluded": self.excluded,
         }
+        if self.segments:
+            entry["segments"] = self.segments
+        return entry
 
 
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
@@ -207,8 +233,9 @@ def _interpolate(x: np.ndarray, bad: np.ndarray) -> np.ndarray:
 
 def clean_manoeuvre(
     frame: pd.DataFrame, cfg: CleanConfig
-) -> tuple[pd.DataFrame | None, CleanReport]:
-    """The cleaned manoeuvre (None when nothing usable is left) and what was removed."""
+) -> tuple[list[pd.DataFrame], CleanReport]:
+    """The cleaned segments of a manoeuvre, in time order (one for a manoeuvre without a hole
+    it cannot bridge; none when nothing usable is left), and what was removed."""
     report = CleanReport(n_in=len(frame))
     frame = frame.reset_index(drop=True)
     max_gap = max(1, int(round(cfg.max_gap_s * cfg.sample_rate_hz)))
@@ -239,13 +266,37 @@ def clean_manoeuvre(
     valid_runs = _runs(~invalid)
     if not valid_runs:
         report.excluded = _nothing_valid(slow, cfg)
-        return None, report
-    start, end = max(valid_runs, key=lambda r: r[1] - r[0])
-    lost_elsewhere = int((~invalid).sum()) - (end - start)
-    if lost_elsewhere:
-        report.count("all", "outside_longest_valid_stretch", lost_elsewhere)
-    out = frame.iloc[start:end].reset_index(drop=True).copy()
+        return [], report
+    kept = [(start, end) for start, end in valid_runs if end - start >= cfg.min_samples]
+    too_short = sum(end - start for start, end in valid_runs) - sum(e - s for s, e in kept)
+    if not kept:
+        # the count is n_out: the reason reads the same for every manoeuvre, for the summary
+        report.excluded = f"too short (fewer than min_samples={cfg.min_samples} samples left)"
+        return [], report
+    if too_short:
+        report.count("all", "segment_shorter_than_min_samples", too_short)
+    segments = [
+        _clean_stretch(frame.iloc[start:end], bridged, start, end, cfg, report)
+        for start, end in kept
+    ]
+    report.n_out = sum(len(segment) for segment in segments)
+    if len(segments) > 1:
+        t = frame[TIME].to_numpy(dtype=float)
+        report.segments = [[float(t[start]), float(t[end - 1])] for start, end in kept]
+    return segments, report
 
+
+def _clean_stretch(
+    stretch: pd.DataFrame,
+    bridged: Mapping[str, np.ndarray],
+    start: int,
+    end: int,
+    cfg: CleanConfig,
+    report: CleanReport,
+) -> pd.DataFrame:
+    """One valid stretch [start, end) of a manoeuvre, its short NaN bursts and spikes
+    interpolated, its time from 0."""
+    out = stretch.reset_index(drop=True).copy()
     for c, short in bridged.items():
         short = short[start:end]
         if short.any() and (~short).any():
@@ -254,14 +305,8 @@ def clean_manoeuvre(
     for c, mask in find_spikes(out, cfg).items():
         out[c] = _interpolate(out[c].to_numpy(dtype=float), mask)
         report.count(c, "spike_interpolated", int(mask.sum()))
-
     out[TIME] = out[TIME] - out[TIME].iloc[0]
-    report.n_out = len(out)
-    if len(out) < cfg.min_samples:
-        # the count is n_out: the reason reads the same for every manoeuvre, for the summary
-        report.excluded = f"too short (fewer than min_samples={cfg.min_samples} samples left)"
-        return None, report
-    return out, report
+    return out
 
 
 def _nothing_valid(slow: np.ndarray, cfg: CleanConfig) -> str:
@@ -315,11 +360,19 @@ class CleanResult:
     def n_samples_out(self) -> int:
         return sum(len(f) for f in self.cleaned.values())
 
+    @property
+    def n_split(self) -> int:
+        """Manoeuvres that holes split into segments."""
+        return sum(1 for e in self.manoeuvres.values() if e.get("segments"))
+
     def report(self) -> dict:
         """reports/clean.json: every removed sample, per manoeuvre, channel and reason."""
         return {
             "n_manoeuvres_in": len(self.manoeuvres),
-            "n_manoeuvres_out": len(self.cleaned),
+            "n_manoeuvres_out": len({segment_origin(i) for i in self.cleaned}),
+            # a manoeuvre split at holes counts once above and once per segment here
+            "n_manoeuvres_split": self.n_split,
+            "n_segments_out": len(self.cleaned),
             "excluded": self.excluded,
             "n_samples_in": self.n_samples_in,
             "n_samples_out": self.n_samples_out,
@@ -328,8 +381,14 @@ class CleanResult:
         }
 
     def manifest(self, manifest: pd.DataFrame) -> pd.DataFrame:
-        """The input manifest's rows of the manoeuvres kept, with their new length and hash."""
-        kept = manifest[manifest["manoeuvre_id"].isin(self.cleaned)].copy()
+        """The input manifest's rows of the manoeuvres kept, one per segment (a split
+        manoeuvre's row repeated with its segments' ids), with their new length and hash."""
+        segments: dict[str, list[str]] = {}
+        for cleaned_id in self.cleaned:
+            segments.setdefault(segment_origin(cleaned_id), []).append(cleaned_id)
+        kept = manifest[manifest["manoeuvre_id"].isin(segments)]
+        kept = kept.loc[kept.index.repeat([len(segments[i]) for i in kept["manoeuvre_id"]])].copy()
+        kept["manoeuvre_id"] = [c for i in dict.fromkeys(kept["manoeuvre_id"]) for c in segments[i]]
         kept["n_samples"] = [len(self.cleaned[i]) for i in kept["manoeuvre_id"]]
         kept["duration_s"] = kept["n_samples"] / self.sample_rate_hz
         kept["content_hash"] = [content_hash(self.cleaned[i]) for i in kept["manoeuvre_id"]]
@@ -340,6 +399,7 @@ class CleanResult:
         return {
             "n_manoeuvres": len(self.cleaned),
             "n_excluded": len(self.excluded),
+            "n_split": self.n_split,
             "n_samples": self.n_samples_out,
             "n_removed": self.n_samples_in - self.n_samples_out,
             "n_spikes_interpolated": spikes,
@@ -351,10 +411,14 @@ def clean_dataset(frames: Mapping[str, pd.DataFrame], cfg: CleanConfig) -> Clean
     cleaned: dict[str, pd.DataFrame] = {}
     per_manoeuvre = {}
     for manoeuvre_id, frame in tqdm(frames.items(), desc="clean", disable=None):
-        out, report = clean_manoeuvre(frame, cfg)
+        segments, report = clean_manoeuvre(frame, cfg)
         per_manoeuvre[manoeuvre_id] = report.to_dict()
-        if out is None:
+        if not segments:
             log.warning("%s excluded: %s", manoeuvre_id, report.excluded)
+        elif len(segments) == 1:
+            cleaned[manoeuvre_id] = segments[0]
         else:
-            cleaned[manoeuvre_id] = out
+            log.info("%s split by holes into %d segments", manoeuvre_id, len(segments))
+            for k, segment in enumerate(segments, start=1):
+                cleaned[segment_id(manoeuvre_id, k)] = segment
     return CleanResult(cleaned, per_manoeuvre, cfg.sample_rate_hz)

@@ -12,7 +12,7 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from pipeline.clean import CleanConfig
+from pipeline.clean import SEGMENT_SEP, CleanConfig, segment_origin
 from pipeline.io.canonical import content_hash
 from pipeline.io.channel_map import ChannelMap, load_channel_map
 from pipeline.io.logs import FORMATS, read_log
@@ -167,6 +167,15 @@ def read_catalogue(path: str | Path) -> pd.DataFrame:
             # the id names the manoeuvre's file in data/canonical
             raise DataError(
                 source, None, "a path separator in the id", line=line, column="manoeuvre_id"
+            )
+        if segment_origin(record["manoeuvre_id"]) != record["manoeuvre_id"]:
+            # clean names the segments it cuts at holes so; the split groups them by it
+            raise DataError(
+                source,
+                None,
+                f"an id ending in '{SEGMENT_SEP}<number>' (the names of clean's segments)",
+                line=line,
+                column="manoeuvre_id",
             )
         records.append(
             {

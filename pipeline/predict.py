@@ -137,8 +137,8 @@ def predict_log(
             gap["end_s"],
             gap["channels"],
         )
-    frame, report = clean_manoeuvre(raw, clean)
-    if frame is None:
+    segments, report = clean_manoeuvre(raw, clean)
+    if not segments:
         raise DataError(
             source,
             None,
@@ -154,7 +154,31 @@ def predict_log(
             report.n_in,
             report.removed,
         )
-    check_inputs(frame, required_inputs(estimator), channel_map, source, estimator_name)
+    if len(segments) > 1:
+        log.info(
+            "%s: holes split the log into %d segments %s (log time, s): each estimated as a run "
+            "of its own",
+            source,
+            len(segments),
+            report.segments,
+        )
+    parts = []
+    for frame in segments:
+        check_inputs(frame, required_inputs(estimator), channel_map, source, estimator_name)
+        parts.append(_estimate(estimator, frame, causal))
+    result = pd.concat(parts, ignore_index=True)
+    if REFERENCE in result.columns and result[REFERENCE].isna().all():
+        result = result.drop(columns=REFERENCE)
+    n_bad = int((~np.isfinite(result["beta_hat"])).sum())
+    if n_bad:
+        log.warning("%s: %s gave no estimate on %d samples", source, estimator_name, n_bad)
+    return Prediction(result, report, estimator_name)
+
+
+def _estimate(estimator, frame: pd.DataFrame, causal: bool) -> pd.DataFrame:
+    """One cleaned segment's estimate on the log's own time axis, with the reference beside it
+    where the log has one."""
+    frame = frame.copy()
     t_log = frame.pop(_LOG_TIME).to_numpy()
     if causal:
         from pipeline.estimators.steppers import predict_causal  # torch: only when asked
@@ -169,12 +193,9 @@ def predict_log(
             "beta_std": out["beta_std"].to_numpy(dtype=float),
         }
     )
-    if REFERENCE in frame.columns and frame[REFERENCE].notna().any():
+    if REFERENCE in frame.columns:
         result[REFERENCE] = frame[REFERENCE].to_numpy(dtype=float)
-    n_bad = int((~np.isfinite(result["beta_hat"])).sum())
-    if n_bad:
-        log.warning("%s: %s gave no estimate on %d samples", source, estimator_name, n_bad)
-    return Prediction(result, report, estimator_name)
+    return result
 
 
 def output_format(out_path: str | Path) -> str:

@@ -3,7 +3,8 @@
 Per type, the test and validation counts are the rounded shares of that type's manoeuvres, so a
 type mix of about ten times the paper's test composition reproduces that composition exactly.
 Within a type, the ESC-on and ESC-off runs are interleaved before drawing, so each subset gets
-both settings in proportion.
+both settings in proportion. The segments that clean cut from one manoeuvre at its holes are
+drawn as that one manoeuvre (pipeline.clean.segment_origin) and land in one subset together.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from pipeline.clean import segment_origin
 from pipeline.schema import POWERED_TEST
 from pipeline.settings import SettingsError
 
@@ -78,6 +80,10 @@ def split_manoeuvres(manifest: pd.DataFrame, cfg: SplitConfig, seed: int) -> dic
     )
     powered = sorted(manifest.loc[held_out, "manoeuvre_id"])
     manifest = manifest.loc[~held_out]
+    # one row per manoeuvre: a split one's segments are drawn together as their origin
+    origin = manifest["manoeuvre_id"].map(segment_origin)
+    segments = manifest["manoeuvre_id"].groupby(origin, sort=False).agg(list).to_dict()
+    manifest = manifest.loc[~origin.duplicated()].assign(manoeuvre_id=origin[~origin.duplicated()])
     rng = np.random.default_rng(seed)
     plan: list[list] = []  # per type: [order, n_test, n_val]
     manifest = manifest.sort_values("manoeuvre_id")
@@ -94,9 +100,12 @@ def split_manoeuvres(manifest: pd.DataFrame, cfg: SplitConfig, seed: int) -> dic
     _fill_empty_subsets(plan, cfg)
     out: dict[str, list[str]] = {"train": [], "val": [], "test": []}
     for order, n_test, n_val in plan:
-        out["test"] += order[:n_test]
-        out["val"] += order[n_test : n_test + n_val]
-        out["train"] += order[n_test + n_val :]
+        for subset, ids in (
+            ("test", order[:n_test]),
+            ("val", order[n_test : n_test + n_val]),
+            ("train", order[n_test + n_val :]),
+        ):
+            out[subset] += [segment for i in ids for segment in segments[i]]
     split = {k: sorted(v) for k, v in out.items()}
     if powered:
         split[POWERED_TEST] = powered

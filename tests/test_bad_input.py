@@ -280,6 +280,7 @@ def test_catalogue_esc_optional_and_any_type_kept(tmp_path):
         (HEADER + "a.csv,a,slalom,on\na.csv,b,slalom,on\n", 3, "file", "listed twice"),
         (HEADER + "a.csv,a,lane change, left,on\n", 2, None, "5 cells, the header has 4"),
         (HEADER + "a.csv,runs/a,slalom,on\n", 2, "manoeuvre_id", "path separator"),
+        (HEADER + "a.csv,a,slalom,on\nb.csv,a~2,slalom,on\n", 3, "manoeuvre_id", "'~<number>'"),
     ],
 )
 def test_catalogue_errors_name_file_line_and_column(tmp_path, text, line, column, problem):
@@ -372,8 +373,9 @@ def test_time_gap_is_left_invalid_in_every_channel_and_cut_by_clean(tmp_path, ch
     assert frame.drop(index=range(300, 600)).notna().all().all()
     [gap] = frame.attrs["time_gaps"]
     assert (gap["start_s"], gap["end_s"], gap["n_samples"]) == (pytest.approx(2.99), 6.0, 300)
-    cleaned, report = clean_manoeuvre(frame, CleanConfig())
-    assert len(cleaned) == 400  # the longer valid stretch, after the hole
+    segments, report = clean_manoeuvre(frame, CleanConfig())
+    # split at the hole: both sides kept, no sample outside the hole lost
+    assert [len(s) for s in segments] == [300, 400]
     assert report.removed["beta"]["nan_burst_removed"] == 300
 
 

@@ -60,7 +60,7 @@ def test_every_glitch_is_removed_and_the_rest_kept(simulated):
         n_glitches += len(glitches)
         raw = read_log(out / spec.file, CHANNEL_MAP)
         frame = read_log(out / spec.file, CHANNEL_MAP, despike=cfg)
-        cleaned, report = clean_manoeuvre(frame, cfg)
+        [cleaned], report = clean_manoeuvre(frame, cfg)
         assert len(cleaned) == len(frame)  # nothing trimmed: the grids stay aligned
         truth = pd.read_parquet(out / TRUTH_DIR / f"{spec.manoeuvre_id}.parquet")
         offset = _grid_offset(out / spec.file)

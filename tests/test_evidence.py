@@ -144,9 +144,8 @@ def test_clean_carries_the_truth_without_cleaning_it():
     with_truth = frame.copy()
     with_truth.loc[200:260, TRUTH] = np.nan  # a hole in the truth must decide nothing
     cfg = CleanConfig()
-    out, report = clean_manoeuvre(with_truth, cfg)
-    ref, ref_report = clean_manoeuvre(frame.drop(columns=[TRUTH]), cfg)
-    assert out is not None and ref is not None
+    [out], report = clean_manoeuvre(with_truth, cfg)
+    [ref], ref_report = clean_manoeuvre(frame.drop(columns=[TRUTH]), cfg)
     pd.testing.assert_frame_equal(out.drop(columns=[TRUTH]), ref)
     assert report.to_dict() == ref_report.to_dict()
     # the rows kept are the truth's rows, untouched (the hole stays a hole)

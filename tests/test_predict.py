@@ -77,13 +77,31 @@ def test_predict_matches_the_filter_on_the_cleaned_log_and_keeps_log_time(tmp_pa
     from pipeline.io.channel_map import load_channel_map
     from pipeline.io.logs import read_log
 
-    frame, _ = clean_manoeuvre(
+    [frame], _ = clean_manoeuvre(
         read_log(log, load_channel_map(tmp_path / "map.yaml")), CleanConfig()
     )
     direct = load_filter(model_path("ekf", models)).predict(frame)
     np.testing.assert_array_equal(out["beta_hat"].to_numpy(), direct["beta_hat"].to_numpy())
     assert np.isfinite(out["beta_std"]).all() and (out["beta_std"] > 0).all()
     assert out["beta"].iloc[-1] == pytest.approx(np.radians(-0.2))
+
+
+def test_a_logger_dropout_splits_the_log_and_both_sides_are_estimated(tmp_path, models):
+    log = _write_log(tmp_path / "run.csv", n=1000)
+    rows = pd.read_csv(log)
+    rows.drop(index=range(500, 530)).to_csv(log, index=False)  # 0.3 s without a sample
+    result = predict.predict_log("ekf", log, _write_map(tmp_path / "map.yaml"), models)
+    out = result.frame
+    # the 1 s at rest is cut; the rest is estimated on both sides of the hole, nothing lost
+    # (the segments in the canonical time, from the log's first sample)
+    assert len(out) == 900 - 30
+    assert result.clean.segments == [[1.0, 4.99], [pytest.approx(5.3), 9.99]]
+    assert out["t"].is_monotonic_increasing and np.isfinite(out["beta_hat"]).all()
+    # the segment after the hole starts the filter afresh: it equals the filter on it alone
+    after = pd.read_csv(log).iloc[500:]
+    after.to_csv(tmp_path / "after.csv", index=False)
+    alone = predict.predict_log("ekf", tmp_path / "after.csv", tmp_path / "map.yaml", models).frame
+    np.testing.assert_array_equal(out["beta_hat"].to_numpy()[-len(alone) :], alone["beta_hat"])
 
 
 def test_predict_can_run_the_estimator_step_by_step(tmp_path, models):

@@ -64,7 +64,7 @@ def store(tmp_path, monkeypatch):
 
 def _cleaned_frame(log, channel_map) -> pd.DataFrame:
     """The log as `sideslip predict` hands it to the estimator: read, cleaned, SI units."""
-    frame, _ = clean_manoeuvre(read_log(log, load_channel_map(channel_map)), CleanConfig())
+    [frame], _ = clean_manoeuvre(read_log(log, load_channel_map(channel_map)), CleanConfig())
     return frame
 
 

@@ -97,3 +97,30 @@ def test_beta_is_never_filtered():
     assert not np.allclose(out["ay"], frame["ay"] + 1e-3)
     with pytest.raises(ValueError, match="never filtered"):
         lowpass_frame(frame, LowPass(), columns=("beta",))
+
+
+def test_the_segments_of_a_manoeuvre_land_in_one_subset_and_the_rest_split_as_before():
+    from pipeline.clean import segment_id
+
+    manifest = _manifest()
+    plain = split_manoeuvres(manifest, PAPER_SPLIT, seed=3)
+    # holes cut three manoeuvres into segments: their rows repeat with the segments' ids
+    cut = {"j_turn_004": 3, "slalom_010": 2, "spiral_001": 2}
+    rows = []
+    for row in manifest.to_dict("records"):
+        n = cut.get(row["manoeuvre_id"], 1)
+        ids = (
+            [segment_id(row["manoeuvre_id"], k) for k in range(1, n + 1)]
+            if n > 1
+            else [row["manoeuvre_id"]]
+        )
+        rows += [{**row, "manoeuvre_id": i} for i in ids]
+    split = split_manoeuvres(pd.DataFrame(rows), PAPER_SPLIT, seed=3)
+    for origin, n in cut.items():
+        [subset] = [k for k, ids in plain.items() if origin in ids]
+        segments = [segment_id(origin, k) for k in range(1, n + 1)]
+        assert set(segments) <= set(split[subset]), (origin, subset)
+        assert not any(set(segments) & set(split[k]) for k in split if k != subset)
+    # every other manoeuvre where it was without the holes
+    for subset, ids in plain.items():
+        assert [i for i in split[subset] if "~" not in i] == [i for i in ids if i not in cut]
