@@ -121,6 +121,42 @@ def test_nested_mat_structs_are_read_by_path_at_any_depth(tmp_path, fmt):
     assert "closest names in the file: " in str(err.value) and "OxTSData." in str(err.value)
 
 
+def test_mdf4_channel_groups_address_a_name_that_two_groups_hold(tmp_path):
+    """A logger's MDF4: the INS group and the CAN group both hold `IMU_AccX` (the CAN's a
+    different signal). `<group>.<channel>` picks one; the bare name is an error naming both;
+    a name that one group alone holds still reads bare."""
+    from asammdf import MDF, Signal
+
+    from pipeline.io.channel_map import parse_channel_map
+    from pipeline.schema import DataError
+
+    truth = logfactory.canonical_manoeuvre(n=400)
+    vendor = logfactory.to_vendor(truth)
+    units = {name: unit for name, unit, _, _ in logfactory.VENDOR.values()}
+    t = vendor["Time"].to_numpy()
+    mdf = MDF(version="4.10")
+    ins = [Signal(vendor[c].to_numpy(), t, name=c, unit=units[c]) for c in vendor if c != "Time"]
+    mdf.append(ins, acq_name="INS")
+    can_ax = Signal(np.full(t.size, 0.5), t, name="IMU_AccX", unit=units["IMU_AccX"])
+    mdf.append([can_ax], acq_name="CAN")
+    path = tmp_path / "run.mf4"
+    mdf.save(path, overwrite=True)
+    mdf.close()
+
+    raw = logfactory.channel_map_dict()
+    raw["channels"]["ax"]["channel"] = "INS.IMU_AccX"
+    frame = read_log(path, parse_channel_map(raw))
+    for column in ("ax", "ay", "yaw_rate", "fy_fl"):
+        np.testing.assert_allclose(frame[column], truth[column], rtol=1e-9, atol=1e-9)
+    raw["channels"]["ax"]["channel"] = "CAN.IMU_AccX"
+    can = read_log(path, parse_channel_map(raw))["ax"].to_numpy()
+    assert np.ptp(can) < 1e-9 and not np.allclose(can, truth["ax"])  # the CAN's constant
+    raw["channels"]["ax"]["channel"] = "IMU_AccX"
+    with pytest.raises(DataError, match="ambiguous") as err:
+        read_log(path, parse_channel_map(raw))
+    assert "CAN.IMU_AccX" in str(err.value) and "INS.IMU_AccX" in str(err.value)
+
+
 def test_a_missing_channel_of_any_format_lists_the_closest_names(tmp_path):
     from pipeline.schema import DataError
 

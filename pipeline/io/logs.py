@@ -260,8 +260,8 @@ def _mat_variables_v73(path: Path) -> dict[str, np.ndarray]:
 
 
 def resolve_channel(available: Iterable[str], name: str, source: str, column: str) -> str | None:
-    """The variable of a nested log (MAT struct fields, HDF5 groups: dotted paths such as
-    `OxTSData.vxCG_mps`) that a channel map's `name` means: the path itself, else the one
+    """The variable of a nested log (MAT struct fields, HDF5 groups, MDF4 channel groups:
+    dotted paths such as `OxTSData.vxCG_mps`) that a channel map's `name` means: the path itself, else the one
     variable whose path ends in `.name` (a bare field name, or a shorter path). Two or more
     such variables are an error that lists them; none is None (the channel is missing)."""
     names = list(available)
@@ -342,16 +342,45 @@ def _open_mdf(path: Path) -> Any:
         sys.unraisablehook = previous
 
 
+def _mdf_group_name(mdf: Any, index: int) -> str:
+    """A channel group's name in a channel path: its acquisition name, else its comment (what
+    pipeline.sim.vendor and many loggers write), else `group<index>`."""
+    group = mdf.groups[index].channel_group
+    for name in (getattr(group, "acq_name", ""), getattr(group, "comment", "")):
+        name = str(name or "").strip()
+        if name and "\n" not in name:
+            return name
+    return f"group{index}"
+
+
+def mdf_channel_paths(mdf: Any) -> dict[str, tuple[int, int]]:
+    """Every channel of an open MDF by `<group>.<channel>` path, with its (group, index): a
+    channel name that several groups hold (an INS's `ax` and the CAN's) is addressed by its
+    group, one that only one group holds by its bare name too (resolve_channel)."""
+    paths: dict[str, tuple[int, int]] = {}
+    for name, occurrences in mdf.channels_db.items():
+        if name.startswith("$"):
+            continue
+        for group, index in occurrences:
+            path = f"{_mdf_group_name(mdf, group)}.{name}"
+            if path in paths:  # two unnamed-alike groups: the index tells them apart
+                path = f"group{group}.{name}"
+            paths[path] = (group, index)
+    return paths
+
+
 def _read_mdf4(path: Path, channel_map: ChannelMap) -> dict[str, RawChannel]:
     mdf = _open_mdf(path)
     out = {}
     try:
+        paths = mdf_channel_paths(mdf)
         for column, spec in channel_map.channels.items():
             name = spec.channel
-            if name not in mdf.channels_db or name in out:
+            found = resolve_channel(paths, name, str(path), column)
+            if found is None or name in out:
                 continue
             try:
-                sig = mdf.get(name)
+                sig = mdf.get(group=paths[found][0], index=paths[found][1])
             except Exception as err:
                 failure = _read_failure(path, "MDF4", err, name)
                 raise DataError(
@@ -367,7 +396,7 @@ def _read_mdf4(path: Path, channel_map: ChannelMap) -> dict[str, RawChannel]:
                     canonical=column,
                 ) from None
             out[name] = RawChannel(np.asarray(sig.timestamps, float), values, str(sig.unit or ""))
-        available = [n for n in mdf.channels_db if not n.startswith("$")]
+        available = list(paths)
     finally:
         mdf.close()
     return RawChannels(out, available)
