@@ -21,6 +21,7 @@ import pandas as pd
 import pytest
 import yaml
 
+from pipeline.clean import segment_origin
 from pipeline.schema import NO_TYRE_FORCES
 from pipeline.sim.campaign import write_campaign
 from tests.scratch import scratch_project
@@ -81,6 +82,8 @@ def project(tmp_path_factory) -> tuple[Path, dict[str, subprocess.CompletedProce
     root = scratch_project(base / "project", ignore="/data/raw\n", link_venv=True)
     campaign = yaml.safe_load(readme_block("byod-campaign", "yaml"))
     parts = []
+    # as loggers write them: dropouts of 10-100 ms in every log, the MAT part a test bench's
+    # nested structs in MATLAB v7.3 (HDF5)
     for k, (fmt, rate) in enumerate((("csv", 100.0), ("mat", 50.0))):
         files = write_campaign(
             base / f"part{k}",
@@ -91,6 +94,8 @@ def project(tmp_path_factory) -> tuple[Path, dict[str, subprocess.CompletedProce
             forces=False,
             esc_column="empty",
             max_duration_s=10.0,
+            dropouts=2,
+            mat_layout="nested_v73",
         )
         parts.append(files.out_dir)
     merge_campaigns(root / campaign["data"]["log_dir"], parts)
@@ -121,7 +126,28 @@ def test_the_simulator_is_not_part_of_the_dag(project):
     assert not (root / "data/raw/proving_ground").exists()
     manifest = pd.read_parquet(root / "data/clean/manifest.parquet")
     assert set(manifest["type"]) == {"lane_change"} and manifest["esc"].isna().all()
-    assert len(manifest) == 12
+    # the 12 logs, some of them in segments cut at their dropouts
+    assert manifest["manoeuvre_id"].map(segment_origin).nunique() == 12
+
+
+@pytest.mark.slow
+def test_no_sample_outside_a_dropout_is_lost_and_segments_stay_in_one_subset(project):
+    root, _ = project
+    report = json.loads((root / "reports/clean.json").read_text())
+    assert report["n_manoeuvres_split"] >= 1 and report["n_segments_out"] > 12
+    for manoeuvre_id, entry in report["manoeuvres"].items():
+        removed = entry["removed"]
+        # a dropout blanks every channel: its samples are the largest NaN count of any channel
+        hole = max((r.get("nan_burst_removed", 0) for r in removed.values()), default=0)
+        slow = removed.get("vx", {}).get("below_vx_min", 0)
+        short = removed.get("all", {}).get("segment_shorter_than_min_samples", 0)
+        assert entry["n_in"] - entry["n_out"] == hole + slow + short, (manoeuvre_id, entry)
+    split = json.loads((root / "data/split.json").read_text())
+    subset_of = {i: k for k, ids in split.items() for i in ids}
+    by_origin: dict[str, set[str]] = {}
+    for i, subset in subset_of.items():
+        by_origin.setdefault(segment_origin(i), set()).add(subset)
+    assert all(len(subsets) == 1 for subsets in by_origin.values()), by_origin
 
 
 @pytest.mark.slow

@@ -111,6 +111,48 @@ def test_mat_campaign_at_50hz_is_resampled_to_100hz(tmp_path) -> None:
         _check_against_truth(frame, _truth(files, manoeuvre_id))
 
 
+@pytest.mark.parametrize("layout", ["nested", "nested_v73"])
+def test_nested_mat_logs_with_dropouts_lose_only_the_holes(tmp_path, layout) -> None:
+    """A test bench's MAT files (the channels in their devices' structs, v5 and v7.3) with
+    logger dropouts: the campaign's own channel map reads them by bare names, and cleaning
+    loses the samples inside the holes and nothing else (counted)."""
+    import json
+
+    import h5py
+
+    from pipeline.clean import CleanConfig, clean_manoeuvre
+
+    files = write_campaign(
+        tmp_path, types={"j_turn": 2, "lane_change": 1}, seed=9, fmt="mat", rate_hz=100.0,
+        forces=True, esc_column="empty", max_duration_s=SHORT, truth=True, dropouts=3,
+        mat_layout=layout,
+    )  # fmt: skip
+    if layout == "nested":
+        top = set(loadmat(files.logs[0], squeeze_me=True, struct_as_record=False))
+    else:
+        assert h5py.is_hdf5(files.logs[0])
+        with h5py.File(files.logs[0]) as handle:
+            top = set(handle)
+    assert {"logger", "INS", "vehicleCAN", "optical", "WFT"} <= top
+    cmap = load_channel_map(files.channel_map)
+    cfg = CleanConfig()
+    n_split = 0
+    for path, row in zip(files.logs, files.summary.to_dict("records"), strict=True):
+        assert len(json.loads(row["dropouts"])) == 3 and row["n_rows_dropped"] > 0
+        frame = read_log(path, cmap, max_gap_s=cfg.max_gap_s)
+        blank = sum(gap["n_samples"] for gap in frame.attrs["time_gaps"])
+        segments, report = clean_manoeuvre(frame, cfg)
+        slow = report.removed.get("vx", {}).get("below_vx_min", 0)
+        short = report.removed.get("all", {}).get("segment_shorter_than_min_samples", 0)
+        # every sample outside a hole (above vx_min, in a stretch of at least min_samples
+        # between holes) is in a segment
+        kept = len(frame) - blank - slow - short
+        assert report.n_out == sum(map(len, segments)) == kept, report
+        assert 1 <= len(segments) <= 1 + len(frame.attrs["time_gaps"])
+        n_split += len(segments) > 1
+    assert n_split >= 1  # some holes were too long to bridge, some (< 50 ms) were bridged
+
+
 def test_a_share_of_the_logs_carries_wheel_forces(tmp_path) -> None:
     files = write_campaign(
         tmp_path, types={"j_turn": 4}, seed=2, fmt="parquet", forces=0.5, esc_column="values",

@@ -162,6 +162,8 @@ class _Job:
     rear: TyreParams
     glitches: bool
     truth_path: Path | None
+    dropouts: int = 0
+    mat_layout: str = "flat"
 
 
 def channel_map(forces: bool = True) -> dict:
@@ -247,21 +249,79 @@ def _truth_at(
     return frame
 
 
-def _write_table(path: Path, table: dict[str, np.ndarray], fmt: str) -> None:
+# a test bench's MATLAB layout (mat_layout="nested"): the channels in the structs of the
+# devices that logged them, the time one level deeper; the channel map's bare names resolve
+# to these paths (pipeline.io.logs.resolve_channel)
+_NESTED = {
+    "INS": ("AccX", "AccY", "YawRate"),
+    "vehicleCAN": ("Speed", "SteeringWheelAngle", "RoadWheelAngle"),
+    "optical": ("BetaOptical",),
+}
+MAT_LAYOUTS = ("flat", "nested", "nested_v73")
+
+
+def _nest(table: dict[str, np.ndarray]) -> dict[str, dict]:
+    placed = {name for names in _NESTED.values() for name in names}
+    tree: dict[str, dict] = {"logger": {"clock": {TIME_CHANNEL: table[TIME_CHANNEL]}}}
+    for device, names in _NESTED.items():
+        tree[device] = {n: table[n] for n in names if n in table}
+    wft = {n: v for n, v in table.items() if n != TIME_CHANNEL and n not in placed}
+    if wft:
+        tree["WFT"] = wft
+    return tree
+
+
+def _write_mat_v73(path: Path, tree: dict[str, dict]) -> None:
+    """MATLAB v7.3: HDF5 with each struct a group (MATLAB stores vectors as 1 x n)."""
+    import h5py
+
+    def write(group: h5py.Group, node: dict) -> None:
+        for key, value in node.items():
+            if isinstance(value, dict):
+                write(group.create_group(key), value)
+            else:
+                group.create_dataset(key, data=np.asarray(value, float)[None, :])
+
+    with h5py.File(path, "w", track_order=True) as handle:
+        write(handle, tree)
+
+
+def _write_table(
+    path: Path, table: dict[str, np.ndarray], fmt: str, mat_layout: str = "flat"
+) -> None:
     if fmt == "csv":
         pd.DataFrame(table).to_csv(path, index=False, float_format="%.7g")
     elif fmt == "parquet":
         pd.DataFrame(table).to_parquet(path, index=False)
+    elif fmt == "mat" and mat_layout == "nested_v73":
+        _write_mat_v73(path, _nest(table))
     elif fmt == "mat":
         from scipy.io import savemat
 
         buffer = io.BytesIO()
-        savemat(buffer, table, format="5", oned_as="column", do_compression=True)
+        content = _nest(table) if mat_layout == "nested" else table
+        savemat(buffer, content, format="5", oned_as="column", do_compression=True)
         raw = bytearray(buffer.getvalue())
         raw[:116] = _MAT_HEADER.ljust(116, b" ")  # scipy stamps the creation time here
         path.write_bytes(bytes(raw))
     else:
         raise ValueError(f"unknown log format '{fmt}'; known: {FORMATS}")
+
+
+def _drop_out(
+    table: dict[str, np.ndarray], n: int, rng: np.random.Generator
+) -> tuple[dict[str, np.ndarray], list[list[float]]]:
+    """The table without the rows of `n` logger dropouts of 10-100 ms each (none in the first
+    and last second), and the dropouts' [start, end] in log time."""
+    t = table[TIME_CHANNEL]
+    if n <= 0 or t[-1] - t[0] < 4.0:
+        return table, []
+    starts = np.sort(rng.uniform(t[0] + 1.0, t[-1] - 1.1, n))
+    holes = [[float(a), float(a + rng.uniform(0.01, 0.1))] for a in starts]
+    keep = np.ones(t.size, bool)
+    for a, b in holes:
+        keep &= ~((t > a) & (t < b))
+    return {k: v[keep] for k, v in table.items()}, holes
 
 
 def _generate(job: _Job) -> dict:
@@ -282,7 +342,8 @@ def _generate(job: _Job) -> dict:
     grid = _grid(groups, job.rate_hz, job.max_duration_s, result.outputs)
     table = {TIME_CHANNEL: np.arange(grid.size) / job.rate_hz}
     table.update(_logger_table(groups, grid, job.vehicle.steering_ratio, job.forces))
-    _write_table(job.path, table, job.fmt)
+    logged, dropouts = _drop_out(table, job.dropouts, np.random.default_rng([spec.seed, 3]))
+    _write_table(job.path, logged, job.fmt, job.mat_layout)
     truth = _truth_at(result.outputs, grid, table[TIME_CHANNEL])
     if job.truth_path is not None:
         truth.to_parquet(job.truth_path, index=False)
@@ -304,6 +365,8 @@ def _generate(job: _Job) -> dict:
         "peak_beta_deg": float(np.degrees(np.abs(truth["beta"]).max())),
         "peak_ay": float(np.abs(truth["ay"]).max()),
         "n_glitches": len(glitches),
+        "dropouts": json.dumps(dropouts),
+        "n_rows_dropped": int(grid.size - logged[TIME_CHANNEL].size),
         "simulate_s": t_sim,
         "total_s": time.perf_counter() - t0,
     }
@@ -338,6 +401,8 @@ def write_campaign(
     max_duration_s: float | None = None,
     glitches: bool = True,
     truth: bool = False,
+    dropouts: int = 0,
+    mat_layout: str = "flat",
     n_workers: int = 1,
     progress: bool = False,
 ) -> CampaignFiles:
@@ -351,6 +416,10 @@ def write_campaign(
     longer logs to a window of that length around the peak lateral acceleration (default:
     the whole run as the simulator's driver drives it). truth=True also writes the noise-free
     truth at the logger's instants to truth/<manoeuvre_id>.parquet (time as in the log).
+    dropouts: logger dropouts per log, 10-100 ms each, whose rows the log lacks (the summary's
+    `dropouts` holds their [start, end] in log time, `n_rows_dropped` the rows). mat_layout:
+    the MAT logs' layout, "flat" (one variable per channel), "nested" (v5 structs per device,
+    a test bench's) or "nested_v73" (the same as MATLAB v7.3, HDF5).
 
     Logs are numbered run_001... in driving order, the types interleaved; run_* logs of an
     earlier campaign in out_dir are removed first. The result does not
@@ -362,6 +431,8 @@ def write_campaign(
         raise ValueError(f"esc_column must be one of {ESC_COLUMN}, not '{esc_column}'")
     if not rate_hz > 0:
         raise ValueError(f"rate_hz must be positive, not {rate_hz}")
+    if mat_layout not in MAT_LAYOUTS:
+        raise ValueError(f"mat_layout must be one of {MAT_LAYOUTS}, not '{mat_layout}'")
     n = sum(int(v) for v in types.values())
     specs = build_catalogue(n, types, esc_on_fraction, mu_mean, mu_spread, seed)
     rng = np.random.default_rng([seed, 1])
@@ -386,6 +457,7 @@ def write_campaign(
                 spec, out_dir / f"run_{k + 1:03d}.{kind}", kind, bool(with_forces[k]), rate_hz,
                 max_duration_s, vehicle, front_tyre, rear_tyre, glitches,
                 truth_dir / f"{spec.manoeuvre_id}.parquet" if truth_dir is not None else None,
+                dropouts, mat_layout,
             )
         )  # fmt: skip
     rows = _run(jobs, n_workers, progress)
@@ -493,6 +565,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     parser.add_argument("--no-glitches", dest="glitches", action="store_false")
     parser.add_argument("--truth", action="store_true", help="also write the truth in truth/")
+    parser.add_argument(
+        "--dropouts", type=int, default=0, help="logger dropouts of 10-100 ms per log"
+    )
+    parser.add_argument(
+        "--mat-layout", choices=MAT_LAYOUTS, default="flat", help="the MAT logs' layout"
+    )
     parser.add_argument("--seed", type=int, default=7)
     parser.add_argument("--workers", type=int, default=2)
     args = parser.parse_args(argv)
@@ -519,6 +597,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         max_duration_s=args.max_duration,
         glitches=args.glitches,
         truth=args.truth,
+        dropouts=args.dropouts,
+        mat_layout=args.mat_layout,
         n_workers=args.workers,
         progress=True,
     )
