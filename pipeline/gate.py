@@ -127,6 +127,8 @@ class RetrainNoise:
     # estimators without seeds of their own (the hybrids' networks are not reseeded) borrow
     # the largest seed_std of these, so that their margin is not the bare floor
     proxies: Mapping[str, Sequence[str]] = field(default_factory=dict)
+    # where an estimator's own std comes from when it is not its seeds (a filter's tunings)
+    sources: Mapping[str, str] = field(default_factory=dict)
 
     @classmethod
     def from_seeds(
@@ -152,7 +154,7 @@ class RetrainNoise:
         """The seed std of one KPI and where it comes from."""
         own = self.seed_std.get(estimator, {}).get(kpi_name)
         if own is not None:
-            return own, "its seeds"
+            return own, self.sources.get(estimator, "its seeds")
         borrowed = [
             (self.seed_std[n][kpi_name], n)
             for n in self.proxies.get(estimator, ())
@@ -162,6 +164,15 @@ class RetrainNoise:
             value, name = max(borrowed)
             return value, f"{name}'s seeds"
         return 0.0, "no seeds (deterministic given the data)"
+
+    def with_tunings(self, spread: Mapping[str, Mapping[str, float]], top_k: int) -> RetrainNoise:
+        """With the filters' retuning noise (`tuning_spread`) as their own std."""
+        return RetrainNoise(
+            {**self.seed_std, **spread},
+            self.rerun,
+            self.proxies,
+            {**self.sources, **{name: f"its top {top_k} tunings" for name in spread}},
+        )
 
     def margin(self, estimator: str, kpi_name: str, settings: GateSettings) -> tuple[float, str]:
         std, source = self.std(estimator, kpi_name)
@@ -313,6 +324,51 @@ def champion_table(
     missing = schema.tyre_forces_missing({"test": [m.data for m in manoeuvres]})
     estimators, _ = load_available(names, models_dir, missing)
     return run_estimators(estimators, manoeuvres, ay_threshold=ay_nl, progress=False).per_manoeuvre
+
+
+def tuning_spread(
+    models_dir: str | Path,
+    tuning_dir: str | Path,
+    manoeuvres: Sequence[Manoeuvre],
+    top_k: int,
+    ay_nl: float,
+) -> dict[str, dict[str, float]]:
+    """Each tuned filter's retuning noise, its analogue of the networks' seeds: per KPI, the
+    standard deviation over the `top_k` tunings its study found best on train (the trials of
+    reports/tuning/<name>.json with the lowest train cost; the shipped one was chosen among
+    them on validation) of the KPI's mean over `manoeuvres`. A filter retunes to the same bits
+    on the same data, but on a week's more data its study lands on any of these about as
+    well; without this the filters' margin was the bare gate.absolute, which new data alone
+    exceeds. Filters with fewer than two such trials are left out."""
+    import json
+
+    from pipeline.estimators.filters import NotApplicableError, SideslipFilter, load_filter
+    from pipeline.estimators.registry import model_path
+    from pipeline.scoring import run_estimators
+
+    spread: dict[str, dict[str, float]] = {}
+    for report in sorted(Path(tuning_dir).glob("*.json")):
+        blob = json.loads(report.read_text())
+        name = blob.get("estimator")
+        trials = [t for t in blob.get("trials", []) if math.isfinite(t.get("train_cost", math.nan))]
+        path = model_path(name, models_dir) if name else None
+        if top_k < 2 or len(trials) < 2 or path is None or not path.exists():
+            continue
+        try:
+            shipped = load_filter(path).config
+        except NotApplicableError:
+            continue
+        best = sorted(trials, key=lambda t: t["train_cost"])[:top_k]
+        filters = {
+            f"{name}#{k}": SideslipFilter(shipped.with_tuned(t["params"]))
+            for k, t in enumerate(best)
+        }
+        table = run_estimators(
+            filters, manoeuvres, ay_threshold=ay_nl, progress=False
+        ).per_manoeuvre
+        means = table.groupby("estimator")[list(kpi.KPIS)].mean()
+        spread[name] = {k: float(means[k].std(ddof=1)) for k in kpi.KPIS if means[k].notna().all()}
+    return spread
 
 
 def seed_proxies() -> dict[str, list[str]]:

@@ -5,8 +5,9 @@
 
 With --baseline-models (the champion's models/, as the retrain pulled them before its repro):
 the champion is scored on this run's test manoeuvres and each KPI's paired bootstrap interval
-against this run's reports/per_manoeuvre.csv is judged against the retraining noise of
-reports/seeds.json and bench.json's rerun difference (pipeline.gate.paired_gate). Without it,
+against this run's reports/per_manoeuvre.csv is judged against the retraining noise: the
+networks' seeds (reports/seeds.json), the filters' top tunings (reports/tuning, scored on this
+test set) and bench.json's rerun difference (pipeline.gate.paired_gate). Without it,
 this run's metrics.json against the baseline's with params.yaml's `gate.relative` tolerance.
 Exit code 1 with a readable table on a regression, 0 otherwise; the table also goes to
 reports/gate.md.
@@ -64,6 +65,9 @@ def _paired(args: argparse.Namespace, params: dict, settings: gate.GateSettings)
     noise = gate.RetrainNoise.from_seeds(
         json.loads(seeds.read_text()) if seeds.exists() else {}, rerun, gate.seed_proxies()
     )
+    top_k = int(params["tune"]["top_k_validation"])
+    spread = gate.tuning_spread(args.models, reports / "tuning", test, top_k, ay_nl)
+    noise = noise.with_tunings(spread, top_k)
     rows = gate.paired_gate(current, champion, noise, settings, seed_of(params))
     return rows, gate.paired_markdown(rows, settings.confidence, rerun)
 
@@ -76,6 +80,7 @@ def main() -> None:
     parser.add_argument("--baseline", required=True, help="a metrics JSON file or a git revision")
     parser.add_argument("--baseline-models", type=Path, help="the champion's models/ (paired)")
     parser.add_argument("--metrics", default=str(METRICS), help="the metrics to judge")
+    parser.add_argument("--models", type=Path, default=Path("models"), help="this run's models")
     parser.add_argument("--data", type=Path, default=Path("data/clean"))
     parser.add_argument("--split", type=Path, default=Path("data/split.json"))
     parser.add_argument("--bench", type=Path, default=Path("reports/bench.json"))

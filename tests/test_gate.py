@@ -241,3 +241,45 @@ def test_the_gate_command_scores_the_champion_on_this_test_set(tmp_path, planted
     assert "paired" in gate_md.splitlines()[0] and "Paired on 12 common test manoeuvres" in gate_md
     assert ("| ukf | rmse |" in gate_md) and ("REGRESSED" in gate_md) == (planted > 1)
     assert "| ekf | rmse |" in gate_md and "REGRESSED" not in gate_md.split("| ukf |")[0]
+
+
+def test_a_filters_margin_is_the_spread_of_its_top_tunings_on_this_test_set(tmp_path):
+    """The filters' analogue of seeds: the top-k trials of its tuning report (by train cost),
+    each run on the test manoeuvres; identical tunings give no spread, different ones do, and
+    the margin says where it comes from."""
+    from pipeline import kpi
+    from pipeline.estimators.filters import FilterConfig, save_filter
+    from pipeline.estimators.registry import model_path
+    from pipeline.gate import RetrainNoise, tuning_spread
+    from tests.test_evaluate import manoeuvre
+
+    manoeuvres = [manoeuvre(f"m{i}", "j_turn", ay_peak=3.0 + i) for i in range(4)]
+    save_filter(FilterConfig(name="ekf"), model_path("ekf", tmp_path / "models"))
+    save_filter(FilterConfig(name="ukf"), model_path("ukf", tmp_path / "models"))
+
+    def report(name: str, sigmas: list[float]) -> None:
+        trials = [
+            {"params": {"sigma_vy": s, "sigma_r": 0.005}, "train_cost": 0.3 + 0.01 * k}
+            for k, s in enumerate(sigmas)
+        ]
+        trials.append({"params": {"sigma_vy": 0.5, "sigma_r": 0.005}, "train_cost": 9.0})
+        path = tmp_path / "reports/tuning" / f"{name}.json"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps({"estimator": name, "trials": trials}))
+
+    report("ekf", [0.05, 0.05, 0.05])  # three equal tunings (and a bad one outside the top 3)
+    report("ukf", [1e-4, 0.05, 0.3])
+    spread = tuning_spread(tmp_path / "models", tmp_path / "reports/tuning", manoeuvres, 3, 4.0)
+    assert set(spread) == {"ekf", "ukf"}
+    assert all(v == 0.0 for v in spread["ekf"].values())
+    assert spread["ukf"]["rmse"] > 0.0
+    noise = RetrainNoise.from_seeds({}).with_tunings(spread, 3)
+    settings = _settings(absolute=0.01)
+    margin, source = noise.margin("ukf", "rmse", settings)
+    assert source == "its top 3 tunings"
+    assert margin == pytest.approx(
+        max(0.01, kpi.z_value(0.95) * np.sqrt(2) * spread["ukf"]["rmse"])
+    )
+    assert noise.margin("ekf", "rmse", settings) == (0.01, "its top 3 tunings")
+    # top_k 1, or no report: nothing measured, the floor as before
+    assert tuning_spread(tmp_path / "models", tmp_path / "reports/tuning", manoeuvres, 1, 4.0) == {}
