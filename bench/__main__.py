@@ -2,6 +2,7 @@
 
     python -m bench [--repeats N] [bench_filters ...]
     python -m bench bench_repro --a CLONE_A --b CLONE_B
+    python -m bench bench_retrain --a CLONE
 
 Each figure in bench.json is one line: {"value", "min", "max", "repeats"} for a timing (the
 median of its repeats), {"value"} for a figure recorded once, then "measured_at" (UTC, when its
@@ -24,8 +25,9 @@ from pathlib import Path
 from bench import measure
 
 OUT = Path("reports/bench.json")
-# run only when named: bench_repro compares two finished clones of the project
-EXPLICIT_ONLY = ("bench_repro",)
+# run only when named: they measure finished clones of the project (bench_repro compares two,
+# bench_retrain runs a no-change retrain from one)
+EXPLICIT_ONLY = ("bench_repro", "bench_retrain")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -38,7 +40,9 @@ def _parser() -> argparse.ArgumentParser:
         help=f"repeats of every timing figure (default: each module's own, {measure.REPEATS}; "
         "bench_filters 7; bench_pipeline and bench_byod 1, a whole repro each)",
     )
-    parser.add_argument("--a", type=Path, help="bench_repro: the first finished clone")
+    parser.add_argument(
+        "--a", type=Path, help="bench_repro: the first finished clone; bench_retrain: the clone"
+    )
     parser.add_argument("--b", type=Path, help="bench_repro: the second finished clone")
     return parser
 
@@ -64,6 +68,8 @@ def main(argv: list[str] | None = None) -> None:
         parser.error("--repeats must be >= 1")
     if "bench_repro" in args.names and (args.a is None or args.b is None):
         parser.error("bench_repro needs --a and --b, the two clones to compare")
+    if "bench_retrain" in args.names and args.a is None:
+        parser.error("bench_retrain needs --a, a finished clone with its results committed")
     logging.basicConfig(level=logging.INFO, format="%(asctime)s bench %(message)s")
     scripts = args.names or default_scripts()
     # the code measured is the checkout's when the run starts (before bench.json changes)

@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # Scheduled retraining, the same steps on CI and on a workstation (`make retrain`):
-#   pull data, models and the run cache from the DVC remote, refresh the data (optional),
-#   dvc repro, the regression gate against the baseline revision, push data, models and the
-#   run cache, commit what changed on a new branch, and write the pull request's body (the KPI
-#   and params diffs, the gate's table, the key plots).
+#   refresh the data (optional); stop there when no stage has to run (an unchanged week pulls
+#   nothing); pull the champion's models; dvc repro --pull --allow-missing (only what a stage
+#   that runs reads comes from the remote); the regression gate against the baseline revision;
+#   push data, models and the run cache, commit what changed on a new branch, and write the
+#   pull request's body (the KPI and params diffs, the gate's table, the key plots).
 #
 # Environment:
 #   DVC_REMOTE           URL (s3://bucket/prefix) or local directory of the DVC remote
@@ -13,12 +14,15 @@
 #                        AWS_SECRET_ACCESS_KEY (and AWS_DEFAULT_REGION) as boto reads them
 #   DATA_REFRESH         a shell command run after the pull and before repro that brings in new
 #                        data and leaves it DVC-tracked, e.g. `dvc update data/raw/fleet.dvc`
-#                        (an imported data set); changed .dvc files are committed with dvc.lock
+#                        (an imported data set); changed .dvc files (and params.yaml, for a
+#                        refresh that resizes the simulated campaign) are committed with dvc.lock
 #   BASELINE_REV         the revision whose reports/metrics.json is the baseline (default: HEAD)
 #   RETRAIN_BRANCH       the branch to commit on (default: retrain/<UTC timestamp>)
 #   RETRAIN_OUT          where the pull request's body goes (default: .retrain/, git-ignored)
-#   PLOTS_URL            the URL prefix the body's images link to, the branch's files on the
-#                        forge (the workflow passes https://github.com/<repo>/raw/<branch>)
+#   PLOTS_URL            the URL prefix the body's images link to; the retrain commit's SHA and
+#                        the file's path are appended, so that the images outlive the branch
+#                        (the workflow passes https://github.com/<repo>/raw; a pull request's
+#                        head commit stays reachable after its branch is deleted)
 #   MLFLOW_TRACKING_URI  the tracking server (default: mlflow.db in the repository)
 #   DVC                  the dvc executable (default: .venv/bin/dvc)
 #
@@ -36,6 +40,12 @@ BRANCH=${RETRAIN_BRANCH:-retrain/$(date -u +%Y%m%d-%H%M%S)}
 OUT=${RETRAIN_OUT:-.retrain}
 say() { printf '[retrain] %s\n' "$*"; }
 is_url() { [[ "$1" == *://* ]]; }
+# the models the gate pairs against: every stage output under models/ that dvc.yaml declares
+champion_models() {
+  "$PYTHON" -c 'import yaml; lock = yaml.safe_load(open("dvc.lock"))
+outs = {o["path"] for s in lock["stages"].values() for o in s.get("outs", [])}
+print("\n".join(sorted(p for p in outs if p.startswith("models/"))))'
+}
 
 # an empty secret or variable reaches the environment as "": that means the default, not a
 # URI named "" (boto3 raises "Invalid endpoint" on endpoint_url="", so an empty
@@ -69,10 +79,9 @@ case ${state%% *} in
     FIRST=yes
     ;;
   data)
-    say "pulling data, models and the run cache from $where"
-    # --allow-missing: outputs of this dvc.lock that were never pushed are rebuilt by repro;
-    # any other failure (access, network, a missing dvc-s3) ends the run here
-    "$DVC" pull --run-cache --allow-missing
+    # nothing is pulled up front: `dvc repro --pull --allow-missing` below fetches only what a
+    # stage that has to run reads, so an unchanged week transfers next to nothing
+    say "the remote $where holds data: pulling only what the stages that run need"
     ;;
   none)
     REMOTE=
@@ -89,15 +98,36 @@ if [ -n "${DATA_REFRESH:-}" ]; then
   bash -c "$DATA_REFRESH"
 fi
 
-# the champion's models, as pulled for $BASELINE_REV, before repro replaces them: the gate
-# scores them on the new test set (a paired comparison, pipeline/gate.py)
+# which stages this week has to run, told from dvc status before anything is pulled (missing
+# data is not a change; log_results, always changed, only logs): none means the week changed
+# nothing (ops/changed_stages.py)
+if [ -n "$REMOTE" ] && [ -z "$FIRST" ]; then
+  to_run=$("$PYTHON" ops/changed_stages.py)
+  if [ -z "$to_run" ]; then
+    say "nothing changed since the last pushed run: no stage to run, nothing pulled, nothing gated"
+    echo 0 > "$OUT/gate_status"
+    exit 0
+  fi
+  say "changed: $(tr '\n' ' ' <<<"$to_run")(and the stages after them)"
+  # the champion's models (the checked-out dvc.lock's: the baseline revision's, as the workflow
+  # runs it), before repro replaces them: the gate scores them on the new test set (a paired
+  # comparison, pipeline/gate.py)
+  "$DVC" pull --allow-missing $(champion_models)
+fi
 rm -rf "$OUT/champion_models"
 if [ -d models ]; then
   cp -r models "$OUT/champion_models"
 fi
 
 say "dvc repro"
-"$DVC" repro
+# --pull: an unchanged stage's outputs that a changed one reads come from the remote (or its
+# run cache) instead of being rebuilt; --allow-missing: an unchanged stage whose outputs are
+# not needed is skipped, not pulled
+if [ -n "$REMOTE" ] && [ -z "$FIRST" ]; then
+  "$DVC" repro --pull --allow-missing
+else
+  "$DVC" repro
+fi
 
 # a failing gate still pushes, commits and writes the body (marked failing): no run is lost;
 # the script's exit code is the gate's
@@ -111,11 +141,18 @@ if [ -n "$FIRST" ]; then
 elif git cat-file -e "$BASELINE_REV:reports/metrics.json" 2>/dev/null; then
   say "regression gate against $BASELINE_REV"
   champion=()
-  [ -d "$OUT/champion_models" ] && champion=(--baseline-models "$OUT/champion_models")
+  if [ -d "$OUT/champion_models" ]; then
+    champion=(--baseline-models "$OUT/champion_models")
+    # the test manoeuvres the champion is scored on: there already when evaluate reran
+    [ -n "$REMOTE" ] && "$DVC" pull --allow-missing data/split.json data/clean
+  fi
+  rm -f reports/gate.md
   "$PYTHON" -m stages.gate --baseline "$BASELINE_REV" "${champion[@]}" || GATE=$?
-  if [ "$GATE" -ne 0 ] && [ "$GATE" -ne 1 ]; then
+  # exit 1 with its table is a regression; any other exit, or 1 without the table (Python's
+  # own exit code for an uncaught error), is the gate failing, never a verdict
+  if { [ "$GATE" -ne 0 ] && [ "$GATE" -ne 1 ]; } || { [ "$GATE" -eq 1 ] && [ ! -s reports/gate.md ]; }; then
     say "the gate itself failed (exit $GATE)" >&2
-    exit "$GATE"
+    exit "$(( GATE == 1 ? 2 : GATE ))"
   fi
 else
   say "no reports/metrics.json at $BASELINE_REV: first run, the gate has no baseline"
@@ -149,22 +186,32 @@ fi
   echo
   cat reports/gate.md
   echo
+} > "$OUT/pr_body.md"
+
+# the body's key plots, linked at commit $1 (the retrain's; none: local paths)
+key_plots() {
   echo "## Key plots"
   echo
   for plot in fig6 fig7 fig10 fig11_intervals calibration; do
     f=reports/plots/evaluate/$plot.png
     [ -f "$f" ] || continue
-    if [ -n "${PLOTS_URL:-}" ]; then echo "![$plot](${PLOTS_URL%/}/$f)"; else echo "- $f"; fi
+    if [ -n "${PLOTS_URL:-}" ] && [ -n "$1" ]; then
+      echo "![$plot](${PLOTS_URL%/}/$1/$f)"
+    else
+      echo "- $f"
+    fi
   done
   echo
-} > "$OUT/pr_body.md"
+}
 
 # what a clone needs besides the DVC remote: dvc.lock, the uncached reports, refreshed .dvc
 # files. Wall-clock figures are set aside (git-ignored), so an unchanged run stages nothing.
 git add dvc.lock reports
+git add -u -- params.yaml
 git ls-files -z --modified --others --exclude-standard -- '*.dvc' '.gitignore' '*/.gitignore' |
   xargs -0 -r git add --
 if git diff --cached --quiet; then
+  key_plots "" >> "$OUT/pr_body.md"
   say "nothing changed: no commit, no branch"
   exit "$GATE"
 fi
@@ -174,6 +221,7 @@ git -c user.name="${GIT_AUTHOR_NAME:-sideslip-retrain}" \
   commit -q -m "retrain: dvc.lock, metrics and reports from the scheduled run" \
   -m "$(sed -n '/^## KPIs/,/^## Params/p' "$OUT/pr_body.md" | sed '1d;$d')"
 echo "$BRANCH" > "$OUT/branch"
+key_plots "$(git rev-parse HEAD)" >> "$OUT/pr_body.md"
 say "committed on branch $BRANCH; the pull request's body is $OUT/pr_body.md"
 if [ "$GATE" -ne 0 ]; then
   say "the regression gate failed: pushed and committed all the same, the body says so"

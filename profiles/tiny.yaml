@@ -32,3 +32,5 @@ hybrid:
     n_stage2: 3
     n_startup: 3
     n_startup_stage2: 2
+gate:
+  min_manoeuvres: 3   # the tiny test set holds 3-4 manoeuvres: enough to pair, not to trust

@@ -127,11 +127,14 @@ def test_main_merges_a_partial_run(tmp_path: Path, monkeypatch: pytest.MonkeyPat
     assert figures["fake_count"]["measured_at"].endswith("+00:00")  # UTC
 
 
-def test_bench_repro_is_run_only_when_named() -> None:
+def test_the_clone_benches_are_run_only_when_named() -> None:
     scripts = bench_main.default_scripts()
-    assert "bench_filters" in scripts and "bench_repro" not in scripts
+    assert "bench_filters" in scripts
+    assert "bench_repro" not in scripts and "bench_retrain" not in scripts
     with pytest.raises(SystemExit):
         bench_main.main(["bench_repro"])  # without --a and --b
+    with pytest.raises(SystemExit):
+        bench_main.main(["bench_retrain"])  # without --a
 
 
 def _git(repo: Path, *args: str) -> None:

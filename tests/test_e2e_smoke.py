@@ -150,30 +150,27 @@ def test_tracked_reports_hold_no_wall_clock_times(project):
     assert read_timings(project / "reports/search/rnn.json")["seconds"] > 0
 
 
+def _cache_bytes(clone: Path) -> int:
+    """What DVC brought into a clone's cache (a fresh clone's is empty): the bytes pulled."""
+    cache = clone / ".dvc/cache"
+    return sum(f.stat().st_size for f in cache.rglob("*") if f.is_file()) if cache.exists() else 0
+
+
 @pytest.mark.slow
-def test_a_fresh_clone_restores_everything_from_s3_and_reruns_nothing(project, s3, tmp_path):
+def test_an_unchanged_week_pulls_nothing_and_runs_nothing(project, s3, tmp_path):
     clone = tmp_path / "clone"
     _run(["git", "clone", "-q", "-b", "retrain/test", str(project), str(clone)], tmp_path)
-    # what the scheduled workflow does on its fresh runner, the week after
+    # what the scheduled workflow does on its fresh runner, the week after, with no new data
     proc = _run(["bash", "ops/retrain.sh"], clone, extra_env=_retrain_env(s3, "retrain/again"))
     log = proc.stdout + proc.stderr
-    assert "pulling data, models and the run cache" in log
-    # the results stage runs on every repro (always_changed); nothing else may
-    assert re.findall(r"Running stage '([^']+)'", log) == ["log_results"], log
-    assert "Stage 'identify' didn't change, skipping" in log, log
-    assert "regression gate against HEAD" in log
-    # against the champion's models, pulled before the repro, on this test set
-    gate = (clone / "reports/gate.md").read_text()
-    assert "champion_models on this test set (paired)" in gate.splitlines()[0], gate
+    assert "nothing changed since the last pushed run" in log, log
+    assert re.findall(r"Running stage '([^']+)'", log) == [], log
+    assert _cache_bytes(clone) == 0  # the dry run read no data: nothing was transferred
+    assert not (clone / "models/filters/ekf.json").exists() and not (clone / "data/clean").exists()
     assert (clone / ".retrain/gate_status").read_text().strip() == "0"
-    # nothing changed: no commit, so no branch and no pull request
-    assert "nothing changed: no commit, no branch" in log
     assert not (clone / ".retrain/branch").exists()
     assert _run(["git", "branch", "--show-current"], clone).stdout.strip() == "retrain/test"
     assert _run(["git", "status", "--porcelain", "--untracked-files=no"], clone).stdout == ""
-    restored_files = ("data/split.json", "models/vehicle.json", "models/filters/ekf.json")
-    for restored in (*restored_files, "studies/tune/ekf.log"):
-        assert (clone / restored).exists(), restored
 
 
 @pytest.mark.slow
@@ -397,3 +394,121 @@ def test_metrics_and_plots_diff_between_commits(project):
     html = (out / "index.html").read_text()
     # the series render through config/plots/estimators.json, with their axis labels
     assert '"title": "sideslip error (deg)"' in html and '"title": "estimator"' in html
+
+
+# one more week of the fleet's logs: the simulated campaign grows by six manoeuvres
+NEXT_WEEK = {
+    "simulate": {
+        "n_manoeuvres": 30,
+        "type_mix": {
+            "lane_change": 6,
+            "slalom": 6,
+            "random_steer": 3,
+            "j_turn": 6,
+            "spiral": 2,
+            "braking_in_turn": 3,
+            "skidpad": 2,
+            "track_lap": 2,
+        },
+    }
+}
+
+
+@pytest.fixture(scope="module")
+def next_week(project, s3, tmp_path_factory) -> tuple[Path, str]:
+    """The scheduled run a week after the baseline, on a fresh runner (a clone of the baseline's
+    branch), with new data: every stage reruns and the gate pairs the result against the
+    champion's models pulled from S3."""
+    import yaml
+
+    base = tmp_path_factory.mktemp("week2")
+    clone = base / "clone"
+    _run(["git", "clone", "-q", "-b", "retrain/test", str(project), str(clone)], base)
+    overlay = base / "next_week.yaml"
+    overlay.write_text(yaml.safe_dump(NEXT_WEEK))
+    proc = _run(
+        ["bash", "ops/retrain.sh"],
+        clone,
+        timeout=1800,
+        extra_env={
+            **_retrain_env(s3, "retrain/week2"),
+            "DATA_REFRESH": f"ops/python -m stages.profile {overlay}",
+        },
+    )
+    return clone, proc.stdout + proc.stderr
+
+
+@pytest.mark.slow
+def test_a_week_of_new_data_passes_the_gate_on_its_measured_noise(next_week):
+    clone, log = next_week
+    changed = log.split("[retrain] changed: ")[1].split("\n")[0].split()
+    assert changed[0] == "simulate@proving_ground", changed  # where the new data comes in
+    assert (clone / ".retrain/gate_status").read_text().strip() == "0", log
+    gate = (clone / "reports/gate.md").read_text()
+    assert "champion_models on this test set (paired)" in gate.splitlines()[0], gate
+    rows = [line.split("|")[1:-1] for line in gate.splitlines() if line.startswith("| ")]
+    verdicts = {(r[0].strip(), r[1].strip()): r[-1].strip() for r in rows[2:]}
+    # every estimator was paired (none new, none missing) and nothing regressed
+    assert {name for name, _ in verdicts} >= {"ekf", "ukf_tyre", "ffnn", "rnn_tyre", "hybrid"}
+    assert not [k for k, v in verdicts.items() if v.startswith("REGRESSED") or v == "new"], gate
+    # the networks' margins come from their seeds' spread on this test set, not the floor
+    margin_from = {r[0].strip(): r[-2].strip() for r in rows[2:]}
+    assert "seed" in margin_from["ffnn"], gate
+    assert _run(["git", "branch", "--show-current"], clone).stdout.strip() == "retrain/week2"
+    committed = _run(["git", "show", "--name-only", "--format=", "HEAD"], clone).stdout.split()
+    assert "params.yaml" in committed and "dvc.lock" in committed  # the refresh is committed
+
+
+@pytest.mark.slow
+def test_a_planted_regression_fails_the_gate_and_still_pushes_and_writes_the_body(
+    next_week, s3, tmp_path
+):
+    """A params change that cripples the filters' model (the axles' cornering stiffness boxed
+    at a tenth of a car's, so identify fits a wrong tyre and every filter is tuned on it),
+    committed after the week-2 baseline: the next scheduled run, on a fresh runner, must fail
+    the gate, push all the same and write the pull request's body marked failing."""
+    import yaml
+
+    week2, _ = next_week
+    clone = tmp_path / "clone"
+    _run(["git", "clone", "-q", "-b", "retrain/week2", str(week2), str(clone)], tmp_path)
+    params = yaml.safe_load((clone / "params.yaml").read_text())
+    params["identify"]["c_bounds"] = [1.0e4, 1.5e4]  # N/rad per axle; a car's is ~1e5
+    (clone / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    git = ["git", "-c", "user.name=t", "-c", "user.email=t@t"]
+    _run([*git, "commit", "-qam", "identify: a bad box for the cornering stiffness"], clone)
+    keys_before = set(s3.keys("dvc/"))
+    env = {
+        **os.environ,
+        **ENV,
+        "PYTHONPATH": str(clone),
+        "MLFLOW_TRACKING_URI": f"sqlite:///{clone}/mlflow.db",
+        **_retrain_env(s3, "retrain/week3"),
+        "PLOTS_URL": "https://forge.example/team/sideslip/raw",
+    }
+    env["PATH"] = f"{Path(DVC).parent}:{env['PATH']}"
+    proc = subprocess.run(
+        ["bash", "ops/retrain.sh"], cwd=clone, env=env, capture_output=True, text=True, timeout=1800
+    )
+    log = proc.stdout + proc.stderr
+    assert proc.returncode == 1, log[-5000:]
+    assert (clone / ".retrain/gate_status").read_text().strip() == "1"
+    # only what the changed params reach reran; the rest was pulled where a stage read it
+    ran = set(re.findall(r"Running stage '([^']+)'", log))
+    assert {"identify", "tune@ekf", "tune@ukf_tyre", "evaluate"} <= ran, ran
+    assert not {"simulate", "clean", "split"} & ran and not any("search@" in r for r in ran), ran
+    # pushed all the same: the crippled filters' models are on the remote, the branch committed
+    assert len(set(s3.keys("dvc/")) - keys_before) > 0
+    assert (clone / ".retrain/branch").read_text().strip() == "retrain/week3"
+    body = (clone / ".retrain/pr_body.md").read_text()
+    (tmp_path / "pr_body.md").write_text(body)  # what the pull request would show
+    assert body.startswith("> **The regression gate failed**"), body[:300]
+    regressed = [line for line in body.splitlines() if line.endswith("| REGRESSED |")]
+    for name in ("ekf", "ekf_tyre", "ukf", "ukf_tyre"):
+        assert any(line.startswith(f"| {name} | rmse |") for line in regressed), body
+    assert "## KPIs against HEAD" in body
+    # the images link to the retrain commit, which outlives the branch
+    sha = _run(["git", "rev-parse", "HEAD"], clone).stdout.strip()
+    assert (
+        f"(https://forge.example/team/sideslip/raw/{sha}/reports/plots/evaluate/fig6.png)" in body
+    )

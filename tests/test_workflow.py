@@ -264,3 +264,51 @@ def test_champion_moves_only_in_the_merge_workflow():
     for path in (RETRAIN, REPO / "ops/retrain.sh", REPO / "stages/gate.py"):
         text = path.read_text()
         assert "stages.promote" not in text and "set_alias" not in text, path
+
+
+def _changed_stages():
+    spec = importlib.util.spec_from_file_location("changed_stages", REPO / "ops/changed_stages.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.changed_stages
+
+
+def test_a_fresh_clones_missing_data_is_not_a_change_but_code_params_and_commands_are():
+    changed_stages = _changed_stages()
+    # a fresh runner of an unchanged week: every output and stage-written input missing
+    fresh = {
+        "ingest": [
+            {"changed deps": {"data/raw/proving_ground": "deleted"}},
+            {"changed outs": {"data/canonical": "not in cache"}},
+        ],
+        "hybrid@hybrid": [{"changed deps": {"models/filters": "deleted", "data/clean": "deleted"}}],
+        "log_results": ["always changed"],
+    }
+    assert changed_stages(fresh) == []
+    changed = {
+        **fresh,
+        "simulate@proving_ground": [
+            {"changed deps": {"params.yaml": {"simulate.n_manoeuvres": 30}}}
+        ],
+        "tune@ekf": [{"changed deps": {"pipeline/tuning": "modified", "data/filtered": "deleted"}}],
+        "evaluate": ["changed command"],
+        "split": [{"changed outs": {"data/split.json": "modified"}}],
+    }
+    assert changed_stages(changed) == ["simulate@proving_ground", "tune@ekf", "evaluate", "split"]
+
+
+def test_a_folder_of_other_stages_outputs_is_missing_data_only_while_none_of_them_is_there():
+    spec = importlib.util.spec_from_file_location("changed_stages", REPO / "ops/changed_stages.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    outs = ["models/filters/ekf.json", "models/filters/ukf.json", "models/networks/ffnn"]
+    # a fresh clone: git holds models/filters/.gitignore, so dvc status says "modified"
+    status = {"hybrid@hybrid": [{"changed deps": {"models/filters": "modified"}}]}
+    fresh = module.outputs_missing(outs, lambda path: False)
+    assert module.changed_stages(status, fresh) == []
+    # one of the folder's outputs is there and differs: a real change
+    pulled = module.outputs_missing(outs, lambda path: path == "models/filters/ekf.json")
+    assert module.changed_stages(status, pulled) == ["hybrid@hybrid"]
+    # a modified file that is no stage's output folder is always a change
+    code = {"tune@ekf": [{"changed deps": {"pipeline/kpi.py": "modified"}}]}
+    assert module.changed_stages(code, fresh) == ["tune@ekf"]

@@ -1,5 +1,5 @@
-# Scheduled retraining: `make retrain` (ops/retrain.sh: pull with the run cache, refresh the
-# data, repro, regression gate, push) on a GitHub runner, then a pull request whose body holds
+# Scheduled retraining: `make retrain` (ops/retrain.sh: refresh the data, stop when no stage
+# has to run, repro pulling only what the stages that run read, regression gate, push) on a GitHub runner, then a pull request whose body holds
 # the KPI and params diffs, the gate's table and the key plots. A run that changes nothing
 # opens no pull request.
 #
@@ -103,7 +103,9 @@ jobs:
           DATA_REFRESH: ${{ inputs.data_refresh || vars.DATA_REFRESH }}
           BASELINE_REV: ${{ github.sha }}
           RETRAIN_BRANCH: retrain/${{ github.run_id }}
-          PLOTS_URL: ${{ github.server_url }}/${{ github.repository }}/raw/retrain/${{ github.run_id }}
+          # the body's images link to the retrain commit itself (ops/retrain.sh appends its
+          # SHA), which the pull request's head ref keeps after the branch is deleted
+          PLOTS_URL: ${{ github.server_url }}/${{ github.repository }}/raw
           GIT_AUTHOR_NAME: github-actions[bot]
           GIT_AUTHOR_EMAIL: 41898282+github-actions[bot]@users.noreply.github.com
         run: |
