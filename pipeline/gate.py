@@ -293,7 +293,8 @@ def paired_markdown(rows: Sequence[PairedComparison], confidence: float, rerun: 
         f"Paired on {n} common test manoeuvres: candidate minus champion, mean over manoeuvres, "
         f"with its {confidence:.0%} paired bootstrap interval. A KPI regresses only when the "
         "whole interval lies above +margin; margin = max(gate.absolute, the rerun difference "
-        f"{rerun:.4g} deg, z sqrt(2) x the seeds' std on this test set).",
+        f"{rerun:.4g} deg, z sqrt(2) x the std on this test set of the networks' seeds or the "
+        "filters' top tunings).",
         "",
         "| estimator | KPI | champion [deg] | candidate [deg] | difference [interval] | margin "
         "| margin from | verdict |",
