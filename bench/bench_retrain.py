@@ -15,6 +15,8 @@ Figures:
 - ``retrain_noop_mb``: MB that reached the fresh clone's DVC cache (what it pulled), the largest
   of the repeats.
 - ``retrain_noop_stages_run``: stages the no-change run executed (target 0).
+- ``retrain_noop_data``: the campaign the clone ran (the cost does not grow with it: nothing is
+  pulled, and dvc status hashes the code and params only).
 - ``retrain_pull_all_mb``: the baseline, what a `dvc pull` of the whole remote (the previous
   retrain's first step) transfers: the remote's size.
 """
@@ -87,6 +89,7 @@ def run(a: Path, repeats: int = 3) -> dict:
             ran.append(len(re.findall(r"Running stage '([^']+)'", log)))
             pulled.append(_tree_bytes(clone / ".dvc/cache"))
         return {
+            "retrain_noop_data": _campaign(source),
             "retrain_noop_s": Figure.of(seconds),
             "retrain_noop_mb": round(max(pulled) / MB, 3),
             "retrain_noop_stages_run": max(ran),
@@ -95,3 +98,14 @@ def run(a: Path, repeats: int = 3) -> dict:
     finally:
         subprocess.run([str(dvc), "remote", "remove", "--local", "bench"], cwd=source, env=env)
         shutil.rmtree(work, ignore_errors=True)
+
+
+def _campaign(source: Path) -> str:
+    import yaml
+
+    params = yaml.safe_load((source / "params.yaml").read_text())
+    data = params.get("data", {})
+    if data.get("simulate"):
+        n = params.get("simulate", {}).get("n_manoeuvres")
+        return f"simulated {', '.join(data['simulate'])}: {n} manoeuvres"
+    return f"logs in {data.get('log_dir')}"
