@@ -275,10 +275,7 @@ def clean_manoeuvre(
         return [], report
     if too_short:
         report.count("all", "segment_shorter_than_min_samples", too_short)
-    segments = [
-        _clean_stretch(frame.iloc[start:end], bridged, start, end, cfg, report)
-        for start, end in kept
-    ]
+    segments = [_clean_stretch(frame, start, end, bridged, cfg, report) for start, end in kept]
     report.n_out = sum(len(segment) for segment in segments)
     if len(segments) > 1:
         t = frame[TIME].to_numpy(dtype=float)
@@ -287,16 +284,16 @@ def clean_manoeuvre(
 
 
 def _clean_stretch(
-    stretch: pd.DataFrame,
-    bridged: Mapping[str, np.ndarray],
+    frame: pd.DataFrame,
     start: int,
     end: int,
+    bridged: Mapping[str, np.ndarray],
     cfg: CleanConfig,
     report: CleanReport,
 ) -> pd.DataFrame:
-    """One valid stretch [start, end) of a manoeuvre, its short NaN bursts and spikes
+    """The valid stretch [start, end) of a manoeuvre, its short NaN bursts and spikes
     interpolated, its time from 0."""
-    out = stretch.reset_index(drop=True).copy()
+    out = frame.iloc[start:end].reset_index(drop=True).copy()
     for c, short in bridged.items():
         short = short[start:end]
         if short.any() and (~short).any():

@@ -18,6 +18,7 @@ pipeline that silently stopped producing an estimator must not ship.
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -341,8 +342,6 @@ def tuning_spread(
     on the same data, but on a week's more data its study lands on any of these about as
     well; without this the filters' margin was the bare gate.absolute, which new data alone
     exceeds. Filters with fewer than two such trials are left out."""
-    import json
-
     from pipeline.estimators.filters import NotApplicableError, SideslipFilter, load_filter
     from pipeline.estimators.registry import model_path
     from pipeline.scoring import run_estimators
@@ -351,7 +350,8 @@ def tuning_spread(
     for report in sorted(Path(tuning_dir).glob("*.json")):
         blob = json.loads(report.read_text())
         name = blob.get("estimator")
-        trials = [t for t in blob.get("trials", []) if math.isfinite(t.get("train_cost", math.nan))]
+        # a diverged trial's cost is null in the report (NaN has no JSON)
+        trials = [t for t in blob.get("trials", []) if _finite(t.get("train_cost"))]
         path = model_path(name, models_dir) if name else None
         if top_k < 2 or len(trials) < 2 or path is None or not path.exists():
             continue
@@ -370,6 +370,10 @@ def tuning_spread(
         means = table.groupby("estimator")[list(kpi.KPIS)].mean()
         spread[name] = {k: float(means[k].std(ddof=1)) for k in kpi.KPIS if means[k].notna().all()}
     return spread
+
+
+def _finite(value: Any) -> bool:
+    return isinstance(value, int | float) and math.isfinite(value)
 
 
 def seed_proxies() -> dict[str, list[str]]:

@@ -156,8 +156,8 @@ def predict_log(
         )
     if len(segments) > 1:
         log.info(
-            "%s: holes split the log into %d segments %s (log time, s): each estimated as a run "
-            "of its own",
+            "%s: holes split the log into %d segments %s (s from its first sample): each "
+            "estimated as a run of its own",
             source,
             len(segments),
             report.segments,

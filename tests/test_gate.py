@@ -263,6 +263,7 @@ def test_a_filters_margin_is_the_spread_of_its_top_tunings_on_this_test_set(tmp_
             for k, s in enumerate(sigmas)
         ]
         trials.append({"params": {"sigma_vy": 0.5, "sigma_r": 0.005}, "train_cost": 9.0})
+        trials.append({"params": {"sigma_vy": 0.9, "sigma_r": 0.9}, "train_cost": None})  # diverged
         path = tmp_path / "reports/tuning" / f"{name}.json"
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps({"estimator": name, "trials": trials}))
