@@ -307,7 +307,8 @@ def test_the_probe_calls_any_answer_a_server(tmp_path, monkeypatch) -> None:
 def test_tune_stage_outputs_resume_and_mlflow(workdir, monkeypatch) -> None:
     import mlflow
 
-    monkeypatch.setenv("MLFLOW_SYSTEM_METRICS_SAMPLING_INTERVAL", "1")
+    # a tiny study's stage run lasts about a second: sample often enough to log within it
+    monkeypatch.setenv("MLFLOW_SYSTEM_METRICS_SAMPLING_INTERVAL", "0.1")
 
     from pipeline.estimators.filters import load_filter
     from stages import tune
