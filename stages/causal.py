@@ -37,6 +37,7 @@ from stages.common import (
     run_stage,
     seed_of,
     setup_logging,
+    split_wall_clock,
     write_json,
     write_not_applicable,
 )
@@ -132,7 +133,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.model.exists():
         shutil.rmtree(args.model)
     if hybrid:
-        save_hybrid(name, {estimator.candidate: estimator}, estimator.candidate, args.model, report)
+        # the model folder is DVC-tracked: its selection without the wall-clock figures, which
+        # write_json sets aside for the report (reports/causal/timings/)
+        selection, _ = split_wall_clock(report)
+        save_hybrid(
+            name, {estimator.candidate: estimator}, estimator.candidate, args.model, selection
+        )
     else:
         retrained.save(args.model)
     write_json(args.report, report)

@@ -145,6 +145,13 @@ def test_tracked_reports_hold_no_wall_clock_times(project):
             return {k for v in node for k in keys(v)} if isinstance(node, list) else set()
 
         assert not keys(json.loads(committed)) & WALL_CLOCK_KEYS, report
+    # nor do the DVC-tracked model folders' selections (the causal hybrids' held every seed's
+    # training seconds, so their hash changed on every run)
+    for model in (
+        "models/hybrids/hybrid/hybrid.json",
+        "models/causal/hybrids/hybrid/hybrid.json",
+    ):
+        assert not keys(json.loads((project / model).read_text())) & WALL_CLOCK_KEYS, model
     # set aside, still there for a person (and bench/bench_pipeline.py) to read
     assert read_timings(project / "reports/tuning/ekf.json")["elapsed_s"] > 0
     assert read_timings(project / "reports/search/rnn.json")["seconds"] > 0
