@@ -392,6 +392,7 @@ stages:
       - pipeline/robust.py
       - pipeline/schema.py
       - pipeline/scoring.py
+      - pipeline/scoring_pool.py
       - pipeline/settings.py
       - pipeline/signal.py
       - pipeline/tracking.py
@@ -440,6 +441,7 @@ stages:
       - pipeline/robust.py
       - pipeline/schema.py
       - pipeline/scoring.py
+      - pipeline/scoring_pool.py
       - pipeline/settings.py
       - pipeline/signal.py
       - pipeline/tracking.py

@@ -256,3 +256,6 @@ evaluate:
   min_test_manoeuvres: 10     # below this, findings.md decides no claim (the tables still show the values)
   equivalence_pct: 5.0        # an improvement interval within +- this is "equivalent" (findings.md)
   power: 0.8                  # reports/power.json: the smallest difference found with this power
+  # processes scoring the estimators and the networks' seeds, each on threads.torch threads
+  # (a count of processes, not the machine's cores: no result depends on it, tested)
+  workers: 2

@@ -27,6 +27,7 @@ from pipeline.scoring import (  # re-exported: the evaluate stage's scoring
 from pipeline.scoring import ScoredPredictions, load_available, run_estimators
 from pipeline.scoring import predict_manoeuvre as predict_manoeuvre
 from pipeline.scoring import score as score
+from pipeline.scoring_pool import score_jobs
 from pipeline.settings import SettingsError
 
 log = logging.getLogger(__name__)
@@ -45,6 +46,8 @@ class EvaluateSettings:
     min_test_manoeuvres: int  # below it findings.md decides no claim
     equivalence_pct: float  # an interval of the improvement within +- this: "equivalent"
     power: float  # of the minimum detectable differences in reports/power.json
+    # processes that score the estimators and seeds (a count: no result depends on it)
+    workers: int
 
     def __post_init__(self) -> None:
         unknown = [name for name in self.estimators if name not in catalogue.CATALOGUE]
@@ -63,6 +66,7 @@ class EvaluateSettings:
             "min_test_manoeuvres": int(self.min_test_manoeuvres),
             "equivalence_pct": float(self.equivalence_pct),
             "power": float(self.power),
+            "workers": int(self.workers),
         }
         for key, value in coerced.items():
             object.__setattr__(self, key, value)
@@ -71,7 +75,7 @@ class EvaluateSettings:
                 raise SettingsError(
                     f"params.yaml: evaluate.{key} must lie in (0, 1), got {getattr(self, key)}"
                 )
-        for key in ("ay_nl", "hist_bin_deg", "bootstrap_resamples", "equivalence_pct"):
+        for key in ("ay_nl", "hist_bin_deg", "bootstrap_resamples", "equivalence_pct", "workers"):
             if not getattr(self, key) > 0:
                 raise SettingsError(f"params.yaml: evaluate.{key} must be > 0")
 
@@ -379,30 +383,41 @@ def evaluate_estimators(
             len(manoeuvres),
             settings.min_test_manoeuvres,
         )
-    scored = run_estimators(
-        estimators,
+    # every seed of every searched network on these manoeuvres too: the second level of the
+    # bootstrap and the claims' verdicts seed by seed; scored with the shipped estimators in
+    # one pool of settings.workers processes (only the shipped ones' predictions kept)
+    seed_networks = {}
+    for name in estimators if seed_kpis else ():
+        folder = model_path(name, models_dir) / kpi.SEEDS_DIR
+        if folder.is_dir():
+            seed_networks[name] = load_seeds(folder)
+    jobs = dict(estimators) | {
+        seed_name(name, k): e
+        for name, networks in seed_networks.items()
+        for k, e in networks.items()
+    }
+    everything = score_jobs(
+        jobs,
         manoeuvres,
-        ay_threshold=settings.ay_nl,
+        settings.ay_nl,
+        settings.interval_confidence,
+        settings.workers,
+        keep_predictions=estimators,
         progress=progress,
-        interval_confidence=settings.interval_confidence,
     )
+    scored = everything.select(estimators)
     bootstrap = {
         "n_resamples": settings.bootstrap_resamples,
         "confidence": settings.confidence,
         "seed": seed,
     }
-    # every seed of every searched network on these manoeuvres: the second level of the
-    # bootstrap and the claims' verdicts seed by seed
     seeds, rows = {}, []
-    for name in estimators if seed_kpis else ():
-        folder = model_path(name, models_dir) / kpi.SEEDS_DIR
-        if folder.is_dir():
-            networks = load_seeds(folder)
-            own = score_seeds(name, networks, manoeuvres, settings.ay_nl)
-            seeds[name] = seed_test_kpis(
-                name, estimators[name], networks, manoeuvres, settings.ay_nl, own
-            )
-            rows.append(own)
+    for name, networks in seed_networks.items():
+        own = seed_table(name, everything.select(seed_name(name, k) for k in networks), networks)
+        seeds[name] = seed_test_kpis(
+            name, estimators[name], networks, manoeuvres, settings.ay_nl, own
+        )
+        rows.append(own)
     seed_rows = pd.concat(rows, ignore_index=True) if rows else None
     log.info(
         "bootstrap: %d resamples over manoeuvres%s",
@@ -472,20 +487,35 @@ def load_seeds(folder: str | Path) -> dict[int, Estimator]:
     return {int(p.name): load_network(p) for p in paths}
 
 
+def seed_name(name: str, index: int) -> str:
+    """The scoring name of network `name`'s seed `index` ("rnn@3")."""
+    return f"{name}@{index}"
+
+
+def seed_table(
+    name: str, scored: ScoredPredictions, seeds: Mapping[int, Estimator]
+) -> pd.DataFrame:
+    """The seeds' scored rows (`seed_name`s) as per_manoeuvre.csv's rows with estimator `name`
+    and the seed's index in kpi.SEED_COLUMN (kpi.summarise's `seeds`)."""
+    table = scored.per_manoeuvre
+    index = {seed_name(name, k): int(k) for k in seeds}
+    return table.assign(**{kpi.SEED_COLUMN: table["estimator"].map(index), "estimator": name})
+
+
 def score_seeds(
     name: str,
     seeds: Mapping[int, Estimator],
     manoeuvres: Sequence[Manoeuvre],
     ay_nl: float,
 ) -> pd.DataFrame:
-    """Every seed of network `name` scored on the manoeuvres: per_manoeuvre.csv's rows with
-    estimator `name` and the seed's index in kpi.SEED_COLUMN (kpi.summarise's `seeds`)."""
+    """Every seed of network `name` scored on the manoeuvres (`seed_table`)."""
     scored = run_estimators(
-        {f"{name}@{k}": e for k, e in seeds.items()}, manoeuvres, ay_threshold=ay_nl, progress=False
+        {seed_name(name, k): e for k, e in seeds.items()},
+        manoeuvres,
+        ay_threshold=ay_nl,
+        progress=False,
     )
-    table = scored.per_manoeuvre
-    index = {f"{name}@{k}": int(k) for k in seeds}
-    return table.assign(**{kpi.SEED_COLUMN: table["estimator"].map(index), "estimator": name})
+    return seed_table(name, scored, seeds)
 
 
 def seed_test_kpis(

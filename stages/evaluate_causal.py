@@ -32,7 +32,8 @@ from pipeline.reporting.protocol import (
 )
 from pipeline.reporting.write import write_json, write_text
 from pipeline.schema import tyre_forces_missing
-from pipeline.scoring import load_available, run_estimators
+from pipeline.scoring import load_available
+from pipeline.scoring_pool import score_jobs
 from pipeline.settings import from_params
 from pipeline.signal import LowPass
 from pipeline.tuning.causal import causal_lowpass
@@ -77,12 +78,18 @@ def main(argv: list[str] | None = None) -> int:
     missing = tyre_forces_missing({"test": [m.data for m in manoeuvres]})
     originals, _ = load_available(rebuilt, args.models, missing)
     rebuilt = [n for n in rebuilt if n in originals]
-    zero_phase = run_estimators(
-        originals,
-        manoeuvres,
-        ay_threshold=settings.ay_nl,
-        interval_confidence=settings.interval_confidence,
-    ).per_manoeuvre
+    zero_phase = (
+        score_jobs(
+            originals,
+            manoeuvres,
+            settings.ay_nl,
+            settings.interval_confidence,
+            settings.workers,
+            keep_predictions=(),
+        )
+        .select(originals)
+        .per_manoeuvre
+    )
     summary = protocol_summary(
         zero_phase,
         result.per_manoeuvre,

@@ -174,6 +174,7 @@ def test_stage_writes_every_report_and_one_mlflow_run_per_estimator(tmp_path, mo
             "min_test_manoeuvres": 10,
             "equivalence_pct": 5.0,
             "power": 0.8,
+            "workers": 1,
         },
     }
     (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
@@ -295,6 +296,7 @@ def evaluate_settings(**changes) -> evaluate.EvaluateSettings:
         "min_test_manoeuvres": 10,
         "equivalence_pct": 5.0,
         "power": 0.8,
+        "workers": 1,
     }
     return from_params(evaluate.EvaluateSettings, {**values, **changes}, "evaluate")
 

@@ -475,6 +475,7 @@ def test_evaluate_puts_protocol_json_into_its_tables(two_protocols):
         "min_test_manoeuvres": 1,
         "equivalence_pct": 5.0,
         "power": 0.8,
+        "workers": 1,
     }
     result = evaluate.EvaluationResult(
         settings=from_params(evaluate.EvaluateSettings, settings, "evaluate"),
