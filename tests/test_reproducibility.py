@@ -82,3 +82,32 @@ def test_the_repository_params_fix_the_thread_count() -> None:
     for name, kinds in params["search"]["budgets"].items():
         for kind, budget in kinds.items():
             assert budget["timeout_s"] is None and budget["final_max_s"] is None, (name, kind)
+
+
+def test_the_evaluate_stage_runs_its_networks_on_the_threads_param(tmp_path):
+    """stages.evaluate imports no torch at import time; its threads.torch must still reach
+    torch (configure_threads sets only imported libraries). 3: neither 1 nor most machines'
+    core count, torch's default."""
+    params = yaml.safe_load(Path("params.yaml").read_text())
+    params["threads"] = {"torch": 3, "numba": 1}
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
+    script = f"""
+import stages.evaluate as stage
+seen = {{}}
+def record(*args, **kwargs):
+    import torch
+    seen["threads"] = torch.get_num_threads()
+    raise SystemExit(0)
+stage.read_split = lambda path: {{"test": []}}
+stage.read_dataset = lambda *a, **k: []
+stage.evaluate_estimators = record
+try:
+    stage.main(["--data", "d", "--split", "s", "--models", "m", "--reports", "r",
+                "--params", {str(tmp_path / "params.yaml")!r}])
+finally:
+    print("threads", seen.get("threads"))
+"""
+    proc = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, timeout=120
+    )
+    assert "threads 3" in proc.stdout, proc.stdout + proc.stderr
