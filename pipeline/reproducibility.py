@@ -68,18 +68,24 @@ def unpinned(environ: MutableMapping[str, str] | None = None) -> dict[str, str]:
 
 
 def configure_threads(threads: Mapping[str, int]) -> dict[str, int]:
-    """`threads["torch"]` torch threads and `threads["numba"]` numba threads in this process
-    (where each is imported: a stage that does not use one does not pay for importing it);
-    returns the counts."""
+    """`threads["torch"]` torch threads in this process, also for a torch imported later, and
+    `threads["numba"]` numba threads where numba is imported (its results do not depend on the
+    count, only its speed); returns the counts."""
     if not isinstance(threads, Mapping) or set(threads) != {"torch", "numba"}:
         raise ValueError(f"threads must map torch and numba to counts, got {threads!r}")
     for name, count in threads.items():
         if not isinstance(count, int) or isinstance(count, bool) or count < 1:
             raise ValueError(f"threads.{name} must be a positive integer, got {count!r}")
-    if "torch" in sys.modules:
+    if "torch" in sys.modules or threads["torch"] != 1:
         import torch
 
         torch.set_num_threads(threads["torch"])
+    else:
+        # one thread reaches a torch imported later (lazily, or through a library) as
+        # OMP_NUM_THREADS, which torch reads at import, so a stage that never uses torch does
+        # not pay for importing it; any other count torch caps at the machine's cores there,
+        # hence the import above. The param wins over a value the user set.
+        os.environ["OMP_NUM_THREADS"] = "1"
     if "numba" in sys.modules:
         import numba
 

@@ -47,12 +47,6 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     log = setup_logging("evaluate")
-    # torch imported (after pipeline, which pins its CPU dispatch) before load_params sets the
-    # threads: configure_threads sets only the libraries already imported, and without this the
-    # networks ran on as many threads as the machine has cores (2 here, waiting on each other
-    # beside any other process: the stage took ~47 min; and another core count, other bits)
-    import torch  # noqa: F401
-
     params = load_params(args.params)
     settings = from_params(EvaluateSettings, params.get("evaluate"), "evaluate")
     start = time.perf_counter()

@@ -86,7 +86,7 @@ def test_the_repository_params_fix_the_thread_count() -> None:
 
 def test_the_evaluate_stage_runs_its_networks_on_the_threads_param(tmp_path):
     """stages.evaluate imports no torch at import time; its threads.torch must still reach
-    torch (configure_threads sets only imported libraries). 3: neither 1 nor most machines'
+    torch (load_params imports torch for any count but 1). 3: neither 1 nor most machines'
     core count, torch's default."""
     params = yaml.safe_load(Path("params.yaml").read_text())
     params["threads"] = {"torch": 3, "numba": 1}
@@ -111,3 +111,26 @@ finally:
         [sys.executable, "-c", script], capture_output=True, text=True, timeout=120
     )
     assert "threads 3" in proc.stdout, proc.stdout + proc.stderr
+
+
+def test_one_torch_thread_reaches_a_torch_imported_after_the_params(tmp_path):
+    """A stage that imports torch only after load_params (lazily, through a library) runs it on
+    threads.torch = 1 too, and load_params does not import torch for it. Torch's own default
+    is the machine's core count (2 on the CI machine), so this fails without the setting."""
+    params = yaml.safe_load(Path("params.yaml").read_text())
+    params["threads"] = {"torch": 1, "numba": 1}
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
+    script = f"""
+import sys
+from stages.common import load_params
+load_params(__import__("pathlib").Path({str(tmp_path / "params.yaml")!r}))
+print("imported", "torch" in sys.modules)
+import torch
+print("threads", torch.get_num_threads())
+"""
+    env = {k: v for k, v in os.environ.items() if k != "OMP_NUM_THREADS"}
+    proc = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, timeout=120, env=env
+    )
+    assert "imported False" in proc.stdout, proc.stdout + proc.stderr
+    assert "threads 1" in proc.stdout, proc.stdout + proc.stderr
