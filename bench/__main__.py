@@ -3,13 +3,16 @@
     python -m bench [--repeats N] [bench_filters ...]
     python -m bench bench_repro --a CLONE_A --b CLONE_B
     python -m bench bench_retrain --a CLONE
+    python -m bench --drop-legacy
 
 Each figure in bench.json is one line: {"value", "min", "max", "repeats"} for a timing (the
 median of its repeats), {"value"} for a figure recorded once, then "measured_at" (UTC, when its
 bench module started), "commit" and "dirty" (the checkout's state when `python -m bench`
 started) and "load_1min". A figure from an earlier run that this run did not produce is kept with
 its own provenance, so one script can be rerun alone without losing the others, and a reader
-sees which figures are older. Figures from before provenance say "commit": "unknown".
+sees which figures are older. Figures from before provenance say "commit": "unknown"; a run of
+every default module (no names), or --drop-legacy, removes them: none of them can say when it
+was measured, and what a module still measures it has just measured again.
 """
 
 from __future__ import annotations
@@ -44,6 +47,12 @@ def _parser() -> argparse.ArgumentParser:
         "--a", type=Path, help="bench_repro: the first finished clone; bench_retrain: the clone"
     )
     parser.add_argument("--b", type=Path, help="bench_repro: the second finished clone")
+    parser.add_argument(
+        "--drop-legacy",
+        action="store_true",
+        help='remove the figures without provenance ("commit": "unknown"): alone, it runs '
+        "nothing; a run of every default module (no names) implies it",
+    )
     return parser
 
 
@@ -71,7 +80,8 @@ def main(argv: list[str] | None = None) -> None:
     if "bench_retrain" in args.names and args.a is None:
         parser.error("bench_retrain needs --a, a finished clone with its results committed")
     logging.basicConfig(level=logging.INFO, format="%(asctime)s bench %(message)s")
-    scripts = args.names or default_scripts()
+    # --drop-legacy alone runs nothing: it only tidies bench.json
+    scripts = args.names or ([] if args.drop_legacy else default_scripts())
     # the code measured is the checkout's when the run starts (before bench.json changes)
     commit, dirty = measure.git_state()
     figures = json.loads(OUT.read_text()) if OUT.exists() else {}
@@ -85,6 +95,12 @@ def main(argv: list[str] | None = None) -> None:
         logging.info("%s done in %.1f s: %s", name, time.perf_counter() - start, values)
         new = {k: measure.entry(v, measured_at, commit, dirty, load) for k, v in result.items()}
         figures = measure.merge(figures, new)
+        OUT.parent.mkdir(parents=True, exist_ok=True)
+        OUT.write_text(measure.dumps(figures))
+    if args.drop_legacy or not args.names:
+        figures, dropped = measure.drop_legacy(figures)
+        if dropped:
+            logging.info("dropped %d figures without provenance: %s", len(dropped), dropped)
         OUT.parent.mkdir(parents=True, exist_ok=True)
         OUT.write_text(measure.dumps(figures))
 

@@ -188,6 +188,14 @@ def merge(old: Mapping[str, Any], new: Mapping[str, dict[str, Any]]) -> dict[str
     return dict(sorted(merged.items()))
 
 
+def drop_legacy(figures: Mapping[str, Any]) -> tuple[dict[str, Any], list[str]]:
+    """bench.json less its legacy figures (no record of when or at which commit they were
+    measured), and their names: after every default module has run, a legacy figure left is
+    one that no module measures any more."""
+    legacy_names = [k for k, v in figures.items() if not is_entry(v) or v["commit"] == UNKNOWN]
+    return {k: v for k, v in figures.items() if k not in legacy_names}, legacy_names
+
+
 def _ordered(e: Mapping[str, Any]) -> dict[str, Any]:
     return {k: e[k] for k in KEYS if k in e} | {k: v for k, v in e.items() if k not in KEYS}
 

@@ -244,3 +244,25 @@ def test_main_writes_the_repro_figures(tmp_path: Path, monkeypatch: pytest.Monke
     assert figures["repro_max_kpi_diff_deg"]["commit"] == "abc1234"
     assert "repeats" not in figures["repro_max_kpi_diff_deg"]
     assert figures["repro_md5"]["value"]["reports/findings.md"]["identical"] is True
+
+
+def test_legacy_figures_go_after_a_full_run_or_when_asked(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    out = tmp_path / "bench.json"
+    kept = {"value": 1.0, "measured_at": "2026-12-20T00:00:00+00:00", "commit": "abc1234"}
+    out.write_text(json.dumps({"filter_s": 9.0, "old_s": kept}))
+    monkeypatch.setattr(bench_main, "OUT", out)
+    monkeypatch.setattr(measure, "git_state", lambda: ("def5678", False))
+    # a partial run keeps the legacy figure (test_main_merges_a_partial_run); asked, it goes
+    bench_main.main(["--drop-legacy"])
+    assert json.loads(out.read_text()) == {"old_s": kept}
+    # a run of every default module drops what it did not measure again
+    out.write_text(json.dumps({"filter_s": 9.0, "old_s": kept}))
+    monkeypatch.setattr(bench_main, "default_scripts", lambda: ["bench_fake"])
+    fake = types.SimpleNamespace(run=lambda: {"fake_count": 7.0})
+    monkeypatch.setitem(sys.modules, "bench.bench_fake", fake)
+    bench_main.main([])
+    figures = json.loads(out.read_text())
+    assert set(figures) == {"old_s", "fake_count"}
+    assert figures["fake_count"]["commit"] == "def5678"
