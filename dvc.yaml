@@ -213,7 +213,7 @@ stages:
       - data/split.json
       - pipeline/estimators/calibration.py
       - pipeline/estimators/catalogue.py
-      - pipeline/estimators/networks.py
+      - pipeline/estimators/networks
       - pipeline/estimators/training.py
       - pipeline/estimators/uncertainty.py
       - pipeline/io/canonical.py

@@ -107,5 +107,6 @@ def test_every_imported_module_is_a_dep_of_the_stage(stage, module, deps):
 def test_the_import_reader_follows_function_level_and_relative_imports(tmp_path):
     # the evaluate stage imports torch-heavy modules lazily; they must still be found
     files = {p.relative_to(REPO).as_posix() for p in closure("stages.evaluate")}
-    assert "pipeline/estimators/networks.py" in files
+    assert "pipeline/estimators/networks/__init__.py" in files
+    assert "pipeline/estimators/networks/storage.py" in files
     assert "stages/evaluate.py" in files
