@@ -133,7 +133,7 @@ tune:                 # two-stage Bayesian optimisation of the filters (pipeline
   heartbeat_interval_s: 5
   grace_period_s: 20
 
-search:               # Bayesian hyper-parameter search of the networks (pipeline/tuning/search.py)
+search:               # Bayesian hyper-parameter search of the networks (pipeline/tuning/search/)
   storage: null       # null: the stage's journal file (studies/search/<estimator>/); or postgresql://...
   # the trials' networks: null = the study folder's artifacts/; s3://bucket[/prefix] (the
   # endpoint from AWS_ENDPOINT_URL), so that workers on other machines share no file system

@@ -27,6 +27,7 @@ from pipeline.schema import NO_TYRE_FORCES, WHEEL_FORCES
 from pipeline.signal import LowPass
 from pipeline.tuning import search
 from pipeline.tuning.storage import make_storage
+from pipeline.tuning.trials import NullTracker
 from stages.common import read_timings
 from tests.repo_params import repo_section
 
@@ -204,9 +205,10 @@ def test_a_killed_search_resumes_and_retries_the_interrupted_trial(frames, tmp_p
         from pipeline.signal import LowPass
         from pipeline.tuning import search
         from pipeline.tuning.storage import make_storage
+        from pipeline.tuning.trials import NullTracker
         from tests.test_search import TINY
 
-        class Killer(search.NullTracker):
+        class Killer(NullTracker):
             number = None
             @contextlib.contextmanager
             def trial(self, number, params, study=""):
@@ -303,7 +305,7 @@ def test_the_timeout_ends_the_trials_before_n_trials(frames, tmp_path) -> None:
     assert first["model_artifacts"] and first["epochs"] == 1
 
 
-class SlowSecondTrial(search.NullTracker):
+class SlowSecondTrial(NullTracker):
     """Makes trial 1's first epoch last `seconds` longer (a slow configuration)."""
 
     def __init__(self, seconds: float) -> None:

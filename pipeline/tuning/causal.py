@@ -30,7 +30,7 @@ from pipeline.estimators.hybrids import (
     UKFInformedNetwork,
     with_ukf_features,
 )
-from pipeline.estimators.networks import TrainedNetwork, save_network
+from pipeline.estimators.networks import TrainedNetwork, configure_torch, save_network
 from pipeline.estimators.uncertainty import calibrate_uncertainty
 from pipeline.signal import LowPass, lowpass_frame
 from pipeline.tuning.search import (
@@ -39,7 +39,6 @@ from pipeline.tuning.search import (
     WALL_CLOCK_CAPPED,
     SearchSettings,
     SeedRun,
-    configure_torch,
     default_space,
     prepare_samples,
     train_champion,

@@ -55,11 +55,11 @@ from pipeline.tuning.objective import FilterObjective
 from pipeline.tuning.search import (
     NetworkSearch,
     SearchSettings,
-    TrialTracker,
     search_network,
     validation_kpis,
 )
 from pipeline.tuning.storage import make_storage, study_name
+from pipeline.tuning.trials import TrialTracker
 from pipeline.tuning.tsbo import TSBOResult, TwoStageBO, tsbo
 
 log = logging.getLogger(__name__)
