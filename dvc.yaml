@@ -175,7 +175,7 @@ stages:
       - pipeline/estimators/catalogue.py
       - pipeline/estimators/filters.py
       - pipeline/io/canonical.py
-      - pipeline/kpi.py
+      - pipeline/metrics.py
       - pipeline/schema.py
       - pipeline/settings.py
       - pipeline/signal.py
@@ -214,10 +214,11 @@ stages:
       - pipeline/estimators/calibration.py
       - pipeline/estimators/catalogue.py
       - pipeline/estimators/networks
+      - pipeline/estimators/sample_sets.py
       - pipeline/estimators/training.py
       - pipeline/estimators/uncertainty.py
       - pipeline/io/canonical.py
-      - pipeline/kpi.py
+      - pipeline/metrics.py
       - pipeline/schema.py
       - pipeline/settings.py
       - pipeline/signal.py
@@ -258,7 +259,7 @@ stages:
       - pipeline/estimators
       - pipeline/estimators/catalogue.py
       - pipeline/io/canonical.py
-      - pipeline/kpi.py
+      - pipeline/metrics.py
       - pipeline/schema.py
       - pipeline/scoring.py
       - pipeline/settings.py
@@ -302,7 +303,7 @@ stages:
       - reports/search/${item.estimator}.json
       - pipeline/estimators
       - pipeline/io/canonical.py
-      - pipeline/kpi.py
+      - pipeline/metrics.py
       - pipeline/schema.py
       - pipeline/scoring.py
       - pipeline/settings.py
@@ -347,7 +348,7 @@ stages:
       - models/causal/networks/rnn_tyre
       - pipeline/estimators
       - pipeline/io/canonical.py
-      - pipeline/kpi.py
+      - pipeline/metrics.py
       - pipeline/schema.py
       - pipeline/scoring.py
       - pipeline/settings.py
@@ -383,11 +384,14 @@ stages:
       - models/hybrids
       - models/causal/networks
       - models/causal/hybrids
+      - pipeline/consistency.py
+      - pipeline/contrasts.py
       - pipeline/estimators
       - pipeline/evaluate.py
       - pipeline/evidence.py
       - pipeline/io/canonical.py
       - pipeline/kpi.py
+      - pipeline/metrics.py
       - pipeline/reporting
       - pipeline/robust.py
       - pipeline/schema.py
@@ -431,12 +435,15 @@ stages:
       - models/networks
       - models/hybrids
       - reports/causal_eval/protocol.json
+      - pipeline/consistency.py
+      - pipeline/contrasts.py
       - pipeline/estimators
       - pipeline/estimators/catalogue.py
       - pipeline/evaluate.py
       - pipeline/evidence.py
       - pipeline/io/canonical.py
       - pipeline/kpi.py
+      - pipeline/metrics.py
       - pipeline/reporting
       - pipeline/robust.py
       - pipeline/schema.py
@@ -506,7 +513,7 @@ stages:
       - pipeline/clean.py
       - pipeline/estimators
       - pipeline/io
-      - pipeline/kpi.py
+      - pipeline/metrics.py
       - pipeline/mlflow_model.py
       - pipeline/predict.py
       - pipeline/results.py

@@ -48,7 +48,7 @@ from torch.utils.data import DataLoader, Dataset
 
 from bench.measure import REPEATS, Figure, load_1min, plain, ratio, repeat
 from pipeline.estimators import networks as nets
-from pipeline.estimators import training
+from pipeline.estimators import sample_sets, toy_data, training
 
 FFNN_SAMPLES = 100_000  # per timed epoch
 LSTM_TARGETS = 40_000  # per timed sequence epoch
@@ -82,7 +82,7 @@ def _legacy_module(spec: nets.NetworkSpec) -> nn.Module:
     return module
 
 
-def _legacy_epoch(spec: nets.NetworkSpec, samples: training.SampleSet, n: int) -> float:
+def _legacy_epoch(spec: nets.NetworkSpec, samples: sample_sets.SampleSet, n: int) -> float:
     """training.py's FFNN epoch before this change, kept as the named baseline."""
     torch.manual_seed(0)
     module = _legacy_module(spec)
@@ -99,7 +99,7 @@ def _legacy_epoch(spec: nets.NetworkSpec, samples: training.SampleSet, n: int) -
     return n / (time.perf_counter() - start)
 
 
-def _dataloader_epoch(spec: nets.NetworkSpec, samples: training.SampleSet, n: int) -> float:
+def _dataloader_epoch(spec: nets.NetworkSpec, samples: sample_sets.SampleSet, n: int) -> float:
     torch.manual_seed(0)
     module = _legacy_module(spec)
     optimiser = torch.optim.Adam(module.parameters(), lr=8e-4)
@@ -129,7 +129,7 @@ def _data() -> tuple[list[pd.DataFrame], list[pd.DataFrame], str]:
         train = [m.data for m in read_dataset(data, parts["train"])]
         val = [m.data for m in read_dataset(data, parts["val"])]
         return train, val, f"default data: {len(train)} training, {len(val)} val manoeuvres"
-    frames = training.toy_manoeuvres(44, 1500, seed=0, tyre_forces=False)
+    frames = toy_data.toy_manoeuvres(44, 1500, seed=0, tyre_forces=False)
     return frames[:-4], frames[-4:], "toy manoeuvres (no data/filtered)"
 
 
@@ -137,14 +137,14 @@ class _Spec:
     """Specs, sample sets and configs of the runs, fitted once on the training frames."""
 
     def __init__(self, train: list[pd.DataFrame], val: list[pd.DataFrame]) -> None:
-        self.ffnn = training.fit_spec(nets.paper_spec("ffnn"), train)
-        self.ffnn_train = training.build_samples(train, self.ffnn)
-        self.ffnn_val = training.build_samples(val, self.ffnn).strided(20)
-        window = training.fit_spec(nets.paper_spec("rnn"), train)
+        self.ffnn = sample_sets.fit_spec(nets.paper_spec("ffnn"), train)
+        self.ffnn_train = sample_sets.build_samples(train, self.ffnn)
+        self.ffnn_val = sample_sets.build_samples(val, self.ffnn).strided(20)
+        window = sample_sets.fit_spec(nets.paper_spec("rnn"), train)
         self.window = dataclasses.replace(window, lstm_mode="window")
         self.sequence = dataclasses.replace(window, lstm_mode="sequence")
-        self.lstm_train = training.build_samples(train, self.window)
-        self.lstm_val = training.build_samples(val, self.window)
+        self.lstm_train = sample_sets.build_samples(train, self.window)
+        self.lstm_val = sample_sets.build_samples(val, self.window)
 
 
 def _fit(spec, train, val, base, **config) -> training.TrainResult:
@@ -185,7 +185,7 @@ def run(repeats: int = REPEATS) -> dict[str, Figure | float | str]:
     }
 
     # the validation loss is not part of these timings: one short manoeuvre set
-    lstm_val_small = training.build_samples(val[:1], s.window)
+    lstm_val_small = sample_sets.build_samples(val[:1], s.window)
 
     def lstm_repeat() -> dict[str, float]:
         seq = _fit(

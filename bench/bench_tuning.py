@@ -36,7 +36,9 @@ import yaml
 from bench.measure import Figure, plain
 from pipeline.tuning.objective import FilterObjective
 from pipeline.tuning.storage import make_storage
-from pipeline.tuning.tsbo import TSBOSettings, random_search, skopt_tsbo, tsbo
+from pipeline.tuning.tsbo import random_search, tsbo
+from pipeline.tuning.tsbo_skopt import skopt_tsbo
+from pipeline.tuning.tsbo_types import TSBOSettings
 from pipeline.vehicle import Vehicle, synthetic_frame
 
 TRUTH = Vehicle(c_front=1.05e5, c_rear=1.45e5, mu=0.8)

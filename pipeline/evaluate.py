@@ -16,9 +16,10 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from pipeline import evidence, kpi, robust, schema
+from pipeline import consistency, evidence, kpi, robust, schema
 from pipeline.estimators import catalogue
 from pipeline.estimators.registry import Estimator, model_path
+from pipeline.metrics import KPIS, SEEDS_DIR, seed_spread
 from pipeline.reporting import figures, findings, protocol, tables
 from pipeline.schema import DataError, Manoeuvre
 from pipeline.scoring import (  # re-exported: the evaluate stage's scoring
@@ -136,7 +137,7 @@ class EvaluationResult:
 
     def uncertainty_metrics(self) -> dict[str, dict[str, float]]:
         """reports/uncertainty.json: the flat interval metrics per estimator with a std, and
-        the NEES consistency test (pipeline.kpi.summarise_uncertainty): ANEES, its
+        the NEES consistency test (pipeline.consistency.summarise_uncertainty): ANEES, its
         chi-square bounds at the effective degrees of freedom anees_dof, and nees_consistent
         1.0 inside them, 0.0 outside (numbers only: the file is a DVC metric and feeds
         MLflow; the verdict's direction is anees against the bounds)."""
@@ -267,7 +268,7 @@ class EvaluationResult:
         """One estimator's MLflow metrics: each KPI (mean and pooled) with its interval, the
         interval metrics, the test set's size; finite values only."""
         metrics: dict[str, float] = {}
-        for kpi_name in kpi.KPIS:
+        for kpi_name in KPIS:
             for agg, prefix in (("mean", ""), ("pooled", "pooled_")):
                 iv = self.summary.aggregates[name][agg][kpi_name]
                 metrics[f"{prefix}{kpi_name}"] = iv.value
@@ -388,7 +389,7 @@ def evaluate_estimators(
     # one pool of settings.workers processes (only the shipped ones' predictions kept)
     seed_networks = {}
     for name in estimators if seed_kpis else ():
-        folder = model_path(name, models_dir) / kpi.SEEDS_DIR
+        folder = model_path(name, models_dir) / SEEDS_DIR
         if folder.is_dir():
             seed_networks[name] = load_seeds(folder)
     jobs = dict(estimators) | {
@@ -436,7 +437,7 @@ def evaluate_estimators(
         )
         for s in range(n_common)
     )
-    uncertainty = kpi.summarise_uncertainty(scored.per_manoeuvre, **bootstrap)
+    uncertainty = consistency.summarise_uncertainty(scored.per_manoeuvre, **bootstrap)
     n_nl = int((scored.per_manoeuvre.groupby("manoeuvre_id")["n_nl"].max() > 0).sum())
     plots = (
         figures.plot_set(scored.predictions, manoeuvres, settings.hist_bin_deg)
@@ -547,5 +548,5 @@ def seed_test_kpis(
     return {
         "shipped_seed": shipped_seed,
         "seeds": per_seed,
-        "spread": kpi.seed_spread(list(per_seed.values())),
+        "spread": seed_spread(list(per_seed.values())),
     }

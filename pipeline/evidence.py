@@ -32,7 +32,9 @@ import numpy as np
 import pandas as pd
 
 from pipeline import kpi
+from pipeline.contrasts import Contrast
 from pipeline.estimators import catalogue
+from pipeline.metrics import KPIS, PER_MANOEUVRE_COLUMNS, manoeuvre_kpis
 from pipeline.reporting import claims
 from pipeline.schema import DT, REFERENCE, TRUTH, Manoeuvre, without_truth
 
@@ -60,25 +62,26 @@ def truth_rows(
     truth: Mapping[str, np.ndarray],
     ay_threshold: float,
 ) -> pd.DataFrame:
-    """The per-manoeuvre KPI table (kpi.PER_MANOEUVRE_COLUMNS) against the truth: one row per
-    (estimator, manoeuvre), plus REFERENCE_ROW, the optical reference scored as an estimate."""
+    """The per-manoeuvre KPI table (pipeline.metrics.PER_MANOEUVRE_COLUMNS) against the truth:
+    one row per (estimator, manoeuvre), plus REFERENCE_ROW, the optical reference scored as an
+    estimate."""
     rows: list[dict[str, object]] = []
     first = next(iter(predictions.values()), {})
     for mid, prediction in first.items():
-        values = kpi.manoeuvre_kpis(
+        values = manoeuvre_kpis(
             truth[mid], prediction[REFERENCE].to_numpy(), prediction["ay"].to_numpy(), ay_threshold
         )
         rows.append({"estimator": REFERENCE_ROW, "manoeuvre_id": mid, **values})
     for name, by_manoeuvre in predictions.items():
         for mid, prediction in by_manoeuvre.items():
-            values = kpi.manoeuvre_kpis(
+            values = manoeuvre_kpis(
                 truth[mid],
                 prediction["beta_hat"].to_numpy(),
                 prediction["ay"].to_numpy(),
                 ay_threshold,
             )
             rows.append({"estimator": name, "manoeuvre_id": mid, **values})
-    return pd.DataFrame(rows, columns=["estimator", "manoeuvre_id", *kpi.PER_MANOEUVRE_COLUMNS])
+    return pd.DataFrame(rows, columns=["estimator", "manoeuvre_id", *PER_MANOEUVRE_COLUMNS])
 
 
 @dataclass
@@ -96,7 +99,7 @@ class TruthResult:
             if name not in self.reference:
                 continue
             out[name] = {}
-            for k in kpi.KPIS:
+            for k in KPIS:
                 ref = self.reference[name][k]
                 true = self.summary.aggregates[name]["mean"][k].value
                 ok = math.isfinite(ref) and math.isfinite(true) and ref > 0
@@ -306,7 +309,7 @@ def control_claims(hybrids: Sequence[tuple[str, bool]]) -> list[claims.Claim]:
             claims.Claim(
                 f"{label} adds more than smoothing its network",
                 control_contrast(h),
-                kpi.KPIS,
+                KPIS,
                 "better",
             )
         )
@@ -315,7 +318,7 @@ def control_claims(hybrids: Sequence[tuple[str, bool]]) -> list[claims.Claim]:
                 claims.Claim(
                     f"{label}'s network-informed UKF adds more than smoothing its network",
                     fused_contrast(h),
-                    kpi.KPIS,
+                    KPIS,
                     "better",
                 )
             )
@@ -330,7 +333,7 @@ def _row(
     ay_threshold: float,
 ) -> dict[str, object]:
     """One per-manoeuvre KPI row of `beta_hat` against the reference of `prediction`."""
-    values = kpi.manoeuvre_kpis(
+    values = manoeuvre_kpis(
         prediction[REFERENCE].to_numpy(), beta_hat, prediction["ay"].to_numpy(), ay_threshold
     )
     return {"estimator": name, "manoeuvre_id": manoeuvre_id, **values}
@@ -362,7 +365,7 @@ def hybrid_controls(
     shipped = shipped or {}
     result = ControlResult(None)
     rows: list[dict[str, object]] = []
-    contrasts: list[kpi.Contrast] = []
+    contrasts: list[Contrast] = []
     done: list[tuple[str, bool]] = []
     for name, candidate in candidates.items():
         if candidate is None:
@@ -415,7 +418,7 @@ def hybrid_controls(
             if separate:
                 rows.append(_row(fused_name(name), mid, net, fused_beta, ay_threshold))
         own = per_manoeuvre.loc[per_manoeuvre["estimator"] == name]
-        rows += own[["estimator", "manoeuvre_id", *kpi.PER_MANOEUVRE_COLUMNS]].to_dict("records")
+        rows += own[["estimator", "manoeuvre_id", *PER_MANOEUVRE_COLUMNS]].to_dict("records")
         result.settings[name] = {
             "network": network,
             "control": control_name(network),
@@ -440,13 +443,13 @@ def hybrid_controls(
             "bandwidth_from": bandwidth_from,
         }
         control = (control_name(network),)
-        contrasts.append(kpi.Contrast(control_contrast(name), (name,), control))
+        contrasts.append(Contrast(control_contrast(name), (name,), control))
         if separate:
-            contrasts.append(kpi.Contrast(fused_contrast(name), (fused_name(name),), control))
+            contrasts.append(Contrast(fused_contrast(name), (fused_name(name),), control))
         done.append((name, separate))
     if not rows:
         return result
-    table = pd.DataFrame(rows, columns=["estimator", "manoeuvre_id", *kpi.PER_MANOEUVRE_COLUMNS])
+    table = pd.DataFrame(rows, columns=["estimator", "manoeuvre_id", *PER_MANOEUVRE_COLUMNS])
     result.summary = kpi.summarise(
         table, contrasts, [], n_resamples=n_resamples, confidence=confidence, seed=seed
     )

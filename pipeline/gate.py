@@ -29,6 +29,8 @@ import numpy as np
 import pandas as pd
 
 from pipeline import kpi
+from pipeline.contrasts import Contrast
+from pipeline.metrics import KPIS, z_value
 from pipeline.schema import Manoeuvre
 from pipeline.settings import SettingsError
 
@@ -146,7 +148,7 @@ class RetrainNoise:
                 continue
             std[name] = {
                 k: float(np.std([float(r[k]) for r in runs], ddof=1))
-                for k in kpi.KPIS
+                for k in KPIS
                 if all(k in r and math.isfinite(float(r[k])) for r in runs)
             }
         return cls(std, float(rerun), dict(proxies or {}))
@@ -177,7 +179,7 @@ class RetrainNoise:
 
     def margin(self, estimator: str, kpi_name: str, settings: GateSettings) -> tuple[float, str]:
         std, source = self.std(estimator, kpi_name)
-        noise = kpi.z_value(settings.confidence) * math.sqrt(2.0) * std
+        noise = z_value(settings.confidence) * math.sqrt(2.0) * std
         margin = max(settings.absolute, self.rerun, noise)
         return margin, source
 
@@ -220,7 +222,7 @@ def paired_gate(
         for table, side in ((baseline, "champion"), (current, "candidate")):
             part = table[table["estimator"].isin(both) & table["manoeuvre_id"].isin(common)]
             tagged.append(part.assign(estimator=part["estimator"] + "@" + side))
-        contrasts = [kpi.Contrast(n, (f"{n}@candidate",), (f"{n}@champion",)) for n in both]
+        contrasts = [Contrast(n, (f"{n}@candidate",), (f"{n}@champion",)) for n in both]
         summary = kpi.summarise(
             pd.concat(tagged, ignore_index=True),
             contrasts,
@@ -230,7 +232,7 @@ def paired_gate(
             seed=seed,
         )
     for name in names:
-        for kpi_name in kpi.KPIS:
+        for kpi_name in KPIS:
             margin, source = noise.margin(name, kpi_name, settings)
             if name not in both:
                 verdict = "new" if name not in set(baseline["estimator"]) else "REGRESSED (missing)"
@@ -367,8 +369,8 @@ def tuning_spread(
         table = run_estimators(
             filters, manoeuvres, ay_threshold=ay_nl, progress=False
         ).per_manoeuvre
-        means = table.groupby("estimator")[list(kpi.KPIS)].mean()
-        spread[name] = {k: float(means[k].std(ddof=1)) for k in kpi.KPIS if means[k].notna().all()}
+        means = table.groupby("estimator")[list(KPIS)].mean()
+        spread[name] = {k: float(means[k].std(ddof=1)) for k in KPIS if means[k].notna().all()}
     return spread
 
 

@@ -15,7 +15,8 @@ from tqdm import tqdm
 from pipeline.clean import SEGMENT_SEP, CleanConfig, segment_origin
 from pipeline.io.canonical import content_hash
 from pipeline.io.channel_map import ChannelMap, load_channel_map
-from pipeline.io.logs import FORMATS, read_log
+from pipeline.io.logs import read_log
+from pipeline.io.readers import FORMATS
 from pipeline.schema import (
     ALL_COLUMNS,
     MANOEUVRE_SETS,

@@ -1,6 +1,7 @@
-"""Key performance indicators of a sideslip estimate (paper section 4.2), with bootstrap intervals.
+"""Key performance indicators of a sideslip estimate over a test set (paper section 4.2), with
+bootstrap intervals and the paired contrasts of pipeline.contrasts.
 
-Per manoeuvre, in degrees:
+Per manoeuvre, in degrees (pipeline.metrics.manoeuvre_kpis):
 
 - ``rmse``: Eq. 7 over all samples of the manoeuvre,
 - ``rmse_nl``: the same over the samples with |ay| >= 4 m/s^2 (tyres in their non-linear range),
@@ -17,77 +18,24 @@ so differences between estimators are paired. Where a network was trained with s
 (models/networks/<name>/seeds/), the bootstrap has two levels (Saravanan, Berman & Sober 2020):
 each resample also draws, for each such network independently, one of its seeds, whose
 per-manoeuvre values stand in for the network in that resample; the point estimates stay the
-shipped network's. docs/evaluation.md says how to read the intervals and p-values.
+shipped network's. docs/evaluation.md says how to read the intervals and p-values. The
+coverage of the estimators' own intervals and the NEES consistency test are
+pipeline.consistency's.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
-from pipeline.estimators import catalogue
+from pipeline.contrasts import Contrast, Interaction, paper_contrasts, paper_interactions
+from pipeline.metrics import KPIS, PER_MANOEUVRE_COLUMNS, z_value
 
-# m/s^2, the paper's non-linear range |ay| >= 4 (section 4.2): the library's default only; the
-# pipeline's value is params.yaml evaluate.ay_nl, which the stages pass on
-NL_AY_THRESHOLD = 4.0
-KPIS = ("rmse", "rmse_nl", "me", "me_nl")
 AGGREGATES = ("mean", "pooled")
-
-# the numbers per manoeuvre that the aggregates need: sums of squares for the pooled RMSE
-PER_MANOEUVRE_COLUMNS = (
-    "n",
-    "n_nl",
-    "n_invalid",
-    *KPIS,
-    "sse",
-    "sse_nl",
-    "bias",
-)
-
-
-def manoeuvre_kpis(
-    beta: np.ndarray,
-    beta_hat: np.ndarray,
-    ay: np.ndarray,
-    ay_threshold: float = NL_AY_THRESHOLD,
-) -> dict[str, float]:
-    """The four KPIs of one manoeuvre, in degrees, from beta and its estimate in radians.
-
-    Samples where the reference or the estimate is NaN cannot be scored; they are counted in
-    ``n_invalid`` (and left out) so that a gap never passes silently as zero error.
-    """
-    beta = np.asarray(beta, dtype=float)
-    beta_hat = np.asarray(beta_hat, dtype=float)
-    ay = np.asarray(ay, dtype=float)
-    if not beta.shape == beta_hat.shape == ay.shape or beta.ndim != 1:
-        raise ValueError(
-            f"beta, beta_hat and ay must be 1-D of one length, got "
-            f"{beta.shape}, {beta_hat.shape}, {ay.shape}"
-        )
-    valid = np.isfinite(beta) & np.isfinite(beta_hat) & np.isfinite(ay)
-    error = np.degrees(beta_hat[valid] - beta[valid])
-    nonlinear = np.abs(ay[valid]) >= ay_threshold
-    error_nl = error[nonlinear]
-    sse = float(np.sum(error**2))
-    sse_nl = float(np.sum(error_nl**2))
-    n, n_nl = int(error.size), int(error_nl.size)
-    nan = float("nan")
-    return {
-        "n": n,
-        "n_nl": n_nl,
-        "n_invalid": int(valid.size - n),
-        "rmse": float(np.sqrt(sse / n)) if n else nan,
-        "rmse_nl": float(np.sqrt(sse_nl / n_nl)) if n_nl else nan,
-        "me": float(np.max(np.abs(error))) if n else nan,
-        "me_nl": float(np.max(np.abs(error_nl))) if n_nl else nan,
-        "sse": sse,
-        "sse_nl": sse_nl,
-        "bias": float(np.mean(error)) if n else nan,
-    }
 
 
 @dataclass(frozen=True)
@@ -239,91 +187,6 @@ def _interval(point: float, replicates: np.ndarray, confidence: float) -> Interv
         return Interval(float(point), float("nan"), float("nan"))
     lo, hi = np.percentile(finite, [tail, 100.0 - tail])
     return Interval(float(point), float(lo), float(hi))
-
-
-@dataclass(frozen=True)
-class Contrast:
-    """A comparison the paper discusses: ``candidate`` against ``baseline``.
-
-    Either side is one estimator, or a group whose best (lowest) value is taken per KPI and per
-    bootstrap resample, so that choosing the best of a group is part of what the interval covers.
-    """
-
-    name: str
-    candidate: tuple[str, ...]
-    baseline: tuple[str, ...]
-
-
-def paper_contrasts(available: Iterable[str]) -> list[Contrast]:
-    """The comparisons of section 4.3 (and the hybrids' goals) whose estimators are all
-    available; the groups are the estimator catalogue's families and measurement sets."""
-    have = set(available)
-    mb, dd = catalogue.MODEL_BASED, catalogue.DATA_DRIVEN
-    imu, tyre = catalogue.IMU, catalogue.IMU_TYRE
-    pairs = [
-        ("ukf vs ekf", ("ukf",), ("ekf",)),
-        ("ekf_tyre vs ukf", ("ekf_tyre",), ("ukf",)),
-        (
-            "ukf_tyre vs other model-based",
-            ("ukf_tyre",),
-            tuple(n for n in catalogue.names(mb) if n != "ukf_tyre"),
-        ),
-        ("ukf_tyre vs ekf_tyre", ("ukf_tyre",), ("ekf_tyre",)),
-        ("rnn vs ffnn", ("rnn",), ("ffnn",)),
-        ("rnn_tyre vs ffnn_tyre", ("rnn_tyre",), ("ffnn_tyre",)),
-    ]
-    # what tyre forces do to each estimator
-    for base in catalogue.names(measurements=imu):
-        with_tyre = catalogue.tyre_variant(base)
-        if with_tyre:
-            pairs.append((f"{with_tyre} vs {base}", (with_tyre,), (base,)))
-    others = (*catalogue.names(mb), *catalogue.names(dd))
-    for hybrid in catalogue.names(catalogue.HYBRID):
-        measurements = catalogue.entry(hybrid).measurements
-        pairs += [
-            (f"{hybrid} vs all others", (hybrid,), others),
-            (f"{hybrid} vs model-based", (hybrid,), catalogue.names(mb, measurements)),
-            (f"{hybrid} vs data-driven", (hybrid,), catalogue.names(dd, measurements)),
-        ]
-    pairs += [
-        ("data-driven vs model-based (IMU)", catalogue.names(dd, imu), catalogue.names(mb, imu)),
-        (
-            "data-driven vs model-based (tyre)",
-            catalogue.names(dd, tyre),
-            catalogue.names(mb, tyre),
-        ),
-        ("data-driven tyre vs IMU", catalogue.names(dd, tyre), catalogue.names(dd, imu)),
-        ("model-based tyre vs IMU", catalogue.names(mb, tyre), catalogue.names(mb, imu)),
-    ]
-    out = []
-    for name, candidate, baseline in pairs:
-        candidate = tuple(c for c in candidate if c in have)
-        baseline = tuple(b for b in baseline if b in have)
-        if candidate and baseline:
-            out.append(Contrast(name, candidate, baseline))
-    return out
-
-
-@dataclass(frozen=True)
-class Interaction:
-    """``first`` contrast's improvement_pct minus ``second``'s (percentage points)."""
-
-    name: str
-    first: str
-    second: str
-
-
-def paper_interactions() -> list[Interaction]:
-    """The paper: tyre forces help the EKF more than the UKF (the UKF copes better with
-    non-linearity), and help the networks more than the filters."""
-    return [
-        Interaction("tyre benefit: ekf minus ukf", "ekf_tyre vs ekf", "ukf_tyre vs ukf"),
-        Interaction(
-            "tyre benefit: data-driven minus model-based",
-            "data-driven tyre vs IMU",
-            "model-based tyre vs IMU",
-        ),
-    ]
 
 
 @dataclass(frozen=True)
@@ -598,217 +461,3 @@ def power_table(summary: KpiSummary, power: float) -> dict[str, Any]:
         "contrasts": {name: entry(c["mean"]) for name, c in summary.contrasts.items()},
         "interactions": {name: entry(c["mean"]) for name, c in summary.interactions.items()},
     }
-
-
-# --------------------------------------------------------------------------------------------
-# uncertainty: is the estimator's standard deviation honest?
-
-UNCERTAINTY_COLUMNS = ("n_std", "n_covered", "width_sum", "nees_sum", "nees_n_eff")
-UNCERTAINTY_KPIS = ("coverage", "mean_width", "anees")
-
-
-def z_value(confidence: float) -> float:
-    """The two-sided Gaussian quantile of an interval of this confidence (1.96 for 0.95)."""
-    from scipy.stats import norm
-
-    return float(norm.ppf(0.5 + confidence / 2.0))
-
-
-def nees_effective_samples(normalised_error: np.ndarray) -> float:
-    """The effective number of independent samples in the time average of NEES = z^2, for a
-    normalised estimation error z = e / std sampled in time (one manoeuvre).
-
-    The time-average test of Bar-Shalom, Li and Kirubarajan (2001, sec. 5.4) takes the K
-    samples of one run as K independent chi-square(1) draws, true for white errors only; a
-    filter's error is strongly autocorrelated. For a zero-mean Gaussian z with autocorrelation rho_j, Isserlis' theorem
-    gives corr(z_k^2, z_{k+j}^2) = rho_j^2, so the variance of the time-averaged NEES is
-    2 tau / K with the integrated autocorrelation time of z^2,
-
-        tau = 1 + 2 sum_{j >= 1} rho_j^2,     n_eff = K / tau, clipped to [1, K],
-
-    and K * ANEES / tau is approximately chi-square with n_eff degrees of freedom. rho_j is
-    the sample autocorrelation of z about zero (its mean under the consistency hypothesis,
-    so a bias that persists over the manoeuvre counts as correlation, not as independent
-    draws), the sum is truncated with Geyer's initial positive sequence on rho (stop before
-    the first lag pair rho_2m + rho_2m+1 <= 0): beyond it the estimates are noise whose
-    squares would only add. An AR(1) error with phi = 0.99 has tau = (1 + phi^2) /
-    (1 - phi^2) = 99.5; summing rho rather than rho^2 (the effective size of the mean of z)
-    would double it and make the test too lenient."""
-    z = np.asarray(normalised_error, dtype=float)
-    n = z.size
-    if n < 2:
-        return float(n)
-    energy = float(np.dot(z, z))
-    if not energy > 0.0:
-        # no error at all: no variation to measure a correlation time from; one draw
-        return 1.0
-    spectrum = np.fft.rfft(z, 2 * n)  # zero-padded: the linear, not circular, correlation
-    rho = np.fft.irfft(spectrum * np.conj(spectrum), 2 * n)[:n] / energy
-    pairs = rho[0 : 2 * (n // 2) : 2] + rho[1 : 2 * (n // 2) : 2]
-    non_positive = np.flatnonzero(pairs <= 0.0)
-    stop = 2 * int(non_positive[0]) if non_positive.size else 2 * (n // 2)
-    tau = 1.0 + 2.0 * float(np.sum(rho[1:stop] ** 2))
-    return float(np.clip(n / tau, 1.0, n))
-
-
-def manoeuvre_uncertainty(
-    beta: np.ndarray, beta_hat: np.ndarray, beta_std: np.ndarray, confidence: float = 0.95
-) -> dict[str, float]:
-    """Sums over one manoeuvre of what the interval KPIs need, from radians.
-
-    ``n_std`` samples have a finite, positive standard deviation (and a scored estimate);
-    ``n_covered`` of them lie inside beta_hat +- z * std; ``width_sum`` adds the interval
-    widths 2 z std in degrees; ``nees_sum`` adds e^2 / std^2, the normalised estimation error
-    squared of the scalar beta (chi-square with one degree of freedom per sample for a
-    consistent estimator); ``nees_n_eff`` is the effective number of independent samples in
-    it (nees_effective_samples), so that the manoeuvre's time-averaged NEES nees_sum / n_std
-    is approximately chi-square(nees_n_eff) / nees_n_eff. Samples without a std are left out
-    and the rest treated as one series. An estimator without uncertainty has n_std = 0 and
-    nees_n_eff = 0.
-    """
-    beta = np.asarray(beta, dtype=float)
-    beta_hat = np.asarray(beta_hat, dtype=float)
-    beta_std = np.asarray(beta_std, dtype=float)
-    if not beta.shape == beta_hat.shape == beta_std.shape:
-        raise ValueError(
-            f"beta, beta_hat and beta_std must have one shape, got "
-            f"{beta.shape}, {beta_hat.shape}, {beta_std.shape}"
-        )
-    with np.errstate(invalid="ignore"):
-        valid = np.isfinite(beta) & np.isfinite(beta_hat) & np.isfinite(beta_std) & (beta_std > 0)
-    error = beta_hat[valid] - beta[valid]
-    std = beta_std[valid]
-    normalised = error / std
-    z = z_value(confidence)
-    return {
-        "n_std": int(valid.sum()),
-        "n_covered": int(np.sum(np.abs(error) <= z * std)),
-        "width_sum": float(np.sum(np.degrees(2.0 * z * std))),
-        "nees_sum": float(np.sum(normalised**2)),
-        "nees_n_eff": nees_effective_samples(normalised) if normalised.size else 0.0,
-    }
-
-
-def nees_bounds(dof: float, confidence: float = 0.95) -> tuple[float, float]:
-    """Two-sided chi-square bounds chi2.ppf((1 -+ c) / 2, dof) / dof of an average NEES
-    that is chi-square(dof) / dof for a consistent estimator (Bar-Shalom's test).
-
-    ``dof`` need not be a whole number: the ANEES of a test set has the effective degrees of
-    freedom of anees_dof, N independent runs of a scalar state have dof = N."""
-    from scipy.stats import chi2
-
-    if not dof > 0:
-        return float("nan"), float("nan")
-    tail = (1.0 - confidence) / 2.0
-    return float(chi2.ppf(tail, dof) / dof), float(chi2.ppf(1.0 - tail, dof) / dof)
-
-
-def anees_dof(n_eff: np.ndarray) -> float:
-    """The effective degrees of freedom of ANEES, the mean over manoeuvres of each
-    manoeuvre's time-averaged NEES, from each manoeuvre's nees_n_eff.
-
-    Each manoeuvre's average is ~ chi-square(n_m) / n_m, variance 2 / n_m, and the
-    manoeuvres are independent, so the mean of M of them has variance 2 sum(1 / n_m) / M^2;
-    chi-square(d) / d with the same mean 1 and variance (Satterthwaite) has
-
-        d = M^2 / sum_m (1 / n_m),
-
-    which is sum_m n_m when every manoeuvre has the same n_m and less otherwise: with equal
-    weights, the manoeuvres with the fewest independent samples dominate the mean's spread."""
-    n_eff = np.asarray(n_eff, dtype=float)
-    n_eff = n_eff[np.isfinite(n_eff) & (n_eff > 0)]
-    if n_eff.size == 0:
-        return float("nan")
-    return float(n_eff.size**2 / np.sum(1.0 / n_eff))
-
-
-def nees_verdict(anees: float, bounds: tuple[float, float]) -> str:
-    """consistent inside the bounds; above them the stated std is too small (overconfident),
-    below them too large (underconfident); undecided without an ANEES or bounds."""
-    lo, hi = bounds
-    if not (np.isfinite(anees) and np.isfinite(lo) and np.isfinite(hi)):
-        return "undecided"
-    if lo <= anees <= hi:
-        return "consistent"
-    return "overconfident" if anees > hi else "underconfident"
-
-
-def _uncertainty_aggregate(values: Mapping[str, np.ndarray], counts: np.ndarray):
-    """coverage and mean width pooled over samples, ANEES as the mean over manoeuvres of each
-    manoeuvre's time-averaged NEES; (B, E) arrays for (B, M) draw counts."""
-    with np.errstate(invalid="ignore", divide="ignore"):
-        n = counts @ values["n_std"].T
-        covered = counts @ values["n_covered"].T
-        width = counts @ values["width_sum"].T
-        per_manoeuvre = np.where(values["n_std"] > 0, values["nees_sum"] / values["n_std"], 0.0)
-        present = (values["n_std"] > 0).astype(float)
-        weight = counts @ present.T
-        return {
-            "coverage": np.where(n > 0, covered / n, np.nan),
-            "mean_width": np.where(n > 0, width / n, np.nan),
-            "anees": np.where(weight > 0, (counts @ per_manoeuvre.T) / weight, np.nan),
-        }
-
-
-def summarise_uncertainty(
-    per_manoeuvre: pd.DataFrame,
-    n_resamples: int = 2000,
-    confidence: float = 0.95,
-    seed: int = 0,
-) -> dict[str, dict[str, object]]:
-    """Per estimator with a standard deviation: 95 % interval coverage (fraction of test
-    samples inside), mean interval width (deg) and ANEES, each with the bootstrap interval
-    over manoeuvres (same draws as the KPI bootstrap for this seed), and the NEES
-    consistency test: ANEES against nees_bounds at the effective degrees of freedom
-    ``anees_dof`` (anees_dof of the manoeuvres' nees_n_eff), with its verdict
-    ``consistency`` (nees_verdict). Estimators without uncertainty are listed with
-    ``available: False``."""
-    estimators = tuple(dict.fromkeys(per_manoeuvre["estimator"]))
-    manoeuvres = tuple(dict.fromkeys(per_manoeuvre["manoeuvre_id"]))
-    indexed = per_manoeuvre.set_index(["estimator", "manoeuvre_id"])
-    values = {
-        c: indexed[c]
-        .unstack("manoeuvre_id")
-        .loc[list(estimators), list(manoeuvres)]
-        .to_numpy(float)
-        for c in UNCERTAINTY_COLUMNS
-    }
-    point = _uncertainty_aggregate(values, np.ones((1, len(manoeuvres))))
-    reps = _uncertainty_aggregate(values, bootstrap_counts(len(manoeuvres), n_resamples, seed))
-    out: dict[str, dict[str, object]] = {}
-    for e, name in enumerate(estimators):
-        present = values["n_std"][e] > 0
-        if not present.any():
-            out[name] = {"available": False}
-            continue
-        entry: dict[str, object] = {"available": True, "n_manoeuvres": int(present.sum())}
-        for key in UNCERTAINTY_KPIS:
-            entry[key] = _interval(point[key][0, e], reps[key][:, e], confidence).as_dict()
-        dof = anees_dof(values["nees_n_eff"][e][present])
-        bounds = nees_bounds(dof, confidence)
-        entry["anees_dof"] = dof
-        entry["anees_bounds"] = list(bounds)
-        entry["consistency"] = nees_verdict(entry["anees"]["value"], bounds)
-        out[name] = entry
-    return out
-
-
-# the folder of a searched network's folder holding every seed's network (models/networks/
-# <name>/seeds/<index>/): the search writes it, evaluate scores each seed on the test set
-SEEDS_DIR = "seeds"
-
-
-def seed_spread(runs: Sequence[Mapping[str, float]]) -> dict[str, dict[str, float]]:
-    """Median, min, max and spread (max - min) of each KPI over runs of one configuration
-    trained with different seeds: how much of a difference between two networks is seed
-    noise. NaN values (no non-linear samples) are left out."""
-    out = {}
-    for name in KPIS:
-        values = np.array([run[name] for run in runs if name in run], dtype=float)
-        values = values[np.isfinite(values)]
-        if values.size == 0:
-            out[name] = dict.fromkeys(("median", "min", "max", "spread"), float("nan"))
-            continue
-        lo, hi = float(values.min()), float(values.max())
-        out[name] = {"median": float(np.median(values)), "min": lo, "max": hi, "spread": hi - lo}
-    return out

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from pipeline.estimators import catalogue
-from pipeline.kpi import KPIS
+from pipeline.metrics import KPIS
 
 # evaluate's outputs, relative to the reports folder; the parent run's artifacts
 REPORT_FILES = (

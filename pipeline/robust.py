@@ -13,7 +13,8 @@ from dataclasses import dataclass
 
 import pandas as pd
 
-from pipeline.kpi import KPIS, KpiSummary
+from pipeline.kpi import KpiSummary
+from pipeline.metrics import KPIS
 
 WIN_KPIS = ("rmse", "rmse_nl")
 

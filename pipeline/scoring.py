@@ -2,7 +2,7 @@
 
 Each estimator receives the cleaned canonical frame (unfiltered; it does its own
 preprocessing, e.g. the networks' low-pass) and is scored against that frame's ``beta``, the
-unfiltered optical reference, with the KPIs of pipeline.kpi. The evaluate stage
+unfiltered optical reference, with the KPIs of pipeline.metrics. The evaluate stage
 (pipeline.evaluate) and the hybrid stage's validation choice both score through here; this
 module knows nothing of reports, so editing those does not rerun the hybrids.
 """
@@ -19,7 +19,7 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from pipeline import kpi
+from pipeline import metrics
 from pipeline.estimators import catalogue
 from pipeline.estimators.registry import (
     Estimator,
@@ -103,17 +103,17 @@ def score(
     name: str,
     manoeuvre: Manoeuvre,
     prediction: pd.DataFrame,
-    ay_threshold: float = kpi.NL_AY_THRESHOLD,
+    ay_threshold: float = metrics.NL_AY_THRESHOLD,
     interval_confidence: float = 0.95,
 ) -> dict[str, object]:
     """One row of the per-manoeuvre table: the KPIs and the sums of the interval KPIs."""
-    values = kpi.manoeuvre_kpis(
+    values = metrics.manoeuvre_kpis(
         prediction[REFERENCE].to_numpy(),
         prediction["beta_hat"].to_numpy(),
         prediction["ay"].to_numpy(),
         ay_threshold,
     )
-    intervals = kpi.manoeuvre_uncertainty(
+    intervals = metrics.manoeuvre_uncertainty(
         prediction[REFERENCE].to_numpy(),
         prediction["beta_hat"].to_numpy(),
         prediction["beta_std"].to_numpy(),
@@ -132,7 +132,7 @@ def score(
 def run_estimators(
     estimators: Mapping[str, Estimator],
     manoeuvres: Sequence[Manoeuvre],
-    ay_threshold: float = kpi.NL_AY_THRESHOLD,
+    ay_threshold: float = metrics.NL_AY_THRESHOLD,
     progress: bool = True,
     interval_confidence: float = 0.95,
 ) -> ScoredPredictions:
@@ -170,7 +170,7 @@ def run_estimators(
         "manoeuvre_id",
         "type",
         "esc",
-        *kpi.PER_MANOEUVRE_COLUMNS,
-        *kpi.UNCERTAINTY_COLUMNS,
+        *metrics.PER_MANOEUVRE_COLUMNS,
+        *metrics.UNCERTAINTY_COLUMNS,
     ]
     return ScoredPredictions(predictions, pd.DataFrame(rows, columns=columns), seconds)

@@ -20,7 +20,7 @@ from typing import Any
 import pandas as pd
 from tqdm import tqdm
 
-from pipeline import kpi
+from pipeline import metrics
 from pipeline.estimators.registry import Estimator
 from pipeline.schema import REFERENCE, Manoeuvre
 from pipeline.scoring import ScoredPredictions, predict_manoeuvre, score
@@ -33,8 +33,8 @@ TABLE_COLUMNS = (
     "manoeuvre_id",
     "type",
     "esc",
-    *kpi.PER_MANOEUVRE_COLUMNS,
-    *kpi.UNCERTAINTY_COLUMNS,
+    *metrics.PER_MANOEUVRE_COLUMNS,
+    *metrics.UNCERTAINTY_COLUMNS,
 )
 
 Rows = list[dict[str, object]]

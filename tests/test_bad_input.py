@@ -27,7 +27,8 @@ from pipeline.ingest import (
 )
 from pipeline.io.canonical import write_dataset
 from pipeline.io.channel_map import load_channel_map
-from pipeline.io.logs import read_log, time_gaps
+from pipeline.io.logs import read_log
+from pipeline.io.resample import time_gaps
 from pipeline.schema import DataError
 from pipeline.split import split_manoeuvres
 from tests import logfactory

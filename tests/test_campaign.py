@@ -12,13 +12,8 @@ from pipeline.ingest import read_catalogue
 from pipeline.io.channel_map import load_channel_map
 from pipeline.io.logs import read_log
 from pipeline.schema import REQUIRED, WHEEL_FORCES, has_tyre_forces
-from pipeline.sim.campaign import (
-    HATCHBACK,
-    HATCHBACK_TYRE,
-    main,
-    parse_types,
-    write_campaign,
-)
+from pipeline.sim.campaign import main, parse_types, write_campaign
+from pipeline.sim.campaign_cars import HATCHBACK, HATCHBACK_TYRE
 from pipeline.sim.vehicle import DEFAULT_VEHICLE, understeer_gradient
 
 SHORT = 6.0  # s: logs cropped to this, so the tests stay small

@@ -12,7 +12,7 @@ import pandas as pd
 import pytest
 
 from pipeline.estimators import networks as nets
-from pipeline.estimators import training
+from pipeline.estimators import toy_data
 from pipeline.estimators.registry import NOT_APPLICABLE_FILE
 from pipeline.io.canonical import write_dataset
 from pipeline.settings import from_params
@@ -29,7 +29,7 @@ def _torch() -> None:
 def test_a_causal_retrain_runs_sample_by_sample_as_in_batch() -> None:
     from pipeline.estimators.steppers import predict_causal
 
-    frames = training.toy_manoeuvres(6, 300, seed=3)
+    frames = toy_data.toy_manoeuvres(6, 300, seed=3)
     settings = from_params(search.SearchSettings, small_search(), "search")
     lowpass = causal.causal_lowpass(LowPass(cutoff_hz=5.0, numtaps=31))
     assert lowpass.mode == "causal" and lowpass.group_delay_s > 0
@@ -106,7 +106,7 @@ def test_the_causal_stage_rebuilds_the_searched_network(tmp_path, monkeypatch) -
 
 def _table(names: list[str], scale: dict[str, float], n: int = 12) -> pd.DataFrame:
     """A per-manoeuvre table (evaluate's schema, the KPI columns) with known values."""
-    from pipeline.kpi import KPIS
+    from pipeline.metrics import KPIS
 
     rng = np.random.default_rng(0)
     base = rng.uniform(0.1, 0.5, size=(n, len(KPIS)))

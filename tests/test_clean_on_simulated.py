@@ -14,7 +14,8 @@ import pytest
 
 from pipeline.clean import CleanConfig, clean_manoeuvre
 from pipeline.io.channel_map import load_channel_map
-from pipeline.io.logs import read_log, read_raw_channels
+from pipeline.io.logs import read_log
+from pipeline.io.readers import read_raw_channels
 from pipeline.sim import build_catalogue, generate_dataset
 from pipeline.sim.catalogue import TRUTH_DIR
 

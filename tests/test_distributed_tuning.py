@@ -104,7 +104,7 @@ def test_three_workers_one_killed_share_one_study(workdir):
     import optuna
     from optuna.trial import TrialState
 
-    from pipeline.tuning.tsbo import is_evaluation
+    from pipeline.tuning.optuna_stage import is_evaluation
 
     with scratch_database() as url:
         workers = [_tune(workdir, "--storage", url, "--worker") for _ in range(3)]

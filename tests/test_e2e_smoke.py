@@ -262,7 +262,7 @@ def test_predict_runs_a_trained_estimator_on_a_raw_log(project, estimator):
 def _evaluations(journal: Path) -> int:
     import optuna
 
-    from pipeline.tuning.tsbo import is_evaluation
+    from pipeline.tuning.optuna_stage import is_evaluation
 
     storage = optuna.storages.JournalStorage(
         optuna.storages.journal.JournalFileBackend(str(journal))

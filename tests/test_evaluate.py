@@ -9,6 +9,7 @@ import yaml
 
 from pipeline import evaluate, kpi
 from pipeline.estimators.registry import NOT_APPLICABLE_FILE, NotApplicableError, load_estimator
+from pipeline.metrics import KPIS
 from pipeline.schema import DT, NO_TYRE_FORCES, WHEEL_FORCES, Manoeuvre, tyre_forces_missing
 from pipeline.settings import SettingsError, from_params
 
@@ -183,7 +184,7 @@ def test_stage_writes_every_report_and_one_mlflow_run_per_estimator(tmp_path, mo
 
     metrics = json.loads((tmp_path / "reports" / "metrics.json").read_text())
     assert set(metrics) == {"ekf", "ukf", "ffnn"}
-    assert all(set(v) == set(kpi.KPIS) for v in metrics.values())
+    assert all(set(v) == set(KPIS) for v in metrics.values())
     table = pd.read_csv(tmp_path / "reports" / "per_manoeuvre.csv")
     assert len(table) == 3 * len(frames)
     ekf = table[table["estimator"] == "ekf"]

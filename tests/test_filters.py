@@ -286,7 +286,7 @@ def test_batch_evaluation_equals_one_by_one() -> None:
 
 def test_candidate_kpis_are_pipeline_kpis_mean_and_pooled_aggregates() -> None:
     """rmse and rmse_nl are kpi's mean over manoeuvres, pooled_me(_nl) its pooled maximum."""
-    from pipeline import kpi
+    from pipeline import kpi, metrics
 
     frames = {
         f"m{i}": synthetic_frame(
@@ -297,11 +297,11 @@ def test_candidate_kpis_are_pipeline_kpis_mean_and_pooled_aggregates() -> None:
     config = _config("ekf")
     k = candidate_kpis(candidate_errors("ekf", MODEL, config.theta()[None], pack(frames)))
     rows = [
-        kpi.manoeuvre_kpis(
+        metrics.manoeuvre_kpis(
             f["beta"].to_numpy(),
             SideslipFilter(config).predict(f)["beta_hat"].to_numpy(),
             f["ay"].to_numpy(),
-            kpi.NL_AY_THRESHOLD,
+            metrics.NL_AY_THRESHOLD,
         )
         for f in frames.values()
     ]

@@ -110,11 +110,11 @@ def _campaign(draw: int):
         return level * (common + rng.standard_normal(common.shape) * np.radians(0.08))
 
     def table(errors: np.ndarray) -> pd.DataFrame:
-        from pipeline import kpi
+        from pipeline import metrics
 
         rows = []
         for m in range(N_MANOEUVRES):
-            values = kpi.manoeuvre_kpis(beta[m], beta[m] + errors[m], ay[m])
+            values = metrics.manoeuvre_kpis(beta[m], beta[m] + errors[m], ay[m])
             rows.append({"estimator": "ffnn", "manoeuvre_id": f"m{m:02d}", **values})
         return pd.DataFrame(rows)
 
@@ -122,9 +122,9 @@ def _campaign(draw: int):
 
 
 def _seeds_report(tables: list[pd.DataFrame]) -> dict:
-    from pipeline import kpi
+    from pipeline import metrics
 
-    seeds = {str(k): {c: float(t[c].mean()) for c in kpi.KPIS} for k, t in enumerate(tables)}
+    seeds = {str(k): {c: float(t[c].mean()) for c in metrics.KPIS} for k, t in enumerate(tables)}
     return {"ffnn": {"seeds": seeds}}
 
 
@@ -158,13 +158,13 @@ def test_a_retrain_with_another_seed_passes_and_a_planted_20pct_regression_fails
 
 
 def test_the_margin_is_the_seed_noise_or_the_floor_and_says_which():
-    from pipeline import kpi
+    from pipeline import metrics
     from pipeline.gate import RetrainNoise
 
     seeds = {"ffnn": {"seeds": {"0": {"rmse": 0.15}, "1": {"rmse": 0.17}, "2": {"rmse": 0.16}}}}
     noise = RetrainNoise.from_seeds(seeds, rerun=0.0, proxies={"hybrid": ["ffnn"]})
     settings = _settings(absolute=0.01, confidence=0.95)
-    expected = kpi.z_value(0.95) * np.sqrt(2.0) * 0.01  # std of 0.15, 0.16, 0.17 is 0.01
+    expected = metrics.z_value(0.95) * np.sqrt(2.0) * 0.01  # std of 0.15, 0.16, 0.17 is 0.01
     margin, source = noise.margin("ffnn", "rmse", settings)
     assert margin == pytest.approx(expected) and source == "its seeds"
     assert noise.margin("hybrid", "rmse", settings) == (pytest.approx(expected), "ffnn's seeds")
@@ -247,7 +247,7 @@ def test_a_filters_margin_is_the_spread_of_its_top_tunings_on_this_test_set(tmp_
     """The filters' analogue of seeds: the top-k trials of its tuning report (by train cost),
     each run on the test manoeuvres; identical tunings give no spread, different ones do, and
     the margin says where it comes from."""
-    from pipeline import kpi
+    from pipeline import metrics
     from pipeline.estimators.filters import FilterConfig, save_filter
     from pipeline.estimators.registry import model_path
     from pipeline.gate import RetrainNoise, tuning_spread
@@ -279,7 +279,7 @@ def test_a_filters_margin_is_the_spread_of_its_top_tunings_on_this_test_set(tmp_
     margin, source = noise.margin("ukf", "rmse", settings)
     assert source == "its top 3 tunings"
     assert margin == pytest.approx(
-        max(0.01, kpi.z_value(0.95) * np.sqrt(2) * spread["ukf"]["rmse"])
+        max(0.01, metrics.z_value(0.95) * np.sqrt(2) * spread["ukf"]["rmse"])
     )
     assert noise.margin("ekf", "rmse", settings) == (0.01, "its top 3 tunings")
     # top_k 1, or no report: nothing measured, the floor as before

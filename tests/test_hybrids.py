@@ -10,13 +10,9 @@ from pipeline.estimators import hybrids
 from pipeline.estimators.filters import FilterConfig, SideslipFilter
 from pipeline.estimators.networks import UKF_FEATURES_Y1, UKF_FEATURES_Y2, paper_spec
 from pipeline.estimators.registry import load_estimator
-from pipeline.estimators.training import (
-    TrainConfig,
-    build_samples,
-    fit_spec,
-    toy_manoeuvres,
-    train_network,
-)
+from pipeline.estimators.sample_sets import build_samples, fit_spec
+from pipeline.estimators.toy_data import toy_manoeuvres
+from pipeline.estimators.training import TrainConfig, train_network
 from pipeline.schema import DataError
 from pipeline.signal import LowPass, lowpass_frame
 
@@ -390,7 +386,7 @@ def test_the_hybrid_stage_writes_every_output_not_applicable_without_forces(
 def test_evaluate_sets_the_fused_candidate_beside_its_smoothing_control(tmp_path, frames, trained):
     """evaluate reruns a hybrid's network-informed UKF on the predictions it already made for
     that network: the same estimate as the candidate's own predict, and the control beside it."""
-    from pipeline import evaluate, evidence, kpi
+    from pipeline import evaluate, evidence, metrics
     from pipeline.estimators.networks import save_network
     from pipeline.schema import Manoeuvre
     from tests.test_evaluate import evaluate_settings
@@ -419,7 +415,7 @@ def test_evaluate_sets_the_fused_candidate_beside_its_smoothing_control(tmp_path
         for m in manoeuvres
     ]
     rmse = [
-        kpi.manoeuvre_kpis(m.data["beta"].to_numpy(), d, m.data["ay"].to_numpy(), 4.0)["rmse"]
+        metrics.manoeuvre_kpis(m.data["beta"].to_numpy(), d, m.data["ay"].to_numpy(), 4.0)["rmse"]
         for m, d in zip(manoeuvres, direct, strict=True)
     ]
     fused = controls.summary.metrics()[evidence.fused_name("hybrid")]["rmse"]

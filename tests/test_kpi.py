@@ -4,7 +4,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline import kpi
+from pipeline import kpi, metrics
 
 
 def _analytic_manoeuvre(a_deg: float, b_deg: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -21,7 +21,7 @@ def _analytic_manoeuvre(a_deg: float, b_deg: float) -> tuple[np.ndarray, np.ndar
 
 def test_analytic_error_signal_gives_exact_kpis():
     beta, beta_hat, ay = _analytic_manoeuvre(2.0, 1.0)
-    out = kpi.manoeuvre_kpis(beta, beta_hat, ay)
+    out = metrics.manoeuvre_kpis(beta, beta_hat, ay)
     # mean of sin^2 over full periods is exactly 1/2
     assert out["rmse"] == pytest.approx(math.sqrt((2.0**2 + 1.0**2) / 4), rel=1e-12)
     assert out["rmse_nl"] == pytest.approx(2.0 / math.sqrt(2), rel=1e-12)
@@ -34,7 +34,7 @@ def test_analytic_error_signal_gives_exact_kpis():
 
 def test_constant_offset_and_linear_only_manoeuvre():
     beta = np.zeros(50)
-    out = kpi.manoeuvre_kpis(beta, beta + np.radians(0.5), np.full(50, 1.0))
+    out = metrics.manoeuvre_kpis(beta, beta + np.radians(0.5), np.full(50, 1.0))
     assert out["rmse"] == pytest.approx(0.5)
     assert out["me"] == pytest.approx(0.5)
     assert out["bias"] == pytest.approx(0.5)
@@ -47,14 +47,14 @@ def test_nan_samples_are_counted_not_scored():
     beta = np.zeros(10)
     beta_hat = np.radians(np.full(10, 1.0))
     beta_hat[:3] = np.nan
-    out = kpi.manoeuvre_kpis(beta, beta_hat, np.zeros(10))
+    out = metrics.manoeuvre_kpis(beta, beta_hat, np.zeros(10))
     assert out["n"] == 7 and out["n_invalid"] == 3
     assert out["rmse"] == pytest.approx(1.0)
 
 
 def test_mismatched_lengths_raise():
     with pytest.raises(ValueError, match="one length"):
-        kpi.manoeuvre_kpis(np.zeros(3), np.zeros(4), np.zeros(3))
+        metrics.manoeuvre_kpis(np.zeros(3), np.zeros(4), np.zeros(3))
 
 
 def _table(rows: dict[str, list[tuple[float, float, float]]]) -> pd.DataFrame:
@@ -69,7 +69,7 @@ def _table(rows: dict[str, list[tuple[float, float, float]]]) -> pd.DataFrame:
                 {
                     "estimator": name,
                     "manoeuvre_id": f"m{i}",
-                    **kpi.manoeuvre_kpis(beta, beta_hat, ay),
+                    **metrics.manoeuvre_kpis(beta, beta_hat, ay),
                 }
             )
     return pd.DataFrame(records)
@@ -92,7 +92,7 @@ def test_aggregates_mean_and_pooled_leave_out_manoeuvres_without_nl_samples():
     assert pooled["me"].value == pytest.approx(4.0)
     assert pooled["me_nl"].value == pytest.approx(2.0)
     assert summary.metrics() == {
-        "ekf": {k: mean[k].value for k in kpi.KPIS},
+        "ekf": {k: mean[k].value for k in metrics.KPIS},
     }
 
 

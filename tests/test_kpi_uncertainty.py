@@ -6,7 +6,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline import kpi
+from pipeline import consistency, metrics
 
 
 def test_known_errors_give_exact_coverage_width_and_nees():
@@ -15,7 +15,7 @@ def test_known_errors_give_exact_coverage_width_and_nees():
     n = 1000
     error = np.where(np.arange(n) % 2 == 0, 1.0, -3.0) * sigma
     beta = np.zeros(n)
-    out = kpi.manoeuvre_uncertainty(beta, beta + error, np.full(n, sigma))
+    out = metrics.manoeuvre_uncertainty(beta, beta + error, np.full(n, sigma))
     assert out["n_std"] == n
     assert out["n_covered"] == n // 2
     assert out["nees_sum"] == pytest.approx(n * (1.0 + 9.0) / 2.0, rel=1e-12)
@@ -26,11 +26,11 @@ def test_gaussian_errors_with_their_true_std_cover_95_percent():
     rng = np.random.default_rng(3)
     sigma = rng.uniform(0.001, 0.01, 200_000)  # heteroscedastic, each sample its own std
     error = rng.normal(0.0, sigma)
-    out = kpi.manoeuvre_uncertainty(np.zeros_like(error), error, sigma)
+    out = metrics.manoeuvre_uncertainty(np.zeros_like(error), error, sigma)
     assert out["n_covered"] / out["n_std"] == pytest.approx(0.95, abs=0.002)
     assert out["nees_sum"] / out["n_std"] == pytest.approx(1.0, abs=0.01)
     # a 68 % interval at 1 sigma
-    out68 = kpi.manoeuvre_uncertainty(np.zeros_like(error), error, sigma, confidence=0.6827)
+    out68 = metrics.manoeuvre_uncertainty(np.zeros_like(error), error, sigma, confidence=0.6827)
     assert out68["n_covered"] / out68["n_std"] == pytest.approx(0.6827, abs=0.003)
 
 
@@ -39,19 +39,19 @@ def test_samples_without_std_are_not_scored():
     std = np.full(10, 0.01)
     std[:4] = np.nan
     std[4] = 0.0  # a zero std is no interval
-    out = kpi.manoeuvre_uncertainty(beta, beta, std)
+    out = metrics.manoeuvre_uncertainty(beta, beta, std)
     assert out["n_std"] == 5 and out["n_covered"] == 5
-    none = kpi.manoeuvre_uncertainty(beta, beta, np.full(10, np.nan))
+    none = metrics.manoeuvre_uncertainty(beta, beta, np.full(10, np.nan))
     assert none["n_std"] == 0 and none["nees_sum"] == 0.0
 
 
 def test_nees_bounds_contain_one_and_narrow_as_runs_grow():
-    lo5, hi5 = kpi.nees_bounds(5)
-    lo500, hi500 = kpi.nees_bounds(500)
+    lo5, hi5 = metrics.nees_bounds(5)
+    lo500, hi500 = metrics.nees_bounds(500)
     assert lo5 < lo500 < 1.0 < hi500 < hi5
     # large M: chi2(M)/M ~ N(1, 2/M)
     assert hi500 == pytest.approx(1 + 1.96 * math.sqrt(2 / 500), abs=0.01)
-    assert all(math.isnan(v) for v in kpi.nees_bounds(0))
+    assert all(math.isnan(v) for v in metrics.nees_bounds(0))
 
 
 def _table(scale_by_estimator: dict[str, float], n_manoeuvres: int = 30) -> pd.DataFrame:
@@ -66,7 +66,7 @@ def _table(scale_by_estimator: dict[str, float], n_manoeuvres: int = 30) -> pd.D
                 {
                     "estimator": name,
                     "manoeuvre_id": f"m{m}",
-                    **kpi.manoeuvre_uncertainty(np.zeros(500), error, std),
+                    **metrics.manoeuvre_uncertainty(np.zeros(500), error, std),
                 }
             )
     return pd.DataFrame(rows)
@@ -74,7 +74,7 @@ def _table(scale_by_estimator: dict[str, float], n_manoeuvres: int = 30) -> pd.D
 
 def test_summary_tells_consistent_from_over_and_underconfident():
     table = _table({"honest": 1.0, "overconfident": 0.1, "underconfident": 10.0, "none": None})
-    out = kpi.summarise_uncertainty(table, n_resamples=200, seed=1)
+    out = consistency.summarise_uncertainty(table, n_resamples=200, seed=1)
     assert out["none"] == {"available": False}
     assert out["honest"]["consistency"] == "consistent"
     assert out["overconfident"]["consistency"] == "overconfident"
@@ -90,4 +90,4 @@ def test_summary_tells_consistent_from_over_and_underconfident():
     # white errors: every one of the 30 x 500 samples an independent NEES draw
     assert 0.9 * 30 * 500 < honest["anees_dof"] <= 30 * 500
     lo, hi = honest["anees_bounds"]
-    assert (lo, hi) == pytest.approx(kpi.nees_bounds(honest["anees_dof"]))
+    assert (lo, hi) == pytest.approx(metrics.nees_bounds(honest["anees_dof"]))

@@ -13,7 +13,7 @@ import pytest
 import torch
 
 from pipeline.estimators import networks as nets
-from pipeline.estimators import training
+from pipeline.estimators import sample_sets, toy_data, training
 from pipeline.estimators import uncertainty as unc
 from pipeline.schema import REFERENCE
 from stages.common import read_timings
@@ -27,7 +27,7 @@ def _torch() -> None:
 
 @pytest.fixture(scope="module")
 def frames() -> list[pd.DataFrame]:
-    return training.toy_manoeuvres(10, 400, seed=5)
+    return toy_data.toy_manoeuvres(10, 400, seed=5)
 
 
 def _train(
@@ -41,9 +41,9 @@ def _train(
     spec = dataclasses.replace(
         nets.paper_spec(name), hidden=hidden, dropout=dropout, **spec_changes
     )
-    spec = training.fit_spec(spec, frames[:6])
-    train = training.build_samples(frames[:6], spec)
-    val = training.build_samples(frames[6:8], spec)
+    spec = sample_sets.fit_spec(spec, frames[:6])
+    train = sample_sets.build_samples(frames[:6], spec)
+    val = sample_sets.build_samples(frames[6:8], spec)
     base = training.PAPER_FFNN if spec.kind == "ffnn" else training.PAPER_LSTM
     config = dataclasses.replace(base, max_epochs=epochs, batch_size=256, seed=1)
     return training.train_network(spec, train, val, config, progress=False).network
@@ -148,7 +148,7 @@ def test_known_gaussian_noise_gives_its_sigma_as_floor_and_95_percent_coverage(f
     network = _train("ffnn", frames, [16], 0.0, epochs=1)
     sigma = 0.01
     rng = np.random.default_rng(0)
-    data = training.toy_manoeuvres(20, 400, seed=9)
+    data = toy_data.toy_manoeuvres(20, 400, seed=9)
     hats = [network.predict_filtered(f)["beta_hat"].to_numpy() for f in data]
     noisy = _with_beta(data, [h + rng.normal(0.0, sigma, len(h)) for h in hats])
     calibrated = unc.calibrate_uncertainty(network, noisy[:10], passes=4)
@@ -175,7 +175,7 @@ def test_a_network_trained_on_noisy_targets_calibrates_to_the_noise() -> None:
     # network misses of the noiseless beta, so the residual RMS, and the floor, is ~sigma
     sigma = 0.01
     rng = np.random.default_rng(1)
-    data = training.toy_manoeuvres(16, 400, seed=21)
+    data = toy_data.toy_manoeuvres(16, 400, seed=21)
     noisy = _with_beta(data, [f[REFERENCE].to_numpy() + rng.normal(0, sigma, len(f)) for f in data])
     network = _train("ffnn", noisy, [32, 16], 0.0, epochs=8)
     calibrated = unc.calibrate_uncertainty(network, noisy[8:12], passes=4)
@@ -190,7 +190,7 @@ def test_a_network_trained_on_noisy_targets_calibrates_to_the_noise() -> None:
 
 
 def test_the_scale_is_recovered_when_errors_follow_the_mc_spread(ffnn) -> None:
-    data = training.toy_manoeuvres(8, 400, seed=13)
+    data = toy_data.toy_manoeuvres(8, 400, seed=13)
     rng = np.random.default_rng(2)
     beta = []
     for frame in data:

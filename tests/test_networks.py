@@ -16,7 +16,7 @@ import pytest
 import torch
 
 from pipeline.estimators import networks as nets
-from pipeline.estimators import training
+from pipeline.estimators import sample_sets, toy_data, training
 from pipeline.estimators.registry import load_estimator
 from pipeline.schema import WHEEL_FORCES, DataError
 from pipeline.signal import LowPass, lowpass_frame
@@ -32,13 +32,13 @@ def _torch() -> None:
 
 @pytest.fixture(scope="module")
 def frames() -> list[pd.DataFrame]:
-    return training.toy_manoeuvres(10, 400, seed=3)
+    return toy_data.toy_manoeuvres(10, 400, seed=3)
 
 
 def _quick(name: str, frames: list[pd.DataFrame], epochs: int = 3, seed: int = 0):
-    spec = training.fit_spec(nets.paper_spec(name), frames[:7])
-    train = training.build_samples(frames[:7], spec)
-    val = training.build_samples(frames[7:], spec)
+    spec = sample_sets.fit_spec(nets.paper_spec(name), frames[:7])
+    train = sample_sets.build_samples(frames[:7], spec)
+    val = sample_sets.build_samples(frames[7:], spec)
     base = training.PAPER_FFNN if spec.kind == "ffnn" else training.PAPER_LSTM
     config = dataclasses.replace(base, max_epochs=epochs, seed=seed)
     return training.train_network(spec, train, val, config, progress=False)
@@ -94,8 +94,8 @@ def test_xavier_initialisation_bounds() -> None:
 def test_windows_repeat_the_first_sample_and_never_cross_manoeuvres(
     frames: list[pd.DataFrame],
 ) -> None:
-    spec = training.fit_spec(nets.paper_spec("rnn"), frames[:3])
-    samples = training.build_samples(frames[:3], spec, max_window=30)
+    spec = sample_sets.fit_spec(nets.paper_spec("rnn"), frames[:3])
+    samples = sample_sets.build_samples(frames[:3], spec, max_window=30)
     window = 20
     samples = samples.with_window(window)
     # oracle: windows built sample by sample from each manoeuvre on its own
@@ -116,7 +116,7 @@ def test_windows_repeat_the_first_sample_and_never_cross_manoeuvres(
 
 
 def test_normalisation_uses_the_training_set_only(frames: list[pd.DataFrame]) -> None:
-    spec = training.fit_spec(nets.paper_spec("ffnn_tyre"), frames[:4])
+    spec = sample_sets.fit_spec(nets.paper_spec("ffnn_tyre"), frames[:4])
     x_train = np.concatenate([f[list(spec.inputs)].to_numpy() for f in frames[:4]])
     np.testing.assert_allclose(spec.x_min, x_train.min(axis=0))
     np.testing.assert_allclose(spec.x_max, x_train.max(axis=0))
@@ -138,7 +138,7 @@ def test_training_learns_and_early_stopping_keeps_the_best_epoch(
     assert result.best_epoch == int(np.argmin(result.val_loss))
     # the restored weights are the best epoch's: re-evaluating gives the best loss
     spec = result.network.spec
-    val = training.build_samples(frames[7:], spec)
+    val = sample_sets.build_samples(frames[7:], spec)
     assert training.evaluate_loss(result.network.module, val) == pytest.approx(
         result.best_val_loss, rel=1e-5
     )
@@ -150,8 +150,12 @@ DIVERGING = training.TrainConfig(lr=0.5, batch_size=64, patience=1, max_epochs=3
 
 def _ffnn_sets(frames: list[pd.DataFrame]):
     """The paper FFNN's spec fitted on the first 7 frames, their samples and the rest's."""
-    spec = training.fit_spec(nets.paper_spec("ffnn"), frames[:7])
-    return spec, training.build_samples(frames[:7], spec), training.build_samples(frames[7:], spec)
+    spec = sample_sets.fit_spec(nets.paper_spec("ffnn"), frames[:7])
+    return (
+        spec,
+        sample_sets.build_samples(frames[:7], spec),
+        sample_sets.build_samples(frames[7:], spec),
+    )
 
 
 def test_early_stopping_stops_after_patience(frames: list[pd.DataFrame]) -> None:
@@ -289,7 +293,7 @@ def test_a_spec_written_before_the_lstm_modes_loads_as_a_window_model(
     frames: list[pd.DataFrame], tmp_path: Path
 ) -> None:
     spec = dataclasses.replace(
-        training.fit_spec(nets.paper_spec("rnn"), frames[:7]), lstm_mode="window"
+        sample_sets.fit_spec(nets.paper_spec("rnn"), frames[:7]), lstm_mode="window"
     )
     torch.manual_seed(0)
     network = nets.TrainedNetwork(spec, nets.build_module(spec))
@@ -325,12 +329,12 @@ def test_sequence_in_chunks_equals_the_whole_and_its_last_step_the_window(activa
 def test_chunk_plans_never_cross_manoeuvres_and_skip_the_warmup(
     frames: list[pd.DataFrame],
 ) -> None:
-    spec = training.fit_spec(nets.paper_spec("rnn"), frames[:7])
-    samples = training.build_samples(frames[:7], spec)
+    spec = sample_sets.fit_spec(nets.paper_spec("rnn"), frames[:7])
+    samples = sample_sets.build_samples(frames[:7], spec)
     segments = samples.segments.numpy()
     lengths = [len(f) for f in frames[:7]]
     assert (segments[:, 1] - segments[:, 0]).tolist() == lengths
-    plan = training.plan_chunks(samples.segments, 64, 10, 3, torch.Generator().manual_seed(0))
+    plan = sample_sets.plan_chunks(samples.segments, 64, 10, 3, torch.Generator().manual_seed(0))
     seg_of = np.full(len(samples.x), -1)
     for k, (a, b) in enumerate(segments):
         seg_of[a:b] = k
@@ -356,11 +360,11 @@ def test_chunk_plans_never_cross_manoeuvres_and_skip_the_warmup(
 
 
 def test_sequence_training_learns_and_scores_whole_manoeuvres(frames: list[pd.DataFrame]) -> None:
-    spec = training.fit_spec(nets.paper_spec("rnn"), frames[:7])
+    spec = sample_sets.fit_spec(nets.paper_spec("rnn"), frames[:7])
     assert spec.is_sequence
     spec = dataclasses.replace(spec, chunk_len=50, warmup=10, dropout=0.0)
-    train = training.build_samples(frames[:7], spec)
-    val = training.build_samples(frames[7:], spec)
+    train = sample_sets.build_samples(frames[:7], spec)
+    val = sample_sets.build_samples(frames[7:], spec)
     config = dataclasses.replace(training.PAPER_LSTM, max_epochs=8, batch_size=100, lr=1e-3)
     torch.manual_seed(config.seed)
     untrained = training.evaluate_loss(nets.build_module(spec), train, sequence=True)
@@ -395,7 +399,7 @@ def test_the_antisymmetric_network_is_odd_under_the_mirror(
         nets.paper_spec(name), antisymmetric=True, lstm_mode=mode, hidden=[16, 8]
     )
     # normalisation fitted without the mirror: the identity must not depend on it
-    spec = dataclasses.replace(training.fit_spec(spec, frames[:7]), y_mean=0.013)
+    spec = dataclasses.replace(sample_sets.fit_spec(spec, frames[:7]), y_mean=0.013)
     torch.manual_seed(2)
     network = nets.TrainedNetwork(spec, nets.build_module(spec))
     x = _random_frame(spec.inputs, 60, seed=4)
@@ -429,7 +433,7 @@ def test_the_mirror_swaps_wheels_and_negates_the_lateral_channels() -> None:
 
 def test_mirror_consistent_normalisation(frames: list[pd.DataFrame]) -> None:
     spec = dataclasses.replace(nets.paper_spec("ffnn_tyre"), antisymmetric=True)
-    spec = training.fit_spec(spec, frames[:7])
+    spec = sample_sets.fit_spec(spec, frames[:7])
     assert spec.y_mean == 0.0
     x = np.concatenate([nets.frame_inputs(f, spec.inputs) for f in frames[:7]])
     z, z_mirror = nets.normalise(x, spec), nets.normalise(nets.mirror_raw(x, spec.inputs), spec)
@@ -467,7 +471,7 @@ def test_an_antisymmetric_network_exports_with_a_dynamic_batch(
     spec = dataclasses.replace(
         nets.paper_spec(name), antisymmetric=True, lstm_mode=mode, hidden=[16, 8]
     )
-    spec = dataclasses.replace(training.fit_spec(spec, frames[:7]), y_mean=0.013)
+    spec = dataclasses.replace(sample_sets.fit_spec(spec, frames[:7]), y_mean=0.013)
     torch.manual_seed(3)
     module = nets.build_module(spec).eval()
     shape = (spec.window if spec.kind == "lstm" else None, len(spec.inputs))
@@ -492,9 +496,9 @@ def test_sequence_validation_in_pieces_approximates_the_whole_manoeuvres(
     """The search's cheaper sequence validation (SampleSet.pieces): every row is written once,
     each manoeuvre's first piece exactly as the whole run, the others within the state's
     memory of `burn_in` rows."""
-    spec = training.fit_spec(nets.paper_spec("rnn"), frames[:7])
+    spec = sample_sets.fit_spec(nets.paper_spec("rnn"), frames[:7])
     assert spec.is_sequence
-    val = training.build_samples(frames[7:], spec)
+    val = sample_sets.build_samples(frames[7:], spec)
     torch.manual_seed(1)
     module = nets.build_module(spec).eval()
     whole = training.sequence_outputs(module, val)

@@ -14,7 +14,8 @@ from pipeline.estimators import hybrids
 from pipeline.estimators.filters import FilterConfig, SideslipFilter, save_filter
 from pipeline.estimators.networks import TrainedNetwork, build_module, paper_spec, save_network
 from pipeline.estimators.registry import model_path
-from pipeline.estimators.training import fit_spec, toy_manoeuvres
+from pipeline.estimators.sample_sets import fit_spec
+from pipeline.estimators.toy_data import toy_manoeuvres
 from pipeline.io.channel_map import load_channel_map
 from pipeline.io.logs import read_log
 from pipeline.mlflow_model import package

@@ -2,7 +2,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline import evaluate, kpi
+from pipeline import consistency, evaluate, kpi
 from pipeline.reporting import claims, figures, findings, tables
 from pipeline.reporting.write import write_figures
 from pipeline.schema import DT, WHEEL_FORCES, Manoeuvre
@@ -249,7 +249,7 @@ def test_table3_sets_each_hybrid_against_the_best_others_and_the_interval_table(
     estimators["hybrid_tyre"] = WithStd("hybrid_tyre", 0.6, std_deg=0.01)
     result = evaluate.run_estimators(estimators, manoeuvres, progress=False)
     summary = kpi.summarise(result.per_manoeuvre, n_resamples=HOLM_RESAMPLES, seed=0)
-    uncertainty = kpi.summarise_uncertainty(result.per_manoeuvre, n_resamples=200, seed=0)
+    uncertainty = consistency.summarise_uncertainty(result.per_manoeuvre, n_resamples=200, seed=0)
     text = tables.kpi_tables_markdown(summary, {}, None, uncertainty)
     table3 = text.split("## Table 3")[1].split("## Uncertainty")[0]
     rmse_row = next(line for line in table3.splitlines() if line.startswith("| RMSE |"))

@@ -20,7 +20,7 @@ import torch
 import yaml
 
 from pipeline.estimators import networks as nets
-from pipeline.estimators import training
+from pipeline.estimators import sample_sets, toy_data, training
 from pipeline.estimators.registry import NOT_APPLICABLE_FILE, NotApplicableError
 from pipeline.io.canonical import content_hash, write_dataset
 from pipeline.schema import NO_TYRE_FORCES, WHEEL_FORCES
@@ -59,7 +59,7 @@ def _torch() -> None:
 
 @pytest.fixture(scope="module")
 def frames() -> list[pd.DataFrame]:
-    return training.toy_manoeuvres(8, 300, seed=11)
+    return toy_data.toy_manoeuvres(8, 300, seed=11)
 
 
 def _run(frames, tmp_path: Path, name: str = "ffnn", budget=TINY, seed: int = 0, **kw):
@@ -339,9 +339,9 @@ def test_a_trial_running_at_the_deadline_is_stopped_and_pruned(frames, tmp_path)
 
 
 def test_a_deadline_cuts_an_epoch_short_and_still_validates_it(frames) -> None:
-    spec = training.fit_spec(nets.paper_spec("ffnn"), frames[:6])
-    train = training.build_samples(frames[:6], spec)
-    val = training.build_samples(frames[6:], spec)
+    spec = sample_sets.fit_spec(nets.paper_spec("ffnn"), frames[:6])
+    train = sample_sets.build_samples(frames[:6], spec)
+    val = sample_sets.build_samples(frames[6:], spec)
     config = training.TrainConfig(batch_size=8, max_epochs=50, patience=50)
     start = time.perf_counter()
     result = training.train_network(spec, train, val, config, progress=False, deadline=start)
@@ -420,7 +420,7 @@ def small_search(**overrides) -> dict:
 
 
 def _dataset(root: Path, tyre_forces: bool) -> None:
-    frames = training.toy_manoeuvres(8, 300, seed=5, tyre_forces=True)
+    frames = toy_data.toy_manoeuvres(8, 300, seed=5, tyre_forces=True)
     if not tyre_forces:
         frames = [f.drop(columns=list(WHEEL_FORCES)) for f in frames]
     ids = [f"m{i:02d}" for i in range(len(frames))]
@@ -596,7 +596,7 @@ def test_search_network_records_the_validation_kpis_in_the_spec(frames, tmp_path
 
 
 def test_the_seed_spread_is_median_and_range_without_nans() -> None:
-    from pipeline.kpi import seed_spread
+    from pipeline.metrics import seed_spread
 
     runs = [
         {"rmse": 0.3, "rmse_nl": 0.5, "me": 1.0, "me_nl": float("nan")},

@@ -7,12 +7,12 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline import evidence, kpi
+from pipeline import contrasts, evidence, kpi, metrics
 from pipeline.reporting import claims, findings
 
 N_MANOEUVRES = 40
-BETTER = claims.Claim("FFNN beats the EKF", "ffnn vs ekf", kpi.KPIS, "better")
-CONTRAST = [kpi.Contrast("ffnn vs ekf", ("ffnn",), ("ekf",))]
+BETTER = claims.Claim("FFNN beats the EKF", "ffnn vs ekf", metrics.KPIS, "better")
+CONTRAST = [contrasts.Contrast("ffnn vs ekf", ("ffnn",), ("ekf",))]
 
 
 def _rows(name: str, errors: np.ndarray, seed: int | None = None) -> list[dict]:
@@ -166,14 +166,14 @@ def test_holm_matches_the_textbook():
 def _result(direction: str, values_p: list[tuple[float, float, str]]) -> dict:
     rows = [
         {"kpi": k, "pct": {"value": v, "lo": v - 1, "hi": v + 1}, "verdict": w, "p": p}
-        for k, (v, p, w) in zip(kpi.KPIS, values_p, strict=False)
+        for k, (v, p, w) in zip(metrics.KPIS, values_p, strict=False)
     ]
     return {
         "claim": "c",
         "source": "s",
         "direction": direction,
         "kpis": rows,
-        "overall": claims._overall([r["verdict"] for r in rows], kpi.KPIS),
+        "overall": claims._overall([r["verdict"] for r in rows], metrics.KPIS),
     }
 
 

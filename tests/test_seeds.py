@@ -8,9 +8,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from pipeline import kpi
+from pipeline import metrics
 from pipeline.estimators import networks as nets
-from pipeline.estimators import training
+from pipeline.estimators import sample_sets, toy_data, training
 from pipeline.evaluate import load_seeds, seed_test_kpis
 from pipeline.reporting.tables import seed_table
 from pipeline.schema import Manoeuvre
@@ -18,14 +18,14 @@ from pipeline.schema import Manoeuvre
 
 def test_each_seed_is_scored_on_the_test_manoeuvres(tmp_path) -> None:
     nets.configure_torch(1)
-    frames = training.toy_manoeuvres(5, 300, seed=3)
-    spec = training.fit_spec(nets.paper_spec("ffnn"), frames[:3])
-    samples = training.build_samples(frames[:3], spec)
+    frames = toy_data.toy_manoeuvres(5, 300, seed=3)
+    spec = sample_sets.fit_spec(nets.paper_spec("ffnn"), frames[:3])
+    samples = sample_sets.build_samples(frames[:3], spec)
     for k in (0, 1):
         config = replace(training.PAPER_FFNN, max_epochs=1, epoch_samples=600, seed=k)
         result = training.train_network(replace(spec), samples, samples, config, progress=False)
-        nets.save_network(result.network, tmp_path / kpi.SEEDS_DIR / str(k))
-    seeds = load_seeds(tmp_path / kpi.SEEDS_DIR)
+        nets.save_network(result.network, tmp_path / metrics.SEEDS_DIR / str(k))
+    seeds = load_seeds(tmp_path / metrics.SEEDS_DIR)
     assert sorted(seeds) == [0, 1]
     test = [Manoeuvre(f"t{i}", "slalom", True, f) for i, f in enumerate(frames[3:])]
     entry = seed_test_kpis("ffnn", seeds[1], seeds, test, ay_nl=4.0)
@@ -33,14 +33,14 @@ def test_each_seed_is_scored_on_the_test_manoeuvres(tmp_path) -> None:
     # the oracle: each seed's KPIs per manoeuvre, averaged over the manoeuvres
     for k, network in seeds.items():
         rows = [
-            kpi.manoeuvre_kpis(
+            metrics.manoeuvre_kpis(
                 m.data["beta"].to_numpy(),
                 network.predict(m.data)["beta_hat"].to_numpy(),
                 m.data["ay"].to_numpy(),
             )
             for m in test
         ]
-        for name in kpi.KPIS:
+        for name in metrics.KPIS:
             values = [r[name] for r in rows if np.isfinite(r[name])]
             expected = np.mean(values) if values else np.nan
             assert entry["seeds"][str(k)][name] == pytest.approx(expected, nan_ok=True)
@@ -64,14 +64,14 @@ def test_evaluate_resamples_the_seeds_and_decides_the_claims_seed_by_seed(tmp_pa
     from tests.test_evaluate import evaluate_settings
 
     nets.configure_torch(1)
-    frames = training.toy_manoeuvres(7, 300, seed=5)
-    spec = training.fit_spec(nets.paper_spec("ffnn"), frames[:3])
-    samples = training.build_samples(frames[:3], spec)
+    frames = toy_data.toy_manoeuvres(7, 300, seed=5)
+    spec = sample_sets.fit_spec(nets.paper_spec("ffnn"), frames[:3])
+    samples = sample_sets.build_samples(frames[:3], spec)
     folder = model_path("ffnn", tmp_path / "models")
     for k in (0, 1, 2):
         config = replace(training.PAPER_FFNN, max_epochs=1, epoch_samples=600, seed=k)
         result = training.train_network(replace(spec), samples, samples, config, progress=False)
-        nets.save_network(result.network, folder / kpi.SEEDS_DIR / str(k))
+        nets.save_network(result.network, folder / metrics.SEEDS_DIR / str(k))
         if k == 2:  # the shipped one
             nets.save_network(result.network, folder)
     save_filter(FilterConfig(name="ekf"), model_path("ekf", tmp_path / "models"))

@@ -14,13 +14,9 @@ from pipeline.estimators.filters import FilterConfig, pack
 from pipeline.schema import WHEEL_FORCES
 from pipeline.tuning.objective import FilterObjective, search_space
 from pipeline.tuning.storage import make_storage
-from pipeline.tuning.tsbo import (
-    TSBOSettings,
-    narrowed_box,
-    random_search,
-    skopt_tsbo,
-    tsbo,
-)
+from pipeline.tuning.tsbo import narrowed_box, random_search, tsbo
+from pipeline.tuning.tsbo_skopt import skopt_tsbo
+from pipeline.tuning.tsbo_types import TSBOSettings
 from pipeline.vehicle import Vehicle, synthetic_frame
 from tests.repo_params import repo_section
 
@@ -489,7 +485,7 @@ def test_the_tune_stage_says_a_typo_in_one_line_and_exits_2(workdir) -> None:
 
 
 def test_the_beta_innovation_cost_and_the_consistency_penalty_by_hand() -> None:
-    from pipeline.kpi import nees_bounds
+    from pipeline.metrics import nees_bounds
     from pipeline.tuning.objective import CostSpec, consistency_excess, cost_of
 
     k = {

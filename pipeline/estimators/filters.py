@@ -33,7 +33,7 @@ import pandas as pd
 
 from pipeline.estimators import _kernels as K
 from pipeline.estimators.catalogue import NotApplicableError
-from pipeline.kpi import NL_AY_THRESHOLD
+from pipeline.metrics import NL_AY_THRESHOLD
 from pipeline.schema import DT, DataError, axle_lateral_forces, has_tyre_forces
 from pipeline.vehicle import Vehicle
 
@@ -637,7 +637,7 @@ def candidate_kpis(errors: np.ndarray) -> dict[str, np.ndarray]:
         n = errors[..., K.E_N]
         # consistency: each manoeuvre's time-averaged NIS (divide by nz for the normalised
         # one) and NEES of beta, averaged over manoeuvres (a manoeuvre is one run, as
-        # pipeline.kpi's ANEES); the RMS innovation per measurement, mean over manoeuvres
+        # pipeline.consistency's ANEES); RMS innovation per measurement, mean over manoeuvres
         out["anis"] = (errors[..., K.E_NIS] / n).mean(axis=1)
         out["anees"] = (errors[..., K.E_NEES] / n).mean(axis=1)
         for j, col in enumerate(INNOVATION_COLUMNS[:4]):

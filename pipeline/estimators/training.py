@@ -1,10 +1,6 @@
-"""Fast training of the sideslip networks: in-memory tensors, strided windows, early stopping.
-
-All manoeuvres of a subset live in one tensor. Each manoeuvre is padded at its start with
-``max_window - 1`` copies of its first sample (what ``predict`` does on a new log), so the
-window ending at any sample is a slice of that tensor that never crosses into the previous
-manoeuvre. A batch of windows is one gather from ``x.unfold(0, window, 1)``, a strided view:
-no per-sample Python, no DataLoader.
+"""Fast training of the sideslip networks: the optimisation settings, the epochs (random
+samples, or a sequence LSTM's truncated BPTT over a chunk plan), validation losses and early
+stopping, on the in-memory tensors of pipeline.estimators.sample_sets.
 """
 
 from __future__ import annotations
@@ -13,24 +9,15 @@ import copy
 import logging
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 
-import numpy as np
-import pandas as pd
 import torch
 from torch import nn
 from tqdm import tqdm
 
-from pipeline.estimators.networks import (
-    NetworkSpec,
-    TrainedNetwork,
-    build_module,
-    fit_normalisation,
-    frame_inputs,
-    normalise,
-)
-from pipeline.schema import REFERENCE
+from pipeline.estimators.networks import NetworkSpec, TrainedNetwork, build_module
+from pipeline.estimators.sample_sets import ChunkPlan, SampleSet, lanes_for, plan_chunks
 
 log = logging.getLogger(__name__)
 
@@ -72,115 +59,6 @@ class TrainConfig:
 
 PAPER_FFNN = TrainConfig("adam", 8e-4, 1024, 20)
 PAPER_LSTM = TrainConfig("nadam", 5e-4, 256, 4)
-
-
-@dataclass
-class SampleSet:
-    """One subset's samples as tensors: padded inputs, standardised targets, window ends."""
-
-    x: torch.Tensor  # (rows incl. padding, F) normalised inputs
-    y: torch.Tensor  # (n,) standardised beta
-    ends: torch.Tensor  # (n,) row of x holding each sample (its window's last row)
-    max_window: int
-    window: int = 1
-    # (M, 2) first and end row of x of each manoeuvre's own samples (no padding): what the
-    # sequence mode runs through; kept by strided(), which only thins the scored samples.
-    # (K, 3) after pieces(): (row the run starts from, first row written, end row)
-    segments: torch.Tensor | None = None
-
-    def __len__(self) -> int:
-        return int(self.y.numel())
-
-    def with_window(self, window: int) -> SampleSet:
-        if not 1 <= window <= self.max_window:
-            raise ValueError(f"window {window} outside 1..{self.max_window} of this sample set")
-        return SampleSet(self.x, self.y, self.ends, self.max_window, window, self.segments)
-
-    def strided(self, stride: int) -> SampleSet:
-        """Every stride-th sample (a cheaper, deterministic validation loss)."""
-        if stride <= 1:
-            return self
-        keep = slice(None, None, stride)
-        return SampleSet(
-            self.x, self.y[keep], self.ends[keep], self.max_window, self.window, self.segments
-        )
-
-    def pieces(self, length: int, burn_in: int) -> SampleSet:
-        """The sequence mode's runs cut into pieces of `length` rows, each started `burn_in`
-        rows early from a zero state (the manoeuvre's first piece at its start), only its own
-        rows written: the steps run in sequence drop from the longest manoeuvre (8649 rows
-        in the simulated set) to length + burn_in, at the price of the state forgetting
-        everything older than burn_in rows (a cheaper, approximate validation loss)."""
-        if self.segments is None or self.segments.shape[1] != 2:
-            raise ValueError("pieces() needs a sample set's whole-manoeuvre segments")
-        rows = []
-        for first, end in self.segments.tolist():
-            for start in range(first, end, length):
-                rows.append((max(first, start - burn_in), start, min(end, start + length)))
-        table = torch.tensor(rows, dtype=torch.int64, device=self.segments.device)
-        return SampleSet(self.x, self.y, self.ends, self.max_window, self.window, table)
-
-    def inputs(self, index: torch.Tensor) -> torch.Tensor:
-        """(B, F) rows for window 1, else (B, window, F) windows, gathered in one indexing op."""
-        rows = self.ends[index]
-        if self.window == 1:
-            return self.x[rows]
-        view = self.x.unfold(0, self.window, 1)  # (rows - window + 1, F, window), no copy
-        return view[rows - (self.window - 1)].transpose(1, 2)
-
-    def to(self, device: torch.device | str) -> SampleSet:
-        return SampleSet(
-            self.x.to(device),
-            self.y.to(device),
-            self.ends.to(device),
-            self.max_window,
-            self.window,
-            None if self.segments is None else self.segments.to(device),
-        )
-
-
-def build_samples(
-    frames: Sequence[pd.DataFrame],
-    spec: NetworkSpec,
-    max_window: int | None = None,
-    sources: Sequence[str] | None = None,
-) -> SampleSet:
-    """Tensors of low-passed frames, normalised with the spec's (training) ranges."""
-    max_window = max(max_window or spec.window, spec.window)
-    pad = max_window - 1
-    xs, ys, ends, segments = [], [], [], []
-    offset = 0
-    for k, frame in enumerate(frames):
-        source = sources[k] if sources else f"manoeuvre {k}"
-        x = normalise(frame_inputs(frame, spec.inputs, source), spec)
-        beta = frame[REFERENCE].to_numpy(dtype=np.float64)
-        if np.isnan(beta).any():
-            raise ValueError(f"{source}: beta has NaN samples; the split must be cleaned")
-        if pad:
-            x = np.concatenate([np.repeat(x[:1], pad, axis=0), x])
-        xs.append(x)
-        ys.append(((beta - spec.y_mean) / spec.y_std).astype(np.float32))
-        ends.append(offset + pad + np.arange(len(beta)))
-        segments.append((offset + pad, offset + len(x)))
-        offset += len(x)
-    return SampleSet(
-        torch.from_numpy(np.concatenate(xs)),
-        torch.from_numpy(np.concatenate(ys)),
-        torch.from_numpy(np.concatenate(ends)),
-        max_window,
-        spec.window,
-        torch.tensor(segments, dtype=torch.int64).reshape(-1, 2),
-    )
-
-
-def fit_spec(spec: NetworkSpec, train_frames: Sequence[pd.DataFrame]) -> NetworkSpec:
-    """A copy of `spec` with the normalisation fitted on the training frames only."""
-    x_min, x_max, y_mean, y_std = fit_normalisation(
-        train_frames, spec.inputs, mirror=spec.antisymmetric
-    )
-    out = copy.deepcopy(spec)
-    out.x_min, out.x_max, out.y_mean, out.y_std = x_min, x_max, y_mean, y_std
-    return out
 
 
 @dataclass
@@ -250,56 +128,6 @@ def evaluate_loss(module: nn.Module, samples: SampleSet, sequence: bool = False)
 
 
 EpochCallback = Callable[[int, float, float], None]
-
-
-@dataclass
-class ChunkPlan:
-    """One epoch of sequence training: T optimiser steps over `lanes` parallel streams of
-    chunk_len rows each. A lane runs through whole manoeuvres one after the other, carrying
-    its (h, c) from chunk to chunk (truncated BPTT) and resetting it where a manoeuvre starts
-    (`fresh`), so no chunk crosses manoeuvres; `mask` marks the rows that carry a loss: real
-    samples at least `warmup` samples after the state's reset."""
-
-    rows: torch.Tensor  # (T, lanes, chunk_len) rows of x
-    mask: torch.Tensor  # (T, lanes, chunk_len) bool
-    fresh: torch.Tensor  # (T, lanes) bool
-
-    @property
-    def targets(self) -> torch.Tensor:
-        return self.mask.sum(dim=(1, 2))
-
-
-def lanes_for(batch_size: int, chunk_len: int) -> int:
-    """Parallel streams of a sequence batch: about batch_size targets per optimiser step."""
-    return max(1, int(round(batch_size / chunk_len)))
-
-
-def plan_chunks(
-    segments: torch.Tensor, chunk_len: int, warmup: int, lanes: int, generator: torch.Generator
-) -> ChunkPlan:
-    """Manoeuvres in a seeded random order, each to the least-filled lane, cut into chunks."""
-    seg = segments.cpu().numpy()
-    order = torch.randperm(len(seg), generator=generator).numpy()
-    lane_chunks: list[list[tuple[int, int, int, int]]] = [[] for _ in range(lanes)]
-    for m in order:
-        first, end = int(seg[m, 0]), int(seg[m, 1])
-        length = end - first
-        lane = min(range(lanes), key=lambda k: len(lane_chunks[k]))
-        for j in range(0, length, chunk_len):
-            lane_chunks[lane].append((first + j, end, j, length))
-    steps = max(len(c) for c in lane_chunks)
-    # a dummy chunk (row 0, no loss, fresh) pads the shorter lanes
-    table = np.zeros((steps, lanes, 4), dtype=np.int64)
-    table[..., 1] = 1
-    for lane, chunks in enumerate(lane_chunks):
-        if chunks:
-            table[: len(chunks), lane] = chunks
-    start, end, pos0, length = (torch.from_numpy(table[..., i]) for i in range(4))
-    ar = torch.arange(chunk_len)
-    rows = torch.minimum(start[..., None] + ar, end[..., None] - 1)
-    pos = pos0[..., None] + ar
-    mask = (pos < length[..., None]) & (pos >= warmup)
-    return ChunkPlan(rows, mask, pos0 == 0)
 
 
 def _reset_lanes(state: list, keep: torch.Tensor) -> list:
@@ -501,46 +329,3 @@ def train_network(
         result.seconds = time.perf_counter() - start_time
     spec.training = {**config.to_dict(), "best_epoch": result.best_epoch, "epochs": result.epochs}
     return result
-
-
-def toy_manoeuvres(
-    n_manoeuvres: int, n_samples: int, seed: int = 0, tyre_forces: bool = True
-) -> list[pd.DataFrame]:
-    """Small synthetic manoeuvres for tests and benchmarks when no dataset is at hand.
-
-    Smooth random steering through a steady-state single-track response; beta lags the
-    steering (so the window carries information) and saturates at high lateral acceleration
-    (so the non-linear region differs). Not a vehicle simulation: pipeline/sim is.
-    """
-    from pipeline.schema import DT, WHEEL_FORCES
-
-    rng = np.random.default_rng(seed)
-    frames = []
-    t = np.arange(n_samples) * DT
-    for _ in range(n_manoeuvres):
-        vx = rng.uniform(12.0, 30.0) + 2.0 * np.sin(2 * np.pi * rng.uniform(0.02, 0.1) * t)
-        delta = np.zeros(n_samples)
-        for _ in range(3):
-            delta += rng.uniform(0.005, 0.03) * np.sin(
-                2 * np.pi * rng.uniform(0.1, 1.0) * t + rng.uniform(0, 2 * np.pi)
-            )
-        yaw_rate = vx * delta / (2.9 + 0.002 * vx**2)
-        ay = vx * yaw_rate
-        ax = np.gradient(vx, DT)
-        # first-order lag of the steering: beta depends on the recent past, not only the present
-        lagged = np.zeros(n_samples)
-        alpha = DT / 0.15
-        for k in range(1, n_samples):
-            lagged[k] = lagged[k - 1] + alpha * (delta[k] - lagged[k - 1])
-        beta = 0.3 * lagged - 0.004 * np.tanh(ay / 5.0) * np.abs(ay)
-        frame = pd.DataFrame(
-            {"t": t, "vx": vx, "ax": ax, "ay": ay, "yaw_rate": yaw_rate, "delta": delta}
-        )
-        if tyre_forces:
-            for column in WHEEL_FORCES:
-                axis = column[1]
-                base = {"x": 200.0 * ax, "y": 450.0 * ay, "z": 4500.0 + 120.0 * ay}[axis]
-                frame[column] = base + rng.normal(0.0, 20.0, n_samples)
-        frame[REFERENCE] = beta + rng.normal(0.0, 1e-4, n_samples)
-        frames.append(frame)
-    return frames

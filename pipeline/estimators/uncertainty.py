@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from pipeline import kpi
+from pipeline import metrics
 from pipeline.estimators.calibration import fit_calibration
 from pipeline.estimators.networks import TrainedNetwork
 from pipeline.schema import REFERENCE
@@ -58,8 +58,8 @@ def interval_stats(
 ) -> dict[str, float]:
     """Coverage of beta_hat +- z std (fraction of samples with a finite, positive std),
     mean interval width (deg) and ANEES, pooled over the samples given (radians in), with the
-    same definitions as the evaluate stage's interval KPIs (pipeline.kpi)."""
-    sums = kpi.manoeuvre_uncertainty(beta, beta_hat, beta_std, confidence)
+    same definitions as the evaluate stage's interval KPIs (pipeline.metrics)."""
+    sums = metrics.manoeuvre_uncertainty(beta, beta_hat, beta_std, confidence)
     n = sums["n_std"]
     return {
         "confidence": float(confidence),

@@ -17,7 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from pipeline.estimators import catalogue
-from pipeline.kpi import KPIS, KpiSummary, bootstrap_p_values
+from pipeline.kpi import KpiSummary, bootstrap_p_values
+from pipeline.metrics import KPIS
 from pipeline.reporting.paper import paper_pct
 
 

@@ -20,7 +20,7 @@ import pandas as pd
 from matplotlib.figure import Figure
 
 from pipeline.estimators import catalogue
-from pipeline.kpi import z_value
+from pipeline.metrics import z_value
 from pipeline.reporting.paper import DATA_DRIVEN, HYBRID, IMU_ONLY, MODEL_BASED, WITH_TYRE, label
 from pipeline.schema import Manoeuvre, axle_lateral_forces, has_tyre_forces
 

@@ -10,7 +10,8 @@ from dataclasses import dataclass
 from typing import Any
 
 from pipeline import evidence
-from pipeline.kpi import KPIS, KpiSummary
+from pipeline.kpi import KpiSummary
+from pipeline.metrics import KPIS
 from pipeline.reporting.claims import (
     CLAIMS,
     CLOSE_PCT,

@@ -17,7 +17,9 @@ import numpy as np
 import pandas as pd
 
 from pipeline import kpi
-from pipeline.kpi import KPIS, Contrast, KpiSummary
+from pipeline.contrasts import Contrast
+from pipeline.kpi import KpiSummary
+from pipeline.metrics import KPIS
 from pipeline.reporting.claims import TOO_FEW, Claim, adjusted_verdict, decision_p, holm, verdict
 from pipeline.reporting.paper import HYBRID, KPI_LABELS, label
 

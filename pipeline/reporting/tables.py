@@ -17,7 +17,8 @@ import pandas as pd
 
 from pipeline import evidence
 from pipeline.estimators import catalogue
-from pipeline.kpi import KPIS, NL_AY_THRESHOLD, KpiSummary
+from pipeline.kpi import KpiSummary
+from pipeline.metrics import KPIS, NL_AY_THRESHOLD
 from pipeline.reporting.paper import (
     DATA_DRIVEN,
     HYBRID,

@@ -8,15 +8,9 @@ transducers, perhaps no record of the ESC switch. `write_campaign` makes such a 
 sensor models (`sensors.measure`), so that the "Bring your own logs" path can be exercised and
 benchmarked end to end.
 
-The logger: every acquisition group of `sensors.measure` (own clock, jitter) is sampled by
-linear interpolation onto one uniform grid at `rate_hz` (point sampling, as the simulator's
-sensors do, without anti-aliasing); the logger's time starts at zero. Channels (SI value =
-unit factor * raw, ISO 8855 signs throughout, so the map needs no sign flips or scales):
-
-    Time [s], Speed [km/h], AccX, AccY [m/s^2], YawRate [deg/s],
-    SteeringWheelAngle [deg] (not mapped), RoadWheelAngle [deg] (= steering wheel / ratio),
-    BetaOptical [deg], and where the car carries wheel force transducers
-    FxFL, FyFL, FzFL, ..., FzRR [N] (wheel frame).
+The parts: the cars (`campaign_cars.py`), the logger's channels, sampling and dropouts
+(`campaign_logger.py`), the log files (`campaign_files.py`), one manoeuvre as a job and the
+pool that runs the jobs (`campaign_jobs.py`); here the campaign and its command line.
 
 CLI: `python -m pipeline.sim.campaign --out DIR --n 20 --types j_turn=10,lane_change=10
 --format csv --rate-hz 100 --no-forces --esc empty --seed 7`.
@@ -25,9 +19,6 @@ CLI: `python -m pipeline.sim.campaign --out DIR --n 20 --types j_turn=10,lane_ch
 from __future__ import annotations
 
 import argparse
-import io
-import json
-import multiprocessing
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -36,66 +27,19 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from pipeline.schema import MANOEUVRE_TYPES, WHEELS
-from pipeline.sim import sensors
-from pipeline.sim.catalogue import (
-    ManoeuvreSpec,
-    build_catalogue,
-    simulate_manoeuvre,
-    truth_frame,
-    type_counts,
-)
-from pipeline.sim.tyre import FRONT_TYRE, REAR_TYRE, TyreParams
-from pipeline.sim.vehicle import DEFAULT_VEHICLE, VehicleParams
+from pipeline.schema import MANOEUVRE_TYPES
+from pipeline.sim.campaign_cars import HATCHBACK, HATCHBACK_TYRE, VEHICLES
+from pipeline.sim.campaign_files import FORMATS, MAT_LAYOUTS
+from pipeline.sim.campaign_jobs import Job, run_jobs
+from pipeline.sim.campaign_logger import channel_map_yaml
+from pipeline.sim.catalogue import build_catalogue, type_counts
+from pipeline.sim.tyre import TyreParams
+from pipeline.sim.vehicle import VehicleParams
 
 CATALOGUE_FILE = "catalogue.csv"
 CHANNEL_MAP_FILE = "channel_map.yaml"
 TRUTH_DIR = "truth"  # only with truth=True; ingest reads top-level files only
-FORMATS = ("csv", "mat", "parquet")
 ESC_COLUMN = ("empty", "missing", "values")
-
-# A light front-heavy hatchback (C-segment, 1.4 l petrol class), chosen to differ from the
-# proving ground's saloon in every quantity that shapes the dynamics. The simulator's driveline
-# drives the rear axle (model.py), so this is a rear-driven hatchback of the BMW 1-series kind
-# with a front-heavy 61/39 weight split. Values are plausible magnitudes, not a measured car.
-HATCHBACK = VehicleParams(
-    mass=1250.0,  # kg, kerb plus driver and logger
-    izz=1800.0,  # kg m^2, about 0.58 m lf lr (dynamic index 0.9)
-    lf=1.0,  # m: 61 % of the weight on the front axle
-    lr=1.55,  # m, wheelbase 2.55 m
-    track_f=1.47,
-    track_r=1.46,
-    h_cg=0.53,
-    unsprung_mass=140.0,
-    h_rc_f=0.06,  # McPherson front
-    h_rc_r=0.10,  # twist beam rear
-    ixx_s=380.0,
-    roll_stiffness=70e3,  # N m/rad: about 4.6 deg/g roll gradient
-    roll_stiffness_front_share=0.6,
-    roll_damping_ratio=0.35,
-    wheel_radius=0.30,  # 195/55 R16
-    wheel_inertia_f=0.9,
-    wheel_inertia_r=0.8,
-    relax_lat=0.45,
-    relax_lon=0.18,
-    cda=0.62,  # Cd 0.30, A 2.07 m^2
-    drive_torque_max=2000.0,  # N m at the driven axle
-    drive_power_max=80e3,  # W at the wheels
-    brake_torque_max_f=2000.0,
-    brake_torque_max_r=800.0,
-    brake_bias_f=0.72,
-    steering_ratio=14.0,
-    road_steer_max=0.6,
-)
-# one tyre on all four wheels (no staggered fitment): K = 2.21e-3 rad/(m/s^2), 1.24 deg/g (the
-# saloon: 1.76e-3); nominal load 3000 N <= m g / 4 keeps the total friction at or below mu m g;
-# slightly stronger load sensitivity than the saloon's tyre
-HATCHBACK_TYRE = TyreParams(fz0=3000.0, pky1=16.0, pky2=1.3, pdy2=-0.1, pdx2=-0.08)
-
-VEHICLES: dict[str, tuple[VehicleParams, TyreParams, TyreParams]] = {
-    "hatchback": (HATCHBACK, HATCHBACK_TYRE, HATCHBACK_TYRE),
-    "saloon": (DEFAULT_VEHICLE, FRONT_TYRE, REAR_TYRE),  # the proving ground's car
-}
 
 # a user's campaign of 20 manoeuvres, about 10 minutes of driving (10.2 min with seed 7)
 USER_MIX: dict[str, int] = {
@@ -108,25 +52,6 @@ USER_MIX: dict[str, int] = {
     "skidpad": 1,
     "track_lap": 1,
 }
-
-TIME_CHANNEL = "Time"
-# canonical column -> (channel, unit) of the user's logger
-CHANNELS: dict[str, tuple[str, str]] = {
-    "vx": ("Speed", "km/h"),
-    "ax": ("AccX", "m/s^2"),
-    "ay": ("AccY", "m/s^2"),
-    "yaw_rate": ("YawRate", "deg/s"),
-    "delta": ("RoadWheelAngle", "deg"),
-}
-FORCE_CHANNELS: dict[str, tuple[str, str]] = {
-    f"f{axis}_{wheel}": (f"F{axis}{wheel.upper()}", "N")
-    for wheel in WHEELS
-    for axis in ("x", "y", "z")
-}
-BETA_CHANNEL = ("beta", ("BetaOptical", "deg"))
-EXTRA_CHANNELS = ("SteeringWheelAngle",)  # logged, not mapped
-# MAT-file header text (116 bytes): fixed, so that the same seed gives the same bytes
-_MAT_HEADER = b"MATLAB 5.0 MAT-file, written by pipeline.sim.campaign"
 
 
 @dataclass(frozen=True)
@@ -147,229 +72,6 @@ class CampaignFiles:
     @property
     def duration_s(self) -> float:
         return float(self.summary["duration_s"].sum())
-
-
-@dataclass(frozen=True)
-class _Job:
-    spec: ManoeuvreSpec
-    path: Path
-    fmt: str
-    forces: bool
-    rate_hz: float
-    max_duration_s: float | None
-    vehicle: VehicleParams
-    front: TyreParams
-    rear: TyreParams
-    glitches: bool
-    truth_path: Path | None
-    dropouts: int = 0
-    mat_layout: str = "flat"
-
-
-def channel_map(forces: bool = True) -> dict:
-    """The user's channel map, in the format pipeline.io.channel_map parses."""
-    channels = {c: {"channel": ch, "unit": u} for c, (ch, u) in CHANNELS.items()}
-    if forces:
-        channels.update({c: {"channel": ch, "unit": u} for c, (ch, u) in FORCE_CHANNELS.items()})
-    column, (ch, unit) = BETA_CHANNEL
-    channels[column] = {"channel": ch, "unit": unit}
-    return {"time": {"channel": TIME_CHANNEL, "unit": "s"}, "channels": channels}
-
-
-def channel_map_yaml(forces: bool = True, vehicle: VehicleParams = HATCHBACK) -> str:
-    cmap = channel_map(forces)
-    lines = [
-        "# Channel map of a campaign written by pipeline.sim.campaign (a user's own logs).",
-        "# SI = sign * scale * unit_to_SI(raw); the logger writes ISO 8855 signs.",
-        f"time: {{channel: {TIME_CHANNEL}, unit: s}}",
-        "channels:",
-    ]
-    comments = {
-        "delta": f"   # the logger divides the steering wheel angle by {vehicle.steering_ratio:g}",
-        "beta": "   # optical sensor, at the CG",
-    }
-    for column, spec in cmap["channels"].items():
-        fields = ", ".join(f"{k}: {v}" for k, v in spec.items())
-        lines.append(f"  {column + ':':10s}{{{fields}}}" + comments.get(column, ""))
-    return "\n".join(lines) + "\n"
-
-
-def _logger_table(
-    groups: dict[str, dict[str, tuple[np.ndarray, np.ndarray, str]]],
-    grid: np.ndarray,
-    steering_ratio: float,
-    forces: bool,
-) -> dict[str, np.ndarray]:
-    """The user's channels on the logger grid (model time), in the user's units."""
-
-    def at(group: str, channel: str) -> np.ndarray:
-        t, values, _ = groups[group][channel]
-        return np.interp(grid, t, values)
-
-    steer_wheel = at("vehicle_can", "SteerWhlAng")
-    table = {
-        "Speed": at("vehicle_can", "VehSpd"),
-        "AccX": at("vehicle_can", "IMU_AccX") * sensors.G_STANDARD,
-        "AccY": at("vehicle_can", "IMU_AccY") * sensors.G_STANDARD,
-        "YawRate": -at("vehicle_can", "IMU_YawRate"),  # ISO: positive anticlockwise
-        "SteeringWheelAngle": steer_wheel,
-        "RoadWheelAngle": steer_wheel / steering_ratio,
-        "BetaOptical": at("optical", "Corrsys_Beta"),
-    }
-    if forces:
-        for column, (channel, _) in FORCE_CHANNELS.items():
-            axis, wheel = column[1], column[3:]
-            table[channel] = np.round(at("wft", f"WFT_{wheel.upper()}_F{axis}") * 1000.0)
-    return table
-
-
-def _grid(groups: dict, rate_hz: float, max_duration_s: float | None, truth: dict) -> np.ndarray:
-    """Logger instants (model time) that every group covers, cropped around the peak |ay|."""
-    start = max(float(ch[0][0]) for g in groups.values() for ch in g.values())
-    end = min(float(ch[0][-1]) for g in groups.values() for ch in g.values())
-    if max_duration_s is not None and end - start > max_duration_s:
-        t, ay = truth["t"], np.abs(truth["ay"])
-        t_peak = float(t[int(np.argmax(ay))])
-        start = float(np.clip(t_peak - 0.5 * max_duration_s, start, end - max_duration_s))
-        end = start + max_duration_s
-    k0 = int(np.ceil(start * rate_hz - 1e-9))
-    k1 = int(np.floor(end * rate_hz + 1e-9))
-    return np.arange(k0, k1 + 1) / rate_hz
-
-
-def _truth_at(
-    outputs: Mapping[str, np.ndarray], grid: np.ndarray, log_time: np.ndarray
-) -> pd.DataFrame:
-    """The noise-free truth (truth_frame's columns) at the logger instants, on the log's time."""
-    t = np.asarray(outputs["t"])
-    # truth_frame decimates its input by two; give it the values at the instants, each twice
-    sampled = {name: np.repeat(np.interp(grid, t, values), 2) for name, values in outputs.items()}
-    frame = truth_frame(sampled)
-    frame["t"] = log_time
-    return frame
-
-
-# a test bench's MATLAB layout (mat_layout="nested"): the channels in the structs of the
-# devices that logged them, the time one level deeper; the channel map's bare names resolve
-# to these paths (pipeline.io.logs.resolve_channel)
-_NESTED = {
-    "INS": ("AccX", "AccY", "YawRate"),
-    "vehicleCAN": ("Speed", "SteeringWheelAngle", "RoadWheelAngle"),
-    "optical": ("BetaOptical",),
-}
-MAT_LAYOUTS = ("flat", "nested", "nested_v73")
-
-
-def _nest(table: dict[str, np.ndarray]) -> dict[str, dict]:
-    placed = {name for names in _NESTED.values() for name in names}
-    tree: dict[str, dict] = {"logger": {"clock": {TIME_CHANNEL: table[TIME_CHANNEL]}}}
-    for device, names in _NESTED.items():
-        tree[device] = {n: table[n] for n in names if n in table}
-    wft = {n: v for n, v in table.items() if n != TIME_CHANNEL and n not in placed}
-    if wft:
-        tree["WFT"] = wft
-    return tree
-
-
-def _write_mat_v73(path: Path, tree: dict[str, dict]) -> None:
-    """MATLAB v7.3: HDF5 with each struct a group (MATLAB stores vectors as 1 x n)."""
-    import h5py
-
-    def write(group: h5py.Group, node: dict) -> None:
-        for key, value in node.items():
-            if isinstance(value, dict):
-                write(group.create_group(key), value)
-            else:
-                group.create_dataset(key, data=np.asarray(value, float)[None, :])
-
-    with h5py.File(path, "w", track_order=True) as handle:
-        write(handle, tree)
-
-
-def _write_table(
-    path: Path, table: dict[str, np.ndarray], fmt: str, mat_layout: str = "flat"
-) -> None:
-    if fmt == "csv":
-        pd.DataFrame(table).to_csv(path, index=False, float_format="%.7g")
-    elif fmt == "parquet":
-        pd.DataFrame(table).to_parquet(path, index=False)
-    elif fmt == "mat" and mat_layout == "nested_v73":
-        _write_mat_v73(path, _nest(table))
-    elif fmt == "mat":
-        from scipy.io import savemat
-
-        buffer = io.BytesIO()
-        content = _nest(table) if mat_layout == "nested" else table
-        savemat(buffer, content, format="5", oned_as="column", do_compression=True)
-        raw = bytearray(buffer.getvalue())
-        raw[:116] = _MAT_HEADER.ljust(116, b" ")  # scipy stamps the creation time here
-        path.write_bytes(bytes(raw))
-    else:
-        raise ValueError(f"unknown log format '{fmt}'; known: {FORMATS}")
-
-
-def _drop_out(
-    table: dict[str, np.ndarray], n: int, rng: np.random.Generator
-) -> tuple[dict[str, np.ndarray], list[list[float]]]:
-    """The table without the rows of `n` logger dropouts of 10-100 ms each (none in the first
-    and last second), and the dropouts' [start, end] in log time."""
-    t = table[TIME_CHANNEL]
-    if n <= 0 or t[-1] - t[0] < 4.0:
-        return table, []
-    starts = np.sort(rng.uniform(t[0] + 1.0, t[-1] - 1.1, n))
-    holes = [[float(a), float(a + rng.uniform(0.01, 0.1))] for a in starts]
-    keep = np.ones(t.size, bool)
-    for a, b in holes:
-        keep &= ~((t > a) & (t < b))
-    return {k: v[keep] for k, v in table.items()}, holes
-
-
-def _generate(job: _Job) -> dict:
-    spec = job.spec
-    t0 = time.perf_counter()
-    result = simulate_manoeuvre(spec, job.vehicle, job.front, job.rear)
-    t_sim = time.perf_counter() - t0
-    groups = sensors.measure(
-        result.outputs, np.random.default_rng([spec.seed, 1]), job.vehicle.steering_ratio
-    )
-    if not job.forces:
-        groups = {g: ch for g, ch in groups.items() if g != "wft"}
-    glitches = (
-        sensors.inject_glitches(groups, np.random.default_rng([spec.seed, 2]))
-        if job.glitches
-        else []
-    )
-    grid = _grid(groups, job.rate_hz, job.max_duration_s, result.outputs)
-    table = {TIME_CHANNEL: np.arange(grid.size) / job.rate_hz}
-    table.update(_logger_table(groups, grid, job.vehicle.steering_ratio, job.forces))
-    logged, dropouts = _drop_out(table, job.dropouts, np.random.default_rng([spec.seed, 3]))
-    _write_table(job.path, logged, job.fmt, job.mat_layout)
-    truth = _truth_at(result.outputs, grid, table[TIME_CHANNEL])
-    if job.truth_path is not None:
-        truth.to_parquet(job.truth_path, index=False)
-        job.truth_path.with_suffix(".glitches.json").write_text(
-            json.dumps([{**g, "t": g["t"] - float(grid[0])} for g in glitches])
-        )
-    return {
-        "file": job.path.name,
-        "manoeuvre_id": spec.manoeuvre_id,
-        "type": spec.type,
-        "esc": spec.esc,
-        "mu": spec.mu,
-        "format": job.fmt,
-        "forces": job.forces,
-        "status": result.status,
-        "attempts": result.attempts,
-        "duration_s": float(table[TIME_CHANNEL][-1]),
-        "n_samples": int(grid.size),
-        "peak_beta_deg": float(np.degrees(np.abs(truth["beta"]).max())),
-        "peak_ay": float(np.abs(truth["ay"]).max()),
-        "n_glitches": len(glitches),
-        "dropouts": json.dumps(dropouts),
-        "n_rows_dropped": int(grid.size - logged[TIME_CHANNEL].size),
-        "simulate_s": t_sim,
-        "total_s": time.perf_counter() - t0,
-    }
 
 
 def _force_flags(n: int, forces: bool | float, rng: np.random.Generator) -> np.ndarray:
@@ -453,14 +155,14 @@ def write_campaign(
         kind = fmt if fmt != "mixed" else FORMATS[k % len(FORMATS)]
         spec = specs[i]
         jobs.append(
-            _Job(
+            Job(
                 spec, out_dir / f"run_{k + 1:03d}.{kind}", kind, bool(with_forces[k]), rate_hz,
                 max_duration_s, vehicle, front_tyre, rear_tyre, glitches,
                 truth_dir / f"{spec.manoeuvre_id}.parquet" if truth_dir is not None else None,
                 dropouts, mat_layout,
             )
         )  # fmt: skip
-    rows = _run(jobs, n_workers, progress)
+    rows = run_jobs(jobs, n_workers, progress)
 
     summary = pd.DataFrame(rows)
     catalogue = summary[["file", "manoeuvre_id", "type"]].copy()
@@ -482,31 +184,6 @@ def write_campaign(
         summary,
         truth_dir,
     )
-
-
-def _run(jobs: Sequence[_Job], n_workers: int, progress: bool) -> list[dict]:
-    from tqdm import tqdm
-
-    bar = tqdm(
-        total=len(jobs), desc="campaign", unit="manoeuvre", disable=None if progress else True
-    )
-    rows: list[dict] = []
-    try:
-        if n_workers <= 1 or len(jobs) <= 1:
-            for job in jobs:
-                rows.append(_generate(job))
-                bar.update()
-        else:
-            # compile (or load the cached) integrator once before forking
-            simulate_manoeuvre(ManoeuvreSpec("warm_up", "j_turn", True, 1.0, 0))
-            ctx = multiprocessing.get_context("fork")
-            with ctx.Pool(n_workers) as pool:
-                for row in pool.imap(_generate, jobs, chunksize=1):
-                    rows.append(row)
-                    bar.update()
-    finally:
-        bar.close()
-    return rows
 
 
 def parse_types(text: str) -> dict[str, int]:

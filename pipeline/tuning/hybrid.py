@@ -34,7 +34,6 @@ from typing import Any
 
 import numpy as np
 
-from pipeline import kpi
 from pipeline.estimators.catalogue import NotApplicableError
 from pipeline.estimators.filters import SideslipFilter, pack
 from pipeline.estimators.hybrids import (
@@ -47,6 +46,7 @@ from pipeline.estimators.hybrids import (
     with_ukf_features,
 )
 from pipeline.estimators.networks import TrainedNetwork, load_network, n_parameters
+from pipeline.metrics import KPIS
 from pipeline.schema import DataError, Manoeuvre
 from pipeline.scoring import run_estimators
 from pipeline.settings import to_params
@@ -60,7 +60,8 @@ from pipeline.tuning.search import (
 )
 from pipeline.tuning.storage import make_storage, study_name
 from pipeline.tuning.trials import TrialTracker
-from pipeline.tuning.tsbo import TSBOResult, TwoStageBO, tsbo
+from pipeline.tuning.tsbo import tsbo
+from pipeline.tuning.tsbo_types import TSBOResult, TwoStageBO
 
 log = logging.getLogger(__name__)
 
@@ -90,7 +91,7 @@ def val_scores(
     ).per_manoeuvre
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # no non-linear samples: NaN
-        scores = {k: float(np.nanmean(table[k])) for k in kpi.KPIS}
+        scores = {k: float(np.nanmean(table[k])) for k in KPIS}
     n = table["n_std"].sum()
     scores["coverage"] = float(table["n_covered"].sum() / n) if n else math.nan
     scores["mean_width_deg"] = float(table["width_sum"].sum() / n) if n else math.nan
@@ -110,7 +111,7 @@ def choose_network(networks: Mapping[str, TrainedNetwork]) -> tuple[str, dict[st
                 "its spec holds no validation KPIs (trained before the search recorded them: "
                 "run the search stage again)",
             )
-        scored[name] = selection_score(kpis, kpi.KPIS)
+        scored[name] = selection_score(kpis, KPIS)
     if not scored:
         raise DataError("networks", None, "no searched network to give the pseudo-measurement")
     return min(scored, key=scored.get), scored
@@ -326,7 +327,7 @@ def build_hybrid(
         "network_informed_ukf": fused,
     }
     scores = {c: val_scores(e, clean_val) for c, e in candidates.items()}
-    ranking = {c: selection_score(s, kpi.KPIS) for c, s in scores.items()}
+    ranking = {c: selection_score(s, KPIS) for c, s in scores.items()}
     choice = min(ranking, key=ranking.get)
     build = HybridBuild(
         name,

@@ -150,7 +150,7 @@ def _excess(value: np.ndarray, lo: float, hi: float) -> np.ndarray:
 def consistency_excess(k: Mapping[str, np.ndarray], nz: int, n_manoeuvres: int) -> np.ndarray:
     """The consistency penalty before its weight: how far (log) the normalised ANIS and the
     ANEES of beta lie outside their chi-square bounds over n_manoeuvres runs."""
-    from pipeline.kpi import nees_bounds
+    from pipeline.metrics import nees_bounds
 
     # the mean of n runs of a chi-square(nz) / nz lies within chi2(n nz) / (n nz)
     nis_lo, nis_hi = nees_bounds(n_manoeuvres * nz, CONSISTENCY_CONFIDENCE)

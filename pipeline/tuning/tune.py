@@ -45,15 +45,15 @@ from pipeline.tuning.objective import (
 )
 from pipeline.tuning.storage import make_storage, study_name
 from pipeline.tuning.trials import TrialTracker
-from pipeline.tuning.tsbo import (
+from pipeline.tuning.tsbo import tsbo
+from pipeline.tuning.tsbo_skopt import skopt_tsbo
+from pipeline.tuning.tsbo_types import (
     BACKENDS,
     OnTrial,
     TrialRecord,
     TSBOResult,
     TSBOSettings,
     TwoStageBO,
-    skopt_tsbo,
-    tsbo,
 )
 from pipeline.vehicle import Vehicle
 
@@ -289,8 +289,8 @@ def interval_summary(
     beta: Sequence[np.ndarray], beta_hat: Sequence[np.ndarray], beta_std: Sequence[np.ndarray]
 ) -> dict[str, float]:
     """Coverage of the 95 % interval (pooled over samples) and ANEES (mean over manoeuvres of
-    the time-averaged NEES), as the evaluate stage defines them (pipeline.kpi)."""
-    from pipeline.kpi import manoeuvre_uncertainty
+    the time-averaged NEES), as the evaluate stage defines them (pipeline.metrics)."""
+    from pipeline.metrics import manoeuvre_uncertainty
 
     sums = [manoeuvre_uncertainty(*a) for a in zip(beta, beta_hat, beta_std, strict=True)]
     n = sum(x["n_std"] for x in sums)

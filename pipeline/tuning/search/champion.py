@@ -16,8 +16,9 @@ import pandas as pd
 import torch
 
 from pipeline.estimators.networks import NetworkSpec, TrainedNetwork
-from pipeline.estimators.training import SampleSet, TrainConfig, TrainResult, train_network
-from pipeline.kpi import KPIS, manoeuvre_kpis
+from pipeline.estimators.sample_sets import SampleSet
+from pipeline.estimators.training import TrainConfig, TrainResult, train_network
+from pipeline.metrics import KPIS, manoeuvre_kpis
 from pipeline.tuning.search.samples import Samples
 from pipeline.tuning.search.settings import SearchBudget
 from pipeline.tuning.search.space import trial_config

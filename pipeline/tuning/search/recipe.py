@@ -27,7 +27,7 @@ from pipeline.estimators.networks import (
     save_network,
 )
 from pipeline.estimators.uncertainty import calibrate_uncertainty
-from pipeline.kpi import seed_spread
+from pipeline.metrics import SEEDS_DIR, seed_spread
 from pipeline.signal import LowPass
 from pipeline.tuning.search.artifacts import make_artifact_store
 from pipeline.tuning.search.champion import (
@@ -47,9 +47,6 @@ from pipeline.tuning.storage import study_name as make_study_name
 from pipeline.tuning.trials import TrialTracker
 
 log = logging.getLogger(__name__)
-
-# the folder of a network's folder that holds every seed's network (NetworkSearch.save)
-SEEDS_DIR = "seeds"
 
 
 def model_example(

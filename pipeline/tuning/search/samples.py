@@ -12,7 +12,7 @@ import pandas as pd
 import torch
 
 from pipeline.estimators.networks import NetworkSpec, paper_spec, variant
-from pipeline.estimators.training import SampleSet, build_samples, fit_spec
+from pipeline.estimators.sample_sets import SampleSet, build_samples, fit_spec
 from pipeline.signal import LowPass
 from pipeline.tuning.search.settings import SearchBudget
 from pipeline.tuning.search.space import SearchSpace
