@@ -22,9 +22,11 @@ applied by `configure_threads`, never taken from the machine.
 
 from __future__ import annotations
 
+import hashlib
 import os
 import sys
 from collections.abc import Mapping, MutableMapping
+from pathlib import Path
 
 # variable -> value; each a dispatch level that x86-64-v3 (AVX2 + FMA) machines all have
 PINNED_ENV: dict[str, str] = {
@@ -55,6 +57,25 @@ def pin_cpu_dispatch(environ: MutableMapping[str, str] | None = None) -> list[st
     for name, value in PINNED_ENV.items():
         environ.setdefault(name, value)
     return [name for name in _DISPATCHING if name in sys.modules]
+
+
+def numba_cache_dir(package: Path = Path(__file__).parent) -> Path:
+    """Where numba caches this code's compiled kernels: a folder named by a digest of every
+    source file of the package. numba checks only the file that defines a cached function,
+    not the files of the functions it calls (a kernel inlines its callees from
+    estimators/_kernels/, vehicle.py, sim/), so an edit to a callee would otherwise leave a
+    caller's stale machine code running; here any edit starts a fresh cache."""
+    digest = hashlib.sha256()
+    for path in sorted(package.rglob("*.py")):
+        digest.update(path.relative_to(package).as_posix().encode() + b"\0")
+        digest.update(path.read_bytes())
+    return package.parent / ".numba_cache" / digest.hexdigest()[:16]
+
+
+def use_numba_cache(environ: MutableMapping[str, str] | None = None) -> None:
+    """NUMBA_CACHE_DIR = numba_cache_dir(), unless set (the user's choice is kept)."""
+    environ = os.environ if environ is None else environ
+    environ.setdefault("NUMBA_CACHE_DIR", str(numba_cache_dir()))
 
 
 def unpinned(environ: MutableMapping[str, str] | None = None) -> dict[str, str]:

@@ -43,7 +43,7 @@ def scratch_project(root: Path, ignore: str = "", link_venv: bool = False) -> Pa
     # as the repository's: the reports' set-aside timings and ops/retrain.sh's per-run files
     per_run = "/reports/**/timings/\nreports/gate.md\n/.retrain/\n"
     (root / ".gitignore").write_text(
-        "mlflow.db\n__pycache__/\n/studies/\n/.venv\n" + per_run + ignore
+        "mlflow.db\n__pycache__/\n/.numba_cache/\n/studies/\n/.venv\n" + per_run + ignore
     )
     for cmd in (["git", "init", "-q", "-b", "main"], [DVC, "init", "-q"]):
         subprocess.run(cmd, cwd=root, check=True, capture_output=True)

@@ -134,3 +134,25 @@ print("threads", torch.get_num_threads())
     )
     assert "imported False" in proc.stdout, proc.stdout + proc.stderr
     assert "threads 1" in proc.stdout, proc.stdout + proc.stderr
+
+
+def test_the_numba_cache_folder_changes_with_any_source_file(tmp_path):
+    """numba revalidates a cached kernel by its own file only; a callee edited in another
+    file must still give a fresh cache, so the folder is named by every file's bytes."""
+    from pipeline.reproducibility import numba_cache_dir
+
+    package = tmp_path / "pipeline"
+    (package / "estimators").mkdir(parents=True)
+    (package / "__init__.py").write_text("")
+    callee = package / "estimators" / "step.py"
+    callee.write_text("def step(x):\n    return x + 1\n")
+    first = numba_cache_dir(package)
+    assert first.parent == tmp_path / ".numba_cache"
+    assert numba_cache_dir(package) == first
+    callee.write_text("def step(x):\n    return x + 2\n")
+    assert numba_cache_dir(package) != first
+    env = {"NUMBA_CACHE_DIR": "/somewhere"}
+    from pipeline.reproducibility import use_numba_cache
+
+    use_numba_cache(env)
+    assert env["NUMBA_CACHE_DIR"] == "/somewhere"
