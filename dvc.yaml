@@ -18,7 +18,7 @@ stages:
         - pipeline/schema.py
         - pipeline/settings.py
         - pipeline/sim
-        - pipeline/tracking.py
+        - pipeline/tracking
         - stages/common.py
         - stages/simulate.py
       params:
@@ -41,7 +41,7 @@ stages:
       - pipeline/io
       - pipeline/schema.py
       - pipeline/settings.py
-      - pipeline/tracking.py
+      - pipeline/tracking
       - stages/common.py
       - stages/ingest.py
     params:
@@ -71,7 +71,7 @@ stages:
       - pipeline/io/canonical.py
       - pipeline/schema.py
       - pipeline/settings.py
-      - pipeline/tracking.py
+      - pipeline/tracking
       - stages/clean.py
       - stages/common.py
     params:
@@ -98,7 +98,7 @@ stages:
       - pipeline/schema.py
       - pipeline/settings.py
       - pipeline/signal.py
-      - pipeline/tracking.py
+      - pipeline/tracking
       - stages/common.py
       - stages/filter.py
     params:
@@ -121,7 +121,7 @@ stages:
       - pipeline/schema.py
       - pipeline/settings.py
       - pipeline/split.py
-      - pipeline/tracking.py
+      - pipeline/tracking
       - stages/common.py
       - stages/split.py
     params:
@@ -146,7 +146,7 @@ stages:
       - pipeline/schema.py
       - pipeline/settings.py
       - pipeline/signal.py
-      - pipeline/tracking.py
+      - pipeline/tracking
       - pipeline/vehicle.py
       - stages/common.py
       - stages/identify.py
@@ -170,16 +170,18 @@ stages:
       - data/clean
       - data/split.json
       - models/vehicle.json
-      - pipeline/estimators/_kernels.py
+      - pipeline/estimators/_kernels
       - pipeline/estimators/calibration.py
       - pipeline/estimators/catalogue.py
+      - pipeline/estimators/filter_batch.py
+      - pipeline/estimators/filter_config.py
       - pipeline/estimators/filters.py
       - pipeline/io/canonical.py
       - pipeline/metrics.py
       - pipeline/schema.py
       - pipeline/settings.py
       - pipeline/signal.py
-      - pipeline/tracking.py
+      - pipeline/tracking
       - pipeline/tuning
       - pipeline/vehicle.py
       - stages/common.py
@@ -222,7 +224,7 @@ stages:
       - pipeline/schema.py
       - pipeline/settings.py
       - pipeline/signal.py
-      - pipeline/tracking.py
+      - pipeline/tracking
       - pipeline/tuning
       - stages/common.py
       - stages/search.py
@@ -264,7 +266,7 @@ stages:
       - pipeline/scoring.py
       - pipeline/settings.py
       - pipeline/signal.py
-      - pipeline/tracking.py
+      - pipeline/tracking
       - pipeline/tuning
       - pipeline/vehicle.py
       - stages/common.py
@@ -308,7 +310,7 @@ stages:
       - pipeline/scoring.py
       - pipeline/settings.py
       - pipeline/signal.py
-      - pipeline/tracking.py
+      - pipeline/tracking
       - pipeline/tuning
       - pipeline/vehicle.py
       - stages/causal.py
@@ -353,7 +355,7 @@ stages:
       - pipeline/scoring.py
       - pipeline/settings.py
       - pipeline/signal.py
-      - pipeline/tracking.py
+      - pipeline/tracking
       - pipeline/tuning
       - pipeline/vehicle.py
       - stages/causal.py
@@ -387,7 +389,7 @@ stages:
       - pipeline/consistency.py
       - pipeline/contrasts.py
       - pipeline/estimators
-      - pipeline/evaluate.py
+      - pipeline/evaluate
       - pipeline/evidence.py
       - pipeline/io/canonical.py
       - pipeline/kpi.py
@@ -399,7 +401,7 @@ stages:
       - pipeline/scoring_pool.py
       - pipeline/settings.py
       - pipeline/signal.py
-      - pipeline/tracking.py
+      - pipeline/tracking
       - pipeline/tuning
       - pipeline/vehicle.py
       - stages/common.py
@@ -439,7 +441,7 @@ stages:
       - pipeline/contrasts.py
       - pipeline/estimators
       - pipeline/estimators/catalogue.py
-      - pipeline/evaluate.py
+      - pipeline/evaluate
       - pipeline/evidence.py
       - pipeline/io/canonical.py
       - pipeline/kpi.py
@@ -451,7 +453,7 @@ stages:
       - pipeline/scoring_pool.py
       - pipeline/settings.py
       - pipeline/signal.py
-      - pipeline/tracking.py
+      - pipeline/tracking
       - pipeline/vehicle.py
       - stages/common.py
       - stages/evaluate.py
@@ -520,7 +522,7 @@ stages:
       - pipeline/schema.py
       - pipeline/settings.py
       - pipeline/signal.py
-      - pipeline/tracking.py
+      - pipeline/tracking
       - pipeline/vehicle.py
       - stages/common.py
       - stages/log_results.py

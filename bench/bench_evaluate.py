@@ -76,7 +76,8 @@ def _synthetic_manoeuvre(n: int = 3000) -> pd.DataFrame:
 
 def _stand_in(name: str, models_dir: Path, frame: pd.DataFrame) -> None:
     if name in FILTERS:
-        from pipeline.estimators.filters import FilterConfig, save_filter
+        from pipeline.estimators.filter_config import FilterConfig
+        from pipeline.estimators.filters import save_filter
 
         save_filter(FilterConfig(name=name), model_path(name, models_dir))
         return
@@ -158,7 +159,8 @@ def step_latency(estimator: Any, frame: pd.DataFrame, repeats: int = REPEATS) ->
 def evaluate_seconds(
     data_dir: Path, split: Path, models_dir: Path, repeats: int, params: Path = Path("params.yaml")
 ) -> Figure:
-    from pipeline.evaluate import EvaluateSettings, evaluate_estimators
+    from pipeline.evaluate.run import evaluate_estimators
+    from pipeline.evaluate.settings import EvaluateSettings
     from pipeline.io.canonical import read_dataset, read_split
     from pipeline.reporting.write import write_reports
     from pipeline.settings import from_params

@@ -5,7 +5,7 @@
   single-track model functions, noise and inputs, over the per-step time of the compiled
   filter on one core (numba single thread, one manoeuvre). Target >= 100.
 - `filter_parallel_speedup`: many candidates x many manoeuvres through the batch kernel
-  (`pipeline.estimators.filters.candidate_errors`) on two threads against one. Target >= 1.8.
+  (`pipeline.estimators.filter_batch.candidate_errors`) on two threads against one. Target >= 1.8.
 - `cpu_parallel_ceiling`: the same ratio for a compute-bound loop that shares nothing, what
   this machine's two cores allow; `filter_parallel_efficiency` = speedup / ceiling.
 Medians of `repeats` (default 7) with their min and max, in one process: in each repeat the
@@ -24,8 +24,10 @@ import numba
 import numpy as np
 
 from bench.measure import Figure, plain, ratio, repeat
-from pipeline.estimators import _kernels as K
-from pipeline.estimators.filters import KINDS, FilterConfig, candidate_errors, pack
+from pipeline.estimators._kernels.layout import N_DIAG
+from pipeline.estimators._kernels.run import run_manoeuvre
+from pipeline.estimators.filter_batch import candidate_errors, pack
+from pipeline.estimators.filter_config import KINDS, FilterConfig
 from pipeline.vehicle import Vehicle, synthetic_frame
 
 TRUTH = Vehicle(c_front=1.05e5, c_rear=1.45e5, mu=0.8)
@@ -58,7 +60,7 @@ def _step_seconds(name: str, frame, short, repeats: int) -> tuple[Figure, Figure
     fyr = np.ascontiguousarray((frame["fy_rl"] + frame["fy_rr"]).to_numpy())
     n = len(frame)
     beta = np.empty(n)
-    no_diag = np.empty((0, K.N_DIAG))
+    no_diag = np.empty((0, N_DIAG))
     args = (
         kind.is_ukf,
         kind.nz,
@@ -71,13 +73,13 @@ def _step_seconds(name: str, frame, short, repeats: int) -> tuple[Figure, Figure
         beta,
         no_diag,
     )
-    K.run_manoeuvre(*args)  # compile
+    run_manoeuvre(*args)  # compile
     # filterpy's first call is far slower (seen: 1.8 ms a step, then 0.03 ms): outside the timing
     _filterpy_run(c, short.iloc[:100])
 
     def once() -> dict[str, float]:
         t = time.perf_counter()
-        K.run_manoeuvre(*args)
+        run_manoeuvre(*args)
         ours = (time.perf_counter() - t) / n
         t = time.perf_counter()
         _filterpy_run(c, short)

@@ -3,7 +3,7 @@ equal numbers of filter evaluations, over several seeds (5), on the real trainin
 
 Problem: one estimator (`ukf` by default: the UKF process noise, what TSBO was made for; pass
 estimator="ukf_tyre" for the six-parameter problem, ~3x slower in GP proposals), built by the
-tune stage's own `pipeline.tuning.tune.tuning_problem` from params.yaml `tune:`: observation
+tune stage's own `pipeline.tuning.tune_problem.tuning_problem` from params.yaml `tune:`: observation
 noise from sensor statistics, the stage's bounds with its friction box (`mu_box`) and noise
 box, its cost (`cost`, `consistency_weight`), on the whole training split (`max_samples`
 caps each manoeuvre, None: as the stage). The incumbent (best training cost so far) is scored
@@ -74,13 +74,14 @@ def _synthetic(seed: int, n: int):
 
 
 def _problem(estimator: str, max_samples: int | None) -> tuple:
-    """(tuning problem, source): the tune stage's problem (pipeline.tuning.tune.tuning_problem,
+    """(tuning problem, source): the tune stage's problem (pipeline.tuning.tune_problem.tuning_problem,
     params.yaml tune: its cost, boxes and friction box) on the project's data, or on synthetic
     manoeuvres without data/clean. `max_samples` caps each manoeuvre (None: the stage's)."""
     from dataclasses import replace
 
     from pipeline.settings import from_params
-    from pipeline.tuning.tune import TuneSettings, tuning_problem
+    from pipeline.tuning.tune_problem import tuning_problem
+    from pipeline.tuning.tune_settings import TuneSettings
 
     settings = from_params(TuneSettings, yaml.safe_load(PARAMS.read_text())["tune"], "tune")
     if max_samples is not None:

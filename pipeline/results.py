@@ -252,7 +252,7 @@ STAGE_REPORTS = ("tuning", "search", "hybrid", "causal")
 def reports_digest(reports: str | Path) -> str:
     """The digest of an evaluation's git-tracked reports (DIGESTED_REPORTS): what a checkout
     without DVC's outputs (the merge workflow's) computes to find the evaluation's versions."""
-    from pipeline.tracking import files_digest
+    from pipeline.tracking.provenance import files_digest
 
     return files_digest(p for name in DIGESTED_REPORTS if (p := Path(reports) / name).is_file())
 

@@ -17,12 +17,9 @@ import json
 import time
 from pathlib import Path
 
-from pipeline.evaluate import (
-    EvaluateSettings,
-    budget_lines,
-    evaluate_estimators,
-    wall_clock_caps,
-)
+from pipeline.evaluate.budget import budget_lines, wall_clock_caps
+from pipeline.evaluate.run import evaluate_estimators
+from pipeline.evaluate.settings import EvaluateSettings
 from pipeline.io.canonical import read_dataset, read_powered_test, read_split
 from pipeline.reporting.write import write_reports
 from pipeline.settings import from_params

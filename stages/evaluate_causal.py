@@ -20,7 +20,8 @@ from dataclasses import replace
 from pathlib import Path
 
 from pipeline.estimators import catalogue
-from pipeline.evaluate import EvaluateSettings, evaluate_estimators
+from pipeline.evaluate.run import evaluate_estimators
+from pipeline.evaluate.settings import EvaluateSettings
 from pipeline.io.canonical import read_dataset, read_split
 from pipeline.reporting import findings
 from pipeline.reporting.protocol import (

@@ -14,11 +14,13 @@ import json
 import time
 
 from pipeline import tracking
-from pipeline.estimators.filters import KINDS, save_filter
+from pipeline.estimators.filter_config import KINDS
+from pipeline.estimators.filters import save_filter
 from pipeline.io.canonical import read_frames, read_manifest, read_split
 from pipeline.schema import DataError
 from pipeline.settings import from_params
-from pipeline.tuning.tune import TuneSettings, tune_filter
+from pipeline.tuning.tune import tune_filter
+from pipeline.tuning.tune_settings import TuneSettings
 from pipeline.vehicle import Vehicle
 from stages.common import (
     load_params,

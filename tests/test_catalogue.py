@@ -4,7 +4,7 @@ estimators, with the same measurement set."""
 from __future__ import annotations
 
 from pipeline.estimators import catalogue
-from pipeline.estimators.filters import KINDS
+from pipeline.estimators.filter_config import KINDS
 from pipeline.estimators.hybrids import COMBINATIONS
 from pipeline.estimators.networks import HYBRID_VARIANTS, PAPER_HIDDEN, VARIANTS
 from pipeline.reporting import figures, paper

@@ -7,8 +7,11 @@ import pandas as pd
 import pytest
 import yaml
 
-from pipeline import evaluate, kpi
+from pipeline import kpi, scoring
 from pipeline.estimators.registry import NOT_APPLICABLE_FILE, NotApplicableError, load_estimator
+from pipeline.evaluate.budget import budget_lines, wall_clock_caps
+from pipeline.evaluate.run import evaluate_estimators
+from pipeline.evaluate.settings import EvaluateSettings
 from pipeline.metrics import KPIS
 from pipeline.schema import DT, NO_TYRE_FORCES, WHEEL_FORCES, Manoeuvre, tyre_forces_missing
 from pipeline.settings import SettingsError, from_params
@@ -47,7 +50,7 @@ def manoeuvre(manoeuvre_id: str, type_: str, n: int = 300, ay_peak: float = 6.0)
 def test_evaluate_scores_every_estimator_on_every_manoeuvre():
     manoeuvres = [manoeuvre("a", "j_turn"), manoeuvre("b", "slalom", ay_peak=2.0)]
     estimators = {"ekf": OffsetEstimator("ekf", 0.5), "ukf": OffsetEstimator("ukf", -0.25)}
-    result = evaluate.run_estimators(estimators, manoeuvres, progress=False)
+    result = scoring.run_estimators(estimators, manoeuvres, progress=False)
     table = result.per_manoeuvre
     assert list(table["estimator"]) == ["ekf", "ekf", "ukf", "ukf"]
     assert list(table["manoeuvre_id"]) == ["a", "b", "a", "b"]
@@ -69,7 +72,7 @@ def test_a_wrong_length_prediction_is_refused():
             return super().predict(frame).iloc[:-1]
 
     with pytest.raises(ValueError, match="expected 300 rows"):
-        evaluate.run_estimators(
+        scoring.run_estimators(
             {"ekf": Short("ekf", 0.1)}, [manoeuvre("a", "j_turn")], progress=False
         )
 
@@ -80,14 +83,14 @@ def test_an_estimator_failure_names_the_manoeuvre():
             raise RuntimeError("diverged")
 
     with pytest.raises(RuntimeError, match="diverged") as info:
-        evaluate.run_estimators(
+        scoring.run_estimators(
             {"ukf": Broken("ukf", 0.0)}, [manoeuvre("m7", "j_turn")], progress=False
         )
     assert any("m7" in note for note in info.value.__notes__)
 
 
 def test_load_available_skips_missing_models_and_tyre_variants_without_forces(tmp_path):
-    loaded, skipped = evaluate.load_available(["ekf", "ffnn_tyre"], tmp_path, NO_TYRE_FORCES)
+    loaded, skipped = scoring.load_available(["ekf", "ffnn_tyre"], tmp_path, NO_TYRE_FORCES)
     assert loaded == {}
     assert "no trained model" in skipped["ekf"]
     assert skipped["ffnn_tyre"].startswith(NO_TYRE_FORCES)
@@ -102,7 +105,7 @@ def test_load_available_reports_what_the_stage_found_not_applicable(tmp_path):
         json.dumps({"estimator": "rnn_tyre", "not_applicable": reason})
     )
     # even with forces on the test set, a variant its stage did not build is not applicable
-    loaded, skipped = evaluate.load_available(["ekf_tyre", "rnn_tyre"], tmp_path, None)
+    loaded, skipped = scoring.load_available(["ekf_tyre", "rnn_tyre"], tmp_path, None)
     assert loaded == {} and skipped == {"ekf_tyre": reason, "rnn_tyre": reason}
     with pytest.raises(NotApplicableError, match="not available in this project"):
         load_estimator("ekf_tyre", tmp_path)
@@ -121,7 +124,8 @@ def test_tyre_forces_missing_names_none_all_and_a_partial_campaign():
 def test_stage_writes_every_report_and_one_mlflow_run_per_estimator(tmp_path, monkeypatch):
     """The evaluate stage end to end on a tiny dataset without tyre forces: real (untuned)
     filters and an untrained network, a tyre variant skipped with its reason."""
-    from pipeline.estimators.filters import FilterConfig, save_filter
+    from pipeline.estimators.filter_config import FilterConfig
+    from pipeline.estimators.filters import save_filter
     from pipeline.estimators.networks import (
         TrainedNetwork,
         build_module,
@@ -286,7 +290,7 @@ def test_stage_writes_every_report_and_one_mlflow_run_per_estimator(tmp_path, mo
     assert rolled.version == versions[-1].version
 
 
-def evaluate_settings(**changes) -> evaluate.EvaluateSettings:
+def evaluate_settings(**changes) -> EvaluateSettings:
     values = {
         "estimators": ["ekf", "ukf"],
         "ay_nl": 4.0,
@@ -299,7 +303,7 @@ def evaluate_settings(**changes) -> evaluate.EvaluateSettings:
         "power": 0.8,
         "workers": 1,
     }
-    return from_params(evaluate.EvaluateSettings, {**values, **changes}, "evaluate")
+    return from_params(EvaluateSettings, {**values, **changes}, "evaluate")
 
 
 def test_evaluate_settings_are_read_strictly():
@@ -310,13 +314,14 @@ def test_evaluate_settings_are_read_strictly():
     with pytest.raises(SettingsError, match="evaluate.confidence"):
         evaluate_settings(confidence=95)
     with pytest.raises(SettingsError, match="evaluate.ay_nl. is missing"):
-        from_params(evaluate.EvaluateSettings, {"estimators": ["ekf"]}, "evaluate")
+        from_params(EvaluateSettings, {"estimators": ["ekf"]}, "evaluate")
 
 
 def test_evaluate_estimators_says_its_own_reports(tmp_path):
     """The library entry point on in-memory manoeuvres: what is available is scored, the rest
     is listed with its reason, and the result writes every report."""
-    from pipeline.estimators.filters import FilterConfig, save_filter
+    from pipeline.estimators.filter_config import FilterConfig
+    from pipeline.estimators.filters import save_filter
     from pipeline.estimators.registry import model_path
     from pipeline.reporting.write import write_reports
 
@@ -324,7 +329,7 @@ def test_evaluate_estimators_says_its_own_reports(tmp_path):
         save_filter(FilterConfig(name=name), model_path(name, tmp_path / "models"))
     manoeuvres = [manoeuvre(f"m{i}", "j_turn", ay_peak=a) for i, a in enumerate((3, 4.2, 5))]
     settings = evaluate_settings(estimators=["ekf", "ukf", "rnn"], ay_nl=4.5)
-    result = evaluate.evaluate_estimators(manoeuvres, tmp_path / "models", settings, 7, False)
+    result = evaluate_estimators(manoeuvres, tmp_path / "models", settings, 7, False)
     assert result.estimators == ("ekf", "ukf") and "no trained model" in result.skipped["rnn"]
     assert result.n_manoeuvres_nl == 1  # ay peaks 3, 4.2, 5: two reach 4, one reaches 4.5
     assert result.metrics() == result.summary.metrics()
@@ -358,7 +363,7 @@ def test_evaluate_estimators_says_its_own_reports(tmp_path):
 
     # a held-out powered campaign: its own metrics, power and verdicts beside the test set's
     powered = [manoeuvre(f"pt_m{i}", "j_turn", ay_peak=a) for i, a in enumerate((3.5, 5, 6, 4.8))]
-    result.powered = evaluate.evaluate_estimators(
+    result.powered = evaluate_estimators(
         powered, tmp_path / "models", settings, 7, False, draw_plots=False
     )
     assert result.powered.plots.outputs == {}
@@ -381,7 +386,7 @@ def test_findings_state_what_the_numbers_rest_on():
         "data": {"simulate": ["proving_ground"], "log_dir": "data/raw/proving_ground"},
         "search": {"budget": "default"},
     }
-    lines = evaluate.budget_lines(params, 23, 115)
+    lines = budget_lines(params, 23, 115)
     assert lines[0].startswith("data: simulated campaign(s) proving_ground")
     assert "'default'" in lines[1] and "seed: 5" in lines
     assert lines[-2] == "test set: 23 manoeuvres; powered test campaign: 115 manoeuvres"
@@ -391,18 +396,18 @@ def test_findings_state_what_the_numbers_rest_on():
         "data": {"simulate": [], "log_dir": "logs/track"},
         "search": {"budget": "tiny", "budgets": {"tiny": {"ffnn": {"n_trials": 2, "seeds": 3}}}},
     }
-    lines = evaluate.budget_lines(own, 12, 0)
+    lines = budget_lines(own, 12, 0)
     assert lines[0] == "data: the logs in logs/track"
     assert lines[1].endswith("ffnn 2 trials, the champion retrained with 3 seeds")
     assert "with as many seeds as its search" in lines[2]
     assert lines[-2] == "test set: 12 manoeuvres"
     timed = {"budget": "default", "budgets": {"default": {"lstm": {"n_trials": 80, "seeds": 3}}}}
     timed["budgets"]["default"]["lstm"]["timeout_s"] = 60
-    lines = evaluate.budget_lines({**own, "search": timed, "causal": {"seeds": 2}}, 12, 0)
+    lines = budget_lines({**own, "search": timed, "causal": {"seeds": 2}}, 12, 0)
     assert lines[1].endswith("lstm 80 trials or 60 s, the champion retrained with 3 seeds")
     assert "with 2 seeds (params.yaml causal.seeds)" in lines[2]
     capped = {"rnn": ["the trials stopped at timeout_s = 60 s before n_trials"]}
-    lines = evaluate.budget_lines({**own, "search": timed}, 12, 0, capped)
+    lines = budget_lines({**own, "search": timed}, 12, 0, capped)
     assert lines[-1] == (
         "reproducibility: NOT reproducible on another machine, a wall-clock cap ended "
         "rnn: the trials stopped at timeout_s = 60 s before n_trials"
@@ -417,7 +422,7 @@ def test_the_wall_clock_caps_are_read_from_the_networks_specs(tmp_path) -> None:
     spec(tmp_path / "networks" / "ffnn", [])
     spec(tmp_path / "networks" / "rnn", ["final_max_s = 16 s stopped the champion's seeds 3"])
     spec(tmp_path / "causal" / "hybrids" / "hybrid" / "network", ["the trials stopped"])
-    assert evaluate.wall_clock_caps(tmp_path, ["ffnn", "rnn", "hybrid", "ekf"]) == {
+    assert wall_clock_caps(tmp_path, ["ffnn", "rnn", "hybrid", "ekf"]) == {
         "rnn": ["final_max_s = 16 s stopped the champion's seeds 3"],
         "hybrid (causal)": ["the trials stopped"],
     }

@@ -10,8 +10,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline import evaluate, evidence, kpi
+from pipeline import evidence, kpi, scoring
 from pipeline.clean import CleanConfig, clean_manoeuvre
+from pipeline.evaluate.run import evaluate_estimators
 from pipeline.io.canonical import content_hash, read_dataset, read_frames, write_dataset
 from pipeline.schema import DT, TRUTH, TRUTH_COLUMNS, Manoeuvre
 from tests.test_evaluate import evaluate_settings, manoeuvre
@@ -50,7 +51,7 @@ def test_an_exact_estimate_has_zero_truth_rmse_and_the_reference_rmse_is_the_noi
     oracle = Oracle({len(m.data): m.data[TRUTH].to_numpy() for m in manoeuvres})
     stripped, truth = evidence.split_truth(manoeuvres)
     assert truth is not None and all(TRUTH not in m.data.columns for m in stripped)
-    scored = evaluate.run_estimators({"ekf": oracle}, stripped, progress=False)
+    scored = scoring.run_estimators({"ekf": oracle}, stripped, progress=False)
     assert all(TRUTH not in columns for columns in oracle.seen)
     summary = kpi.summarise(scored.per_manoeuvre, [], [], n_resamples=50, seed=0)
     result = evidence.truth_kpis(scored.predictions, truth, summary.metrics(), 4.0, 50, 0.95, 0)
@@ -74,19 +75,20 @@ def test_an_exact_estimate_has_zero_truth_rmse_and_the_reference_rmse_is_the_noi
 
 
 def test_evaluate_reports_the_truth_section_and_its_absence(tmp_path):
-    from pipeline.estimators.filters import FilterConfig, save_filter
+    from pipeline.estimators.filter_config import FilterConfig
+    from pipeline.estimators.filters import save_filter
     from pipeline.estimators.registry import model_path
 
     for name in ("ekf", "ukf"):
         save_filter(FilterConfig(name=name), model_path(name, tmp_path / "models"))
     settings = evaluate_settings(estimators=["ekf", "ukf"])
     with_truth = [truth_manoeuvre(f"m{i}", 300 + 10 * i, seed=i) for i in range(3)]
-    result = evaluate.evaluate_estimators(with_truth, tmp_path / "models", settings, 7, False)
+    result = evaluate_estimators(with_truth, tmp_path / "models", settings, 7, False)
     # the estimators ran on frames without the truth: their scores are the same without it
     plain = [
         Manoeuvre(m.manoeuvre_id, m.type, m.esc, m.data.drop(columns=[TRUTH])) for m in with_truth
     ]
-    without = evaluate.evaluate_estimators(plain, tmp_path / "models", settings, 7, False)
+    without = evaluate_estimators(plain, tmp_path / "models", settings, 7, False)
     assert result.metrics() == without.metrics()
     assert result.truth is not None and without.truth is None
     assert set(result.truth.summary.estimators) == {evidence.REFERENCE_ROW, "ekf", "ukf"}
@@ -103,7 +105,7 @@ def test_evaluate_reports_the_truth_section_and_its_absence(tmp_path):
     assert "Not available: the data carries no noise-free beta" in without.kpi_tables_markdown()
     assert "Not available" in without.findings_markdown()
     # the powered test campaign gets its own truth section
-    result.powered = evaluate.evaluate_estimators(
+    result.powered = evaluate_estimators(
         with_truth[:2], tmp_path / "models", settings, 7, False, draw_plots=False
     )
     assert result.details([])["truth"]["powered_test"]["available"] is True
@@ -217,7 +219,7 @@ class FakeUKF:
     'fusion' that returns the pseudo-measurement shifted by a known offset."""
 
     def __init__(self, offset_deg: float) -> None:
-        from pipeline.estimators.filters import FilterConfig
+        from pipeline.estimators.filter_config import FilterConfig
 
         self.config = FilterConfig(name="ukf_tyre", sigma_vy=1e-3, pseudo_beta_scale=0.02)
         self.offset = np.radians(offset_deg)
@@ -255,7 +257,7 @@ def test_the_smoothing_control_sits_beside_the_hybrid_with_a_verdict():
     network = NoisyNetwork("ffnn_tyre", refs, 0.3)
     # the shipped hybrid: the network itself, no better than its smoothed self
     hybrid = NoisyNetwork("hybrid_tyre", refs, 0.3)
-    scored = evaluate.run_estimators(
+    scored = scoring.run_estimators(
         {"ffnn_tyre": network, "hybrid_tyre": hybrid}, stripped, progress=False
     )
     result = evidence.hybrid_controls(
@@ -295,12 +297,12 @@ def test_the_smoothing_control_sits_beside_the_hybrid_with_a_verdict():
     json.dumps(result.as_dict())
 
     # Table 3 shows the control, findings.md the verdict
-    from pipeline.reporting import findings, tables
+    from pipeline.reporting import findings, hybrid_tables
 
     summary = kpi.summarise(scored.per_manoeuvre, n_resamples=50, seed=0)
-    table = tables.hybrid_table(summary, result)
+    table = hybrid_tables.hybrid_table(summary, result)
     assert "FFNN Tyre + low-pass" in table.splitlines()[0]
-    diff = tables.hybrid_difference_table(summary, result)
+    diff = hybrid_tables.hybrid_difference_table(summary, result)
     assert "| Hybrid Tyre - FFNN Tyre + low-pass |" in diff
     text = findings.control_findings(result, None, 13)
     assert any("Hybrid Tyre adds more than smoothing its network: **reversed**" in t for t in text)
@@ -310,7 +312,7 @@ def test_too_few_manoeuvres_leave_the_control_undecided():
     manoeuvres = [truth_manoeuvre(f"m{i}", 300 + 10 * i, seed=i) for i in range(3)]
     stripped, _ = evidence.split_truth(manoeuvres)
     refs = {len(m.data): m.data["beta"].to_numpy() for m in stripped}
-    scored = evaluate.run_estimators(
+    scored = scoring.run_estimators(
         {
             "ffnn_tyre": NoisyNetwork("ffnn_tyre", refs, 0.3),
             "hybrid_tyre": NoisyNetwork("hybrid_tyre", refs, 0.1),

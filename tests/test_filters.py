@@ -10,19 +10,13 @@ import pandas as pd
 import pytest
 from filterpy.kalman import ExtendedKalmanFilter, MerweScaledSigmaPoints, UnscentedKalmanFilter
 
-from pipeline.estimators import _kernels as K
-from pipeline.estimators.filters import (
-    KINDS,
-    FilterConfig,
-    SideslipFilter,
-    candidate_errors,
-    candidate_kpis,
-    load_filter,
-    pack,
-    save_filter,
-    sensor_noise,
-)
+from pipeline.estimators._kernels.layout import E_NEES, E_NIS, E_SSI
+from pipeline.estimators._kernels.step import adapted_sigma
+from pipeline.estimators.filter_batch import candidate_errors, candidate_kpis, pack
+from pipeline.estimators.filter_config import KINDS, FilterConfig
+from pipeline.estimators.filters import SideslipFilter, load_filter, save_filter
 from pipeline.schema import axle_lateral_forces
+from pipeline.tuning.tune_problem import sensor_noise
 from pipeline.vehicle import (
     Vehicle,
     measurement,
@@ -197,11 +191,11 @@ def test_matches_filterpy_over_a_whole_manoeuvre(name: str, band: str, harsh: pd
     np.testing.assert_array_equal(ours[["adapt_front", "adapt_rear"]].to_numpy(), flags_ref)
     # the batch kernel's consistency and innovation sums against filterpy's S^-1 and y
     err = candidate_errors(name, MODEL, c.theta()[None], pack({"h": harsh}))[0, 0]
-    assert err[K.E_NIS] == pytest.approx(oracle["nis"].sum(), rel=1e-7)
+    assert err[E_NIS] == pytest.approx(oracle["nis"].sum(), rel=1e-7)
     nees = ((beta_ref - harsh["beta"].to_numpy()) / oracle["beta_std"]) ** 2
-    assert err[K.E_NEES] == pytest.approx(nees.sum(), rel=1e-7)
+    assert err[E_NEES] == pytest.approx(nees.sum(), rel=1e-7)
     innov = np.nan_to_num(oracle["innov"])
-    np.testing.assert_allclose(err[K.E_SSI : K.E_SSI + 4], (innov**2).sum(axis=0), rtol=1e-7)
+    np.testing.assert_allclose(err[E_SSI : E_SSI + 4], (innov**2).sum(axis=0), rtol=1e-7)
     if c.kind.tyre:
         # the comparison covers the adaptation: it switches on and off during the manoeuvre
         switches = np.abs(np.diff(flags_ref, axis=0)).sum()
@@ -360,14 +354,14 @@ def test_eq6_band_reading_against_a_hand_computed_case() -> None:
     r_max (1 - exp(-0.05 ((dF - tr) / slope)^2)); the clipped reading does not reduce it."""
     nom, tr, tr_low, r_max, slope = 100.0, 700.0, 300.0, 50.0, 200.0
     # dF = 500: (500 - 700) / 200 = -1, so the literal reduction is 50 (1 - e^-0.05) = 2.4385
-    literal, flag = K.adapted_sigma(nom, 500.0, 1.0, tr, tr_low, r_max, slope, False)
+    literal, flag = adapted_sigma(nom, 500.0, 1.0, tr, tr_low, r_max, slope, False)
     assert flag == 1.0 and literal == pytest.approx(100.0 - 50.0 * (1 - math.exp(-0.05)), rel=1e-12)
     assert literal == pytest.approx(97.5615, abs=1e-4)
-    clipped, flag = K.adapted_sigma(nom, 500.0, 1.0, tr, tr_low, r_max, slope, True)
+    clipped, flag = adapted_sigma(nom, 500.0, 1.0, tr, tr_low, r_max, slope, True)
     assert flag == 1.0 and clipped == nom
     # above tr both readings agree: dF = 1100 gives (1100 - 700) / 200 = 2, 50 (1 - e^-0.2)
     for clip in (False, True):
-        sigma, _ = K.adapted_sigma(nom, 1100.0, 0.0, tr, tr_low, r_max, slope, clip)
+        sigma, _ = adapted_sigma(nom, 1100.0, 0.0, tr, tr_low, r_max, slope, clip)
         assert sigma == pytest.approx(100.0 - 50.0 * (1 - math.exp(-0.2)), rel=1e-12)
     with pytest.raises(ValueError, match="eq6_band"):
         replace(_config("ekf_tyre"), eq6_band="squared")
@@ -413,7 +407,7 @@ def test_the_accelerometer_gain_scales_ay_and_its_jacobian(harsh: pd.DataFrame) 
 
 
 def test_balanced_order_gives_each_thread_a_contiguous_block_of_equal_work() -> None:
-    from pipeline.estimators.filters import balanced_order
+    from pipeline.estimators.filter_batch import balanced_order
 
     # bench_filters' problem: 8 candidates x 24 manoeuvres of 2000/3500/5000/6500 samples
     lengths = np.tile(np.array([2000, 3500, 5000, 6500] * 6), 8)

@@ -9,13 +9,12 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from pipeline.estimators.filter_batch import candidate_errors, pack
+from pipeline.estimators.filter_config import KINDS
 from pipeline.estimators.filters import (
     INNOVATION_COLUMNS,
-    KINDS,
     SideslipFilter,
-    candidate_errors,
     load_filter,
-    pack,
     save_filter,
 )
 from pipeline.schema import DataError, axle_lateral_forces

@@ -194,7 +194,8 @@ def test_the_paired_gate_fails_a_missing_estimator_and_decides_nothing_on_too_fe
 def test_the_gate_command_scores_the_champion_on_this_test_set(tmp_path, planted, code):
     """stages.gate --baseline-models: the champion's models scored on this run's test
     manoeuvres against this run's per_manoeuvre.csv; the same scores pass, 20 % worse fail."""
-    from pipeline.estimators.filters import FilterConfig, save_filter
+    from pipeline.estimators.filter_config import FilterConfig
+    from pipeline.estimators.filters import save_filter
     from pipeline.estimators.registry import model_path
     from pipeline.gate import champion_table
     from pipeline.io.canonical import content_hash, write_dataset
@@ -248,7 +249,8 @@ def test_a_filters_margin_is_the_spread_of_its_top_tunings_on_this_test_set(tmp_
     each run on the test manoeuvres; identical tunings give no spread, different ones do, and
     the margin says where it comes from."""
     from pipeline import metrics
-    from pipeline.estimators.filters import FilterConfig, save_filter
+    from pipeline.estimators.filter_config import FilterConfig
+    from pipeline.estimators.filters import save_filter
     from pipeline.estimators.registry import model_path
     from pipeline.gate import RetrainNoise, tuning_spread
     from tests.test_evaluate import manoeuvre

@@ -7,7 +7,8 @@ import pandas as pd
 import pytest
 
 from pipeline.estimators import hybrids
-from pipeline.estimators.filters import FilterConfig, SideslipFilter
+from pipeline.estimators.filter_config import FilterConfig
+from pipeline.estimators.filters import SideslipFilter
 from pipeline.estimators.networks import UKF_FEATURES_Y1, UKF_FEATURES_Y2, paper_spec
 from pipeline.estimators.registry import load_estimator
 from pipeline.estimators.sample_sets import build_samples, fit_spec
@@ -386,8 +387,9 @@ def test_the_hybrid_stage_writes_every_output_not_applicable_without_forces(
 def test_evaluate_sets_the_fused_candidate_beside_its_smoothing_control(tmp_path, frames, trained):
     """evaluate reruns a hybrid's network-informed UKF on the predictions it already made for
     that network: the same estimate as the candidate's own predict, and the control beside it."""
-    from pipeline import evaluate, evidence, metrics
+    from pipeline import evidence, metrics
     from pipeline.estimators.networks import save_network
+    from pipeline.evaluate.run import evaluate_estimators
     from pipeline.schema import Manoeuvre
     from tests.test_evaluate import evaluate_settings
 
@@ -404,7 +406,7 @@ def test_evaluate_sets_the_fused_candidate_beside_its_smoothing_control(tmp_path
     save_network(plain, models / "networks" / plain.name)
     manoeuvres = [Manoeuvre(f"m{i}", "j_turn", None, f) for i, f in enumerate(frames)]
     settings = evaluate_settings(estimators=[plain.name, "hybrid"], min_test_manoeuvres=2)
-    result = evaluate.evaluate_estimators(manoeuvres, models, settings, 0, False, draw_plots=False)
+    result = evaluate_estimators(manoeuvres, models, settings, 0, False, draw_plots=False)
     controls = result.controls
     assert controls is not None and controls.summary is not None
     setting = controls.settings["hybrid"]

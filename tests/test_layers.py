@@ -71,20 +71,8 @@ LAYERS = {
     "pipeline.cli": OUTSIDE,
 }
 
+# a file of pipeline/ past this many lines has more than one job (issue 23 split the last ones)
 MAX_LINES = 500
-# the files of pipeline/ still over MAX_LINES; each is to be split, and then struck from this
-# list (the test fails on a listed file that is no longer over, so the list stays exact, and
-# on any other file that goes over)
-OVER_MAX_LINES = frozenset(
-    {
-        "pipeline/estimators/_kernels.py",
-        "pipeline/estimators/filters.py",
-        "pipeline/evaluate.py",
-        "pipeline/reporting/tables.py",
-        "pipeline/tracking.py",
-        "pipeline/tuning/tune.py",
-    }
-)
 
 
 def module_name(path: Path) -> str:
@@ -184,11 +172,9 @@ def test_the_import_reader_sees_function_level_and_relative_imports():
 
 
 def test_no_file_grows_past_the_line_limit():
-    over = {
+    over = sorted(
         p.relative_to(REPO).as_posix()
         for p in MODULES
         if len(p.read_text().splitlines()) > MAX_LINES
-    }
-    assert not over - OVER_MAX_LINES, f"over {MAX_LINES} lines: {sorted(over - OVER_MAX_LINES)}"
-    shrunk = sorted(OVER_MAX_LINES - over)
-    assert not shrunk, f"no longer over {MAX_LINES} lines, strike from OVER_MAX_LINES: {shrunk}"
+    )
+    assert not over, f"over {MAX_LINES} lines: {over}"

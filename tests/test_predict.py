@@ -5,7 +5,8 @@ import yaml
 
 from pipeline import cli, predict
 from pipeline.clean import CleanConfig, clean_manoeuvre
-from pipeline.estimators.filters import FilterConfig, load_filter, save_filter
+from pipeline.estimators.filter_config import FilterConfig
+from pipeline.estimators.filters import load_filter, save_filter
 from pipeline.estimators.registry import model_path
 from pipeline.schema import WHEEL_FORCES, DataError
 

@@ -11,7 +11,8 @@ import pytest
 from pipeline import predict, tracking
 from pipeline.clean import CleanConfig, clean_manoeuvre
 from pipeline.estimators import hybrids
-from pipeline.estimators.filters import FilterConfig, SideslipFilter, save_filter
+from pipeline.estimators.filter_config import FilterConfig
+from pipeline.estimators.filters import SideslipFilter, save_filter
 from pipeline.estimators.networks import TrainedNetwork, build_module, paper_spec, save_network
 from pipeline.estimators.registry import model_path
 from pipeline.estimators.sample_sets import fit_spec

@@ -2,7 +2,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline import consistency, evaluate, kpi
+from pipeline import consistency, kpi, scoring
+from pipeline.evaluate.result import EvaluationResult
+from pipeline.evaluate.settings import EvaluateSettings
 from pipeline.reporting import claims, figures, findings, tables
 from pipeline.reporting.write import write_figures
 from pipeline.schema import DT, WHEEL_FORCES, Manoeuvre
@@ -73,7 +75,7 @@ def evaluated():
         manoeuvre("lap", "track_lap", 4.0, n=400),
     ]
     estimators = {n: ScaledErrorEstimator(n, s) for n, s in SCALE.items()}
-    result = evaluate.run_estimators(estimators, manoeuvres, progress=False)
+    result = scoring.run_estimators(estimators, manoeuvres, progress=False)
     # findings.md's headline verdicts are Holm-adjusted over ~50 decisions: the smallest
     # bootstrap p, 2 / (B + 1), must be below 0.05 / 50
     summary = kpi.summarise(result.per_manoeuvre, n_resamples=HOLM_RESAMPLES, seed=0)
@@ -247,7 +249,7 @@ def test_table3_sets_each_hybrid_against_the_best_others_and_the_interval_table(
     # hybrid: clearly the best IMU-only estimator; hybrid_tyre: worse than FFNN Tyre
     estimators["hybrid"] = WithStd("hybrid", 0.3, std_deg=1.0)
     estimators["hybrid_tyre"] = WithStd("hybrid_tyre", 0.6, std_deg=0.01)
-    result = evaluate.run_estimators(estimators, manoeuvres, progress=False)
+    result = scoring.run_estimators(estimators, manoeuvres, progress=False)
     summary = kpi.summarise(result.per_manoeuvre, n_resamples=HOLM_RESAMPLES, seed=0)
     uncertainty = consistency.summarise_uncertainty(result.per_manoeuvre, n_resamples=200, seed=0)
     text = tables.kpi_tables_markdown(summary, {}, None, uncertainty)
@@ -336,7 +338,7 @@ def two_protocols():
     scale = {**SCALE, "hybrid": 0.3, "hybrid_tyre": 0.6}
     causal_scale = {n: s * CAUSAL_FACTOR.get(n, 1.0) for n, s in scale.items()}
     zero_phase, causal = (
-        evaluate.run_estimators(
+        scoring.run_estimators(
             {n: ScaledErrorEstimator(n, s) for n, s in scales.items()}, manoeuvres, progress=False
         ).per_manoeuvre
         for scales in (scale, causal_scale)
@@ -477,8 +479,8 @@ def test_evaluate_puts_protocol_json_into_its_tables(two_protocols):
         "power": 0.8,
         "workers": 1,
     }
-    result = evaluate.EvaluationResult(
-        settings=from_params(evaluate.EvaluateSettings, settings, "evaluate"),
+    result = EvaluationResult(
+        settings=from_params(EvaluateSettings, settings, "evaluate"),
         seed=0,
         skipped={},
         scored=SimpleNamespace(per_manoeuvre=per_manoeuvre),  # type: ignore[arg-type]

@@ -7,7 +7,7 @@ import pandas as pd
 import pytest
 
 from pipeline import kpi, robust
-from pipeline.reporting import tables
+from pipeline.reporting import robust_tables
 
 
 def _table() -> pd.DataFrame:
@@ -75,7 +75,7 @@ def test_sign_test_without_decided_pairs_is_nan():
 def test_robust_tables_are_in_the_markdown():
     table = _table()
     summary = kpi.summarise(table, n_resamples=50, seed=0)
-    text = tables.robust_tables_markdown(table, summary)
+    text = robust_tables.robust_tables_markdown(table, summary)
     assert "## Robust summaries: median over manoeuvres" in text
     assert "| ukf vs ekf | RMSE | UKF vs EKF | 1 | 5 | 6 | 0.219 |" in text
     assert "| slalom | 5 |" in text and "| j_turn | 1 |" in text

@@ -5,7 +5,8 @@ import pandas as pd
 import pytest
 import torch
 
-from pipeline.estimators.filters import FilterConfig, SideslipFilter, load_filter, save_filter
+from pipeline.estimators.filter_config import FilterConfig
+from pipeline.estimators.filters import SideslipFilter, load_filter, save_filter
 from pipeline.estimators.hybrids import NetworkInformedFilter
 from pipeline.estimators.networks import (
     TrainedNetwork,

@@ -11,8 +11,8 @@ import pytest
 from pipeline import metrics
 from pipeline.estimators import networks as nets
 from pipeline.estimators import sample_sets, toy_data, training
-from pipeline.evaluate import load_seeds, seed_test_kpis
-from pipeline.reporting.tables import seed_table
+from pipeline.evaluate.seeds import load_seeds, seed_test_kpis
+from pipeline.reporting.uncertainty_tables import seed_table
 from pipeline.schema import Manoeuvre
 
 
@@ -58,9 +58,10 @@ def test_evaluate_resamples_the_seeds_and_decides_the_claims_seed_by_seed(tmp_pa
     """evaluate_estimators with a searched network on disk: the bootstrap draws its seeds
     (kpi.summarise's seeds), the point estimates stay the shipped network's, and each claim
     comparing it has a verdict per seed."""
-    from pipeline.estimators.filters import FilterConfig, save_filter
+    from pipeline.estimators.filter_config import FilterConfig
+    from pipeline.estimators.filters import save_filter
     from pipeline.estimators.registry import model_path
-    from pipeline.evaluate import evaluate_estimators
+    from pipeline.evaluate.run import evaluate_estimators
     from tests.test_evaluate import evaluate_settings
 
     nets.configure_torch(1)

@@ -14,7 +14,8 @@ import pandas as pd
 import pytest
 import torch
 
-from pipeline.estimators.filters import FilterConfig, SideslipFilter
+from pipeline.estimators.filter_config import FilterConfig
+from pipeline.estimators.filters import SideslipFilter
 from pipeline.estimators.hybrids import NetworkInformedFilter, UKFInformedNetwork, with_ukf_features
 from pipeline.estimators.networks import (
     NetworkStep,

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 import yaml
 
-from pipeline.estimators.filters import FilterConfig, pack
+from pipeline.estimators.filter_batch import pack
+from pipeline.estimators.filter_config import FilterConfig
 from pipeline.schema import WHEEL_FORCES
 from pipeline.tuning.objective import FilterObjective, search_space
 from pipeline.tuning.storage import make_storage
@@ -265,7 +266,7 @@ def test_a_tracking_outage_costs_the_runs_not_the_stage(workdir, monkeypatch, ca
     from pipeline import tracking
     from stages import tune
 
-    monkeypatch.setattr(tracking, "_offline", None)  # restored after the test
+    monkeypatch.setattr(tracking.runs, "_offline", None)  # restored after the test
     down = f"http://127.0.0.1:{_closed_port()}"
     monkeypatch.setenv("MLFLOW_TRACKING_URI", down)
     assert tracking.probe() is not None and down in tracking.probe()
@@ -404,7 +405,7 @@ def _frames(n: int, first_seed: int, tyre: bool = True) -> dict:
 
 def _settings(**kw):
     from pipeline.settings import from_params
-    from pipeline.tuning.tune import TuneSettings
+    from pipeline.tuning.tune_settings import TuneSettings
 
     return from_params(TuneSettings, repo_section("tune", **{**TINY_TUNE, **kw}), "tune")
 
@@ -453,7 +454,7 @@ def test_tune_settings_are_read_strictly() -> None:
     section = repo_section("tune")
     del section["grace_period_s"]
     from pipeline.settings import from_params
-    from pipeline.tuning.tune import TuneSettings
+    from pipeline.tuning.tune_settings import TuneSettings
 
     with pytest.raises(SettingsError, match=r"'tune\.grace_period_s' is missing"):
         from_params(TuneSettings, section, "tune")

@@ -10,7 +10,7 @@ import pandas as pd
 import pytest
 import yaml
 
-from pipeline.estimators.filters import FilterConfig
+from pipeline.estimators.filter_config import FilterConfig
 from pipeline.identify import identify, load_vehicle
 from pipeline.tuning.objective import DEFAULT_BOUNDS, FORCE_BOUNDS, default_bounds, search_space
 from pipeline.vehicle import (

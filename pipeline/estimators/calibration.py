@@ -2,7 +2,7 @@
 
 One fit for every estimator whose own spread is not in radians of real error: the networks'
 MC-dropout variance (pipeline.estimators.uncertainty) and the filters' first-order covariance
-(pipeline.tuning.tune), both fitted on the validation manoeuvres by maximising the Gaussian
+(pipeline.tuning.tune_calibration), both fitted on the validation manoeuvres by maximising the Gaussian
 likelihood of the residuals. The floor carries the homoscedastic part the spread does not see.
 """
 

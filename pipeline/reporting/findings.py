@@ -26,8 +26,8 @@ from pipeline.reporting.claims import (
     is_filter,
     verdict_word,
 )
+from pipeline.reporting.hybrid_tables import measured_response_text
 from pipeline.reporting.paper import KPI_LABELS, label, uncertainty_source
-from pipeline.reporting.tables import measured_response_text
 
 # the protocols a findings report decides its claims under (stages/evaluate.py: the paper's;
 # stages/evaluate_causal.py: the deployable one)

@@ -19,7 +19,7 @@ import pandas as pd
 from matplotlib.figure import Figure
 
 if TYPE_CHECKING:
-    from pipeline.evaluate import EvaluationResult
+    from pipeline.evaluate.result import EvaluationResult
 
 PNG_DPI = 110
 PLOTS_SUBDIR = Path("plots") / "evaluate"  # one DVC out; reports/plots/ holds other stages' too

@@ -35,7 +35,8 @@ from typing import Any
 import numpy as np
 
 from pipeline.estimators.catalogue import NotApplicableError
-from pipeline.estimators.filters import SideslipFilter, pack
+from pipeline.estimators.filter_batch import pack
+from pipeline.estimators.filters import SideslipFilter
 from pipeline.estimators.hybrids import (
     Hybrid,
     NetworkInformedFilter,

@@ -25,15 +25,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline.estimators._kernels import N_ERR
-from pipeline.estimators.filters import (
-    ADAPTATION,
-    PROCESS_NOISE,
-    FilterConfig,
-    PackedData,
-    candidate_errors,
-    candidate_kpis,
-)
+from pipeline.estimators._kernels.layout import N_ERR
+from pipeline.estimators.filter_batch import PackedData, candidate_errors, candidate_kpis
+from pipeline.estimators.filter_config import ADAPTATION, PROCESS_NOISE, FilterConfig
 from pipeline.vehicle import REFERENCE_MASS
 
 # default log-scaled search bounds, for the paper's BMW (REFERENCE_MASS); r_max's upper bound
@@ -200,7 +194,7 @@ class FilterObjective:
         return self.base.with_tuned(params)
 
     def kpis(self, params_list: Sequence[Mapping[str, float]]) -> dict[str, np.ndarray]:
-        """rmse, rmse_nl, pooled_me, pooled_me_nl (deg) per candidate (filters.candidate_kpis)."""
+        """rmse, rmse_nl, pooled_me, pooled_me_nl (deg) per candidate (filter_batch.candidate_kpis)."""
         configs = [self.config(p) for p in params_list]
         errors = np.empty((len(configs), len(self.data.ids), N_ERR))
         # the batch kernel takes one vehicle: a tuned friction makes one group per vehicle

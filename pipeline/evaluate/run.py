@@ -1,0 +1,151 @@
+"""`evaluate_estimators`, the evaluate stage's whole job on the test set: load what is
+available, score it with every searched network's seeds, bootstrap the KPIs and
+uncertainties, score against the truth and the smoothing controls, and draw the figures.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from pathlib import Path
+
+import pandas as pd
+
+from pipeline import consistency, evidence, kpi, schema
+from pipeline.estimators import catalogue
+from pipeline.estimators.registry import model_path
+from pipeline.evaluate.result import EvaluationResult
+from pipeline.evaluate.seeds import load_seeds, seed_name, seed_table, seed_test_kpis
+from pipeline.evaluate.settings import EvaluateSettings
+from pipeline.metrics import SEEDS_DIR
+from pipeline.reporting import figures
+from pipeline.schema import DataError, Manoeuvre
+from pipeline.scoring import load_available
+from pipeline.scoring_pool import score_jobs
+
+log = logging.getLogger(__name__)
+
+
+def evaluate_estimators(
+    manoeuvres: Sequence[Manoeuvre],
+    models_dir: str | Path,
+    settings: EvaluateSettings,
+    seed: int,
+    progress: bool = True,
+    draw_plots: bool = True,
+    seed_kpis: bool = True,
+) -> EvaluationResult:
+    """The selected estimators that can run on these (test) manoeuvres, scored, summarised
+    with bootstrap intervals over manoeuvres (seeded) and, for a network with a seeds/ folder
+    (`seed_kpis`), over its seeds too, their claims decided and their figures drawn. No
+    trained estimator at all is bad input (DataError).
+
+    Where the manoeuvres carry the simulator's noise-free beta, it is taken off before any
+    estimator runs and only scores their estimates afterwards (`truth`)."""
+    manoeuvres, truth = evidence.split_truth(manoeuvres)
+    missing = schema.tyre_forces_missing({"test": [m.data for m in manoeuvres]})
+    log.info("test set: %d manoeuvres, tyre forces: %s", len(manoeuvres), missing or "all")
+    estimators, skipped = load_available(settings.estimators, models_dir, missing)
+    for name, why in skipped.items():
+        log.info("%s: %s", name, why)
+    if not estimators:
+        raise DataError(str(models_dir), None, "no trained estimator to evaluate: " + str(skipped))
+    if len(manoeuvres) < settings.min_test_manoeuvres:
+        log.warning(
+            "%d test manoeuvres, fewer than evaluate.min_test_manoeuvres = %d: the KPIs are "
+            "reported, the paper's claims are not decided",
+            len(manoeuvres),
+            settings.min_test_manoeuvres,
+        )
+    # every seed of every searched network on these manoeuvres too: the second level of the
+    # bootstrap and the claims' verdicts seed by seed; scored with the shipped estimators in
+    # one pool of settings.workers processes (only the shipped ones' predictions kept)
+    seed_networks = {}
+    for name in estimators if seed_kpis else ():
+        folder = model_path(name, models_dir) / SEEDS_DIR
+        if folder.is_dir():
+            seed_networks[name] = load_seeds(folder)
+    jobs = dict(estimators) | {
+        seed_name(name, k): e
+        for name, networks in seed_networks.items()
+        for k, e in networks.items()
+    }
+    everything = score_jobs(
+        jobs,
+        manoeuvres,
+        settings.ay_nl,
+        settings.interval_confidence,
+        settings.workers,
+        keep_predictions=estimators,
+        progress=progress,
+    )
+    scored = everything.select(estimators)
+    bootstrap = {
+        "n_resamples": settings.bootstrap_resamples,
+        "confidence": settings.confidence,
+        "seed": seed,
+    }
+    seeds, rows = {}, []
+    for name, networks in seed_networks.items():
+        own = seed_table(name, everything.select(seed_name(name, k) for k in networks), networks)
+        seeds[name] = seed_test_kpis(
+            name, estimators[name], networks, manoeuvres, settings.ay_nl, own
+        )
+        rows.append(own)
+    seed_rows = pd.concat(rows, ignore_index=True) if rows else None
+    log.info(
+        "bootstrap: %d resamples over manoeuvres%s",
+        settings.bootstrap_resamples,
+        f" and the seeds of {', '.join(seeds)}" if seeds else "",
+    )
+    summary = kpi.summarise(
+        scored.per_manoeuvre, **bootstrap, power=settings.power, seeds=seed_rows
+    )
+    # seed s of every network at once, s up to the fewest seeds any network has, so that each
+    # per-seed test set is one complete set of shipped-like estimators
+    n_common = min(kpi.seed_counts(seed_rows).values(), default=0)
+    per_seed = tuple(
+        kpi.summarise(
+            kpi.at_seed(scored.per_manoeuvre, seed_rows, s), **bootstrap, power=settings.power
+        )
+        for s in range(n_common)
+    )
+    uncertainty = consistency.summarise_uncertainty(scored.per_manoeuvre, **bootstrap)
+    n_nl = int((scored.per_manoeuvre.groupby("manoeuvre_id")["n_nl"].max() > 0).sum())
+    plots = (
+        figures.plot_set(scored.predictions, manoeuvres, settings.hist_bin_deg)
+        if draw_plots
+        else figures.PlotSet()
+    )
+    metrics = summary.metrics()
+    for name in seeds:
+        seeds[name]["shipped"] = metrics[name]
+    truth_result = evidence.truth_kpis(
+        scored.predictions, truth, metrics, settings.ay_nl, **bootstrap
+    )
+    hybrids = [n for n in estimators if catalogue.entry(n).family == catalogue.HYBRID]
+    controls = evidence.hybrid_controls(
+        evidence.fused_candidates(hybrids, models_dir),
+        scored.per_manoeuvre,
+        scored.predictions,
+        manoeuvres,
+        ay_threshold=settings.ay_nl,
+        **bootstrap,
+        min_manoeuvres=settings.min_test_manoeuvres,
+        margin_pct=settings.equivalence_pct,
+        shipped={n: str(getattr(estimators[n], "candidate", "")) for n in hybrids},
+    )
+    return EvaluationResult(
+        settings,
+        seed,
+        skipped,
+        scored,
+        summary,
+        uncertainty,
+        n_nl,
+        plots,
+        seeds=seeds,
+        per_seed=per_seed,
+        truth=truth_result,
+        controls=controls if hybrids else None,
+    )
