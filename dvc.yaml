@@ -190,6 +190,7 @@ stages:
       - threads
       - seed
       - tune
+      - evaluate.ay_nl   # the _nl range of the cost / validation KPIs
     # the model and the study are cached (pushed to the remote): the stage keeps a persisted
     # study, so DVC has no run cache for it, and a fresh clone restores them with `dvc pull`
     outs:
@@ -233,6 +234,7 @@ stages:
       - seed
       - filter
       - search
+      - evaluate.ay_nl   # the _nl range of the cost / validation KPIs
     outs:
       - models/networks/${item.estimator}
       - reports/search/${item.estimator}.json:
@@ -277,6 +279,7 @@ stages:
       - filter
       - search
       - hybrid
+      - evaluate.ay_nl   # the _nl range of the cost / validation KPIs
     outs:
       - models/hybrids/${item.estimator}
       - reports/hybrid/${item.estimator}.json:
@@ -321,6 +324,7 @@ stages:
       - filter
       - search
       - causal
+      - evaluate.ay_nl   # the _nl range of the cost / validation KPIs
     outs:
       - models/causal/networks/${item.estimator}
       - reports/causal/${item.estimator}.json:
@@ -366,6 +370,7 @@ stages:
       - filter
       - search
       - causal
+      - evaluate.ay_nl   # the _nl range of the cost / validation KPIs
     outs:
       - models/causal/hybrids/${item.estimator}
       - reports/causal/${item.estimator}.json:

@@ -246,7 +246,10 @@ causal:               # the deployable protocol (pipeline/tuning/causal.py, stag
 
 evaluate:
   estimators: [ekf, ekf_tyre, ukf, ukf_tyre, ffnn, ffnn_tyre, rnn, rnn_tyre, hybrid, hybrid_tyre]
-  ay_nl: 4.0                  # m/s^2, the non-linear region (paper section 4.2)
+  # m/s^2, the non-linear region (paper section 4.2) of the _nl KPIs: tune's cost, the search's
+  # and the hybrids' validation KPIs and the gate read it too, so every level optimises what
+  # evaluate reports (dvc.yaml lists evaluate.ay_nl in their params)
+  ay_nl: 4.0
   # resamples over test manoeuvres (and the networks' seeds): findings.md's Holm adjustment over
   # ~80 decisions needs p <= 0.05 / 80 = 6e-4, and the smallest bootstrap p is 2 / (B + 1)
   bootstrap_resamples: 10000

@@ -31,6 +31,7 @@ from pipeline.estimators.filter_config import KINDS, FilterConfig
 from pipeline.vehicle import Vehicle, synthetic_frame
 
 TRUTH = Vehicle(c_front=1.05e5, c_rear=1.45e5, mu=0.8)
+AY_NL = 4.0  # m/s^2, the speed-up does not depend on it (params.yaml evaluate.ay_nl)
 
 
 def _config(name: str) -> FilterConfig:
@@ -96,7 +97,7 @@ def _parallel_speedup(repeats: int) -> tuple[Figure, Figure]:
         )
         for i in range(24)
     }
-    data = pack(frames)
+    data = pack(frames, AY_NL)
     c = _config("ukf")
     rng = np.random.default_rng(0)
     thetas = np.stack(

@@ -73,7 +73,7 @@ def _synthetic(seed: int, n: int):
     }
 
 
-def _problem(estimator: str, max_samples: int | None) -> tuple:
+def _problem(estimator: str, max_samples: int | None, ay_nl: float) -> tuple:
     """(tuning problem, source): the tune stage's problem (pipeline.tuning.tune_problem.tuning_problem,
     params.yaml tune: its cost, boxes and friction box) on the project's data, or on synthetic
     manoeuvres without data/clean. `max_samples` caps each manoeuvre (None: the stage's)."""
@@ -97,7 +97,7 @@ def _problem(estimator: str, max_samples: int | None) -> tuple:
     else:
         train_frames, val_frames, vehicle = _synthetic(0, 12), _synthetic(1, 6), MODEL
         source = "synthetic (no data/clean)"
-    return tuning_problem(estimator, train_frames, val_frames, vehicle, settings), source
+    return tuning_problem(estimator, train_frames, val_frames, vehicle, settings, ay_nl), source
 
 
 def _curves(result, val_objective: FilterObjective, n_total: int):
@@ -123,7 +123,7 @@ def run(
     log_mlflow: bool = True,
 ) -> dict:
     cfg = _params()
-    problem, source = _problem(estimator, max_samples)
+    problem, source = _problem(estimator, max_samples, cfg["ay_nl"])
     space, train = problem.space, problem.train
     n_total = n_stage1 + n_stage2
     train_curves: dict[str, list[list[float]]] = {m: [] for m in METHODS}

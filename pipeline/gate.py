@@ -327,7 +327,7 @@ def champion_table(
 
     missing = schema.tyre_forces_missing({"test": [m.data for m in manoeuvres]})
     estimators, _ = load_available(names, models_dir, missing)
-    return run_estimators(estimators, manoeuvres, ay_threshold=ay_nl, progress=False).per_manoeuvre
+    return run_estimators(estimators, manoeuvres, ay_nl, progress=False).per_manoeuvre
 
 
 def tuning_spread(
@@ -366,9 +366,7 @@ def tuning_spread(
             f"{name}#{k}": SideslipFilter(shipped.with_tuned(t["params"]))
             for k, t in enumerate(best)
         }
-        table = run_estimators(
-            filters, manoeuvres, ay_threshold=ay_nl, progress=False
-        ).per_manoeuvre
+        table = run_estimators(filters, manoeuvres, ay_nl, progress=False).per_manoeuvre
         means = table.groupby("estimator")[list(KPIS)].mean()
         spread[name] = {k: float(means[k].std(ddof=1)) for k in KPIS if means[k].notna().all()}
     return spread

@@ -4,7 +4,8 @@ scores with: the tuning's costs, the search's selection, the evaluation's KPIs.
 Per manoeuvre, in degrees:
 
 - ``rmse``: Eq. 7 over all samples of the manoeuvre,
-- ``rmse_nl``: the same over the samples with |ay| >= 4 m/s^2 (tyres in their non-linear range),
+- ``rmse_nl``: the same over the samples with |ay| >= ``ay_threshold`` (tyres in their non-linear
+  range; the paper's 4 m/s^2, params.yaml evaluate.ay_nl, which every level that scores reads),
 - ``me``: the absolute maximum error, ``me_nl``: the same over the non-linear samples.
 
 A manoeuvre without non-linear samples has no ``rmse_nl`` / ``me_nl`` (NaN). With a standard
@@ -19,9 +20,6 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-# m/s^2, the paper's non-linear range |ay| >= 4 (section 4.2): the library's default only; the
-# pipeline's value is params.yaml evaluate.ay_nl, which the stages pass on
-NL_AY_THRESHOLD = 4.0
 KPIS = ("rmse", "rmse_nl", "me", "me_nl")
 
 # the numbers per manoeuvre that the aggregates need: sums of squares for the pooled RMSE
@@ -40,9 +38,10 @@ def manoeuvre_kpis(
     beta: np.ndarray,
     beta_hat: np.ndarray,
     ay: np.ndarray,
-    ay_threshold: float = NL_AY_THRESHOLD,
+    ay_threshold: float,
 ) -> dict[str, float]:
-    """The four KPIs of one manoeuvre, in degrees, from beta and its estimate in radians.
+    """The four KPIs of one manoeuvre, in degrees, from beta and its estimate in radians; the
+    _nl ones over the samples with |ay| >= `ay_threshold` [m/s^2].
 
     Samples where the reference or the estimate is NaN cannot be scored; they are counted in
     ``n_invalid`` (and left out) so that a gap never passes silently as zero error.

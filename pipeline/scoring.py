@@ -103,7 +103,7 @@ def score(
     name: str,
     manoeuvre: Manoeuvre,
     prediction: pd.DataFrame,
-    ay_threshold: float = metrics.NL_AY_THRESHOLD,
+    ay_threshold: float,
     interval_confidence: float = 0.95,
 ) -> dict[str, object]:
     """One row of the per-manoeuvre table: the KPIs and the sums of the interval KPIs."""
@@ -132,7 +132,7 @@ def score(
 def run_estimators(
     estimators: Mapping[str, Estimator],
     manoeuvres: Sequence[Manoeuvre],
-    ay_threshold: float = metrics.NL_AY_THRESHOLD,
+    ay_threshold: float,
     progress: bool = True,
     interval_confidence: float = 0.95,
 ) -> ScoredPredictions:

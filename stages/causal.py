@@ -33,6 +33,7 @@ from pipeline.tuning.causal import (
 from pipeline.tuning.search import SearchSettings
 from stages.common import (
     PARAMS_FILE,
+    ay_nl_of,
     load_params,
     run_stage,
     seed_of,
@@ -124,7 +125,9 @@ def main(argv: list[str] | None = None) -> int:
             train, val = (
                 causal_frames([m.data for m in clean[k]], lowpass) for k in ("train", "val")
             )
-        retrained = retrain_causal(name, best, train, val, lowpass, search, seed, int(seeds))
+        retrained = retrain_causal(
+            name, best, train, val, lowpass, search, seed, int(seeds), ay_nl_of(params)
+        )
         network = retrained.network
         estimator = causal_hybrid(zero_phase, network) if hybrid else network
         report = retrained.report()

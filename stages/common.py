@@ -69,6 +69,16 @@ def seed_of(params: Mapping[str, Any]) -> int:
     return int(params["seed"])
 
 
+def ay_nl_of(params: Mapping[str, Any]) -> float:
+    """|ay| [m/s^2] from which the _nl KPIs count (params.yaml evaluate.ay_nl): the tuning's
+    cost, the search's validation KPIs, the hybrids' fusion cost and the gate read the value
+    evaluate scores with, so each level optimises what the next one reports."""
+    value = (params.get("evaluate") or {}).get("ay_nl")
+    if isinstance(value, bool) or not isinstance(value, int | float) or not value > 0:
+        raise SettingsError(f"params.yaml: 'evaluate.ay_nl' must be a number > 0, got {value!r}")
+    return float(value)
+
+
 # Wall-clock figures in the stage reports. They differ on every run, so in a DVC-tracked report
 # they would change its hash (and dvc.lock, and open a retrain pull request) when nothing else
 # did: write_json moves them to timings_path(report), which neither git nor DVC tracks. The

@@ -30,7 +30,7 @@ from pipeline import gate
 from pipeline.io.canonical import read_dataset, read_split
 from pipeline.schema import DataError
 from pipeline.settings import from_params
-from stages.common import load_params, run_stage, seed_of, setup_logging
+from stages.common import ay_nl_of, load_params, run_stage, seed_of, setup_logging
 
 METRICS = Path("reports/metrics.json")
 OUT = Path("reports/gate.md")
@@ -57,7 +57,7 @@ def _paired(args: argparse.Namespace, params: dict, settings: gate.GateSettings)
     current = pd.read_csv(reports / "per_manoeuvre.csv")
     names = list(dict.fromkeys(current["estimator"]))
     test = read_dataset(args.data, read_split(args.split)["test"])
-    ay_nl = float(params["evaluate"]["ay_nl"])
+    ay_nl = ay_nl_of(params)
     champion = gate.champion_table(args.baseline_models, test, names, ay_nl)
     seeds = reports / "seeds.json"
     bench = json.loads(args.bench.read_text()) if args.bench.exists() else {}

@@ -21,6 +21,7 @@ from pipeline.signal import LowPass
 from pipeline.tuning.hybrid import HybridSettings, build_hybrid, searched_networks
 from pipeline.tuning.search import SearchSettings
 from stages.common import (
+    ay_nl_of,
     load_params,
     not_applicable_here,
     parse_study_args,
@@ -89,6 +90,7 @@ def main(argv: list[str] | None = None) -> int:
             search,
             seed,
             args.study,
+            ay_nl_of(params),
             tracker=tracking.TrialRuns(name),
             worker=args.worker,
         )

@@ -21,6 +21,7 @@ from pipeline.settings import from_params
 from pipeline.signal import LowPass
 from pipeline.tuning.search import SearchSettings, model_example, search_network
 from stages.common import (
+    ay_nl_of,
     load_params,
     not_applicable_here,
     parse_study_args,
@@ -75,6 +76,7 @@ def main(argv: list[str] | None = None) -> int:
             settings,
             seed,
             args.study,
+            ay_nl_of(params),
             tracker=tracking.TrialRuns(name),
             worker=args.worker,
         )

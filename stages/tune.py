@@ -23,6 +23,7 @@ from pipeline.tuning.tune import tune_filter
 from pipeline.tuning.tune_settings import TuneSettings
 from pipeline.vehicle import Vehicle
 from stages.common import (
+    ay_nl_of,
     load_params,
     not_applicable_here,
     parse_study_args,
@@ -83,6 +84,7 @@ def main(argv: list[str] | None = None) -> int:
             settings,
             seed,
             args.study,
+            ay_nl_of(params),
             worker=args.worker,
             tracker=tracker,
         )

@@ -41,7 +41,7 @@ def test_a_causal_retrain_runs_sample_by_sample_as_in_batch() -> None:
     np.testing.assert_array_equal(train[0]["beta"], frames[0]["beta"])
     assert not np.allclose(train[0]["ay"], frames[0]["ay"])
     params = search.paper_params("ffnn")
-    retrained = causal.retrain_causal("ffnn", params, train, val, lowpass, settings, 0, seeds=2)
+    retrained = causal.retrain_causal("ffnn", params, train, val, lowpass, settings, 0, 2, 4.0)
     network = retrained.network
     assert network.spec.lowpass["mode"] == "causal" and len(retrained.seeds) == 2
     assert retrained.report()["champion_params"] == params
@@ -50,7 +50,7 @@ def test_a_causal_retrain_runs_sample_by_sample_as_in_batch() -> None:
     stepped = predict_causal(network, frames[5])
     np.testing.assert_allclose(stepped["beta_hat"], batch["beta_hat"], atol=1e-6)
     with pytest.raises(ValueError, match="causal low-pass"):
-        causal.retrain_causal("ffnn", params, train, val, LowPass(), settings, 0, seeds=1)
+        causal.retrain_causal("ffnn", params, train, val, LowPass(), settings, 0, 1, 4.0)
 
 
 def _with_clean(root: Path) -> None:

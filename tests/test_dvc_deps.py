@@ -110,3 +110,27 @@ def test_the_import_reader_follows_function_level_and_relative_imports(tmp_path)
     assert "pipeline/estimators/networks/__init__.py" in files
     assert "pipeline/estimators/networks/storage.py" in files
     assert "stages/evaluate.py" in files
+
+
+def _params_of(stage: dict) -> list[str]:
+    body = stage.get("do", stage)
+    return [p for p in body.get("params", []) if isinstance(p, str)]
+
+
+def test_a_stage_that_reads_the_non_linear_range_reruns_when_it_changes():
+    """The stages that score with params.yaml evaluate.ay_nl (stages.common.ay_nl_of: the
+    tuning cost, the search's validation KPIs, the hybrids' fusion cost) list it, so changing
+    it reruns what it changes (issue 23)."""
+    dvc = yaml.safe_load((REPO / "dvc.yaml").read_text())["stages"]
+    readers = []
+    for name, module, _ in stages():
+        source = (REPO / Path(*module.split("."))).with_suffix(".py").read_text()
+        if "ay_nl_of(" in source or "EvaluateSettings" in source:
+            readers.append(name)
+            listed = _params_of(dvc[name])
+            assert "evaluate" in listed or "evaluate.ay_nl" in listed, (
+                f"dvc.yaml stage '{name}' reads evaluate.ay_nl but does not list it in params"
+            )
+    assert {"tune", "search", "hybrid", "causal_network", "causal_hybrid", "evaluate"} <= set(
+        readers
+    )

@@ -50,7 +50,7 @@ def manoeuvre(manoeuvre_id: str, type_: str, n: int = 300, ay_peak: float = 6.0)
 def test_evaluate_scores_every_estimator_on_every_manoeuvre():
     manoeuvres = [manoeuvre("a", "j_turn"), manoeuvre("b", "slalom", ay_peak=2.0)]
     estimators = {"ekf": OffsetEstimator("ekf", 0.5), "ukf": OffsetEstimator("ukf", -0.25)}
-    result = scoring.run_estimators(estimators, manoeuvres, progress=False)
+    result = scoring.run_estimators(estimators, manoeuvres, 4.0, progress=False)
     table = result.per_manoeuvre
     assert list(table["estimator"]) == ["ekf", "ekf", "ukf", "ukf"]
     assert list(table["manoeuvre_id"]) == ["a", "b", "a", "b"]
@@ -73,7 +73,7 @@ def test_a_wrong_length_prediction_is_refused():
 
     with pytest.raises(ValueError, match="expected 300 rows"):
         scoring.run_estimators(
-            {"ekf": Short("ekf", 0.1)}, [manoeuvre("a", "j_turn")], progress=False
+            {"ekf": Short("ekf", 0.1)}, [manoeuvre("a", "j_turn")], 4.0, progress=False
         )
 
 
@@ -84,7 +84,7 @@ def test_an_estimator_failure_names_the_manoeuvre():
 
     with pytest.raises(RuntimeError, match="diverged") as info:
         scoring.run_estimators(
-            {"ukf": Broken("ukf", 0.0)}, [manoeuvre("m7", "j_turn")], progress=False
+            {"ukf": Broken("ukf", 0.0)}, [manoeuvre("m7", "j_turn")], 4.0, progress=False
         )
     assert any("m7" in note for note in info.value.__notes__)
 

@@ -51,7 +51,7 @@ def test_an_exact_estimate_has_zero_truth_rmse_and_the_reference_rmse_is_the_noi
     oracle = Oracle({len(m.data): m.data[TRUTH].to_numpy() for m in manoeuvres})
     stripped, truth = evidence.split_truth(manoeuvres)
     assert truth is not None and all(TRUTH not in m.data.columns for m in stripped)
-    scored = scoring.run_estimators({"ekf": oracle}, stripped, progress=False)
+    scored = scoring.run_estimators({"ekf": oracle}, stripped, 4.0, progress=False)
     assert all(TRUTH not in columns for columns in oracle.seen)
     summary = kpi.summarise(scored.per_manoeuvre, [], [], n_resamples=50, seed=0)
     result = evidence.truth_kpis(scored.predictions, truth, summary.metrics(), 4.0, 50, 0.95, 0)
@@ -258,7 +258,7 @@ def test_the_smoothing_control_sits_beside_the_hybrid_with_a_verdict():
     # the shipped hybrid: the network itself, no better than its smoothed self
     hybrid = NoisyNetwork("hybrid_tyre", refs, 0.3)
     scored = scoring.run_estimators(
-        {"ffnn_tyre": network, "hybrid_tyre": hybrid}, stripped, progress=False
+        {"ffnn_tyre": network, "hybrid_tyre": hybrid}, stripped, 4.0, progress=False
     )
     result = evidence.hybrid_controls(
         {"hybrid_tyre": FakeCandidate("ffnn_tyre", 1.0), "hybrid": None},
@@ -318,6 +318,7 @@ def test_too_few_manoeuvres_leave_the_control_undecided():
             "hybrid_tyre": NoisyNetwork("hybrid_tyre", refs, 0.1),
         },
         stripped,
+        4.0,
         progress=False,
     )
     result = evidence.hybrid_controls(

@@ -26,6 +26,7 @@ from pipeline.vehicle import (
     transition_jacobian,
 )
 
+AY_NL = 4.0  # m/s^2, the paper's non-linear range (params.yaml evaluate.ay_nl)
 MODEL = Vehicle(c_front=1.2e5, c_rear=1.6e5, mu=1.0)
 # the data come from a lower-grip car, so the tyre model is wrong in the non-linear region
 # and the Eq. 6 adaptation has something to react to
@@ -190,7 +191,7 @@ def test_matches_filterpy_over_a_whole_manoeuvre(name: str, band: str, harsh: pd
     assert np.max(np.abs(ours["beta_hat"].to_numpy() - beta_ref)) <= 1e-8
     np.testing.assert_array_equal(ours[["adapt_front", "adapt_rear"]].to_numpy(), flags_ref)
     # the batch kernel's consistency and innovation sums against filterpy's S^-1 and y
-    err = candidate_errors(name, MODEL, c.theta()[None], pack({"h": harsh}))[0, 0]
+    err = candidate_errors(name, MODEL, c.theta()[None], pack({"h": harsh}, AY_NL))[0, 0]
     assert err[E_NIS] == pytest.approx(oracle["nis"].sum(), rel=1e-7)
     nees = ((beta_ref - harsh["beta"].to_numpy()) / oracle["beta_std"]) ** 2
     assert err[E_NEES] == pytest.approx(nees.sum(), rel=1e-7)
@@ -263,7 +264,7 @@ def test_batch_evaluation_equals_one_by_one() -> None:
         f"m{i}": synthetic_frame(TRUTH, seed=10 + i, duration_s=5.0 + 3 * i, delta_amplitude=0.05)
         for i in range(4)
     }
-    data = pack(frames)
+    data = pack(frames, AY_NL)
     base = _config("ukf_tyre")
     thetas = np.stack([base.theta(), base.with_tuned({"sigma_vy": 0.2}).theta()])
     errors = candidate_errors("ukf_tyre", MODEL, thetas, data)
@@ -289,13 +290,13 @@ def test_candidate_kpis_are_pipeline_kpis_mean_and_pooled_aggregates() -> None:
         for i in range(3)
     }
     config = _config("ekf")
-    k = candidate_kpis(candidate_errors("ekf", MODEL, config.theta()[None], pack(frames)))
+    k = candidate_kpis(candidate_errors("ekf", MODEL, config.theta()[None], pack(frames, AY_NL)))
     rows = [
         metrics.manoeuvre_kpis(
             f["beta"].to_numpy(),
             SideslipFilter(config).predict(f)["beta_hat"].to_numpy(),
             f["ay"].to_numpy(),
-            metrics.NL_AY_THRESHOLD,
+            AY_NL,
         )
         for f in frames.values()
     ]
@@ -312,7 +313,7 @@ def test_candidate_kpis_are_pipeline_kpis_mean_and_pooled_aggregates() -> None:
 
 def test_divergence_is_reported_as_nan() -> None:
     frame = synthetic_frame(TRUTH, seed=1, duration_s=5.0)
-    data = pack({"a": frame})
+    data = pack({"a": frame}, AY_NL)
     bad = _config("ekf").theta()
     bad[0] = np.nan  # a NaN process noise makes the covariance non-finite at the first predict
     errors = candidate_errors("ekf", MODEL, np.stack([_config("ekf").theta(), bad]), data)
@@ -345,8 +346,8 @@ def test_pack_takes_the_non_linear_threshold() -> None:
     """The _nl errors are over |ay| >= the given threshold (params.yaml evaluate.ay_nl)."""
     frame = synthetic_frame(TRUTH, seed=2, duration_s=4.0, delta_amplitude=0.06)
     ay = np.abs(frame["ay"].to_numpy())
-    assert (pack({"a": frame}).nonlinear == (ay >= 4.0)).all()  # the paper's, by default
-    assert (pack({"a": frame}, ay_threshold=2.5).nonlinear == (ay >= 2.5)).all()
+    assert (pack({"a": frame}, 4.0).nonlinear == (ay >= 4.0)).all()
+    assert (pack({"a": frame}, 2.5).nonlinear == (ay >= 2.5)).all()
 
 
 def test_eq6_band_reading_against_a_hand_computed_case() -> None:
@@ -431,7 +432,7 @@ def test_candidate_errors_do_not_depend_on_the_thread_count() -> None:
         f"m{i}": synthetic_frame(TRUTH, seed=60 + i, duration_s=3.0 + 2 * i, delta_amplitude=0.05)
         for i in range(5)
     }
-    data = pack(frames)
+    data = pack(frames, AY_NL)
     thetas = np.stack([_config("ukf").with_tuned({"sigma_vy": s}).theta() for s in (0.01, 0.05)])
     before = numba.get_num_threads()
     try:

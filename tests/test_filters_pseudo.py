@@ -23,6 +23,7 @@ from pipeline.vehicle import (
 )
 from tests.test_filters import MODEL, TRUTH, _config, filterpy_oracle
 
+AY_NL = 4.0  # m/s^2, the paper's non-linear range (params.yaml evaluate.ay_nl)
 MEASURED = ("innov_ay", "innov_yaw_rate", "innov_fy_front", "innov_fy_rear")
 
 
@@ -158,7 +159,7 @@ def test_batch_evaluate_with_pseudo_equals_one_by_one(name: str) -> None:
     configs = [base, base.with_tuned({"pseudo_beta_scale": 4.0})]
     thetas = np.stack([cfg.theta() for cfg in configs])
     for max_samples in (None, 300):
-        data = pack(frames, max_samples=max_samples, pseudo=pseudo)
+        data = pack(frames, AY_NL, max_samples=max_samples, pseudo=pseudo)
         assert data.has_pseudo
         errors = candidate_errors(name, MODEL, thetas, data)
         for s, cfg in enumerate(configs):
@@ -171,7 +172,7 @@ def test_batch_evaluate_with_pseudo_equals_one_by_one(name: str) -> None:
                 assert errors[s, m, 4] == pytest.approx(float(np.abs(e).max()), rel=1e-12)
         # the scale is each theta's own: a weaker pseudo-measurement gives other errors
         assert not np.allclose(errors[0, :, 0], errors[1, :, 0])
-    plain = pack(frames)
+    plain = pack(frames, AY_NL)
     assert not plain.has_pseudo and np.isnan(plain.beta_pseudo).all()
     np.testing.assert_array_equal(
         candidate_errors(name, MODEL, thetas, plain),
@@ -183,13 +184,13 @@ def test_pack_refuses_incomplete_pseudo() -> None:
     frames = {f"m{i}": synthetic_frame(TRUTH, seed=i, duration_s=2.0) for i in range(2)}
     one = {"m0": _network_like(frames["m0"])}
     with pytest.raises(DataError, match="m1"):
-        pack(frames, pseudo=one)
+        pack(frames, AY_NL, pseudo=one)
     short = {
         mid: (bp[:-1], bps[:-1])
         for mid, (bp, bps) in ((m, _network_like(f)) for m, f in frames.items())
     }
     with pytest.raises(DataError, match="samples"):
-        pack(frames, pseudo=short)
+        pack(frames, AY_NL, pseudo=short)
 
 
 def test_json_round_trip_with_pseudo_scale(tmp_path, frame: pd.DataFrame) -> None:

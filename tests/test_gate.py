@@ -114,7 +114,7 @@ def _campaign(draw: int):
 
         rows = []
         for m in range(N_MANOEUVRES):
-            values = metrics.manoeuvre_kpis(beta[m], beta[m] + errors[m], ay[m])
+            values = metrics.manoeuvre_kpis(beta[m], beta[m] + errors[m], ay[m], 4.0)
             rows.append({"estimator": "ffnn", "manoeuvre_id": f"m{m:02d}", **values})
         return pd.DataFrame(rows)
 

@@ -263,7 +263,7 @@ def test_build_hybrid_builds_both_candidates_and_chooses_on_validation(tmp_path,
     nets = {"ffnn": _with_kpis(plain, **GOOD), "rnn": _with_kpis(plain, **BAD)}
     settings, search = _small_settings()
     args = (clean[:4], clean[4:], filtered[:4], filtered[4:], ukf, nets, lp, settings, search, 1)
-    build = build_hybrid("hybrid", *args, tmp_path / "study")
+    build = build_hybrid("hybrid", *args, tmp_path / "study", 4.0)
     assert build.pseudo_network == "ffnn" and build.choice in hybrids.CANDIDATES
     assert build.ranking[build.choice] == min(build.ranking.values())
     assert set(build.scores) == set(hybrids.CANDIDATES)
@@ -279,13 +279,13 @@ def test_build_hybrid_builds_both_candidates_and_chooses_on_validation(tmp_path,
         loaded.predict(frames[5]), build.candidates["network_informed_ukf"].predict(frames[5])
     )
     # the studies resume: the same inputs evaluate nothing new
-    again = build_hybrid("hybrid", *args, tmp_path / "study")
+    again = build_hybrid("hybrid", *args, tmp_path / "study", 4.0)
     assert again.fusion.n_evaluations == 0 and again.fusion.best.params == build.fusion.best.params
     assert again.network_search.study.trials == build.network_search.study.trials
     # an explicit network overrides the recorded KPIs; a worker only searches
-    other = build_hybrid("hybrid", *args, tmp_path / "study", pseudo_network="rnn")
+    other = build_hybrid("hybrid", *args, tmp_path / "study", 4.0, pseudo_network="rnn")
     assert other.pseudo_network == "rnn" and other.fusion.n_evaluations == 7
-    assert build_hybrid("hybrid", *args, tmp_path / "study", worker=True) is None
+    assert build_hybrid("hybrid", *args, tmp_path / "study", 4.0, worker=True) is None
 
 
 def _stage_dir(root, frames, trained, tyre_forces=True):

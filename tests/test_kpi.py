@@ -21,7 +21,7 @@ def _analytic_manoeuvre(a_deg: float, b_deg: float) -> tuple[np.ndarray, np.ndar
 
 def test_analytic_error_signal_gives_exact_kpis():
     beta, beta_hat, ay = _analytic_manoeuvre(2.0, 1.0)
-    out = metrics.manoeuvre_kpis(beta, beta_hat, ay)
+    out = metrics.manoeuvre_kpis(beta, beta_hat, ay, 4.0)
     # mean of sin^2 over full periods is exactly 1/2
     assert out["rmse"] == pytest.approx(math.sqrt((2.0**2 + 1.0**2) / 4), rel=1e-12)
     assert out["rmse_nl"] == pytest.approx(2.0 / math.sqrt(2), rel=1e-12)
@@ -34,7 +34,7 @@ def test_analytic_error_signal_gives_exact_kpis():
 
 def test_constant_offset_and_linear_only_manoeuvre():
     beta = np.zeros(50)
-    out = metrics.manoeuvre_kpis(beta, beta + np.radians(0.5), np.full(50, 1.0))
+    out = metrics.manoeuvre_kpis(beta, beta + np.radians(0.5), np.full(50, 1.0), 4.0)
     assert out["rmse"] == pytest.approx(0.5)
     assert out["me"] == pytest.approx(0.5)
     assert out["bias"] == pytest.approx(0.5)
@@ -47,14 +47,14 @@ def test_nan_samples_are_counted_not_scored():
     beta = np.zeros(10)
     beta_hat = np.radians(np.full(10, 1.0))
     beta_hat[:3] = np.nan
-    out = metrics.manoeuvre_kpis(beta, beta_hat, np.zeros(10))
+    out = metrics.manoeuvre_kpis(beta, beta_hat, np.zeros(10), 4.0)
     assert out["n"] == 7 and out["n_invalid"] == 3
     assert out["rmse"] == pytest.approx(1.0)
 
 
 def test_mismatched_lengths_raise():
     with pytest.raises(ValueError, match="one length"):
-        metrics.manoeuvre_kpis(np.zeros(3), np.zeros(4), np.zeros(3))
+        metrics.manoeuvre_kpis(np.zeros(3), np.zeros(4), np.zeros(3), 4.0)
 
 
 def _table(rows: dict[str, list[tuple[float, float, float]]]) -> pd.DataFrame:
@@ -69,7 +69,7 @@ def _table(rows: dict[str, list[tuple[float, float, float]]]) -> pd.DataFrame:
                 {
                     "estimator": name,
                     "manoeuvre_id": f"m{i}",
-                    **metrics.manoeuvre_kpis(beta, beta_hat, ay),
+                    **metrics.manoeuvre_kpis(beta, beta_hat, ay, 4.0),
                 }
             )
     return pd.DataFrame(records)

@@ -75,7 +75,7 @@ def evaluated():
         manoeuvre("lap", "track_lap", 4.0, n=400),
     ]
     estimators = {n: ScaledErrorEstimator(n, s) for n, s in SCALE.items()}
-    result = scoring.run_estimators(estimators, manoeuvres, progress=False)
+    result = scoring.run_estimators(estimators, manoeuvres, 4.0, progress=False)
     # findings.md's headline verdicts are Holm-adjusted over ~50 decisions: the smallest
     # bootstrap p, 2 / (B + 1), must be below 0.05 / 50
     summary = kpi.summarise(result.per_manoeuvre, n_resamples=HOLM_RESAMPLES, seed=0)
@@ -84,7 +84,7 @@ def evaluated():
 
 def test_tables_bold_the_best_of_each_row_and_show_intervals(evaluated):
     _, _, summary = evaluated
-    text = tables.kpi_tables_markdown(summary, skipped={})
+    text = tables.kpi_tables_markdown(summary, 4.0, skipped={})
     table1 = text.split("## Table 1")[1].split("## Table 2")[0]
     rmse_row = next(line for line in table1.splitlines() if line.startswith("| RMSE |"))
     cells = [c.strip() for c in rmse_row.strip("|").split("|")][1:]
@@ -103,7 +103,7 @@ def test_a_skipped_estimator_shows_as_not_available(evaluated):
     table = result.per_manoeuvre[~result.per_manoeuvre["estimator"].str.endswith("_tyre")]
     summary = kpi.summarise(table, n_resamples=50, seed=0)
     skipped = {n: "the test data has no tyre forces" for n in SCALE if n.endswith("_tyre")}
-    text = tables.kpi_tables_markdown(summary, skipped=skipped)
+    text = tables.kpi_tables_markdown(summary, 4.0, skipped=skipped)
     assert "n/a*" in text and "EKF Tyre: the test data has no tyre forces" in text
     text = findings.findings_markdown(summary, skipped)
     assert "Tyre forces improve the EKF: **not evaluated**" in text
@@ -249,10 +249,10 @@ def test_table3_sets_each_hybrid_against_the_best_others_and_the_interval_table(
     # hybrid: clearly the best IMU-only estimator; hybrid_tyre: worse than FFNN Tyre
     estimators["hybrid"] = WithStd("hybrid", 0.3, std_deg=1.0)
     estimators["hybrid_tyre"] = WithStd("hybrid_tyre", 0.6, std_deg=0.01)
-    result = scoring.run_estimators(estimators, manoeuvres, progress=False)
+    result = scoring.run_estimators(estimators, manoeuvres, 4.0, progress=False)
     summary = kpi.summarise(result.per_manoeuvre, n_resamples=HOLM_RESAMPLES, seed=0)
     uncertainty = consistency.summarise_uncertainty(result.per_manoeuvre, n_resamples=200, seed=0)
-    text = tables.kpi_tables_markdown(summary, {}, None, uncertainty)
+    text = tables.kpi_tables_markdown(summary, 4.0, {}, None, uncertainty)
     table3 = text.split("## Table 3")[1].split("## Uncertainty")[0]
     rmse_row = next(line for line in table3.splitlines() if line.startswith("| RMSE |"))
     cells = [c.strip() for c in rmse_row.strip("|").split("|")][1:]
@@ -282,9 +282,9 @@ def test_table3_sets_each_hybrid_against_the_best_others_and_the_interval_table(
 def test_the_texts_say_the_threshold_and_confidence_they_were_given(evaluated):
     """kpi_tables.md names evaluate.ay_nl, findings.md evaluate.interval_confidence."""
     _, _, summary = evaluated
-    text = tables.kpi_tables_markdown(summary, {}, 4, None, 0.95, ay_nl=3.5)
+    text = tables.kpi_tables_markdown(summary, 3.5, {}, 4, None, 0.95)
     assert "4 of them with samples at |ay| >= 3.5 m/s^2" in text
-    assert "|ay| >= 4 m/s^2" in tables.kpi_tables_markdown(summary, {}, 4)
+    assert "|ay| >= 4 m/s^2" in tables.kpi_tables_markdown(summary, 4.0, {}, 4)
     interval = {"value": 0.9, "lo": 0.8, "hi": 1.0}
     entry = dict.fromkeys(("coverage", "mean_width", "anees"), interval)
     entry |= {"available": True, "anees_bounds": [0.5, 1.5], "consistency": "consistent"}
@@ -339,7 +339,10 @@ def two_protocols():
     causal_scale = {n: s * CAUSAL_FACTOR.get(n, 1.0) for n, s in scale.items()}
     zero_phase, causal = (
         scoring.run_estimators(
-            {n: ScaledErrorEstimator(n, s) for n, s in scales.items()}, manoeuvres, progress=False
+            {n: ScaledErrorEstimator(n, s) for n, s in scales.items()},
+            manoeuvres,
+            4.0,
+            progress=False,
         ).per_manoeuvre
         for scales in (scale, causal_scale)
     )
@@ -363,7 +366,7 @@ def test_tables_2_and_3_carry_each_network_and_hybrid_under_both_protocols(two_p
     from pipeline.reporting.protocol import CausalNumbers
 
     summary, causal, payload, _ = two_protocols
-    text = tables.kpi_tables_markdown(summary, {}, causal=CausalNumbers.from_payload(payload))
+    text = tables.kpi_tables_markdown(summary, 4.0, {}, causal=CausalNumbers.from_payload(payload))
     # Table 1: one row per KPI, the filters' numbers, stated to hold under both protocols
     table1 = _section(text, "## Table 1", "## Table 2")
     assert "hold under both protocols" in table1 and "causal |" not in table1
@@ -414,7 +417,7 @@ def test_without_a_protocol_the_tables_render_as_before(two_protocols):
     from pipeline.reporting.protocol import CausalNumbers
 
     summary, _, payload, _ = two_protocols
-    text = tables.kpi_tables_markdown(summary, {})
+    text = tables.kpi_tables_markdown(summary, 4.0, {})
     assert "zero-phase" not in text and "causal" not in text.replace("the causal first", "")
     table2 = _section(text, "## Table 2", "## Table 3")
     assert _cells(table2, "RMSE")[0] == _iv(summary, "ffnn", "rmse")
@@ -422,7 +425,7 @@ def test_without_a_protocol_the_tables_render_as_before(two_protocols):
     assert _cells(table3, "Hybrid - best other")[0].endswith("vs FFNN Tyre")
     # a protocol.json that rebuilt nothing changes nothing
     empty = CausalNumbers.from_payload({**payload, "changes": [], "causal_kpis": {}})
-    assert tables.kpi_tables_markdown(summary, {}, causal=empty) == text
+    assert tables.kpi_tables_markdown(summary, 4.0, {}, causal=empty) == text
 
 
 def test_an_older_protocol_json_gives_the_causal_means_without_intervals(two_protocols):
@@ -430,7 +433,7 @@ def test_an_older_protocol_json_gives_the_causal_means_without_intervals(two_pro
 
     summary, causal, payload, _ = two_protocols
     old = {k: v for k, v in payload.items() if k not in ("causal_kpis", "causal_contrasts")}
-    text = tables.kpi_tables_markdown(summary, {}, causal=CausalNumbers.from_payload(old))
+    text = tables.kpi_tables_markdown(summary, 4.0, {}, causal=CausalNumbers.from_payload(old))
     table2 = _section(text, "## Table 2", "## Table 3")
     assert (
         _cells(table2, "RMSE, causal")[0]
@@ -447,7 +450,7 @@ def test_the_causal_runs_own_tables_say_their_protocol(two_protocols):
 
     _, causal, payload, _ = two_protocols
     numbers = CausalNumbers.from_payload(payload)
-    text = tables.kpi_tables_markdown(causal, {}, causal=numbers, causal_run=True)
+    text = tables.kpi_tables_markdown(causal, 4.0, {}, causal=numbers, causal_run=True)
     assert text.startswith("# Sideslip estimation KPIs on the test set under the deployable")
     table2 = _section(text, "## Table 2", "## Table 3")
     assert "Under the deployable (causal) protocol" in table2 and "zero-phase |" not in table2

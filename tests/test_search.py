@@ -32,6 +32,7 @@ from stages.common import read_timings
 from tests.repo_params import repo_section
 
 REPO = Path(__file__).resolve().parents[1]
+AY_NL = 4.0  # m/s^2, the paper's non-linear range (params.yaml evaluate.ay_nl)
 
 
 def budget(**kw) -> search.SearchBudget:
@@ -147,7 +148,7 @@ def test_the_lstm_space_holds_both_modes_and_the_mirror_prior(frames) -> None:
     assert "chunk_len" not in win and win["window"] == 10
     b = budget(n_trials=1, max_epochs=1, epoch_samples=400, final_max_epochs=2, seeds=1)
     samples = search.prepare_samples("rnn", frames[:6], frames[6:], LowPass(), b, space, "cpu")
-    (run,) = search.train_champion(seq, samples, frames[6:], b, seed=0, progress=False)
+    (run,) = search.train_champion(seq, samples, frames[6:], b, 0, AY_NL, progress=False)
     spec = run.network.spec
     assert spec.lstm_mode == "sequence" and spec.antisymmetric and spec.chunk_len == 50
     assert spec.training["batch_size"] == 1024 and np.isfinite(run.val_kpis["rmse"])
@@ -389,9 +390,9 @@ def test_the_champions_seeds_are_the_same_in_one_process_or_two(frames, tmp_path
         name, frames[:6], frames[6:], LowPass(), base, search.default_space(name, base), "cpu"
     )
     params = search.paper_params(name)
-    one = search.train_champion(params, samples, frames[6:], base, seed=7, progress=False)
+    one = search.train_champion(params, samples, frames[6:], base, 7, AY_NL, progress=False)
     two = search.train_champion(
-        params, samples, frames[6:], replace(base, seed_workers=2), seed=7, progress=False
+        params, samples, frames[6:], replace(base, seed_workers=2), 7, AY_NL, progress=False
     )
     assert [r.seed for r in one] == [r.seed for r in two] == [7, 8, 9]
     for a, b in zip(one, two, strict=True):
@@ -476,7 +477,7 @@ def test_the_search_stage_writes_the_model_report_and_mlflow_runs(tmp_path, monk
     assert report["best"]["params"] == report["trials"][report["best"]["trial"]]["params"]
     # the KPIs in the report are the saved model's on the validation manoeuvres
     val = [pd.read_parquet(tmp_path / "data" / "filtered" / f"m0{i}.parquet") for i in (5, 6)]
-    kpis = search.network_kpis(network, val)
+    kpis = search.network_kpis(network, val, AY_NL)
     assert kpis == pytest.approx(report["val_kpis_deg"])
 
     mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")
@@ -543,10 +544,18 @@ def test_search_network_records_the_validation_kpis_in_the_spec(frames, tmp_path
     lowpass = LowPass()
     settings = _settings()
     found = search.search_network(
-        "ffnn", frames[:6], frames[6:], lowpass, settings, 2, tmp_path / "study", progress=False
+        "ffnn",
+        frames[:6],
+        frames[6:],
+        lowpass,
+        settings,
+        2,
+        tmp_path / "study",
+        AY_NL,
+        progress=False,
     )
     assert len(found.study.trials) == 2 and found.study.trials[0]["paper"]
-    assert found.val_kpis == search.network_kpis(found.network, frames[6:])
+    assert found.val_kpis == search.network_kpis(found.network, frames[6:], AY_NL)
     assert search.validation_kpis(found.network) == found.val_kpis
     assert found.network.spec.uncertainty["passes"] == settings.uncertainty.passes_ffnn
     # the champion trained with two seeds; the shipped one has the lower validation loss
@@ -560,7 +569,7 @@ def test_search_network_records_the_validation_kpis_in_the_spec(frames, tmp_path
     assert saved.spec.uncertainty == found.network.spec.uncertainty
     for run in found.seeds:
         seed_net = nets.load_network(folder / search.SEEDS_DIR / str(run.index))
-        assert search.network_kpis(seed_net, frames[6:]) == pytest.approx(run.val_kpis)
+        assert search.network_kpis(seed_net, frames[6:], AY_NL) == pytest.approx(run.val_kpis)
         assert seed_net.spec.training["seed"] == run.seed
     report = found.report()
     champion = report["champion"]
@@ -578,12 +587,28 @@ def test_search_network_records_the_validation_kpis_in_the_spec(frames, tmp_path
 
     # the same inputs resume the study; other data is another study
     again = search.search_network(
-        "ffnn", frames[:6], frames[6:], lowpass, settings, 2, tmp_path / "study", progress=False
+        "ffnn",
+        frames[:6],
+        frames[6:],
+        lowpass,
+        settings,
+        2,
+        tmp_path / "study",
+        AY_NL,
+        progress=False,
     )
     assert again.study.study_name == found.study.study_name
     assert again.study.trials == found.study.trials
     other = search.search_network(
-        "ffnn", frames[1:7], frames[7:], lowpass, settings, 2, tmp_path / "study", worker=True
+        "ffnn",
+        frames[1:7],
+        frames[7:],
+        lowpass,
+        settings,
+        2,
+        tmp_path / "study",
+        AY_NL,
+        worker=True,
     )
     assert other is None  # a worker trains and writes nothing else
     names = {
@@ -623,3 +648,20 @@ def test_search_settings_are_read_strictly() -> None:
     with pytest.raises(SettingsError, match=r"unknown key 'search\.budgets\.tiny\.ffnn\.n_trails'"):
         from_params(search.SearchSettings, section, "search")
     assert _settings(budget="paper").budget_for("rnn_tyre").n_trials == 40
+
+
+def test_network_kpis_count_the_non_linear_range_they_are_given(frames) -> None:
+    """The search's validation KPIs use the caller's |ay| threshold (params.yaml
+    evaluate.ay_nl), not a constant of their own."""
+
+    class Offset:
+        def predict_filtered(self, frame: pd.DataFrame) -> pd.DataFrame:
+            ramp = np.linspace(0.0, 0.02, len(frame))  # an error that differs sample by sample
+            return pd.DataFrame({"beta_hat": frame["beta"].to_numpy() + ramp})
+
+    val = frames[6:]
+    everywhere = search.network_kpis(Offset(), val, 0.0)
+    paper = search.network_kpis(Offset(), val, AY_NL)
+    assert everywhere["rmse_nl"] == pytest.approx(everywhere["rmse"])
+    assert paper["rmse"] == everywhere["rmse"]
+    assert paper["rmse_nl"] != pytest.approx(everywhere["rmse_nl"])

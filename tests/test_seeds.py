@@ -37,6 +37,7 @@ def test_each_seed_is_scored_on_the_test_manoeuvres(tmp_path) -> None:
                 m.data["beta"].to_numpy(),
                 network.predict(m.data)["beta_hat"].to_numpy(),
                 m.data["ay"].to_numpy(),
+                4.0,
             )
             for m in test
         ]

@@ -21,6 +21,7 @@ from pipeline.tuning.tsbo_types import TSBOSettings
 from pipeline.vehicle import Vehicle, synthetic_frame
 from tests.repo_params import repo_section
 
+AY_NL = 4.0  # m/s^2, the paper's non-linear range (params.yaml evaluate.ay_nl)
 SPACE = {"a": (1e-3, 1e3), "b": (1e-4, 1e2)}
 
 
@@ -206,7 +207,7 @@ def test_tuning_lowers_the_filter_cost(tmp_path) -> None:
         for i in range(3)
     }
     base = FilterConfig("ekf", vehicle=MODEL, sigma_ay=0.1, sigma_yaw_rate=0.003)
-    objective = FilterObjective(base, pack(frames), w_nl=0.5)
+    objective = FilterObjective(base, pack(frames, AY_NL), w_nl=0.5)
     default_cost = objective({"sigma_vy": base.sigma_vy, "sigma_r": base.sigma_r})
     s = bo(n_stage1=10, n_stage2=6, n_startup=5, n_startup_stage2=3, seed=1)
     result = tsbo(objective, search_space(base), s, make_storage(None, tmp_path / "e.log"), "e")
@@ -415,7 +416,7 @@ def test_tune_filter_chooses_on_validation_among_the_top_k(tmp_path) -> None:
 
     train, val = _frames(4, 60), _frames(2, 70)
     settings = _settings(top_k_validation=3)
-    tuning = tune_filter("ekf", train, val, MODEL, settings, 3, tmp_path / "ekf.log")
+    tuning = tune_filter("ekf", train, val, MODEL, settings, 3, tmp_path / "ekf.log", AY_NL)
     evaluated = tuning.result.evaluated
     assert len(evaluated) == 9 and tuning.study.startswith("ekf-")
     top = sorted((t for t in evaluated if t.value is not None), key=lambda t: t.value)[:3]
@@ -434,16 +435,34 @@ def test_tune_filter_chooses_on_validation_among_the_top_k(tmp_path) -> None:
     assert json.loads(json.dumps(tuning.params(3)))["bo"]["seed"] == 3
 
     # the same settings and data resume the same study; other data is another study
-    again = tune_filter("ekf", train, val, MODEL, settings, 3, tmp_path / "ekf.log")
+    again = tune_filter("ekf", train, val, MODEL, settings, 3, tmp_path / "ekf.log", AY_NL)
     assert again.study == tuning.study and again.result.n_evaluations == 0
     assert again.best.params == tuning.best.params
-    other = tune_filter("ekf", _frames(4, 61), val, MODEL, settings, 3, tmp_path / "ekf.log")
+    other = tune_filter("ekf", _frames(4, 61), val, MODEL, settings, 3, tmp_path / "ekf.log", AY_NL)
     assert other.study != tuning.study and other.result.n_evaluations == 9
     # a worker evaluates and chooses nothing
     worker = tune_filter(
-        "ekf", train, val, MODEL, _settings(n_stage2=5), 3, tmp_path / "w.log", worker=True
+        "ekf", train, val, MODEL, _settings(n_stage2=5), 3, tmp_path / "w.log", AY_NL, worker=True
     )
     assert worker is None
+
+
+def test_the_non_linear_range_of_evaluate_reaches_the_tuning_cost() -> None:
+    """params.yaml evaluate.ay_nl is what the tune stage's cost counts as non-linear: another
+    threshold gives another cost for the same filter (issue 23: a constant shadowed it)."""
+    from pipeline.tuning.tune_problem import tuning_problem
+
+    train, val = _frames(3, 80), _frames(2, 90)
+    settings = _settings()
+    paper = tuning_problem("ekf", train, val, MODEL, settings, AY_NL)
+    lower = tuning_problem("ekf", train, val, MODEL, settings, 1.0)
+    ay = np.abs(np.concatenate([f["ay"].to_numpy() for f in train.values()]))
+    assert (paper.train.nonlinear == (ay >= AY_NL)).all()
+    assert (lower.train.nonlinear == (ay >= 1.0)).all()
+    assert paper.train.nonlinear.sum() < lower.train.nonlinear.sum()
+    theta = {"sigma_vy": paper.base.sigma_vy, "sigma_r": paper.base.sigma_r}
+    assert paper.objective()(theta) != pytest.approx(lower.objective()(theta), rel=1e-6)
+    assert paper.val_objective()(theta) != pytest.approx(lower.val_objective()(theta), rel=1e-6)
 
 
 def test_tune_settings_are_read_strictly() -> None:
@@ -526,7 +545,7 @@ def test_tune_filter_with_the_tsbo_cost_calibrates_beta_std_on_validation(tmp_pa
         noise_box=3.0,
         mu_box=1.2,
     )
-    tuning = tune_filter("ekf", train, val, MODEL, settings, 3, tmp_path / "ekf.log")
+    tuning = tune_filter("ekf", train, val, MODEL, settings, 3, tmp_path / "ekf.log", AY_NL)
     assert {"sigma_ay", "sigma_yaw_rate"} <= set(tuning.space)  # R tuned in the box
     lo, hi = tuning.space["sigma_ay"]
     assert hi / lo == pytest.approx(9.0) and lo * 3 == pytest.approx(tuning.noise["sigma_ay"])

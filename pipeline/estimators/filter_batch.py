@@ -32,7 +32,6 @@ from pipeline.estimators._kernels.layout import (
 )
 from pipeline.estimators.filter_config import kind_of
 from pipeline.estimators.filters import INNOVATION_COLUMNS, _inputs, _pseudo_arrays
-from pipeline.metrics import NL_AY_THRESHOLD
 from pipeline.schema import DT, DataError, has_tyre_forces
 from pipeline.vehicle import Vehicle
 
@@ -68,14 +67,14 @@ class PackedData:
 
 def pack(
     frames: Mapping[str, pd.DataFrame] | Sequence[tuple[str, pd.DataFrame]],
+    ay_threshold: float,
     tyre: bool = True,
     max_samples: int | None = None,
     pseudo: Mapping[str, tuple[np.ndarray, np.ndarray]] | None = None,
-    ay_threshold: float = NL_AY_THRESHOLD,
 ) -> PackedData:
     """Concatenate manoeuvres; `tyre` keeps the axle forces when every frame has them.
     Samples with |ay| >= `ay_threshold` [m/s^2] are the non-linear range of the _nl errors
-    (params.yaml evaluate.ay_nl; the default is the paper's value).
+    (params.yaml evaluate.ay_nl: the cost a tuning minimises scores what evaluate scores).
     `max_samples` keeps only the first samples of each manoeuvre (tuning-time decimation:
     the filter must run at its own sample rate, so data are shortened, never resampled).
     `pseudo` maps every manoeuvre id to its (beta_pseudo, beta_pseudo_std) arrays, one value

@@ -163,11 +163,11 @@ class EvaluationResult:
         causal = protocol.CausalNumbers.from_payload(self.protocol) if self.protocol else None
         text = tables.kpi_tables_markdown(
             self.summary,
+            self.settings.ay_nl,
             self.skipped,
             self.n_manoeuvres_nl,
             self.uncertainty,
             self.settings.interval_confidence,
-            self.settings.ay_nl,
             seeds=self.seeds,
             controls=self.controls,
             causal=causal,

@@ -53,7 +53,7 @@ def score_seeds(
     scored = run_estimators(
         {seed_name(name, k): e for k, e in seeds.items()},
         manoeuvres,
-        ay_threshold=ay_nl,
+        ay_nl,
         progress=False,
     )
     return seed_table(name, scored, seeds)

@@ -20,7 +20,7 @@ from collections.abc import Mapping, Sequence
 
 from pipeline import evidence
 from pipeline.kpi import KpiSummary
-from pipeline.metrics import KPIS, NL_AY_THRESHOLD
+from pipeline.metrics import KPIS
 from pipeline.reporting.cells import _cell, _protocol_rows, _value
 from pipeline.reporting.hybrid_tables import control_notes, hybrid_difference_table, hybrid_table
 from pipeline.reporting.paper import DATA_DRIVEN, HYBRID, MODEL_BASED, label
@@ -100,11 +100,11 @@ def _caption(zero_phase_and_causal: str, causal_run: str, rows: bool, run: bool)
 
 def kpi_tables_markdown(
     summary: KpiSummary,
+    ay_nl: float,
     skipped: Mapping[str, str] | None = None,
     n_nl: int | None = None,
     uncertainty: Mapping[str, Mapping[str, object]] | None = None,
     interval_confidence: float = 0.95,
-    ay_nl: float = NL_AY_THRESHOLD,
     seeds: Mapping[str, Mapping[str, object]] | None = None,
     controls: evidence.ControlResult | None = None,
     causal: CausalNumbers | None = None,

@@ -128,6 +128,7 @@ def retrain_causal(
     settings: SearchSettings,
     seed: int,
     seeds: int,
+    ay_nl: float,
     progress: bool = True,
 ) -> CausalNetwork:
     """Network `name`'s champion configuration `params` (its search's best trial) trained
@@ -142,7 +143,7 @@ def retrain_causal(
     budget = replace(settings.budget_for(name), seeds=seeds)
     space = default_space(name, budget)
     samples = prepare_samples(name, train, val, lowpass, budget, space, device)
-    runs = train_champion(dict(params), samples, val, budget, seed, device, progress)
+    runs = train_champion(dict(params), samples, val, budget, seed, ay_nl, device, progress)
     shipped = min(runs, key=lambda run: (run.val_loss, run.index))
     network = calibrate_uncertainty(
         shipped.network,

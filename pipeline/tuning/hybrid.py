@@ -83,12 +83,17 @@ class HybridSettings:
 
 
 def val_scores(
-    estimator: Hybrid, manoeuvres: Sequence[Manoeuvre], confidence: float = 0.95
+    estimator: Hybrid, manoeuvres: Sequence[Manoeuvre], ay_nl: float, confidence: float = 0.95
 ) -> dict[str, float]:
-    """The four KPIs (mean over manoeuvres, deg) and the pooled 95 % interval coverage and
-    width of an estimator run end to end on cleaned manoeuvres, as evaluate runs it."""
+    """The four KPIs (mean over manoeuvres, deg; _nl over |ay| >= `ay_nl`) and the pooled 95 %
+    interval coverage and width of an estimator run end to end on cleaned manoeuvres, as
+    evaluate runs it."""
     table = run_estimators(
-        {estimator.name: estimator}, manoeuvres, progress=False, interval_confidence=confidence
+        {estimator.name: estimator},
+        manoeuvres,
+        ay_nl,
+        progress=False,
+        interval_confidence=confidence,
     ).per_manoeuvre
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # no non-linear samples: NaN
@@ -216,6 +221,7 @@ def build_hybrid(
     search: SearchSettings,
     seed: int,
     study_dir: str | Path,
+    ay_nl: float,
     pseudo_network: str | None = None,
     tracker: TrialTracker | None = None,
     worker: bool = False,
@@ -261,6 +267,7 @@ def build_hybrid(
         dataclasses.replace(search, storage=settings.storage),
         seed,
         study_dir,
+        ay_nl,
         tracker=tracker,
         worker=worker,
     )
@@ -282,7 +289,9 @@ def build_hybrid(
     for m in clean_val:
         out = untuned.pseudo_measurement(m.data, m.manoeuvre_id)
         pseudo[m.manoeuvre_id] = (out["beta_hat"].to_numpy(), out["beta_std"].to_numpy())
-    val_data = pack([(m.manoeuvre_id, m.data) for m in clean_val], tyre=combo.tyre, pseudo=pseudo)
+    val_data = pack(
+        [(m.manoeuvre_id, m.data) for m in clean_val], ay_nl, tyre=combo.tyre, pseudo=pseudo
+    )
     fusion = settings.fusion
     objective = FilterObjective(ukf.config, val_data, w_nl=float(fusion.cost_nl_weight))
     space = {k: (float(lo), float(hi)) for k, (lo, hi) in fusion.bounds.items()}
@@ -327,7 +336,7 @@ def build_hybrid(
         "ukf_informed_network": ukf_informed,
         "network_informed_ukf": fused,
     }
-    scores = {c: val_scores(e, clean_val) for c, e in candidates.items()}
+    scores = {c: val_scores(e, clean_val, ay_nl) for c, e in candidates.items()}
     ranking = {c: selection_score(s, KPIS) for c, s in scores.items()}
     choice = min(ranking, key=ranking.get)
     build = HybridBuild(

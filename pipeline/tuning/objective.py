@@ -3,7 +3,7 @@
 Two costs (params.yaml `tune.cost`):
 
   beta             mean over manoeuvres of RMSE(beta) + w_nl * mean RMSE_nl(beta), in degrees
-                   (the paper's KPIs, Eq. 7; w_nl weights the non-linear region |ay| >= 4 m/s^2,
+                   (the paper's KPIs, Eq. 7; w_nl weights the non-linear region |ay| >= evaluate.ay_nl,
                    where the paper's comparison is decided)
   beta_innovation  the TSBO paper's "average sum of the states' and measurements' estimation
                    error": the average of the beta term above and the RMS innovation of each

@@ -49,6 +49,7 @@ def tune_filter(
     settings: TuneSettings,
     seed: int,
     study: str | Path,
+    ay_nl: float,
     on_trial: OnTrial | None = None,
     worker: bool = False,
     tracker: TrialTracker | None = None,
@@ -57,12 +58,13 @@ def tune_filter(
 
     The study lives in `settings.storage`, or (None) in the journal file `study`; the skopt
     backend logs next to it. The study is named by what its evaluations depend on, so a rerun
-    resumes it and other settings or data start a fresh one. A `worker` evaluates until the
+    resumes it and other settings or data start a fresh one. The cost's _nl errors are over
+    |ay| >= `ay_nl` [m/s^2] (params.yaml evaluate.ay_nl, as evaluate scores them). A `worker` evaluates until the
     study holds its budget and returns None (the run that writes the outputs chooses).
     `tracker` sees every evaluation this process runs, while it runs."""
     start = time.perf_counter()
     kind = kind_of(name)
-    problem = tuning_problem(name, train, val, vehicle, settings)
+    problem = tuning_problem(name, train, val, vehicle, settings, ay_nl)
     noise, base, space, spec = problem.noise, problem.base, problem.space, problem.spec
     train_data, val_data, w_nl = problem.train, problem.val, problem.w_nl
     objective = problem.objective()

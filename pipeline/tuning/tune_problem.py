@@ -122,9 +122,11 @@ def tuning_problem(
     val: Mapping[str, pd.DataFrame],
     vehicle: Vehicle,
     settings: TuneSettings,
+    ay_nl: float,
 ) -> TuningProblem:
     """Filter `name`'s tuning problem on the `train` and `val` manoeuvres (id -> cleaned frame)
-    with the identified `vehicle`, as `settings` (params.yaml tune:) define it."""
+    with the identified `vehicle`, as `settings` (params.yaml tune:) define it; the cost's
+    non-linear range is |ay| >= `ay_nl` [m/s^2], evaluate's (params.yaml evaluate.ay_nl)."""
     kind = kind_of(name)
     noise = sensor_noise(train.values(), settings.noise.cutoff_hz, settings.noise.numtaps)
     log.info(
@@ -133,8 +135,8 @@ def tuning_problem(
     )
     base = base_config(name, vehicle, noise, settings)
     max_n = settings.max_samples_per_manoeuvre
-    train_data = pack(train, tyre=kind.tyre, max_samples=max_n)
-    val_data = pack(val, tyre=kind.tyre, max_samples=max_n)
+    train_data = pack(train, ay_nl, tyre=kind.tyre, max_samples=max_n)
+    val_data = pack(val, ay_nl, tyre=kind.tyre, max_samples=max_n)
     bounds = dict(settings.bounds)
     if settings.noise_box is not None:
         bounds = {**noise_box_bounds(noise, float(settings.noise_box), kind.tyre), **bounds}

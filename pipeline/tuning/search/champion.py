@@ -31,16 +31,23 @@ VALIDATION_KPIS = "validation_kpis_deg"
 
 
 def network_kpis(
-    network: TrainedNetwork, frames: Sequence[pd.DataFrame], prefiltered: bool = True
+    network: TrainedNetwork,
+    frames: Sequence[pd.DataFrame],
+    ay_nl: float,
+    prefiltered: bool = True,
 ) -> dict[str, float]:
     """The four KPIs (deg), mean over manoeuvres, on frames whose inputs are low-passed
-    (``prefiltered``) or clean. The non-linear region is |ay| >= 4 m/s^2 of the frame's ay."""
+    (``prefiltered``) or clean. The non-linear region is |ay| >= `ay_nl` [m/s^2] of the
+    frame's ay (params.yaml evaluate.ay_nl)."""
     rows = []
     for frame in frames:
         out = network.predict_filtered(frame) if prefiltered else network.predict(frame)
         rows.append(
             manoeuvre_kpis(
-                frame["beta"].to_numpy(), out["beta_hat"].to_numpy(), frame["ay"].to_numpy()
+                frame["beta"].to_numpy(),
+                out["beta_hat"].to_numpy(),
+                frame["ay"].to_numpy(),
+                ay_nl,
             )
         )
     table = pd.DataFrame(rows)
@@ -91,15 +98,17 @@ SEED_THREADS = 1
 _SEED_DATA: dict[str, Any] = {}
 
 
-def _seed_worker_init(train: SampleSet, val: SampleSet, val_frames: Sequence[pd.DataFrame]) -> None:
+def _seed_worker_init(
+    train: SampleSet, val: SampleSet, val_frames: Sequence[pd.DataFrame], ay_nl: float
+) -> None:
     torch.set_num_threads(SEED_THREADS)
-    _SEED_DATA.update(train=train, val=val, val_frames=val_frames)
+    _SEED_DATA.update(train=train, val=val, val_frames=val_frames, ay_nl=ay_nl)
 
 
 def _train_seed(spec: NetworkSpec, config: TrainConfig) -> tuple[TrainResult, dict[str, float]]:
     """One seed's training in a seed worker, on the data its initialiser received."""
     result = train_network(spec, _SEED_DATA["train"], _SEED_DATA["val"], config, None, "cpu", False)
-    return result, network_kpis(result.network, _SEED_DATA["val_frames"])
+    return result, network_kpis(result.network, _SEED_DATA["val_frames"], _SEED_DATA["ay_nl"])
 
 
 def _train_seeds(
@@ -107,6 +116,7 @@ def _train_seeds(
     train: SampleSet,
     val: SampleSet,
     val_frames: Sequence[pd.DataFrame],
+    ay_nl: float,
     workers: int,
     device: torch.device | str,
     progress: bool,
@@ -123,7 +133,7 @@ def _train_seeds(
             min(workers, len(jobs)),
             mp_context=context,
             initializer=_seed_worker_init,
-            initargs=(train, val, list(val_frames)),
+            initargs=(train, val, list(val_frames), ay_nl),
         ) as pool:
             return list(pool.map(_train_seed, *zip(*jobs, strict=True)))
     threads = torch.get_num_threads()
@@ -133,7 +143,7 @@ def _train_seeds(
         out = []
         for spec, config in jobs:
             result = train_network(spec, train, val, config, None, device, progress)
-            out.append((result, network_kpis(result.network, val_frames)))
+            out.append((result, network_kpis(result.network, val_frames, ay_nl)))
         return out
     finally:
         torch.set_num_threads(threads)
@@ -145,6 +155,7 @@ def train_champion(
     val_frames: Sequence[pd.DataFrame],
     budget: SearchBudget,
     seed: int,
+    ay_nl: float,
     device: torch.device | str = "cpu",
     progress: bool = True,
 ) -> list[SeedRun]:
@@ -153,7 +164,8 @@ def train_champion(
     final_lr_patience epochs, early stopping on the validation loss with the budget's patience
     once it has seen as many samples as a trial's max_epochs, at most final_max_epochs (and
     final_max_s, a wall-clock safety cap: a seed it stops says so, `timed_out`), in
-    `budget.seed_workers` processes. Each run's validation KPIs are in its spec.training too."""
+    `budget.seed_workers` processes. Each run's validation KPIs (_nl over |ay| >= `ay_nl`) are
+    in its spec.training too."""
     base, train, val = samples.get(bool(params.get("antisymmetric", False)))
     final_samples = budget.final_epoch_samples or budget.epoch_samples
     per_epoch = min(len(train), final_samples or len(train))
@@ -180,7 +192,9 @@ def train_champion(
         SEED_THREADS,
     )
     runs = []
-    trained = _train_seeds(jobs, train, val, val_frames, budget.seed_workers, device, progress)
+    trained = _train_seeds(
+        jobs, train, val, val_frames, ay_nl, budget.seed_workers, device, progress
+    )
     for k, ((spec, _), (result, kpis)) in enumerate(zip(jobs, trained, strict=True)):
         result.network.spec.training = {**result.network.spec.training, VALIDATION_KPIS: kpis}
         runs.append(

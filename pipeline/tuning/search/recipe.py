@@ -184,13 +184,15 @@ def search_network(
     settings: SearchSettings,
     seed: int,
     study_dir: str | Path,
+    ay_nl: float,
     tracker: TrialTracker | None = None,
     worker: bool = False,
     progress: bool = True,
 ) -> NetworkSearch | None:
     """Search network `name` on low-passed `train` frames, select on `val`; then train the
     best trial's configuration to convergence with the budget's seeds, ship the best of them
-    on the validation loss, and calibrate its MC-dropout uncertainty on `val`.
+    on the validation loss, and calibrate its MC-dropout uncertainty on `val`. The seeds'
+    validation KPIs (which the hybrids choose a network by) count |ay| >= `ay_nl` as non-linear.
 
     The study lives in `settings.storage`, or (None) in `study_dir`/study.journal; every
     trial's network in `settings.artifacts`, or (None) under `study_dir`/artifacts. It is
@@ -263,7 +265,7 @@ def search_network(
         budget.seeds,
     )
     champion_start = time.perf_counter()
-    runs = train_champion(result.best_params, samples, val, budget, seed, device, progress)
+    runs = train_champion(result.best_params, samples, val, budget, seed, ay_nl, device, progress)
     champion_s = time.perf_counter() - champion_start
     shipped = min(runs, key=lambda run: (run.val_loss, run.index))
     kpis = shipped.val_kpis
