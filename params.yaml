@@ -124,7 +124,23 @@ tune:                 # two-stage Bayesian optimisation of the filters (pipeline
   mu_box: 1.1         # null: the identified friction; f: mu tuned in [mu/f, mu*f] (departure)
   top_k_validation: 5 # the best few by training cost are compared on the validation set
   max_samples_per_manoeuvre: null  # decimation: keep only the first n samples of each
-  bounds: {}          # overrides of pipeline.tuning.objective.DEFAULT_BOUNDS
+  # The log-scaled search box, for the paper's 1970 kg car: the bounds in newtons (tr, r_max,
+  # slope) scale with the vehicle's mass, and r_max is capped at 0.95 x the nominal force sigma
+  # (pipeline/tuning/objective.py). Measured on the 216-manoeuvre set (docs/filters.md, "What
+  # the tuning finds"): the training cost has an interior minimum in sigma_r near 3e-4 rad/s
+  # per step and falls monotonically to a plateau as sigma_vy -> 0 (flat below ~1e-5 m/s per
+  # step); a lower bound of 1e-4 sat on the slope of that plateau. Upper ends above ~1e-2 only
+  # give diverging or 3-5x worse filters.
+  box:
+    sigma_vy: [1.0e-7, 0.1]     # m/s per 0.01 s step
+    sigma_r: [1.0e-6, 0.1]      # rad/s per step
+    tr: [50.0, 5000.0]          # N
+    tr_low_ratio: [0.05, 1.0]   # tr_low / tr
+    r_max: [1.0, 1000.0]        # N
+    slope: [20.0, 5000.0]       # N
+  # absolute overrides of the box (not mass-scaled); bounds for sigma_ay, sigma_yaw_rate,
+  # sigma_fy or mu make them tuned too
+  bounds: {}
   noise: {cutoff_hz: 5.0, numtaps: 51}   # observation noise: what lies above this low-pass
   initial: {p0_vy: 0.5, p0_r: 0.05}      # initial covariance
   ukf: {alpha: 1.0, beta: 2.0, kappa: 1.0}
@@ -145,8 +161,12 @@ search:               # Bayesian hyper-parameter search of the networks (pipelin
   heartbeat_interval_s: 5
   grace_period_s: 20
   # MC-dropout passes of the beta_std calibration (docs/networks.md, "Uncertainty"): sized so
-  # that evaluate's 23 test manoeuvres with the four networks take <= ~30 s on 2 cores. Not
-  # part of the study's identity: it acts on the best network after the search.
+  # that evaluate's 23 test manoeuvres with the four networks take <= ~30 s on 2 cores (the
+  # ffnn's validation likelihood stopped improving at ~50 passes; an LSTM pass costs ~40x an
+  # FFNN one). stride: the MC variance at every 10th sample (10 Hz), interpolated: the inputs
+  # are low-passed at 5 Hz, and on the validation set this moved the MC std by 0.3 % (rnn) and
+  # 1.5 % (ffnn) at the 95th percentile, against 13-20 % median seed-to-seed noise, for a tenth
+  # of the cost. Not part of the study's identity: it acts on the best network after the search.
   uncertainty: {passes_ffnn: 50, passes_lstm: 20, stride: 10, seed: 0}
   # Budgets are counts (issue 22): trials, epochs and samples decide, so the same commit and
   # params give the same networks on any machine, idle or busy. Per network kind: n_trials

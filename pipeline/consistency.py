@@ -67,7 +67,8 @@ def _uncertainty_aggregate(values: Mapping[str, np.ndarray], counts: np.ndarray)
 
 def summarise_uncertainty(
     per_manoeuvre: pd.DataFrame,
-    n_resamples: int = 2000,
+    *,
+    n_resamples: int,
     confidence: float = 0.95,
     seed: int = 0,
 ) -> dict[str, dict[str, object]]:

@@ -35,7 +35,7 @@ CATALOGUE_COLUMNS = ("file", "manoeuvre_id", "type", "esc", "set")
 # have no such folder: the canonical frames then simply lack the truth column
 TRUTH_DIR = "truth"
 TRUTH_SOURCE_COLUMN = "beta"
-ON_ERROR = ("fail", "skip")
+ON_ERROR_MODES = ("fail", "skip")
 
 
 @dataclass(frozen=True)
@@ -66,7 +66,7 @@ class IngestSettings:
     workers: int  # processes reading logs
 
     def __post_init__(self) -> None:
-        if self.on_error not in ON_ERROR:
+        if self.on_error not in ON_ERROR_MODES:
             raise SettingsError(
                 f"params.yaml: ingest.on_error is '{self.on_error}', not fail or skip"
             )

@@ -138,7 +138,9 @@ def trained(frames):
         config = TrainConfig(max_epochs=3, patience=3, batch_size=256, seed=0)
         samples = build_samples(data[:4], spec), build_samples(data[4:], spec)
         network = train_network(spec, *samples, config, progress=False).network
-        return calibrate_uncertainty(network, data[4:], prefiltered=True, passes=8, seed=0)
+        return calibrate_uncertainty(
+            network, data[4:], prefiltered=True, passes=8, seed=0, stride=10
+        )
 
     plain = train("ffnn", [lowpass_frame(f, lp) for f in frames])
     return ukf, train("hybrid", merged), plain

@@ -153,7 +153,7 @@ def test_group_contrast_takes_the_best_of_each_group():
 def test_estimators_scored_on_different_manoeuvres_are_refused():
     table = _table({"ekf": [(1.0, 1.0, False), (1.0, 1.0, False)], "ukf": [(1.0, 1.0, False)]})
     with pytest.raises(ValueError, match="ukf"):
-        kpi.summarise(table)
+        kpi.summarise(table, n_resamples=10)
 
 
 def test_interaction_is_the_difference_of_two_improvements():

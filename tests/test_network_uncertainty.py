@@ -18,6 +18,8 @@ from pipeline.estimators import uncertainty as unc
 from pipeline.schema import REFERENCE
 from stages.common import read_timings
 
+STRIDE = 10  # params.yaml search.uncertainty.stride
+
 
 @pytest.fixture(scope="module", autouse=True)
 def _torch() -> None:
@@ -70,10 +72,12 @@ def _with_beta(frames: list[pd.DataFrame], beta: list[np.ndarray]) -> list[pd.Da
 
 def test_calibrated_std_is_finite_and_positive(ffnn, rnn, frames) -> None:
     for network in (ffnn, rnn):
-        calibrated = unc.calibrate_uncertainty(network, frames[6:8], passes=10, seed=3)
+        calibrated = unc.calibrate_uncertainty(
+            network, frames[6:8], passes=10, seed=3, stride=STRIDE
+        )
         u = calibrated.spec.uncertainty
         assert u["method"] == "mc_dropout" and u["fitted_on"] == "validation"
-        assert u["passes"] == 10 and u["seed"] == 3 and u["stride"] == unc.DEFAULT_STRIDE
+        assert u["passes"] == 10 and u["seed"] == 3 and u["stride"] == STRIDE
         assert u["scale"] > 0 and u["floor"] > 0
         std = calibrated.predict_filtered(frames[9])["beta_std"].to_numpy()
         assert np.all(np.isfinite(std)) and np.all(std > 0)
@@ -85,7 +89,9 @@ def test_calibrated_std_is_finite_and_positive(ffnn, rnn, frames) -> None:
 
 def test_mc_passes_are_deterministic_whatever_ran_before(ffnn, rnn, frames) -> None:
     for network in (ffnn, rnn):
-        calibrated = unc.calibrate_uncertainty(network, frames[6:8], passes=6, seed=7)
+        calibrated = unc.calibrate_uncertainty(
+            network, frames[6:8], passes=6, seed=7, stride=STRIDE
+        )
         first = calibrated.predict_filtered(frames[9])["beta_std"].to_numpy()
         # other torch RNG use and a train-mode dropout forward in between
         torch.manual_seed(12345)
@@ -108,7 +114,9 @@ def test_mc_passes_are_deterministic_whatever_ran_before(ffnn, rnn, frames) -> N
 def test_the_passes_leave_beta_hat_and_eval_mode_unchanged(ffnn, rnn, frames) -> None:
     for network in (ffnn, rnn):
         before = network.predict_filtered(frames[9])["beta_hat"].to_numpy()
-        calibrated = unc.calibrate_uncertainty(network, frames[6:8], passes=5)
+        calibrated = unc.calibrate_uncertainty(
+            network, frames[6:8], passes=5, seed=0, stride=STRIDE
+        )
         out = calibrated.predict_filtered(frames[9])
         np.testing.assert_array_equal(out["beta_hat"].to_numpy(), before)
         for module in (network.module, calibrated.module):
@@ -151,7 +159,7 @@ def test_known_gaussian_noise_gives_its_sigma_as_floor_and_95_percent_coverage(f
     data = toy_data.toy_manoeuvres(20, 400, seed=9)
     hats = [network.predict_filtered(f)["beta_hat"].to_numpy() for f in data]
     noisy = _with_beta(data, [h + rng.normal(0.0, sigma, len(h)) for h in hats])
-    calibrated = unc.calibrate_uncertainty(network, noisy[:10], passes=4)
+    calibrated = unc.calibrate_uncertainty(network, noisy[:10], passes=4, seed=0, stride=STRIDE)
     u = calibrated.spec.uncertainty
     assert u["scale"] == 0.0
     residual = np.concatenate(
@@ -178,7 +186,7 @@ def test_a_network_trained_on_noisy_targets_calibrates_to_the_noise() -> None:
     data = toy_data.toy_manoeuvres(16, 400, seed=21)
     noisy = _with_beta(data, [f[REFERENCE].to_numpy() + rng.normal(0, sigma, len(f)) for f in data])
     network = _train("ffnn", noisy, [32, 16], 0.0, epochs=8)
-    calibrated = unc.calibrate_uncertainty(network, noisy[8:12], passes=4)
+    calibrated = unc.calibrate_uncertainty(network, noisy[8:12], passes=4, seed=0, stride=STRIDE)
     assert calibrated.spec.uncertainty["floor"] == pytest.approx(sigma, rel=0.15)
     held_out = [calibrated.predict_filtered(f) for f in noisy[12:]]
     stats = unc.interval_stats(
@@ -195,9 +203,11 @@ def test_the_scale_is_recovered_when_errors_follow_the_mc_spread(ffnn) -> None:
     beta = []
     for frame in data:
         out = ffnn.predict_filtered(frame)
-        var = ffnn.mc_variance(ffnn.normalised_inputs(frame), 10, 0, unc.DEFAULT_STRIDE)
+        var = ffnn.mc_variance(ffnn.normalised_inputs(frame), 10, 0, STRIDE)
         beta.append(out["beta_hat"].to_numpy() + 3.0 * np.sqrt(var) * rng.normal(size=len(var)))
-    calibrated = unc.calibrate_uncertainty(ffnn, _with_beta(data, beta), passes=10, seed=0)
+    calibrated = unc.calibrate_uncertainty(
+        ffnn, _with_beta(data, beta), passes=10, seed=0, stride=STRIDE
+    )
     u = calibrated.spec.uncertainty
     assert u["scale"] == pytest.approx(3.0, rel=0.05)
     assert u["floor"] < 0.1 * 3.0 * np.sqrt(np.median(var))
@@ -223,7 +233,7 @@ def test_a_network_without_calibration_still_returns_nan(ffnn, frames) -> None:
 
 
 def test_the_calibration_survives_the_spec_json_round_trip(rnn, frames, tmp_path: Path) -> None:
-    calibrated = unc.calibrate_uncertainty(rnn, frames[6:8], passes=5, seed=2)
+    calibrated = unc.calibrate_uncertainty(rnn, frames[6:8], passes=5, seed=2, stride=STRIDE)
     nets.save_network(calibrated, tmp_path / "rnn")
     loaded = nets.load_network(tmp_path / "rnn")
     assert loaded.spec.uncertainty == calibrated.spec.uncertainty
@@ -253,11 +263,13 @@ def test_a_hybrid_network_fed_ukf_columns_calibrates(frames) -> None:
         fed.append(frame)
     network = _train("hybrid", fed, [16], 0.2)
     assert network.spec.input_set == "I1U"
-    calibrated = unc.calibrate_uncertainty(network, fed[6:8], passes=5)
+    calibrated = unc.calibrate_uncertainty(network, fed[6:8], passes=5, seed=0, stride=STRIDE)
     std = calibrated.predict_filtered(fed[9])["beta_std"].to_numpy()
     assert np.all(np.isfinite(std)) and np.all(std > 0)
     # clean (not low-passed) frames: the stored low-pass is applied to the inputs first
-    raw = unc.calibrate_uncertainty(network, fed[6:8], prefiltered=False, passes=5)
+    raw = unc.calibrate_uncertainty(
+        network, fed[6:8], prefiltered=False, passes=5, seed=0, stride=STRIDE
+    )
     assert raw.spec.uncertainty["scale"] > 0
     with pytest.raises(Exception, match="ukf_beta"):
         calibrated.predict_filtered(frames[9])

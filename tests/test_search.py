@@ -39,7 +39,9 @@ def budget(**kw) -> search.SearchBudget:
     fields = {"val_stride": 1, "patience": None, "n_startup_trials": 10, "timeout_s": None}
     fields |= {"min_epochs": 1, "reduction_factor": 3, "final_max_epochs": 2, "seeds": 1}
     fields |= {"final_max_s": None}
-    fields |= {"lstm_modes": None, "antisymmetric": None}
+    fields |= {"lstm_modes": None, "antisymmetric": None, "paper_lstm_mode": None}
+    fields |= {"pruner": "hyperband", "final_epoch_samples": None, "final_lr_patience": None}
+    fields |= {"bootstrap_count": 0, "seed_workers": 1}
     return search.SearchBudget(**{**fields, **kw})
 
 

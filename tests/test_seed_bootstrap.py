@@ -111,7 +111,7 @@ def test_per_seed_tables_swap_in_each_seed_in_the_estimators_order():
         mean = kpi.summarise(swapped, [], [], n_resamples=1).metrics()
         assert mean["ffnn"]["rmse"] == pytest.approx(scale * mean["ekf"]["rmse"])
     with pytest.raises(ValueError, match="not in the per-manoeuvre table"):
-        kpi.summarise(table[table["estimator"] == "ekf"], [], [], seeds=seed_rows)
+        kpi.summarise(table[table["estimator"] == "ekf"], [], [], n_resamples=10, seeds=seed_rows)
 
 
 def test_seed_draws_are_seeded_uniform_and_leave_the_manoeuvre_draws_alone():

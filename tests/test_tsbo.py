@@ -21,6 +21,8 @@ from pipeline.tuning.tsbo_types import TSBOSettings
 from pipeline.vehicle import Vehicle, synthetic_frame
 from tests.repo_params import repo_section
 
+BOX = repo_section("tune")["box"]  # the search box of params.yaml
+
 AY_NL = 4.0  # m/s^2, the paper's non-linear range (params.yaml evaluate.ay_nl)
 SPACE = {"a": (1e-3, 1e3), "b": (1e-4, 1e2)}
 
@@ -195,10 +197,10 @@ MODEL = Vehicle(c_front=1.15e5, c_rear=1.6e5, mu=0.95)  # a deliberately imperfe
 
 def test_search_space_caps_r_max_below_the_nominal_sigma() -> None:
     c = FilterConfig("ukf_tyre", sigma_fy_front=80.0, sigma_fy_rear=120.0)
-    space = search_space(c)
+    space = search_space(c, BOX)
     assert set(space) == {"sigma_vy", "sigma_r", "tr", "tr_low_ratio", "r_max", "slope"}
     assert space["r_max"][1] == pytest.approx(0.95 * 80.0)
-    assert set(search_space(FilterConfig("ekf"))) == {"sigma_vy", "sigma_r"}
+    assert set(search_space(FilterConfig("ekf"), BOX)) == {"sigma_vy", "sigma_r"}
 
 
 def test_tuning_lowers_the_filter_cost(tmp_path) -> None:
@@ -210,7 +212,9 @@ def test_tuning_lowers_the_filter_cost(tmp_path) -> None:
     objective = FilterObjective(base, pack(frames, AY_NL), w_nl=0.5)
     default_cost = objective({"sigma_vy": base.sigma_vy, "sigma_r": base.sigma_r})
     s = bo(n_stage1=10, n_stage2=6, n_startup=5, n_startup_stage2=3, seed=1)
-    result = tsbo(objective, search_space(base), s, make_storage(None, tmp_path / "e.log"), "e")
+    result = tsbo(
+        objective, search_space(base, BOX), s, make_storage(None, tmp_path / "e.log"), "e"
+    )
     assert result.best.value < 0.8 * default_cost
 
 
@@ -374,18 +378,16 @@ def test_tune_stage_writes_every_output_not_applicable_with_forces_on_some_manoe
     assert (workdir / "studies" / "tune" / "ekf_tyre.log").read_text() == ""
 
 
-def test_default_bounds_and_optional_observation_noise() -> None:
-    from pipeline.tuning.objective import DEFAULT_BOUNDS
-
+def test_default_box_and_optional_observation_noise() -> None:
     # the measured plateau of sigma_vy (flat below ~1e-5) and the sigma_r minimum (~3e-4)
-    # lie inside the default box, not on its edge
-    assert DEFAULT_BOUNDS["sigma_vy"][0] <= 1e-6 and DEFAULT_BOUNDS["sigma_r"][0] <= 1e-5
+    # lie inside params.yaml's box, not on its edge
+    assert BOX["sigma_vy"][0] <= 1e-6 and BOX["sigma_r"][0] <= 1e-5
     c = FilterConfig("ukf_tyre", sigma_fy_front=80.0, sigma_fy_rear=120.0)
     bounds = {"sigma_ay": [0.03, 3.0], "sigma_fy": [20.0, 2000.0]}
-    space = search_space(c, bounds)
+    space = search_space(c, BOX, bounds)
     assert {"sigma_ay", "sigma_fy"} <= set(space) and "sigma_yaw_rate" not in space
     assert space["r_max"][1] == pytest.approx(0.95 * 20.0)
-    assert "sigma_fy" not in search_space(FilterConfig("ekf"), bounds)
+    assert "sigma_fy" not in search_space(FilterConfig("ekf"), BOX, bounds)
     tuned = c.with_tuned({"sigma_fy": 500.0, "sigma_ay": 0.4})
     assert (tuned.sigma_fy_front, tuned.sigma_fy_rear, tuned.sigma_ay) == (500.0, 500.0, 0.4)
     assert tuned.with_tuned({"sigma_fy": 500.0, "sigma_ay": 0.4}) == tuned  # idempotent

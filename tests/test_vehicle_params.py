@@ -12,7 +12,7 @@ import yaml
 
 from pipeline.estimators.filter_config import FilterConfig
 from pipeline.identify import identify, load_vehicle
-from pipeline.tuning.objective import DEFAULT_BOUNDS, FORCE_BOUNDS, default_bounds, search_space
+from pipeline.tuning.objective import FORCE_BOUNDS, scaled_box, search_space
 from pipeline.vehicle import (
     REFERENCE_MASS,
     VEHICLE_PARAMS,
@@ -21,6 +21,7 @@ from pipeline.vehicle import (
     synthetic_frame,
     vehicle_from_params,
 )
+from tests.repo_params import repo_section
 from tests.test_identify import run_stage, settings, write_canonical
 
 TRUTH = Vehicle(c_front=1.05e5, c_rear=1.45e5, mu=0.8)
@@ -177,24 +178,28 @@ def test_bounds_for_the_paper_car_are_unchanged() -> None:
         "r_max": (1.0, 1000.0),
         "slope": (20.0, 5000.0),
     }
-    assert default_bounds() == today == DEFAULT_BOUNDS == default_bounds(1970.0)
+    box = repo_section("tune")["box"]
+    assert scaled_box(box, 1970.0) == today
     config = FilterConfig("ukf_tyre", vehicle=TRUTH, sigma_fy_front=80.0, sigma_fy_rear=120.0)
-    assert search_space(config) == {**today, "r_max": (1.0, 0.95 * 80.0)}
+    assert search_space(config, box) == {**today, "r_max": (1.0, 0.95 * 80.0)}
+    with pytest.raises(ValueError, match="tune.box.*slope"):
+        scaled_box({k: v for k, v in box.items() if k != "slope"}, 1970.0)
 
 
 def test_force_bounds_follow_the_mass() -> None:
-    light = default_bounds(1000.0)
-    for k, (lo, hi) in DEFAULT_BOUNDS.items():
+    box = repo_section("tune")["box"]
+    light = scaled_box(box, 1000.0)
+    for k, (lo, hi) in box.items():
         ratio = 1000.0 / 1970.0 if k in FORCE_BOUNDS else 1.0
         assert light[k] == pytest.approx((lo * ratio, hi * ratio), rel=1e-12)
     assert light["tr"] == pytest.approx((25.0, 2500.0), rel=0.02)  # roughly halved
     assert light["slope"][1] == pytest.approx(2500.0, rel=0.02)
     car = Vehicle(mass=1000.0, izz=1400.0, lf=1.1, lr=1.3)
     config = FilterConfig("ekf_tyre", vehicle=car, sigma_fy_front=5000.0, sigma_fy_rear=5000.0)
-    space = search_space(config)
+    space = search_space(config, box)
     assert space["tr"] == light["tr"] and space["slope"] == light["slope"]
     assert space["r_max"] == light["r_max"]  # the noise cap (4750 N) is above the scaled box
     # bounds given in params.yaml tune.bounds are absolute newtons, not scaled
-    assert search_space(config, {"tr": [50.0, 5000.0]})["tr"] == (50.0, 5000.0)
+    assert search_space(config, box, {"tr": [50.0, 5000.0]})["tr"] == (50.0, 5000.0)
     with pytest.raises(ValueError, match="mass"):
-        default_bounds(0.0)
+        scaled_box(box, 0.0)

@@ -32,22 +32,6 @@ from pipeline.estimators.networks import TrainedNetwork
 from pipeline.schema import REFERENCE
 
 METHOD = "mc_dropout"
-# sized so that evaluating the 23 test manoeuvres (~76k samples) with the four networks stays
-# within ~30 s on a 2-core CPU (docs/networks.md, "Uncertainty"): the ffnn's validation
-# likelihood stopped improving at ~50 passes; an LSTM pass costs ~40x an FFNN one
-DEFAULT_PASSES = {"ffnn": 50, "lstm": 20}
-DEFAULT_SEED = 0
-# the MC variance at every 10th sample (10 Hz), interpolated: the inputs are low-passed at
-# 5 Hz, and on the validation set this moved the MC std by 0.3 % (rnn) and 1.5 % (ffnn) at
-# the 95th percentile, against 13-20 % median seed-to-seed noise, for a tenth of the cost
-DEFAULT_STRIDE = 10
-
-
-def default_passes(kind: str) -> int:
-    """The default number of MC-dropout passes for a network kind (ffnn or lstm)."""
-    if kind not in DEFAULT_PASSES:
-        raise ValueError(f"network kind '{kind}' is not one of {tuple(DEFAULT_PASSES)}")
-    return DEFAULT_PASSES[kind]
 
 
 def interval_stats(
@@ -74,22 +58,23 @@ def calibrate_uncertainty(
     network: TrainedNetwork,
     frames: Sequence[pd.DataFrame],
     prefiltered: bool = True,
-    passes: int | None = None,
-    seed: int = DEFAULT_SEED,
-    stride: int = DEFAULT_STRIDE,
+    *,
+    passes: int,
+    seed: int,
+    stride: int,
     fitted_on: str = "validation",
     confidence: float = 0.95,
 ) -> TrainedNetwork:
     """A copy of `network` whose spec.uncertainty holds an MC-dropout calibration fitted on
     `frames` (manoeuvres with beta and the network's input channels, including the UKF
     features of an I1U/I2U network): low-passed already (``prefiltered``, the filter stage
-    output) or clean. `passes` defaults to ``default_passes(kind)``; the MC variance is
-    computed at every `stride`-th sample and interpolated (TrainedNetwork.mc_variance), in the
+    output) or clean. `passes`, `seed` and `stride` are params.yaml search.uncertainty's (the
+    stages pass them; their sizing is explained there); the MC variance is computed at every `stride`-th sample and interpolated (TrainedNetwork.mc_variance), in the
     calibration as in every later prediction. The weights and beta_hat are unchanged; the
     calibration set's interval statistics are stored alongside."""
     if not frames:
         raise ValueError("calibrate_uncertainty needs at least one manoeuvre")
-    passes = default_passes(network.spec.kind) if passes is None else int(passes)
+    passes = int(passes)
     if passes < 2:
         raise ValueError(f"MC dropout needs at least 2 passes, got {passes}")
     betas, hats, variances = [], [], []
@@ -134,10 +119,7 @@ def calibrate_uncertainty(
 
 
 __all__ = [
-    "DEFAULT_PASSES",
-    "DEFAULT_STRIDE",
     "calibrate_uncertainty",
-    "default_passes",
     "fit_calibration",
     "interval_stats",
 ]

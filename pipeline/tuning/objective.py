@@ -30,23 +30,12 @@ from pipeline.estimators.filter_batch import PackedData, candidate_errors, candi
 from pipeline.estimators.filter_config import ADAPTATION, PROCESS_NOISE, FilterConfig
 from pipeline.vehicle import REFERENCE_MASS
 
-# default log-scaled search bounds, for the paper's BMW (REFERENCE_MASS); r_max's upper bound
-# is set from the nominal force noise. The bounds in newtons (FORCE_BOUNDS) follow the car:
-# search_space scales them by mass / REFERENCE_MASS, since axle forces and their model mismatch
-# grow with the axle loads.
-# Measured on the 216-manoeuvre set (docs/filters.md, "What the tuning finds"): the training
-# cost has an interior minimum in sigma_r near 3e-4 rad/s per step and falls monotonically to a
-# plateau as sigma_vy -> 0 (flat below ~1e-5 m/s per step); the former lower bound 1e-4 sat on
-# the slope of that plateau. Upper ends above ~1e-2 only give diverging or 3-5x worse filters.
-DEFAULT_BOUNDS: dict[str, tuple[float, float]] = {
-    "sigma_vy": (1e-7, 0.1),  # m/s per 0.01 s step
-    "sigma_r": (1e-6, 0.1),  # rad/s per step
-    "tr": (50.0, 5000.0),  # N
-    "tr_low_ratio": (0.05, 1.0),  # tr_low / tr
-    "r_max": (1.0, 1000.0),  # N, capped below the nominal sigma (see search_space)
-    "slope": (20.0, 5000.0),  # N
-}
-FORCE_BOUNDS = ("tr", "r_max", "slope")  # in N: scaled with the vehicle's mass
+# The log-scaled search box is params.yaml tune.box, given for the paper's BMW (REFERENCE_MASS).
+# Its bounds in newtons (FORCE_BOUNDS) follow the car: scaled_box multiplies them by
+# mass / REFERENCE_MASS, since axle forces and their model mismatch grow with the axle loads;
+# r_max's upper bound is then capped from the nominal force noise (search_space).
+FORCE_BOUNDS = ("tr", "r_max", "slope")
+BOX_KEYS = PROCESS_NOISE + ADAPTATION  # what tune.box must bound
 
 # observation noise is fixed from sensor statistics (the paper's method) unless one of these is
 # given bounds in params.yaml tune.bounds: then it is tuned too (sigma_fy: both axles; *_tyre
@@ -54,28 +43,34 @@ FORCE_BOUNDS = ("tr", "r_max", "slope")  # in N: scaled with the vehicle's mass
 OPTIONAL_NOISE = ("sigma_ay", "sigma_yaw_rate", "sigma_fy")
 
 
-def default_bounds(mass: float = REFERENCE_MASS) -> dict[str, tuple[float, float]]:
-    """DEFAULT_BOUNDS for a car of `mass` kg: the force bounds (FORCE_BOUNDS) times
-    mass / REFERENCE_MASS (exactly DEFAULT_BOUNDS for the paper's 1970 kg)."""
+def scaled_box(box: Mapping[str, Sequence[float]], mass: float) -> dict[str, tuple[float, float]]:
+    """The search `box` (params.yaml tune.box, for REFERENCE_MASS) for a car of `mass` kg: the
+    force bounds (FORCE_BOUNDS) times mass / REFERENCE_MASS (the box itself at 1970 kg)."""
     if not (math.isfinite(mass) and mass > 0):
         raise ValueError(f"vehicle mass must be finite and > 0, got {mass}")
+    missing = [k for k in BOX_KEYS if k not in box]
+    if missing:
+        raise ValueError(f"the tuning box (params.yaml tune.box) has no bounds for {missing}")
     ratio = mass / REFERENCE_MASS
     return {
-        k: (lo * ratio, hi * ratio) if k in FORCE_BOUNDS else (lo, hi)
-        for k, (lo, hi) in DEFAULT_BOUNDS.items()
+        k: (float(lo) * ratio, float(hi) * ratio) if k in FORCE_BOUNDS else (float(lo), float(hi))
+        for k, (lo, hi) in box.items()
     }
 
 
 def search_space(
-    config: FilterConfig, bounds: Mapping[str, Sequence[float]] | None = None
+    config: FilterConfig,
+    box: Mapping[str, Sequence[float]],
+    bounds: Mapping[str, Sequence[float]] | None = None,
 ) -> dict[str, tuple[float, float]]:
-    """The tuned parameters of this estimator with their log-scaled bounds: `default_bounds`
-    for the config's vehicle mass, under the given `bounds` (absolute, not scaled). The
+    """The tuned parameters of this estimator with their log-scaled bounds: the `box`
+    (params.yaml tune.box) scaled to the config's vehicle mass, under the given `bounds`
+    (params.yaml tune.bounds: absolute, not scaled). The
     reduction r_max is capped at 95 % of the smaller nominal force sigma (the lower bound of
     sigma_fy when that is tuned), so that Eq. 6 cannot drive a sigma to zero or below on the
     box."""
     user = {k: tuple(map(float, v)) for k, v in (bounds or {}).items()}
-    merged = {**default_bounds(config.vehicle.mass), **user}
+    merged = {**scaled_box(box, config.vehicle.mass), **user}
     names = PROCESS_NOISE + (ADAPTATION if config.kind.tyre else ())
     names += tuple(k for k in OPTIONAL_NOISE if k in user and (k != "sigma_fy" or config.kind.tyre))
     # the model tyre's friction, tuned on the limit manoeuvres of the training set (tune.mu_box)

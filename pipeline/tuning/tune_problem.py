@@ -149,7 +149,7 @@ def tuning_problem(
         consistency_weight=float(settings.consistency_weight),
         nz=kind.nz,
     )
-    space = search_space(base, bounds)
+    space = search_space(base, settings.box, bounds)
     return TuningProblem(
         noise, base, space, spec, float(settings.cost_nl_weight), train_data, val_data
     )

@@ -47,7 +47,10 @@ class TuneSettings(TwoStageBO):
     n_stage2_tyre: int
     top_k_validation: int
     max_samples_per_manoeuvre: int | None  # keep only the first n samples of each manoeuvre
-    bounds: Mapping[str, Sequence[float]]  # overrides of objective.DEFAULT_BOUNDS
+    box: Mapping[
+        str, Sequence[float]
+    ]  # the log-scaled search box at 1970 kg (objective.scaled_box)
+    bounds: Mapping[str, Sequence[float]]  # absolute overrides of the box, and opt-in parameters
     noise: NoiseSettings
     initial: InitialCovariance
     ukf: SigmaPoints

@@ -19,7 +19,8 @@ PRUNERS = ("hyperband", "asha")
 @dataclass(frozen=True)
 class SearchBudget:
     """How much search: trials and their wall-clock, Hyperband's epochs per trial, training
-    windows per epoch; then the champion's training to convergence, with several seeds."""
+    windows per epoch; then the champion's training to convergence, with several seeds. No
+    field has a default: params.yaml's budgets state every one (search.budgets)."""
 
     n_trials: int  # the most trials (finished or pruned)
     # the trials' wall-clock (None: n_trials decides alone); a hard deadline: a trial still
@@ -40,27 +41,27 @@ class SearchBudget:
     # the LSTM mode of the enqueued paper trial (the paper's architecture and optimiser):
     # "window" is the paper's own training, "sequence" the same network trained statefully,
     # ~16x the targets per second (docs/networks.md); None: window; ignored by the FFNN
-    paper_lstm_mode: str | None = None
+    paper_lstm_mode: str | None
     # hyperband: brackets that hedge against pruning at min_epochs; asha: its first bracket
     # alone (make_pruner), for a budget too short to run each bracket's first trial in full
-    pruner: str = "hyperband"
+    pruner: str
     # the champion's epochs (None: epoch_samples): patience counts epochs, and over a trial's
     # small epochs (10k LSTM targets, 2 % of the training set) it stopped the seeds after a
     # few noisy validations, 2-5 s into a 30-s allowance (issue 14)
-    final_epoch_samples: int | None = None
+    final_epoch_samples: int | None
     # the champion's learning rate halves after this many epochs beyond the next without a
     # better validation loss (None: constant, the trials'): the LSTM's validation loss jumps
     # 2-5x between epochs at a constant rate, so patience stopped seeds on noise; halving it
     # on a plateau took all three seeds of one champion to 0.03-0.04 in 16 epochs, against
     # 0.06-0.30 (val MSE on a subsample of the validation set, measured, issue 14)
-    final_lr_patience: int | None = None
+    final_lr_patience: int | None
     # the pruner's first bootstrap_count trials at a rung stop there (Optuna's bootstrap_count):
     # with none, the first trials of a study have nothing to lose against and each ran all
     # max_epochs (7 of an LSTM study's 16 trials, measured); the paper's trial is exempt
-    bootstrap_count: int = 0
+    bootstrap_count: int
     # processes the champion's seeds train in, one torch thread each (a count of processes,
     # not of cores: the seeds' bits are the same for any count, only the time differs)
-    seed_workers: int = 1
+    seed_workers: int
 
     def __post_init__(self) -> None:
         if self.pruner not in PRUNERS:
