@@ -160,6 +160,22 @@ search:               # Bayesian hyper-parameter search of the networks (pipelin
   # shared (RDB) storage: a worker silent for grace_period_s is dead and its trial redone
   heartbeat_interval_s: 5
   grace_period_s: 20
+  # what a trial may choose, per network kind (pipeline/tuning/search/space.py); each holds the
+  # paper's configuration, the first trial. A budget's lstm_modes / antisymmetric narrow it.
+  space:
+    ffnn: {max_layers: 3, units: [16, 512], dropout: [0.0, 0.5], lr: [1.0e-4, 3.0e-3],
+           batch_sizes: [256, 512, 1024, 2048], antisymmetric: [false, true],
+           lstm_modes: [sequence, window], windows: [10, 15, 20, 25, 30, 40],
+           chunk_lens: [50, 100, 200, 400], seq_batch_sizes: [1024, 2048, 4096]}
+    # LSTM widths up to 128 (the paper's are 100/80 and 100/50): with budgets of trials rather
+    # than seconds every trial runs in full, and two of 22 trials over 128 units, 181/.. and
+    # 190/67, ran their 9 epochs in 180 and 78 s against the paper trial's 14 s (measured on
+    # this 2-core machine beside a test run), a third of the 36-trial search; the last
+    # wall-clock searches' champions had 30/93 and 53 units
+    lstm: {max_layers: 2, units: [16, 128], dropout: [0.0, 0.5], lr: [1.0e-4, 3.0e-3],
+           batch_sizes: [128, 256, 512, 1024], antisymmetric: [false, true],
+           lstm_modes: [sequence, window], windows: [10, 15, 20, 25, 30, 40],
+           chunk_lens: [50, 100, 200, 400], seq_batch_sizes: [1024, 2048, 4096]}
   # MC-dropout passes of the beta_std calibration (docs/networks.md, "Uncertainty"): sized so
   # that evaluate's 23 test manoeuvres with the four networks take <= ~30 s on 2 cores (the
   # ffnn's validation likelihood stopped improving at ~50 passes; an LSTM pass costs ~40x an

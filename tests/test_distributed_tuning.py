@@ -58,7 +58,7 @@ def workdir(tmp_path):
         heartbeat_interval_s=1,
         grace_period_s=8,
     )
-    params = {"seed": 3, "tune": tune}
+    params = {"seed": 3, "tune": tune, "evaluate": {"ay_nl": 4.0}}
     (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
     return tmp_path
 

@@ -24,6 +24,7 @@ from pipeline.estimators import sample_sets, toy_data, training
 from pipeline.estimators.registry import NOT_APPLICABLE_FILE, NotApplicableError
 from pipeline.io.canonical import content_hash, write_dataset
 from pipeline.schema import NO_TYRE_FORCES, WHEEL_FORCES
+from pipeline.settings import from_params
 from pipeline.signal import LowPass
 from pipeline.tuning import search
 from pipeline.tuning.storage import make_storage
@@ -33,6 +34,13 @@ from tests.repo_params import repo_section
 
 REPO = Path(__file__).resolve().parents[1]
 AY_NL = 4.0  # m/s^2, the paper's non-linear range (params.yaml evaluate.ay_nl)
+SPACES = from_params(search.KindSpaces, repo_section("search")["space"], "search.space")
+
+
+def space_of(name: str, b: search.SearchBudget | None = None) -> search.SearchSpace:
+    """Network `name`'s search space of params.yaml, narrowed by budget `b` if given."""
+    space = getattr(SPACES, nets.variant(name).kind)
+    return space if b is None else search.budget_space(space, b)
 
 
 def budget(**kw) -> search.SearchBudget:
@@ -78,6 +86,7 @@ def _run(frames, tmp_path: Path, name: str = "ffnn", budget=TINY, seed: int = 0,
         search.make_artifact_store(None, tmp_path / "studies" / "artifacts"),
         seed=seed,
         sampler="tpe",
+        space=kw.pop("space", None) or space_of(name, budget),
         progress=False,
         **kw,
     )
@@ -131,7 +140,7 @@ def test_the_paper_lstm_trial_trains_in_the_budgets_mode(frames, tmp_path: Path)
 
 
 def test_the_lstm_space_holds_both_modes_and_the_mirror_prior(frames) -> None:
-    space = search.default_space("rnn")
+    space = space_of("rnn")
     assert space.lstm_modes == ("sequence", "window") and space.antisymmetric == (False, True)
     fixed = {"n_layers": 1, "units_l0": 16, "dropout": 0.1, "lr": 1e-3, "antisymmetric": True}
     seq = search.suggest(
@@ -157,12 +166,12 @@ def test_the_lstm_space_holds_both_modes_and_the_mirror_prior(frames) -> None:
     # the antisymmetric network got the mirror-consistent normalisation, the plain one not
     assert samples.get(True)[0].antisymmetric and not samples.get(False)[0].antisymmetric
     # a budget narrows the space; one without the paper's window mode is refused
-    narrow = search.default_space("rnn", replace(b, lstm_modes=["window"], antisymmetric=[False]))
+    narrow = space_of("rnn", replace(b, lstm_modes=["window"], antisymmetric=[False]))
     assert narrow.lstm_modes == ("window",) and narrow.antisymmetric == (False,)
     with pytest.raises(ValueError, match="excludes the paper"):
-        search.check_space("rnn", search.default_space("rnn", replace(b, lstm_modes=["sequence"])))
+        search.check_space("rnn", space_of("rnn", replace(b, lstm_modes=["sequence"])))
     # a sequence-mode paper trial needs the sequence mode, not the window one
-    sequence_only = search.default_space("rnn", replace(b, lstm_modes=["sequence"]))
+    sequence_only = space_of("rnn", replace(b, lstm_modes=["sequence"]))
     search.check_space("rnn", sequence_only, "sequence")
     with pytest.raises(ValueError, match="excludes the paper"):
         search.check_space("rnn", narrow, "sequence")
@@ -170,7 +179,9 @@ def test_the_lstm_space_holds_both_modes_and_the_mirror_prior(frames) -> None:
 
 def test_a_space_without_the_paper_configuration_is_refused() -> None:
     with pytest.raises(ValueError, match="excludes the paper"):
-        search.check_space("ffnn", search.SearchSpace(units=(16, 200)))
+        search.check_space("ffnn", replace(space_of("ffnn"), units=(16, 200)))
+    with pytest.raises(ValueError, match="LSTM modes"):
+        replace(space_of("rnn"), lstm_modes=("window", "stateful"))
 
 
 def test_more_trials_resume_the_study_without_redoing_finished_ones(frames, tmp_path) -> None:
@@ -192,6 +203,7 @@ def test_more_trials_resume_the_study_without_redoing_finished_ones(frames, tmp_
         search.make_artifact_store(None, tmp_path / "studies" / "artifacts"),
         seed=0,
         sampler="tpe",
+        space=space_of("ffnn", TINY),
         progress=False,
     )
     assert other.study_name != first.study_name and len(other.trials) == 3
@@ -209,7 +221,7 @@ def test_a_killed_search_resumes_and_retries_the_interrupted_trial(frames, tmp_p
         from pipeline.tuning import search
         from pipeline.tuning.storage import make_storage
         from pipeline.tuning.trials import NullTracker
-        from tests.test_search import TINY
+        from tests.test_search import TINY, space_of
 
         class Killer(NullTracker):
             number = None
@@ -227,7 +239,8 @@ def test_a_killed_search_resumes_and_retries_the_interrupted_trial(frames, tmp_p
             make_storage(None, {str(tmp_path / "studies" / "ffnn.journal")!r}),
             "ffnn-fp0123456789",
             search.make_artifact_store(None, {str(tmp_path / "studies" / "artifacts")!r}),
-            seed=0, sampler="tpe", progress=False, tracker=Killer())
+            seed=0, sampler="tpe", space=space_of("ffnn", TINY), progress=False,
+            tracker=Killer())
         """
     )
     proc = subprocess.run([sys.executable, "-c", script], cwd=REPO, timeout=120)
@@ -389,7 +402,7 @@ def test_the_champions_seeds_are_the_same_in_one_process_or_two(frames, tmp_path
     name = "ffnn"
     base = budget(n_trials=1, max_epochs=2, epoch_samples=500, val_stride=2, seeds=3)
     samples = search.prepare_samples(
-        name, frames[:6], frames[6:], LowPass(), base, search.default_space(name, base), "cpu"
+        name, frames[:6], frames[6:], LowPass(), base, space_of(name, base), "cpu"
     )
     params = search.paper_params(name)
     one = search.train_champion(params, samples, frames[6:], base, 7, AY_NL, progress=False)
@@ -446,6 +459,7 @@ def _dataset(root: Path, tyre_forces: bool) -> None:
         "threads": {"torch": 1, "numba": 1},
         "filter": {"mode": "zero_phase", "cutoff_hz": 5.0, "numtaps": 51, "window": "hamming"},
         "search": small_search(),
+        "evaluate": {"ay_nl": AY_NL},
     }
     (root / "params.yaml").write_text(yaml.safe_dump(params))
 

@@ -249,7 +249,7 @@ def workdir(tmp_path, monkeypatch):
     write_canonical(tmp_path, frames, {"train": ids[:5], "val": ids[5:7], "test": ids[7:]})
     (tmp_path / "models").mkdir()
     (tmp_path / "models" / "vehicle.json").write_text(json.dumps({"vehicle": MODEL.to_dict()}))
-    params = {"seed": 3, "tune": repo_section("tune", **TINY_TUNE)}
+    params = {"seed": 3, "tune": repo_section("tune", **TINY_TUNE), "evaluate": {"ay_nl": AY_NL}}
     (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
     monkeypatch.chdir(tmp_path)
     monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{tmp_path / 'mlflow.db'}")

@@ -39,7 +39,6 @@ from pipeline.tuning.search import (
     WALL_CLOCK_CAPPED,
     SearchSettings,
     SeedRun,
-    default_space,
     prepare_samples,
     train_champion,
     wall_clock_caps,
@@ -141,7 +140,7 @@ def retrain_causal(
     configure_torch()  # the process's threads: a stage sets them from params.yaml `threads`
     device = settings.torch_device()
     budget = replace(settings.budget_for(name), seeds=seeds)
-    space = default_space(name, budget)
+    space = settings.space_for(name)
     samples = prepare_samples(name, train, val, lowpass, budget, space, device)
     runs = train_champion(dict(params), samples, val, budget, seed, ay_nl, device, progress)
     shipped = min(runs, key=lambda run: (run.val_loss, run.index))

@@ -55,17 +55,16 @@ from pipeline.tuning.search.settings import (
     PRUNERS,
     SAMPLERS,
     KindBudgets,
+    KindSpaces,
     SearchBudget,
     SearchSettings,
+    SearchSpace,
     UncertaintySettings,
+    budget_space,
 )
 from pipeline.tuning.search.space import (
-    FFNN_SPACE,
-    LSTM_SPACE,
     PAPER_SEQUENCE,
-    SearchSpace,
     check_space,
-    default_space,
     paper_params,
     suggest,
     trial_config,
@@ -79,8 +78,6 @@ from pipeline.tuning.search.study import (
 )
 
 __all__ = [
-    "FFNN_SPACE",
-    "LSTM_SPACE",
     "PAPER_SEQUENCE",
     "PRUNERS",
     "SAMPLERS",
@@ -91,6 +88,7 @@ __all__ = [
     "VAL_PIECE",
     "WALL_CLOCK_CAPPED",
     "KindBudgets",
+    "KindSpaces",
     "NetworkSearch",
     "PrefixedArtifactStore",
     "Samples",
@@ -101,7 +99,7 @@ __all__ = [
     "SeedRun",
     "UncertaintySettings",
     "check_space",
-    "default_space",
+    "budget_space",
     "download_network",
     "make_artifact_store",
     "make_pruner",

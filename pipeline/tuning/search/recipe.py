@@ -40,7 +40,6 @@ from pipeline.tuning.search.champion import (
 from pipeline.tuning.search.run import run_search
 from pipeline.tuning.search.samples import prepare_samples
 from pipeline.tuning.search.settings import SearchBudget, SearchSettings
-from pipeline.tuning.search.space import default_space
 from pipeline.tuning.search.study import SearchResult
 from pipeline.tuning.storage import make_storage, storage_kind
 from pipeline.tuning.storage import study_name as make_study_name
@@ -234,7 +233,7 @@ def search_network(
         device,
         storage_kind(settings.storage),
     )
-    space = default_space(name, budget)
+    space = settings.space_for(name)
     samples = prepare_samples(name, train, val, lowpass, budget, space, device)
     result = run_search(
         name,

@@ -20,11 +20,9 @@ from pipeline.estimators.training import train_network
 from pipeline.signal import LowPass
 from pipeline.tuning.search.artifacts import upload_network
 from pipeline.tuning.search.samples import Samples, prepare_samples
-from pipeline.tuning.search.settings import SearchBudget
+from pipeline.tuning.search.settings import SearchBudget, SearchSpace
 from pipeline.tuning.search.space import (
-    SearchSpace,
     check_space,
-    default_space,
     paper_params,
     suggest,
     trial_config,
@@ -52,7 +50,7 @@ def run_search(
     artifact_store: Any,
     seed: int,
     sampler: str,
-    space: SearchSpace | None = None,
+    space: SearchSpace,
     tracker: TrialTracker | None = None,
     device: torch.device | str = "cpu",
     progress: bool = True,
@@ -71,7 +69,6 @@ def run_search(
     only while the study has no finished trial does it finish with the network it has, so
     that there is always a best trial to train as the champion."""
     start = time.perf_counter()
-    space = space or default_space(name, budget)
     check_space(name, space, budget.paper_mode)
     tracker = tracker or NullTracker()
     if samples is None:

@@ -14,8 +14,7 @@ import torch
 from pipeline.estimators.networks import NetworkSpec, paper_spec, variant
 from pipeline.estimators.sample_sets import SampleSet, build_samples, fit_spec
 from pipeline.signal import LowPass
-from pipeline.tuning.search.settings import SearchBudget
-from pipeline.tuning.search.space import SearchSpace
+from pipeline.tuning.search.settings import SearchBudget, SearchSpace
 
 log = logging.getLogger(__name__)
 

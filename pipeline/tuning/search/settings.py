@@ -1,11 +1,12 @@
 """The search's settings: params.yaml `search:` (SearchSettings) with its budgets
-(SearchBudget, one per network kind in KindBudgets) and the best network's MC-dropout
-calibration (UncertaintySettings)."""
+(SearchBudget, one per network kind in KindBudgets), its hyper-parameter space (SearchSpace,
+one per kind in KindSpaces) and the best network's MC-dropout calibration
+(UncertaintySettings)."""
 
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import torch
 
@@ -102,6 +103,46 @@ class KindBudgets:
 
 
 @dataclass(frozen=True)
+class SearchSpace:
+    """Ranges searched (params.yaml search.space.<kind>); each must contain the paper's
+    configuration, which is the first trial (space.check_space)."""
+
+    max_layers: int
+    units: tuple[int, int]  # per layer, log-uniform
+    dropout: tuple[float, float]
+    lr: tuple[float, float]  # log-uniform
+    batch_sizes: tuple[int, ...]
+    # the mirror-symmetric prior beta(x) = (f(x) - f(Sx)) / 2 (networks.Antisymmetric)
+    antisymmetric: tuple[bool, ...]
+    # LSTM only: the paper's windows ("window", samples at 100 Hz) or stateful training over
+    # manoeuvre chunks ("sequence": chunk_len samples, about seq_batch_size targets a step)
+    lstm_modes: tuple[str, ...]
+    windows: tuple[int, ...]
+    chunk_lens: tuple[int, ...]
+    seq_batch_sizes: tuple[int, ...]
+
+    def __post_init__(self) -> None:
+        # params.yaml gives lists: tuples keep the space hashable and comparable
+        for name in self.__dataclass_fields__:
+            value = getattr(self, name)
+            if isinstance(value, list):
+                object.__setattr__(self, name, tuple(value))
+        unknown = set(self.lstm_modes) - set(LSTM_MODES)
+        if unknown:
+            raise SettingsError(
+                f"params.yaml: search.space: LSTM modes {sorted(unknown)} not in {LSTM_MODES}"
+            )
+
+
+@dataclass(frozen=True)
+class KindSpaces:
+    """One search space per network kind."""
+
+    ffnn: SearchSpace
+    lstm: SearchSpace
+
+
+@dataclass(frozen=True)
 class UncertaintySettings:
     """The best network's MC-dropout calibration (docs/networks.md, "Uncertainty"). Not part
     of the study's identity: it acts on the best network after the search."""
@@ -126,6 +167,7 @@ class SearchSettings:
     device: str  # auto (CUDA when present, else the CPU) or a torch device
     budget: str  # the name of the budget in use
     budgets: Mapping[str, KindBudgets]
+    space: KindSpaces
     uncertainty: UncertaintySettings
     heartbeat_interval_s: int  # shared (RDB) storage: a worker silent for grace_period_s
     grace_period_s: int  # is dead and its trial redone
@@ -154,5 +196,18 @@ class SearchSettings:
         """The budget in use for network `name` (its kind's)."""
         return getattr(self.budgets[self.budget], variant(name).kind)
 
+    def space_for(self, name: str) -> SearchSpace:
+        """Network `name`'s search space: its kind's, as its budget restricts it."""
+        return budget_space(getattr(self.space, variant(name).kind), self.budget_for(name))
+
     def torch_device(self) -> torch.device:
         return default_device() if self.device == "auto" else torch.device(self.device)
+
+
+def budget_space(space: SearchSpace, budget: SearchBudget) -> SearchSpace:
+    """`space` with the budget's choice of LSTM modes and priors (None: the space's)."""
+    if budget.lstm_modes is not None:
+        space = replace(space, lstm_modes=tuple(budget.lstm_modes))
+    if budget.antisymmetric is not None:
+        space = replace(space, antisymmetric=tuple(bool(a) for a in budget.antisymmetric))
+    return space

@@ -1,16 +1,15 @@
-"""The hyper-parameter search space (SearchSpace, each kind's default), the paper's
-configuration in the search's parameter names, what a trial samples from the space, and how
-a trial's parameters become a NetworkSpec and a TrainConfig."""
+"""The paper's configuration in the search's parameter names, the check that a search space
+(params.yaml search.space, settings.SearchSpace) holds it, what a trial samples from the
+space, and how a trial's parameters become a NetworkSpec and a TrainConfig."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from typing import Any
 
 import optuna
 
 from pipeline.estimators.networks import (
-    LSTM_MODES,
     PAPER_DROPOUT,
     PAPER_HIDDEN,
     PAPER_WINDOW,
@@ -18,46 +17,7 @@ from pipeline.estimators.networks import (
     variant,
 )
 from pipeline.estimators.training import PAPER_FFNN, PAPER_LSTM, TrainConfig
-from pipeline.tuning.search.settings import SearchBudget
-
-
-@dataclass(frozen=True)
-class SearchSpace:
-    """Ranges searched; each contains the paper's configuration (it is the first trial)."""
-
-    max_layers: int = 3
-    units: tuple[int, int] = (16, 512)
-    dropout: tuple[float, float] = (0.0, 0.5)
-    lr: tuple[float, float] = (1e-4, 3e-3)
-    batch_sizes: tuple[int, ...] = (256, 512, 1024, 2048)
-    # the mirror-symmetric prior beta(x) = (f(x) - f(Sx)) / 2 (networks.Antisymmetric)
-    antisymmetric: tuple[bool, ...] = (False, True)
-    # LSTM only: the paper's windows ("window", samples at 100 Hz) or stateful training over
-    # manoeuvre chunks ("sequence": chunk_len samples, about seq_batch_size targets a step)
-    lstm_modes: tuple[str, ...] = LSTM_MODES
-    windows: tuple[int, ...] = (10, 15, 20, 25, 30, 40)
-    chunk_lens: tuple[int, ...] = (50, 100, 200, 400)
-    seq_batch_sizes: tuple[int, ...] = (1024, 2048, 4096)
-
-
-FFNN_SPACE = SearchSpace()
-# LSTM widths up to 128 (the paper's are 100/80 and 100/50): with budgets of trials rather than
-# seconds every trial runs in full, and two of 22 trials over 128 units, 181/.. and 190/67,
-# ran their 9 epochs in 180 and 78 s against the paper trial's 14 s (measured on this 2-core
-# machine beside a test run), a third of the 36-trial search; the last wall-clock searches'
-# champions had 30/93 and 53 units
-LSTM_SPACE = SearchSpace(max_layers=2, units=(16, 128), batch_sizes=(128, 256, 512, 1024))
-
-
-def default_space(name: str, budget: SearchBudget | None = None) -> SearchSpace:
-    """The space of `name`'s kind, with the budget's choice of LSTM modes and priors."""
-    space = FFNN_SPACE if variant(name).kind == "ffnn" else LSTM_SPACE
-    if budget is not None and budget.lstm_modes is not None:
-        space = replace(space, lstm_modes=tuple(budget.lstm_modes))
-    if budget is not None and budget.antisymmetric is not None:
-        space = replace(space, antisymmetric=tuple(bool(a) for a in budget.antisymmetric))
-    return space
-
+from pipeline.tuning.search.settings import SearchBudget, SearchSpace
 
 # the paper trial's sequence-mode training (the paper has none): the spec's default chunk and
 # the space's smallest batch, 5 lanes of it per step: the most optimiser steps for the budget's
@@ -99,9 +59,6 @@ def check_space(name: str, space: SearchSpace, lstm_mode: str = "window") -> Non
     )
     if not inside:
         raise ValueError(f"search space for '{name}' excludes the paper's configuration {p}")
-    unknown = set(space.lstm_modes) - set(LSTM_MODES)
-    if unknown:
-        raise ValueError(f"search space for '{name}': LSTM modes {unknown} not in {LSTM_MODES}")
 
 
 def suggest(trial: optuna.Trial, name: str, space: SearchSpace) -> dict[str, Any]:
