@@ -134,3 +134,20 @@ def test_a_stage_that_reads_the_non_linear_range_reruns_when_it_changes():
     assert {"tune", "search", "hybrid", "causal_network", "causal_hybrid", "evaluate"} <= set(
         readers
     )
+
+
+@pytest.mark.parametrize("stage", ["search", "hybrid", "causal_network", "causal_hybrid"])
+def test_a_search_stage_lists_each_search_key_and_only_the_budget_in_use(stage):
+    """The stages that search networks list every key of params.yaml `search:` they read, one
+    by one, and of `search.budgets` only the one in use: editing another budget (tiny, paper)
+    reruns none of them (issue 23)."""
+    import dataclasses
+
+    from pipeline.tuning.search import SearchSettings
+
+    dvc = yaml.safe_load((REPO / "dvc.yaml").read_text())["stages"]
+    listed = set(_params_of(dvc[stage]))
+    fields = {f"search.{f.name}" for f in dataclasses.fields(SearchSettings)}
+    assert fields - {"search.budgets"} <= listed, f"{stage}: {fields - listed}"
+    assert "search.budgets.${search.budget}" in listed
+    assert not {"search", "search.budgets"} & listed
