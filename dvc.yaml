@@ -246,8 +246,8 @@ stages:
            pipeline/__init__.py, pipeline/reproducibility.py, pipeline/schema.py,
            pipeline/settings.py, pipeline/tracking, stages/__init__.py, stages/common.py,
            pipeline/clean.py, pipeline/estimators, pipeline/io, pipeline/metrics.py,
-           pipeline/mlflow_model.py, pipeline/predict.py, pipeline/results.py,
-           pipeline/signal.py, pipeline/vehicle.py, stages/log_results.py]
+           pipeline/mlflow_model.py, pipeline/mlflow_ui.py, pipeline/predict.py,
+           pipeline/results.py, pipeline/signal.py, pipeline/vehicle.py, stages/log_results.py]
     params: [data.log_dir]
 
 # The evaluate stage's series, one colour per estimator: DVC's default template colours by

@@ -16,6 +16,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import pandas as pd
+
 from pipeline.estimators import catalogue
 from pipeline.metrics import KPIS
 
@@ -393,3 +395,29 @@ def model_card(entry: ModelEntry, source: str, commit: str, inputs: Sequence[str
             "sensor set unlike it needs its own retraining and evaluation.",
         ]
     )
+
+
+# the model folders under models/ whose files an evaluation records
+MODEL_KINDS = ("filters", "networks", "hybrids", "causal")
+
+
+def evaluation_inputs(reports: Path, models: Path) -> list[Path]:
+    """Every file log_results reads: its deps in dvc.yaml, and the stages' reports whose
+    validation KPIs choose the challengers. Those are not deps: a folder dep would hash their
+    timings/ too, whose wall-clock figures would change dvc.lock on every run; evaluate comes
+    after all of them anyway."""
+    paths = [reports / name for name in REPORT_FILES]
+    paths += [reports / PLOTS_DIR, reports / CAUSAL_METRICS]
+    paths += [*(models / kind for kind in MODEL_KINDS)]
+    paths += sorted(p for folder in STAGE_REPORTS for p in (reports / folder).glob("*.json"))
+    return [p for p in paths if p.exists()]
+
+
+def test_manoeuvres(reports: Path) -> pd.DataFrame | None:
+    """The test manoeuvres (id, type, ESC) of evaluate's per_manoeuvre.csv: the dataset the
+    models' KPIs are linked to."""
+    path = reports / "per_manoeuvre.csv"
+    if not path.is_file():
+        return None
+    table = pd.read_csv(path, usecols=["manoeuvre_id", "type", "esc"])
+    return table.drop_duplicates("manoeuvre_id").reset_index(drop=True)

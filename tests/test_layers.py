@@ -66,6 +66,7 @@ LAYERS = {
     # 6 outside: MLflow, serving, the command line
     "pipeline.tracking": OUTSIDE,
     "pipeline.mlflow_model": OUTSIDE,
+    "pipeline.mlflow_ui": OUTSIDE,
     "pipeline.results": OUTSIDE,
     "pipeline.predict": OUTSIDE,
     "pipeline.cli": OUTSIDE,
