@@ -27,6 +27,7 @@ import os
 import sys
 from collections.abc import Mapping, MutableMapping
 from pathlib import Path
+from typing import Any
 
 # variable -> value; each a dispatch level that x86-64-v3 (AVX2 + FMA) machines all have
 PINNED_ENV: dict[str, str] = {
@@ -114,3 +115,38 @@ def configure_threads(threads: Mapping[str, int]) -> dict[str, int]:
         # depend on the count (tests/test_filters.py), only their speed does
         numba.set_num_threads(min(threads["numba"], int(numba.config.NUMBA_NUM_THREADS)))
     return dict(threads)
+
+
+# Wall-clock figures in the stage reports. They differ on every run, so in a DVC-tracked report
+# they would change its hash (and dvc.lock, and open a retrain pull request) when nothing else
+# did: write_json moves them to timings_path(report), which neither git nor DVC tracks. The
+# stages also log them to MLflow (tune_s, search_seconds, hybrid_seconds) and print them.
+# The same goes for the ids Optuna's artifact store draws for each upload (uuid4): a rerun of
+# the same commit stores the same networks under new ids, so they sit with the timings.
+WALL_CLOCK_KEYS = frozenset(
+    {"seconds", "elapsed_s", "bo_s", "predict_seconds", "trials_s", "model_artifacts"}
+)
+
+
+def split_wall_clock(payload: Any) -> tuple[Any, Any]:
+    """`payload` without the WALL_CLOCK_KEYS at any depth, and those figures in the same
+    nesting (a list keeps its positions, as an empty mapping where an item has none); None
+    when there are none."""
+    if isinstance(payload, Mapping):
+        kept: dict[str, Any] = {}
+        timings: dict[str, Any] = {}
+        for key, value in payload.items():
+            if key in WALL_CLOCK_KEYS:
+                timings[key] = value
+                continue
+            kept[key], inner = split_wall_clock(value)
+            if inner is not None:
+                timings[key] = inner
+        return kept, timings or None
+    if isinstance(payload, list | tuple):
+        pairs = [split_wall_clock(item) for item in payload]
+        kept_items = [k for k, _ in pairs]
+        if all(t is None for _, t in pairs):
+            return kept_items, None
+        return kept_items, [t if t is not None else {} for _, t in pairs]
+    return payload, None

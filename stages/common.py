@@ -14,7 +14,7 @@ from typing import Any
 
 import yaml
 
-from pipeline.reproducibility import configure_threads
+from pipeline.reproducibility import configure_threads, split_wall_clock
 from pipeline.schema import DataError
 from pipeline.settings import SettingsError
 
@@ -77,41 +77,6 @@ def ay_nl_of(params: Mapping[str, Any]) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float) or not value > 0:
         raise SettingsError(f"params.yaml: 'evaluate.ay_nl' must be a number > 0, got {value!r}")
     return float(value)
-
-
-# Wall-clock figures in the stage reports. They differ on every run, so in a DVC-tracked report
-# they would change its hash (and dvc.lock, and open a retrain pull request) when nothing else
-# did: write_json moves them to timings_path(report), which neither git nor DVC tracks. The
-# stages also log them to MLflow (tune_s, search_seconds, hybrid_seconds) and print them.
-# The same goes for the ids Optuna's artifact store draws for each upload (uuid4): a rerun of
-# the same commit stores the same networks under new ids, so they sit with the timings.
-WALL_CLOCK_KEYS = frozenset(
-    {"seconds", "elapsed_s", "bo_s", "predict_seconds", "trials_s", "model_artifacts"}
-)
-
-
-def split_wall_clock(payload: Any) -> tuple[Any, Any]:
-    """`payload` without the WALL_CLOCK_KEYS at any depth, and those figures in the same
-    nesting (a list keeps its positions, as an empty mapping where an item has none); None
-    when there are none."""
-    if isinstance(payload, Mapping):
-        kept: dict[str, Any] = {}
-        timings: dict[str, Any] = {}
-        for key, value in payload.items():
-            if key in WALL_CLOCK_KEYS:
-                timings[key] = value
-                continue
-            kept[key], inner = split_wall_clock(value)
-            if inner is not None:
-                timings[key] = inner
-        return kept, timings or None
-    if isinstance(payload, list | tuple):
-        pairs = [split_wall_clock(item) for item in payload]
-        kept_items = [k for k, _ in pairs]
-        if all(t is None for _, t in pairs):
-            return kept_items, None
-        return kept_items, [t if t is not None else {} for _, t in pairs]
-    return payload, None
 
 
 def timings_path(report: str | Path) -> Path:
@@ -182,19 +147,22 @@ def stage_parser(
 def study_parser(
     description: str | None,
     estimators: Iterable[str],
-    section: str,
+    section: str | None,
     paths: Mapping[str, tuple[str, str]],
 ) -> argparse.ArgumentParser:
-    """The command line of a stage that runs an Optuna study (tune, search, hybrid): the
-    estimator, its input and output paths (dvc.yaml passes every one; `paths` maps each option
-    to its default, where "{estimator}" stands for the estimator, and its help), the params
-    file, and --storage / --worker for processes that share one study. Parse with
-    `parse_study_args`."""
+    """The command line of a stage per estimator: the estimator, its input and output paths
+    (dvc.yaml passes every one; `paths` maps each option to its default, where "{estimator}"
+    stands for the estimator, and its help), the params file, and for a stage that runs an
+    Optuna study (tune, search, hybrid: `section` names its params) --storage / --worker for
+    processes that share one study. Parse with `parse_study_args`."""
     parser = argparse.ArgumentParser(description=description)
     parser.add_argument("estimator", choices=sorted(estimators))
     for option, (default, help_text) in paths.items():
         parser.add_argument(f"--{option}", default=default, help=f"{help_text} ({default})")
     parser.add_argument("--params", type=Path, default=PARAMS_FILE)
+    parser.set_defaults(_paths=tuple(paths))
+    if section is None:
+        return parser
     parser.add_argument(
         "--storage",
         help=f"the Optuna storage URL (overrides {section}.storage), e.g. "
@@ -206,18 +174,21 @@ def study_parser(
         help="join the study, work until it holds its budget, and exit without writing the "
         "stage outputs (the `dvc repro` run of the stage does that)",
     )
-    parser.set_defaults(_paths=tuple(paths))
     return parser
 
 
 def parse_study_args(
-    parser: argparse.ArgumentParser, argv: list[str] | None = None
+    parser: argparse.ArgumentParser,
+    argv: list[str] | None = None,
+    **fields: Callable[[str], str],
 ) -> argparse.Namespace:
-    """The parsed command line, every path a Path with its estimator filled in."""
+    """The parsed command line, every path a Path with its estimator filled in, and any other
+    placeholder from `fields` (name -> its value for the estimator, e.g. causal's {kind})."""
     args = parser.parse_args(argv)
+    values = {"estimator": args.estimator, **{k: f(args.estimator) for k, f in fields.items()}}
     for option in args._paths:
         key = option.replace("-", "_")
-        setattr(args, key, Path(str(getattr(args, key)).format(estimator=args.estimator)))
+        setattr(args, key, Path(str(getattr(args, key)).format(**values)))
     return args
 
 

@@ -20,7 +20,8 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from stages.common import WALL_CLOCK_KEYS, read_timings
+from pipeline.reproducibility import WALL_CLOCK_KEYS
+from stages.common import read_timings
 from tests.s3 import S3, s3_server
 from tests.scratch import DVC, scratch_project
 

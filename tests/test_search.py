@@ -460,6 +460,7 @@ def _dataset(root: Path, tyre_forces: bool) -> None:
         "filter": {"mode": "zero_phase", "cutoff_hz": 5.0, "numtaps": 51, "window": "hamming"},
         "search": small_search(),
         "evaluate": {"ay_nl": AY_NL},
+        "causal": repo_section("causal"),
     }
     (root / "params.yaml").write_text(yaml.safe_dump(params))
 

@@ -14,7 +14,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from stages.common import read_timings, split_wall_clock, timings_path, write_json
+from pipeline.reproducibility import split_wall_clock
+from stages.common import read_timings, timings_path, write_json
 from tests.s3 import s3_server
 
 REPO = Path(__file__).resolve().parents[1]

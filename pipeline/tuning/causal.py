@@ -11,12 +11,14 @@ low-passed inputs and UKF features; the network-informed UKF takes the causal ne
 pseudo-measurement, with the fusion noise and std calibration it was tuned with on the
 zero-phase network (not re-tuned: stated in its report).
 
-Library code: no params.yaml, no MLflow; stages/causal.py wires it.
+Library code: no params.yaml, no MLflow; stages/causal.py wires it (build_causal, then
+CausalBuild.save).
 """
 
 from __future__ import annotations
 
 import logging
+import shutil
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
@@ -28,10 +30,13 @@ import pandas as pd
 from pipeline.estimators.hybrids import (
     NetworkInformedFilter,
     UKFInformedNetwork,
+    save_hybrid,
     with_ukf_features,
 )
 from pipeline.estimators.networks import TrainedNetwork, configure_torch, save_network
 from pipeline.estimators.uncertainty import calibrate_uncertainty
+from pipeline.reproducibility import split_wall_clock
+from pipeline.schema import Manoeuvre
 from pipeline.signal import LowPass, lowpass_frame
 from pipeline.tuning.search import (
     SEEDS_DIR,
@@ -45,6 +50,18 @@ from pipeline.tuning.search import (
 )
 
 log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class CausalSettings:
+    """params.yaml `causal:`."""
+
+    # seeds of each champion configuration retrained; None: as many as its search trained
+    seeds: int | None
+
+    def seeds_for(self, search: SearchSettings, name: str) -> int:
+        """The seeds estimator `name` is retrained with."""
+        return int(self.seeds or search.budget_for(name).seeds)
 
 
 def causal_lowpass(lowpass: LowPass) -> LowPass:
@@ -180,3 +197,89 @@ def causal_hybrid(
     if isinstance(hybrid, UKFInformedNetwork):
         return UKFInformedNetwork(hybrid.name, hybrid.ukf, network)
     return NetworkInformedFilter(hybrid.name, hybrid.ukf, network, hybrid.std_calibration)
+
+
+def champion_params(report: Mapping[str, Any], hybrid: bool) -> dict[str, Any]:
+    """The champion configuration to retrain: a search report's best trial, or the one of a
+    hybrid report's UKF-informed network."""
+    return dict(report["ukf_informed_network"]["params"] if hybrid else report["best"]["params"])
+
+
+@dataclass
+class CausalBuild:
+    """One estimator rebuilt for the causal protocol: what the causal stage saves, reports and
+    logs. `retrained` is None for a network-informed UKF, which only swaps its network."""
+
+    name: str
+    estimator: TrainedNetwork | UKFInformedNetwork | NetworkInformedFilter
+    report: dict[str, Any]
+    metrics: dict[str, float]
+    retrained: CausalNetwork | None
+
+    @property
+    def hybrid(self) -> bool:
+        return not isinstance(self.estimator, TrainedNetwork)
+
+    def save(self, folder: str | Path) -> Path:
+        """The causal estimator at `folder`, replacing what a former run left there. A hybrid's
+        selection is saved without its wall-clock figures: the folder is DVC-tracked."""
+        folder = Path(folder)
+        if folder.exists():
+            shutil.rmtree(folder)
+        if self.hybrid:
+            selection, _ = split_wall_clock(self.report)
+            candidate = self.estimator.candidate
+            save_hybrid(self.name, {candidate: self.estimator}, candidate, folder, selection)
+        else:
+            self.retrained.save(folder)
+        return folder
+
+
+def build_causal(
+    name: str,
+    zero_phase: TrainedNetwork | UKFInformedNetwork | NetworkInformedFilter,
+    clean_train: Sequence[Manoeuvre],
+    clean_val: Sequence[Manoeuvre],
+    lowpass: LowPass,
+    settings: SearchSettings,
+    seed: int,
+    seeds: int,
+    ay_nl: float,
+    champion: Mapping[str, Any] | None = None,
+    pseudo_network: TrainedNetwork | None = None,
+) -> CausalBuild:
+    """Estimator `name` (its zero-phase build `zero_phase`) for the causal protocol, `lowpass`
+    causal: a network or a UKF-informed network retrains its `champion` configuration
+    (champion_params) with `seeds` seeds on the cleaned train and val manoeuvres
+    (retrain_causal); a network-informed UKF takes `pseudo_network`, the causal network of its
+    pseudo-measurement, and keeps its tuned fusion (stated in its report)."""
+    if isinstance(zero_phase, NetworkInformedFilter):
+        if pseudo_network is None:
+            raise ValueError(f"{name}: a network-informed UKF needs its causal pseudo network")
+        report = {
+            "estimator": name,
+            "protocol": "causal",
+            "candidate": zero_phase.candidate,
+            "pseudo_network": zero_phase.network.spec.name,
+            "fusion": "the zero-phase hybrid's tuned noise and std calibration (not re-tuned)",
+        }
+        return CausalBuild(name, causal_hybrid(zero_phase, pseudo_network), report, {}, None)
+    if champion is None:
+        raise ValueError(f"{name}: retraining needs the champion configuration of its search")
+    subsets = (clean_train, clean_val)
+    if isinstance(zero_phase, UKFInformedNetwork):
+        train, val = (
+            ukf_informed_frames(
+                [m.data for m in ms], zero_phase, lowpass, [m.manoeuvre_id for m in ms]
+            )
+            for ms in subsets
+        )
+    else:
+        train, val = (causal_frames([m.data for m in ms], lowpass) for ms in subsets)
+    retrained = retrain_causal(name, champion, train, val, lowpass, settings, seed, seeds, ay_nl)
+    estimator = (
+        retrained.network
+        if isinstance(zero_phase, TrainedNetwork)
+        else causal_hybrid(zero_phase, retrained.network)
+    )
+    return CausalBuild(name, estimator, retrained.report(), retrained.metrics(), retrained)
