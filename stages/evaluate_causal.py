@@ -14,27 +14,12 @@ from the best other; evaluate reads it into reports/kpi_tables.md and findings.m
 from __future__ import annotations
 
 import argparse
-import tempfile
 import time
-from dataclasses import replace
 from pathlib import Path
 
-from pipeline.estimators import catalogue
-from pipeline.evaluate.run import evaluate_estimators
+from pipeline.evaluate.causal import evaluate_causal
 from pipeline.evaluate.settings import EvaluateSettings
 from pipeline.io.canonical import read_dataset, read_split
-from pipeline.reporting import findings
-from pipeline.reporting.protocol import (
-    causal_kpis,
-    hybrid_contrasts,
-    protocol_payload,
-    protocol_rows,
-    protocol_summary,
-)
-from pipeline.reporting.write import write_json, write_text
-from pipeline.schema import tyre_forces_missing
-from pipeline.scoring import load_available
-from pipeline.scoring_pool import score_jobs
 from pipeline.settings import from_params
 from pipeline.signal import LowPass
 from pipeline.tuning.causal import causal_lowpass
@@ -60,73 +45,12 @@ def main(argv: list[str] | None = None) -> int:
     lowpass = causal_lowpass(from_params(LowPass, params.get("filter"), "filter"))
     start = time.perf_counter()
     manoeuvres = read_dataset(args.data, read_split(args.split)["test"])
-    with tempfile.TemporaryDirectory() as tmp:
-        # the causal protocol's model folder: the filters as they are, the rest rebuilt
-        merged = Path(tmp)
-        (merged / "filters").symlink_to((args.models / "filters").resolve())
-        for kind in ("networks", "hybrids"):
-            if (args.causal / kind).is_dir():
-                (merged / kind).symlink_to((args.causal / kind).resolve())
-        # the networks' seeds where the causal stages kept them (models/causal/networks/
-        # <name>/seeds/): the claims below are then decided over them as evaluate's are
-        result = evaluate_estimators(
-            manoeuvres, merged, settings, seed_of(params), draw_plots=False
-        )
-    result.decided_under = findings.CAUSAL
-    rebuilt = [n for n in result.estimators if catalogue.entry(n).family != catalogue.MODEL_BASED]
-    filters = [n for n in result.estimators if n not in rebuilt]
-    # the same estimators under the paper's protocol, on the same manoeuvres
-    missing = tyre_forces_missing({"test": [m.data for m in manoeuvres]})
-    originals, _ = load_available(rebuilt, args.models, missing)
-    rebuilt = [n for n in rebuilt if n in originals]
-    zero_phase = (
-        score_jobs(
-            originals,
-            manoeuvres,
-            settings.ay_nl,
-            settings.interval_confidence,
-            settings.workers,
-            keep_predictions=(),
-        )
-        .select(originals)
-        .per_manoeuvre
+    evaluation = evaluate_causal(
+        manoeuvres, args.models, args.causal, settings, lowpass, seed_of(params)
     )
-    summary = protocol_summary(
-        zero_phase,
-        result.per_manoeuvre,
-        rebuilt,
-        n_resamples=settings.bootstrap_resamples,
-        confidence=settings.confidence,
-        seed=seed_of(params),
-        power=settings.power,
-    )
-    rows = protocol_rows(summary, rebuilt, settings.equivalence_pct, settings.min_test_manoeuvres)
-    payload = protocol_payload(
-        rows,
-        lowpass.group_delay_s,
-        len(manoeuvres),
-        filters,
-        # the causal KPIs' own intervals, for evaluate's tables to show beside the zero-phase
-        kpis=causal_kpis(summary, rebuilt),
-        contrasts=hybrid_contrasts(result.summary),
-        confidence=settings.confidence,
-    )
-    args.out.mkdir(parents=True, exist_ok=True)
-    # the causal result with the payload: its tables take the change table from it (and only
-    # that: their numbers are already the causal ones); its findings stay without
-    write_text(
-        args.out / "kpi_tables.md",
-        replace(result, protocol=payload).kpi_tables_markdown(causal_run=True),
-    )
-    write_text(
-        args.out / "findings.md",
-        "# Findings under the deployable (causal) protocol\n\n"
-        "The same rules as reports/findings.md, on estimators that could run in a car.\n\n"
-        + result.findings_markdown(),
-    )
-    write_json(args.out / "metrics.json", result.metrics())
-    write_json(args.out / "protocol.json", payload)
-    log.info("wrote %s/ in %.1f s (%s)", args.out, time.perf_counter() - start, ", ".join(rebuilt))
+    evaluation.write(args.out)
+    rebuilt = ", ".join(evaluation.rebuilt)
+    log.info("wrote %s/ in %.1f s (%s)", args.out, time.perf_counter() - start, rebuilt)
     return 0
 
 

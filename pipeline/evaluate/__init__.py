@@ -9,4 +9,5 @@ The modules, each importing only those above it:
     seeds     every seed of a searched network on the test set (seed_test_kpis)
     result    EvaluationResult and the reports it says of itself
     run       evaluate_estimators
+    causal    evaluate_causal: the deployable protocol's evaluation and its paired changes
 """
