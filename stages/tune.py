@@ -65,29 +65,20 @@ def main(argv: list[str] | None = None) -> int:
         raise DataError(str(args.vehicle), None, "no identified tyre (run the identify stage)")
     vehicle_blob = json.loads(args.vehicle.read_text())
     vehicle = Vehicle.from_dict(vehicle_blob["vehicle"])
-
     inputs = [args.data, args.split, args.vehicle]
-    settings_params = tracking.settings_params(settings, drop=("bounds",))
+    run_params = tracking.settings_params(settings, drop=("bounds",))
     # open before the study, so each evaluation is a nested run while it runs; a worker's
     # evaluations nest under its own run, and the `study` tag joins them to the others
     run_name = f"tune@{name} worker" if args.worker else None
     tracker = tracking.TrialRuns(name) if settings.log_trials else None
-    with tracking.stage_run("tune", settings_params, inputs, name, run_name) as run:
+    with tracking.stage_run("tune", run_params, inputs, name, run_name) as run:
         tracking.log_split(read_manifest(args.data), split, str(args.data))
         if args.worker:
             tracking.set_tag("worker", "true")
         tuning = tune_filter(
-            name,
-            train,
-            val,
-            vehicle,
-            settings,
-            seed,
-            args.study,
-            ay_nl_of(params),
-            worker=args.worker,
-            tracker=tracker,
-        )
+            name, train, val, vehicle, settings, seed, args.study, ay_nl_of(params),
+            worker=args.worker, tracker=tracker,
+        )  # fmt: skip
         if tuning is None:  # a worker: the run that writes the outputs chooses
             return 0
         provenance = {
@@ -97,16 +88,8 @@ def main(argv: list[str] | None = None) -> int:
         }
         save_filter(tuning.config, args.model, provenance)
         write_json(args.report, tuning.report())
-
-        tracking.log_params(tuning.params(seed))
-        tracking.log_params({f"best.{k}": repr(v) for k, v in tuning.best.params.items()})
-        tracking.log_metrics(tuning.metrics())
-        tracking.log_artifact(args.model, "model")
-        tracking.log_artifact(args.report, "report")
-        if tracker is not None:
-            for t in tuning.trials():
-                trial = tracking.trial_run_name(name, t["number"], f"-stage{t['stage']}")
-                tracker.log_after(trial, {"val_cost": t["val_cost"]})
+        files = {"model": args.model, "report": args.report}
+        tracking.log_tuning(tuning, name, seed, files, tracker)
         log.info("%s: MLflow run %s", name, run.info.run_id)
     log.info("%s: done in %.1f s -> %s", name, time.perf_counter() - started, args.model)
     return 0

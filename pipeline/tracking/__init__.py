@@ -60,7 +60,7 @@ from pipeline.tracking.store import (
     probe,
     tracking_uri,
 )
-from pipeline.tracking.trials import TrialRuns, trial_run_name
+from pipeline.tracking.trials import TrialRuns, log_tuning, trial_run_name
 
 __all__ = [
     "CAUSAL_STAGE",
@@ -100,5 +100,6 @@ __all__ = [
     "short_commit",
     "stage_run",
     "tracking_uri",
+    "log_tuning",
     "trial_run_name",
 ]

@@ -1,15 +1,20 @@
-"""One nested MLflow run per tuning or search trial (`TrialRuns`), and its run name."""
+"""One nested MLflow run per tuning or search trial (`TrialRuns`), its run name, and a filter
+tuning's result in its stage run (`log_tuning`)."""
 
 from __future__ import annotations
 
 import contextlib
 import time
 from collections.abc import Iterator, Mapping
-from typing import Any
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from pipeline.tracking.provenance import flatten
-from pipeline.tracking.runs import OFFLINE_RUN, offline
+from pipeline.tracking.runs import OFFLINE_RUN, log_artifact, log_metrics, log_params, offline
 from pipeline.tracking.store import _mlflow, experiment_id
+
+if TYPE_CHECKING:
+    from pipeline.tuning.tune_result import FilterTuning
 
 
 def trial_run_name(estimator: str, number: int, study: str = "") -> str:
@@ -116,3 +121,24 @@ class TrialRuns:
         _mlflow().MlflowClient().log_batch(
             run_id, metrics=[Metric(k, v, now, step) for k, v in values.items()]
         )
+
+
+def log_tuning(
+    tuning: FilterTuning,
+    name: str,
+    seed: int,
+    files: Mapping[str, Path],
+    tracker: TrialRuns | None,
+) -> None:
+    """Filter `name`'s tuning into the open stage run: what it ran with and its best parameters
+    (params), its metrics, `files` (artifact folder -> file: the model, the report), and each
+    evaluation's validation cost on that evaluation's trial run of `tracker`."""
+    log_params(tuning.params(seed))
+    log_params({f"best.{k}": repr(v) for k, v in tuning.best.params.items()})
+    log_metrics(tuning.metrics())
+    for folder, path in files.items():
+        log_artifact(path, folder)
+    if tracker is not None:
+        for t in tuning.trials():
+            trial = trial_run_name(name, t["number"], f"-stage{t['stage']}")
+            tracker.log_after(trial, {"val_cost": t["val_cost"]})
