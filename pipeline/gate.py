@@ -31,7 +31,7 @@ import pandas as pd
 from pipeline import kpi
 from pipeline.contrasts import Contrast
 from pipeline.metrics import KPIS, z_value
-from pipeline.schema import Manoeuvre
+from pipeline.schema import DataError, Manoeuvre
 from pipeline.settings import SettingsError
 
 Metrics = Mapping[str, Mapping[str, float]]
@@ -372,6 +372,24 @@ def tuning_spread(
     return spread
 
 
+def retrain_noise(
+    seeds_report: Mapping[str, Any],
+    bench: Mapping[str, Any],
+    models: str | Path,
+    tuning_reports: str | Path,
+    manoeuvres: Sequence[Manoeuvre],
+    top_k: int,
+    ay_nl: float,
+) -> RetrainNoise:
+    """The retraining noise of this run: its networks' seeds (reports/seeds.json), the rerun
+    difference bench.json measured (repro_max_kpi_diff_deg; 0 without one) and the spread of
+    the filters' `top_k` tunings scored on `manoeuvres` (tuning_spread)."""
+    rerun = float(bench.get("repro_max_kpi_diff_deg", {}).get("value", 0.0))
+    noise = RetrainNoise.from_seeds(seeds_report, rerun, seed_proxies())
+    spread = tuning_spread(models, tuning_reports, manoeuvres, top_k, ay_nl)
+    return noise.with_tunings(spread, top_k)
+
+
 def _finite(value: Any) -> bool:
     return isinstance(value, int | float) and math.isfinite(value)
 
@@ -385,3 +403,22 @@ def seed_proxies() -> dict[str, list[str]]:
         name: list(catalogue.names(catalogue.DATA_DRIVEN, catalogue.entry(name).measurements))
         for name in catalogue.names(catalogue.HYBRID)
     }
+
+
+def load_baseline(ref: str, metrics_path: Path) -> dict:
+    """The baseline metrics: the JSON file `ref`, or `metrics_path` at git revision `ref`."""
+    path = Path(ref)
+    if path.is_file():
+        return json.loads(path.read_text())
+    import subprocess
+
+    proc = subprocess.run(
+        ["git", "show", f"{ref}:{metrics_path.as_posix()}"], capture_output=True, text=True
+    )
+    if proc.returncode != 0:
+        raise DataError(
+            ref,
+            None,
+            f"neither a file nor a git revision with {metrics_path}: {proc.stderr.strip()}",
+        )
+    return json.loads(proc.stdout)

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import subprocess
 import sys
 from pathlib import Path
 
@@ -36,22 +35,6 @@ METRICS = Path("reports/metrics.json")
 OUT = Path("reports/gate.md")
 
 
-def load_baseline(ref: str, metrics_path: Path = METRICS) -> dict:
-    path = Path(ref)
-    if path.is_file():
-        return json.loads(path.read_text())
-    proc = subprocess.run(
-        ["git", "show", f"{ref}:{metrics_path.as_posix()}"], capture_output=True, text=True
-    )
-    if proc.returncode != 0:
-        raise DataError(
-            ref,
-            None,
-            f"neither a file nor a git revision with {metrics_path}: {proc.stderr.strip()}",
-        )
-    return json.loads(proc.stdout)
-
-
 def _paired(args: argparse.Namespace, params: dict, settings: gate.GateSettings) -> tuple:
     reports = Path(args.metrics).parent
     current = pd.read_csv(reports / "per_manoeuvre.csv")
@@ -59,17 +42,14 @@ def _paired(args: argparse.Namespace, params: dict, settings: gate.GateSettings)
     test = read_dataset(args.data, read_split(args.split)["test"])
     ay_nl = ay_nl_of(params)
     champion = gate.champion_table(args.baseline_models, test, names, ay_nl)
-    seeds = reports / "seeds.json"
-    bench = json.loads(args.bench.read_text()) if args.bench.exists() else {}
-    rerun = float(bench.get("repro_max_kpi_diff_deg", {}).get("value", 0.0))
-    noise = gate.RetrainNoise.from_seeds(
-        json.loads(seeds.read_text()) if seeds.exists() else {}, rerun, gate.seed_proxies()
+    seeds, bench = (
+        json.loads(p.read_text()) if p.exists() else {}
+        for p in (reports / "seeds.json", args.bench)
     )
     top_k = int(params["tune"]["top_k_validation"])
-    spread = gate.tuning_spread(args.models, reports / "tuning", test, top_k, ay_nl)
-    noise = noise.with_tunings(spread, top_k)
+    noise = gate.retrain_noise(seeds, bench, args.models, reports / "tuning", test, top_k, ay_nl)
     rows = gate.paired_gate(current, champion, noise, settings, seed_of(params))
-    return rows, gate.paired_markdown(rows, settings.confidence, rerun)
+    return rows, gate.paired_markdown(rows, settings.confidence, noise.rerun)
 
 
 def main() -> None:
@@ -94,7 +74,7 @@ def main() -> None:
         rows, table = _paired(args, params, settings)
         how = f"the champion's models {args.baseline_models} on this test set (paired)"
     else:
-        baseline = load_baseline(args.baseline)
+        baseline = gate.load_baseline(args.baseline, METRICS)
         rows = gate.compare(json.loads(current_path.read_text()), baseline, settings)
         table, how = gate.markdown_table(rows), f"{args.baseline}'s metrics (unpaired)"
     OUT.parent.mkdir(parents=True, exist_ok=True)
