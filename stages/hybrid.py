@@ -78,22 +78,10 @@ def main(argv: list[str] | None = None) -> int:
     with tracking.stage_run("hybrid", run_params, [args.split, args.clean], estimator=name):
         tracking.log_split(read_manifest(args.clean), split, str(args.clean))
         hybrid = build_hybrid(
-            name,
-            clean["train"],
-            clean["val"],
-            filtered["train"],
-            filtered["val"],
-            load_filter(filter_path),
-            networks,
-            lowpass,
-            settings,
-            search,
-            seed,
-            args.study,
-            ay_nl_of(params),
-            tracker=tracking.TrialRuns(name),
-            worker=args.worker,
-        )
+            name, clean["train"], clean["val"], filtered["train"], filtered["val"],
+            load_filter(filter_path), networks, lowpass, settings, search, seed, args.study,
+            ay_nl_of(params), tracker=tracking.TrialRuns(name), worker=args.worker,
+        )  # fmt: skip
         if hybrid is None:  # a worker: the run that writes the outputs builds the hybrid
             return 0
         hybrid.save(args.model)

@@ -179,3 +179,18 @@ def test_no_file_grows_past_the_line_limit():
         if len(p.read_text().splitlines()) > MAX_LINES
     )
     assert not over, f"over {MAX_LINES} lines: {over}"
+
+
+# a stage script loads, calls, saves and logs (docs/architecture.md); past this it holds logic
+# that belongs in pipeline/. stages/common.py is the stages' shared helper, not a stage.
+STAGE_MAX_LINES = 100
+
+
+def test_no_stage_script_grows_past_its_line_limit():
+    over = {
+        p.name: n
+        for p in sorted((REPO / "stages").glob("*.py"))
+        if p.name not in ("__init__.py", "common.py")
+        and (n := len(p.read_text().splitlines())) > STAGE_MAX_LINES
+    }
+    assert not over, f"stage scripts over {STAGE_MAX_LINES} lines: {over}"
