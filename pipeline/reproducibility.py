@@ -150,3 +150,12 @@ def split_wall_clock(payload: Any) -> tuple[Any, Any]:
             return kept_items, None
         return kept_items, [t if t is not None else {} for _, t in pairs]
     return payload, None
+
+
+def json_default(value: Any) -> Any:
+    """json.dumps' `default` for the reports: numpy scalars as Python numbers, paths as text."""
+    if hasattr(value, "item"):  # numpy scalars
+        return value.item()
+    if isinstance(value, Path):
+        return str(value)
+    raise TypeError(f"not JSON serialisable: {type(value)}")

@@ -14,7 +14,7 @@ from typing import Any
 
 import yaml
 
-from pipeline.reproducibility import configure_threads, split_wall_clock
+from pipeline.reproducibility import configure_threads, json_default, split_wall_clock
 from pipeline.schema import DataError
 from pipeline.settings import SettingsError
 
@@ -88,7 +88,7 @@ def timings_path(report: str | Path) -> Path:
 
 def _dump(path: Path, payload: Any) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(payload, indent=2, sort_keys=False, default=_json_default) + "\n")
+    path.write_text(json.dumps(payload, indent=2, sort_keys=False, default=json_default) + "\n")
 
 
 def write_json(path: str | Path, payload: Any) -> None:
@@ -105,14 +105,6 @@ def read_timings(report: str | Path) -> dict[str, Any]:
     """The wall-clock figures write_json set aside for `report` ({} when it had none)."""
     path = timings_path(report)
     return json.loads(path.read_text()) if path.exists() else {}
-
-
-def _json_default(value: Any) -> Any:
-    if hasattr(value, "item"):  # numpy scalars
-        return value.item()
-    if isinstance(value, Path):
-        return str(value)
-    raise TypeError(f"not JSON serialisable: {type(value)}")
 
 
 def deep_merge(

@@ -336,9 +336,6 @@ def test_evaluate_estimators_says_its_own_reports(tmp_path):
     details = result.details(["plots/x.csv"])
     assert details["ay_nl"] == 4.5 and details["plots"]["files"] == ["plots/x.csv"]
     assert details["findings"][0]["overall"] == "too few test manoeuvres"
-    ekf = result.estimator_metrics("ekf")
-    assert ekf["rmse"] == result.metrics()["ekf"]["rmse"] and ekf["n_manoeuvres"] == 3
-    assert all(math.isfinite(v) for v in ekf.values())
     assert "|ay| >= 4.5 m/s^2" in result.kpi_tables_markdown()
     assert "UKF outperforms EKF" in result.findings_markdown()
     written = write_reports(result, tmp_path / "reports")

@@ -1,20 +1,17 @@
 """`EvaluationResult`: the evaluation of the available estimators on a test set, and the
-reports it says of itself (metrics, details, power, kpi_tables.md, findings.md, each
-estimator's MLflow metrics).
+reports it says of itself (metrics, details, power, kpi_tables.md, findings.md).
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
 import pandas as pd
 
 from pipeline import evidence, kpi, robust, schema
 from pipeline.evaluate.settings import EvaluateSettings
-from pipeline.metrics import KPIS
 from pipeline.reporting import (
     figures,
     findings,
@@ -25,12 +22,6 @@ from pipeline.reporting import (
     truth_tables,
 )
 from pipeline.scoring import ScoredPredictions
-
-
-def _finite(metrics: Mapping[str, float]) -> dict[str, float]:
-    # MLflow's compare view and SQLite store cope badly with NaN (a test set without
-    # non-linear samples has no _nl KPIs)
-    return {k: v for k, v in metrics.items() if v is not None and np.isfinite(v)}
 
 
 @dataclass
@@ -204,20 +195,3 @@ class EvaluationResult:
         if self.protocol is not None:
             text += "\n" + protocol.protocol_findings(self.protocol)
         return text
-
-    def estimator_metrics(self, name: str) -> dict[str, float]:
-        """One estimator's MLflow metrics: each KPI (mean and pooled) with its interval, the
-        interval metrics, the test set's size; finite values only."""
-        metrics: dict[str, float] = {}
-        for kpi_name in KPIS:
-            for agg, prefix in (("mean", ""), ("pooled", "pooled_")):
-                iv = self.summary.aggregates[name][agg][kpi_name]
-                metrics[f"{prefix}{kpi_name}"] = iv.value
-                metrics[f"{prefix}{kpi_name}_lo"] = iv.lo
-                metrics[f"{prefix}{kpi_name}_hi"] = iv.hi
-        return {
-            **_finite(metrics),
-            **_finite(self.uncertainty_metrics().get(name, {})),
-            "n_manoeuvres": len(self.summary.manoeuvres),
-            "n_manoeuvres_nl": self.n_manoeuvres_nl,
-        }

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
 
 from pipeline.estimators import catalogue
 from pipeline.settings import SettingsError
@@ -54,8 +53,3 @@ class EvaluateSettings:
         for key in ("ay_nl", "hist_bin_deg", "bootstrap_resamples", "equivalence_pct", "workers"):
             if not getattr(self, key) > 0:
                 raise SettingsError(f"params.yaml: evaluate.{key} must be > 0")
-
-    def mlflow_params(self, seed: int) -> dict[str, Any]:
-        """The settings as MLflow params (the selection as one comma-separated string)."""
-        values = {k: getattr(self, k) for k in self.__dataclass_fields__}
-        return {**values, "seed": seed, "estimators": ",".join(self.estimators)}

@@ -18,6 +18,8 @@ from typing import TYPE_CHECKING, Any
 import pandas as pd
 from matplotlib.figure import Figure
 
+from pipeline.reproducibility import json_default
+
 if TYPE_CHECKING:
     from pipeline.evaluate.result import EvaluationResult
 
@@ -36,18 +38,10 @@ def json_safe(value: Any) -> Any:
     return value
 
 
-def _json_default(value: Any) -> Any:
-    if hasattr(value, "item"):  # numpy scalars
-        return value.item()
-    if isinstance(value, Path):
-        return str(value)
-    raise TypeError(f"not JSON serialisable: {type(value)}")
-
-
 def write_json(path: str | Path, payload: Any) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    blob = json.dumps(json_safe(payload), indent=2, sort_keys=False, default=_json_default)
+    blob = json.dumps(json_safe(payload), indent=2, sort_keys=False, default=json_default)
     path.write_text(blob + "\n")
     return path
 

@@ -7,14 +7,11 @@ import contextlib
 import time
 from collections.abc import Iterator, Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from pipeline.tracking.provenance import flatten
 from pipeline.tracking.runs import OFFLINE_RUN, log_artifact, log_metrics, log_params, offline
 from pipeline.tracking.store import _mlflow, experiment_id
-
-if TYPE_CHECKING:
-    from pipeline.tuning.tune_result import FilterTuning
 
 
 def trial_run_name(estimator: str, number: int, study: str = "") -> str:
@@ -124,13 +121,14 @@ class TrialRuns:
 
 
 def log_tuning(
-    tuning: FilterTuning,
+    tuning: Any,
     name: str,
     seed: int,
     files: Mapping[str, Path],
     tracker: TrialRuns | None,
 ) -> None:
-    """Filter `name`'s tuning into the open stage run: what it ran with and its best parameters
+    """Filter `name`'s tuning (a pipeline.tuning.tune_result.FilterTuning: not imported, since
+    every stage imports tracking) into the open stage run: what it ran with and its best parameters
     (params), its metrics, `files` (artifact folder -> file: the model, the report), and each
     evaluation's validation cost on that evaluation's trial run of `tracker`."""
     log_params(tuning.params(seed))
