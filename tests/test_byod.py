@@ -50,8 +50,8 @@ def plain_shell_env() -> dict[str, str]:
 
 # a hang's limit, not a speed test: the campaign's whole repro took 525 s on an idle 2-core
 # machine (the causal protocol and its registered models included), more beside the suite's
-# other worker
-def shell(line: str, cwd: Path, timeout: int = 1500) -> subprocess.CompletedProcess:
+# other worker, and past 1500 s beside two other DAG runs (measured)
+def shell(line: str, cwd: Path, timeout: int = 3000) -> subprocess.CompletedProcess:
     return subprocess.run(
         ["bash", "-c", line],
         cwd=cwd,

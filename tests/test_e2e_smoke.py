@@ -28,6 +28,9 @@ from tests.scratch import DVC, scratch_project
 # the S3 environment of every command of this module (set by the s3 fixture): the MLflow
 # experiment's artifacts live in the bucket, so any stage that logs needs it
 ENV: dict[str, str] = {}
+# a safety net for a hung DAG run, not a budget: the tiny DAG takes 10-25 min on a 2-core
+# machine, and past 30 beside other heavy work (measured: three DAG runs side by side)
+DAG_TIMEOUT_S = 3600
 
 
 def _run(
@@ -80,7 +83,12 @@ def project(tmp_path_factory, s3) -> Path:
     root = scratch_project(tmp_path_factory.mktemp("project"))
     _experiment_on_s3(root, s3)
     # a hang's limit: 12-13 min beside two full runs here, well under that alone
-    _run(["bash", "ops/retrain.sh"], root, timeout=1800, extra_env=_retrain_env(s3, "retrain/test"))
+    _run(
+        ["bash", "ops/retrain.sh"],
+        root,
+        timeout=DAG_TIMEOUT_S,
+        extra_env=_retrain_env(s3, "retrain/test"),
+    )
     return root
 
 
@@ -437,7 +445,7 @@ def next_week(project, s3, tmp_path_factory) -> tuple[Path, str]:
     proc = _run(
         ["bash", "ops/retrain.sh"],
         clone,
-        timeout=1800,
+        timeout=DAG_TIMEOUT_S,
         extra_env={
             **_retrain_env(s3, "retrain/week2"),
             "DATA_REFRESH": f"ops/python -m stages.profile {overlay}",
@@ -496,7 +504,12 @@ def test_a_planted_regression_fails_the_gate_and_still_pushes_and_writes_the_bod
     }
     env["PATH"] = f"{Path(DVC).parent}:{env['PATH']}"
     proc = subprocess.run(
-        ["bash", "ops/retrain.sh"], cwd=clone, env=env, capture_output=True, text=True, timeout=1800
+        ["bash", "ops/retrain.sh"],
+        cwd=clone,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=DAG_TIMEOUT_S,
     )
     log = proc.stdout + proc.stderr
     assert proc.returncode == 1, log[-5000:]
