@@ -560,17 +560,14 @@ def _settings(**overrides):
 def test_search_network_records_the_validation_kpis_in_the_spec(frames, tmp_path) -> None:
     lowpass = LowPass()
     settings = _settings()
-    found = search.search_network(
-        "ffnn",
-        frames[:6],
-        frames[6:],
-        lowpass,
-        settings,
-        2,
-        tmp_path / "study",
-        AY_NL,
-        progress=False,
-    )
+
+    def search_ffnn() -> search.NetworkSearch:
+        study = tmp_path / "study"
+        return search.search_network(
+            "ffnn", frames[:6], frames[6:], lowpass, settings, 2, study, AY_NL, progress=False
+        )
+
+    found = search_ffnn()
     assert len(found.study.trials) == 2 and found.study.trials[0]["paper"]
     assert found.val_kpis == search.network_kpis(found.network, frames[6:], AY_NL)
     assert search.validation_kpis(found.network) == found.val_kpis
@@ -603,17 +600,7 @@ def test_search_network_records_the_validation_kpis_in_the_spec(frames, tmp_path
     assert found.metrics()["val_rmse"] == found.val_kpis["rmse"]
 
     # the same inputs resume the study; other data is another study
-    again = search.search_network(
-        "ffnn",
-        frames[:6],
-        frames[6:],
-        lowpass,
-        settings,
-        2,
-        tmp_path / "study",
-        AY_NL,
-        progress=False,
-    )
+    again = search_ffnn()
     assert again.study.study_name == found.study.study_name
     assert again.study.trials == found.study.trials
     other = search.search_network(
