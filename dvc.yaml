@@ -192,10 +192,10 @@ stages:
     outs: ["models/causal/hybrids/${item.estimator}",
            {"reports/causal/${item.estimator}.json": {cache: false}}]
 
-  evaluate_causal:
+  evaluate:
     cmd: >-
-      ops/python -m stages.evaluate_causal --data data/clean --split data/split.json
-      --models models --causal models/causal --out reports/causal_eval
+      ops/python -m stages.evaluate --data data/clean --split data/split.json --models models
+      --causal models/causal --reports reports --causal-reports reports/causal_eval
     deps: [data/clean, data/split.json, models/filters, models/networks, models/hybrids,
            models/causal/networks, models/causal/hybrids,
            pipeline/__init__.py, pipeline/reproducibility.py, pipeline/schema.py,
@@ -204,34 +204,21 @@ stages:
            pipeline/evaluate, pipeline/evidence.py, pipeline/io/canonical.py, pipeline/kpi.py,
            pipeline/metrics.py, pipeline/reporting, pipeline/robust.py, pipeline/scoring.py,
            pipeline/scoring_pool.py, pipeline/signal.py, pipeline/tuning, pipeline/vehicle.py,
-           stages/evaluate_causal.py]
-    params: [threads, seed, evaluate, filter, causal]
-    outs: [{reports/causal_eval/kpi_tables.md: {cache: false}},
-           {reports/causal_eval/findings.md: {cache: false}},
-           {reports/causal_eval/protocol.json: {cache: false}}]
-    metrics: [{reports/causal_eval/metrics.json: {cache: false}}]
-
-  evaluate:
-    cmd: >-
-      ops/python -m stages.evaluate --data data/clean --split data/split.json --models models
-      --reports reports --causal-protocol reports/causal_eval/protocol.json
-    deps: [data/clean, data/split.json, models/filters, models/networks, models/hybrids,
-           reports/causal_eval/protocol.json,
-           pipeline/__init__.py, pipeline/reproducibility.py, pipeline/schema.py,
-           pipeline/settings.py, pipeline/tracking, stages/__init__.py, stages/common.py,
-           pipeline/consistency.py, pipeline/contrasts.py, pipeline/estimators,
-           pipeline/evaluate, pipeline/evidence.py, pipeline/io/canonical.py, pipeline/kpi.py,
-           pipeline/metrics.py, pipeline/reporting, pipeline/robust.py, pipeline/scoring.py,
-           pipeline/scoring_pool.py, pipeline/signal.py, pipeline/vehicle.py, stages/evaluate.py]
-    params: [threads, seed, evaluate, data.simulate, data.log_dir, search.budget,
+           stages/evaluate.py]
+    params: [threads, seed, evaluate, filter, data.simulate, data.log_dir, search.budget,
              "search.budgets.${search.budget}", causal.seeds]
     # seeds.json: every seed of the searched networks on test (metrics.json: the shipped ones)
     outs: [{reports/kpi_tables.md: {cache: false}}, {reports/findings.md: {cache: false}},
            {reports/kpi_details.json: {cache: false}}, {reports/power.json: {cache: false}},
            {reports/per_manoeuvre.csv: {cache: false}}, {reports/seeds.json: {cache: false}},
-           {reports/plots/evaluate: {cache: false}}]
+           {reports/plots/evaluate: {cache: false}},
+           # the deployable protocol's own reports (pipeline.evaluate.causal)
+           {reports/causal_eval/kpi_tables.md: {cache: false}},
+           {reports/causal_eval/findings.md: {cache: false}},
+           {reports/causal_eval/protocol.json: {cache: false}}]
     metrics: [{reports/metrics.json: {cache: false}}, {reports/uncertainty.json: {cache: false}},
-              {reports/metrics_powered.json: {cache: false}}]
+              {reports/metrics_powered.json: {cache: false}},
+              {reports/causal_eval/metrics.json: {cache: false}}]
 
   # evaluate's results into MLflow (stages/log_results.py): runs on every `dvc repro`, since a
   # fresh clone skips or restores every other stage and would otherwise log nothing; keyed on

@@ -438,7 +438,6 @@ def hybrid_controls(
                 "UKF's tuned noises: q = (sigma_vy / vx)^2 per step, r = (pseudo_beta_scale "
                 "* network std)^2 per sample (pipeline.evidence.fusion_lowpass)",
             },
-            "gain_p10_p90": [gain, gain],
             "measured": response,
             "bandwidth_from": bandwidth_from,
         }
@@ -453,13 +452,13 @@ def hybrid_controls(
     result.summary = kpi.summarise(
         table, contrasts, [], n_resamples=n_resamples, confidence=confidence, seed=seed
     )
-    verdicts = claims.check_claims(
+    result.verdicts = claims.check_claims(
         result.summary,
         claims=control_claims(done),
         min_manoeuvres=min_manoeuvres,
         margin_pct=margin_pct,
+        leans=claims.CONTROL_LEANS,
     )
-    result.verdicts = [_own_words(v) for v in verdicts]
     return result
 
 
@@ -477,16 +476,3 @@ def _measured(responses: Sequence[tuple[float, float]]) -> dict[str, Any]:
         "into each manoeuvre: gain = median response over the last quarter, cut-off = "
         "1 / (2 pi tau) with tau the time to 63.2 % of it (pipeline.evidence.step_response)",
     }
-
-
-def _own_words(result: dict[str, object]) -> dict[str, object]:
-    """A control claim's verdict with the lean named for what it is: the claims module speaks
-    of "the paper's direction", which here is the hybrid's side."""
-
-    def words(text: str) -> str:
-        return text.replace("the paper's direction", "towards the hybrid").replace(
-            "against the paper", "towards the control"
-        )
-
-    rows = [{**row, "verdict": words(str(row["verdict"]))} for row in result.get("kpis", [])]
-    return {**result, "kpis": rows, "overall": words(str(result["overall"]))}

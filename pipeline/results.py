@@ -243,7 +243,7 @@ def kpi_table(evaluation: Evaluation) -> str:
 # reads the future (zero-phase inputs) and one that runs in a car
 PROTOCOLS = ("zero_phase", "causal")
 SIGNATURES = {catalogue.IMU: "imu", catalogue.IMU_TYRE: "imu_tyre"}
-CAUSAL_METRICS = Path("causal_eval/metrics.json")  # evaluate_causal's KPIs, under reports/
+CAUSAL_METRICS = Path("causal_eval/metrics.json")  # the causal protocol's KPIs, under reports/
 # what the merge workflow can digest without DVC (git-tracked, written by evaluate): the key
 # that finds an evaluation's versions again (stages/promote.py)
 DIGESTED_REPORTS = ("metrics.json", "per_manoeuvre.csv", "causal_eval/metrics.json")
@@ -325,7 +325,7 @@ def model_entries(
     evaluation: Evaluation, reports: str | Path, models: str | Path
 ) -> list[ModelEntry]:
     """Every evaluated estimator under each protocol whose model and KPIs exist: the zero-phase
-    ones from metrics.json, the causal ones from evaluate_causal's metrics.json."""
+    ones from metrics.json, the causal ones from causal_eval/metrics.json."""
     reports = Path(reports)
     kpis = {"zero_phase": evaluation.kpis()}
     causal = reports / CAUSAL_METRICS

@@ -105,16 +105,21 @@ class ScoredJobs:
     def __init__(self, outcomes: Mapping[str, Outcome]) -> None:
         self.outcomes = dict(outcomes)
 
-    def select(self, names: Iterable[str]) -> ScoredPredictions:
+    def select(self, names: Iterable[str] | Mapping[str, str]) -> ScoredPredictions:
         """These estimators' result, as pipeline.scoring.run_estimators gives it for them
         alone: the table built from their rows (a column's dtype is inferred from the rows it
-        holds), their predictions where kept."""
-        names = list(names)
-        rows = [r for n in names for r in self.outcomes[n][1]]
+        holds), their predictions where kept. A mapping {name: job} names each job's result
+        `name` (one pool scores two protocols' estimators under names of their own)."""
+        jobs = dict(names) if isinstance(names, Mapping) else {n: n for n in names}
+        rows = [
+            {**r, "estimator": name} if name != job else r
+            for name, job in jobs.items()
+            for r in self.outcomes[job][1]
+        ]
         return ScoredPredictions(
-            {n: self.outcomes[n][0] for n in names if self.outcomes[n][0] is not None},
+            {n: self.outcomes[j][0] for n, j in jobs.items() if self.outcomes[j][0] is not None},
             pd.DataFrame(rows, columns=list(TABLE_COLUMNS)),
-            {n: self.outcomes[n][2] for n in names},
+            {n: self.outcomes[j][2] for n, j in jobs.items()},
         )
 
 

@@ -84,7 +84,7 @@ def test_the_causal_stage_rebuilds_the_searched_network(tmp_path, monkeypatch) -
     assert network.spec.inputs == zero_phase.spec.inputs
     frame = pd.read_parquet(tmp_path / "data/clean/m07.parquet")
     assert np.isfinite(network.predict(frame)["beta_hat"]).all()
-    # every seed kept, as the search stage keeps its own: evaluate_causal resamples them
+    # every seed kept, as the search stage keeps its own: evaluate resamples them
     seeds = tmp_path / "models/causal/networks/rnn" / "seeds"
     assert sorted(p.name for p in seeds.iterdir()) == [str(s["index"]) for s in report["seeds"]]
     # without wheel forces the tyre variant is not applicable here either, and says why

@@ -124,6 +124,8 @@ def test_tyre_forces_missing_names_none_all_and_a_partial_campaign():
 def test_stage_writes_every_report_and_one_mlflow_run_per_estimator(tmp_path, monkeypatch):
     """The evaluate stage end to end on a tiny dataset without tyre forces: real (untuned)
     filters and an untrained network, a tyre variant skipped with its reason."""
+    import torch
+
     from pipeline.estimators.filter_config import FilterConfig
     from pipeline.estimators.filters import save_filter
     from pipeline.estimators.networks import (
@@ -166,9 +168,13 @@ def test_stage_writes_every_report_and_one_mlflow_run_per_estimator(tmp_path, mo
         list(frames.values()), spec.inputs
     )
     save_network(TrainedNetwork(spec, build_module(spec)), model_path("ffnn", "models"))
+    # the deployable protocol's ffnn: another network (the causal stages' rebuild)
+    torch.manual_seed(11)
+    save_network(TrainedNetwork(spec, build_module(spec)), model_path("ffnn", "models/causal"))
 
     params = {
         "seed": 3,
+        "filter": {"mode": "zero_phase", "cutoff_hz": 5.0, "numtaps": 51, "window": "hamming"},
         "evaluate": {
             "estimators": ["ekf", "ekf_tyre", "ukf", "ffnn", "rnn"],
             "ay_nl": 4.0,
@@ -184,7 +190,8 @@ def test_stage_writes_every_report_and_one_mlflow_run_per_estimator(tmp_path, mo
     }
     (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
     paths = ["--data", "data/clean", "--split", "data/split.json", "--models", "models"]
-    stage.main([*paths, "--reports", "reports", "--params", "params.yaml"])
+    causal = ["--causal", "models/causal", "--causal-reports", "reports/causal_eval"]
+    stage.main([*paths, *causal, "--reports", "reports", "--params", "params.yaml"])
 
     metrics = json.loads((tmp_path / "reports" / "metrics.json").read_text())
     assert set(metrics) == {"ekf", "ukf", "ffnn"}
@@ -214,6 +221,21 @@ def test_stage_writes_every_report_and_one_mlflow_run_per_estimator(tmp_path, mo
     )
     for name in ("error_hist.csv", "jturn_limit.csv", "fig5.png", "fig8.png", "fig10.png"):
         assert (tmp_path / "reports" / "plots" / "evaluate" / name).exists()
+    # the deployable protocol, scored in the same pool: the filters are the same estimators
+    # (the same numbers), the ffnn is the causal stages' own, paired with the zero-phase one
+    causal_metrics = json.loads((tmp_path / "reports/causal_eval/metrics.json").read_text())
+    assert set(causal_metrics) == {"ekf", "ukf", "ffnn"}
+    assert causal_metrics["ekf"] == metrics["ekf"] and causal_metrics["ukf"] == metrics["ukf"]
+    assert causal_metrics["ffnn"]["rmse"] != metrics["ffnn"]["rmse"]
+    protocol = json.loads((tmp_path / "reports/causal_eval/protocol.json").read_text())
+    assert protocol["filters_unchanged"] == ["ekf", "ukf"]
+    assert {r["estimator"] for r in protocol["changes"]} == {"ffnn"}
+    change = next(r for r in protocol["changes"] if r["kpi"] == "rmse")
+    assert change["causal_deg"] == pytest.approx(causal_metrics["ffnn"]["rmse"])
+    assert change["zero_phase_deg"] == pytest.approx(metrics["ffnn"]["rmse"])
+    assert "causal against zero-phase" in tables
+    causal_findings = (tmp_path / "reports/causal_eval/findings.md").read_text()
+    assert causal_findings.startswith("# Findings under the deployable (causal) protocol")
 
     # MLflow: evaluate logs nothing itself; log_results logs its reports, and a rerun on the
     # same files logs nothing new

@@ -327,7 +327,7 @@ def _section(text: str, start: str, end: str) -> str:
 
 @pytest.fixture(scope="module")
 def two_protocols():
-    """The zero-phase summary, the causal run's summary and evaluate_causal's protocol.json
+    """The zero-phase summary, the causal run's summary and the causal protocol.json
     payload (through JSON, as evaluate reads it), from two scorings of the same manoeuvres."""
     import json
 
@@ -501,7 +501,7 @@ def test_evaluate_puts_protocol_json_into_its_tables(two_protocols):
     )
     assert text.index("## The deployable protocol's cost") < text.index("## Pooled")
     assert text.rstrip().endswith(before.rstrip().splitlines()[-1])  # the robust tables close it
-    # evaluate_causal's own kpi_tables.md: its causal result with the payload it writes
+    # the causal protocol's own kpi_tables.md: its causal result with the payload it writes
     own = replace(result, summary=causal, protocol=payload).kpi_tables_markdown(causal_run=True)
     assert "under the deployable (causal) protocol\n" in own.splitlines()[0] + "\n"
     assert _cells(_section(own, "## Table 2", "## Table 3"), "RMSE")[0] == _iv(

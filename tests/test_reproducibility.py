@@ -100,9 +100,10 @@ def record(*args, **kwargs):
     raise SystemExit(0)
 stage.read_split = lambda path: {{"test": []}}
 stage.read_dataset = lambda *a, **k: []
-stage.evaluate_estimators = record
+stage.evaluate_protocols = record
 try:
-    stage.main(["--data", "d", "--split", "s", "--models", "m", "--reports", "r",
+    stage.main(["--data", "d", "--split", "s", "--models", "m", "--causal", "m/c",
+                "--reports", "r", "--causal-reports", "r/c",
                 "--params", {str(tmp_path / "params.yaml")!r}])
 finally:
     print("threads", seen.get("threads"))

@@ -7,7 +7,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline import contrasts, evidence, kpi, metrics
+from pipeline import contrasts, kpi, metrics
 from pipeline.reporting import claims, findings
 
 N_MANOEUVRES = 40
@@ -184,7 +184,7 @@ def test_family_wise_adjustment_demotes_what_holm_rejects_in_the_groups_words():
     (p, w, c), m = claims.family_wise(
         [[paper], [worse], [control]],
         0.05,
-        leans=[claims.PAPER_LEANS, claims.PAPER_LEANS, findings.CONTROL_LEANS],
+        leans=[claims.PAPER_LEANS, claims.PAPER_LEANS, claims.CONTROL_LEANS],
     )
     assert m == 4
     assert [r["verdict"] for r in p[0]["kpis"]] == [
@@ -199,16 +199,34 @@ def test_family_wise_adjustment_demotes_what_holm_rejects_in_the_groups_words():
     assert [r["p_holm"] for r in p[0]["kpis"]] == pytest.approx([0.03, 0.06])
     # a demoted control leans in evidence's own words for its verdicts
     demoted = _result("better", [(-6.0, 0.04, "reversed"), (6.0, 0.04, "holds")])
-    (c,), _ = claims.family_wise([[demoted]], 0.01, leans=[findings.CONTROL_LEANS])
-    words = evidence._own_words({"kpis": [], "overall": "not decided (leans against the paper)"})[
-        "overall"
-    ]
-    assert c[0]["kpis"][0]["verdict"] == words
+    (c,), _ = claims.family_wise([[demoted]], 0.01, leans=[claims.CONTROL_LEANS])
+    assert c[0]["kpis"][0]["verdict"] == "not decided (leans towards the control)"
     assert c[0]["kpis"][1]["verdict"] == "not decided (leans towards the hybrid)"
     # a close claim undecided after adjustment says where its point estimate lies
     close = _result("close", [(2.0, 0.04, "holds")])
     (c,), _ = claims.family_wise([[close]], 0.01)
     assert c[0]["kpis"][0]["verdict"] == "not decided (point estimate within +-5 %)"
+
+
+def test_a_claims_lean_is_worded_in_its_callers_words_on_every_seed_too():
+    table, seed_rows = _planted([0.8, 1.0, 1.0, 1.0, 1.0], noise=0.25)
+    _, two, per_seed = _summaries(table, seed_rows, n_resamples=2000)
+    claim = claims.Claim("FFNN beats the EKF", "ffnn vs ekf", ("rmse",), "better")
+    paper = claims.check_claims(two, claims=[claim], per_seed=per_seed)[0]
+    own = claims.check_claims(two, claims=[claim], per_seed=per_seed, leans=claims.CONTROL_LEANS)[0]
+    assert paper["kpis"][0]["verdict"] == "not decided (leans the paper's direction)"
+    assert own["kpis"][0]["verdict"] == "not decided (leans towards the hybrid)"
+    on_seeds = paper["kpis"][0]["seed_verdicts"]
+    assert {
+        "not decided (leans the paper's direction)",
+        "not decided (leans against the paper)",
+    } <= set(on_seeds)
+    assert own["kpis"][0]["seed_verdicts"] == [
+        v.replace("the paper's direction", "towards the hybrid").replace(
+            "against the paper", "towards the control"
+        )
+        for v in on_seeds
+    ]
 
 
 def test_findings_lines_say_the_adjusted_verdict_the_seeds_and_the_protocol():

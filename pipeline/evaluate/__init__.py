@@ -8,6 +8,6 @@ The modules, each importing only those above it:
     budget    budget_lines, wall_clock_caps: what findings.md's numbers rest on
     seeds     every seed of a searched network on the test set (seed_test_kpis)
     result    EvaluationResult and the reports it says of itself
-    run       evaluate_estimators
-    causal    evaluate_causal: the deployable protocol's evaluation and its paired changes
+    run       evaluate_estimators: one set of estimators (EstimatorSet), scored and summarised
+    causal    evaluate_protocols: both protocols scored once, and their paired changes
 """

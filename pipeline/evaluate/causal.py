@@ -1,33 +1,37 @@
-"""`evaluate_causal`, the evaluate_causal stage's job: every estimator on the test set as it
-would run in a car (the deployable protocol, pipeline.tuning.causal), the filters as tuned and
-the networks and hybrids as the causal stages rebuilt them, then the paired change of each
-rebuilt estimator against itself under the paper's zero-phase protocol on the same manoeuvres
-(pipeline.reporting.protocol), as one ``CausalEvaluation`` that writes its reports.
+"""`evaluate_protocols`, the evaluate stage's job: every estimator on the test set under both
+protocols, scored once in one pool. The paper's zero-phase protocol is the models as trained;
+the deployable (causal) one, as it would run in a car (pipeline.tuning.causal), is the filters
+as tuned (the same estimators: they read the cleaned log under both) with the networks and
+hybrids the causal stages rebuilt. Then the paired change of each rebuilt estimator against
+itself under the paper's protocol on the same manoeuvres (pipeline.reporting.protocol), which
+joins the zero-phase tables and findings; the causal side is one ``CausalEvaluation`` that
+writes its own reports.
 """
 
 from __future__ import annotations
 
-import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+from pipeline import evidence, schema
 from pipeline.estimators import catalogue
 from pipeline.evaluate.result import EvaluationResult
-from pipeline.evaluate.run import evaluate_estimators
+from pipeline.evaluate.run import EstimatorSet, load_estimator_set, log_test_set, summarise_set
+from pipeline.evaluate.seeds import seed_name
 from pipeline.evaluate.settings import EvaluateSettings
 from pipeline.reporting import findings
 from pipeline.reporting.protocol import (
+    CAUSAL,
     causal_kpis,
     hybrid_contrasts,
     protocol_payload,
     protocol_rows,
     protocol_summary,
 )
-from pipeline.reporting.write import write_json, write_text
-from pipeline.schema import Manoeuvre, tyre_forces_missing
-from pipeline.scoring import load_available
+from pipeline.reporting.write import as_written, write_json, write_text
+from pipeline.schema import Manoeuvre
 from pipeline.scoring_pool import score_jobs
 from pipeline.signal import LowPass
 
@@ -58,53 +62,70 @@ class CausalEvaluation:
         write_json(out / "protocol.json", self.payload)
 
 
-def _causal_models(models: Path, causal: Path, into: Path) -> Path:
-    """A model folder of the causal protocol in `into`: the filters as they are (links to
-    `models`/filters), the networks and hybrids that `causal` holds."""
-    (into / "filters").symlink_to((models / "filters").resolve())
-    for kind in ("networks", "hybrids"):
-        if (causal / kind).is_dir():
-            (into / kind).symlink_to((causal / kind).resolve())
-    return into
+def causal_set(
+    names: Sequence[str], zero_phase: EstimatorSet, causal: str | Path, missing: str | None
+) -> EstimatorSet:
+    """The deployable protocol's `names`: the filters of `zero_phase` (scored under their own
+    names, once for both protocols), the networks and hybrids of `causal` with their seeds
+    (scored as "<name>@causal")."""
+    rebuilt = load_estimator_set(
+        [n for n in names if catalogue.entry(n).family != catalogue.MODEL_BASED], causal, missing
+    )
+    estimators, skipped = {}, {}
+    for name in names:
+        own = zero_phase if catalogue.entry(name).family == catalogue.MODEL_BASED else rebuilt
+        if name in own.estimators:
+            estimators[name] = own.estimators[name]
+        elif name in own.skipped:
+            skipped[name] = own.skipped[name]
+    seeded = [seed_name(n, k) for n, networks in rebuilt.seeds.items() for k in networks]
+    jobs = {n: f"{n}{CAUSAL}" for n in [*rebuilt.estimators, *seeded]}
+    return EstimatorSet(estimators, skipped, rebuilt.seeds, Path(causal), jobs)
 
 
-def evaluate_causal(
+def evaluate_protocols(
     manoeuvres: Sequence[Manoeuvre],
     models: str | Path,
     causal: str | Path,
     settings: EvaluateSettings,
     lowpass: LowPass,
     seed: int,
-) -> CausalEvaluation:
-    """The estimators of `models` (zero-phase) and `causal` (the causal stages' networks and
-    hybrids, with their seeds) on the test `manoeuvres`, `lowpass` the causal low-pass their
-    delay is reported for; the claims decided over the causal seeds as evaluate's are."""
-    models, causal = Path(models), Path(causal)
-    with tempfile.TemporaryDirectory() as tmp:
-        merged = _causal_models(models, causal, Path(tmp))
-        result = evaluate_estimators(manoeuvres, merged, settings, seed, draw_plots=False)
-    result.decided_under = findings.CAUSAL
-    rebuilt = [n for n in result.estimators if catalogue.entry(n).family != catalogue.MODEL_BASED]
-    filters = [n for n in result.estimators if n not in rebuilt]
-    # the same estimators under the paper's protocol, on the same manoeuvres
-    missing = tyre_forces_missing({"test": [m.data for m in manoeuvres]})
-    originals, _ = load_available(rebuilt, models, missing)
-    rebuilt = [n for n in rebuilt if n in originals]
-    zero_phase = (
-        score_jobs(
-            originals,
-            manoeuvres,
-            settings.ay_nl,
-            settings.interval_confidence,
-            settings.workers,
-            keep_predictions=(),
-        )
-        .select(originals)
-        .per_manoeuvre
+    progress: bool = True,
+) -> tuple[EvaluationResult, CausalEvaluation]:
+    """The estimators of `models` (zero-phase) and of the deployable protocol (`causal`: the
+    causal stages' networks and hybrids, with their seeds) on the test `manoeuvres`, all
+    scored in one pool of settings.workers processes; `lowpass` the causal low-pass whose delay
+    is reported. Each protocol's claims are decided over its own seeds; the zero-phase result
+    carries the protocol payload (protocol.json as written) for its tables and findings. The
+    causal side has no truth table: the truth is reported for the paper's protocol."""
+    manoeuvres, truth = evidence.split_truth(manoeuvres)
+    missing = schema.tyre_forces_missing({"test": [m.data for m in manoeuvres]})
+    log_test_set(manoeuvres, missing, settings)
+    zero_phase = load_estimator_set(settings.estimators, models, missing)
+    deployable = causal_set(settings.estimators, zero_phase, causal, missing)
+    everything = score_jobs(
+        zero_phase.scoring_jobs() | deployable.scoring_jobs(),
+        manoeuvres,
+        settings.ay_nl,
+        settings.interval_confidence,
+        settings.workers,
+        keep_predictions=[*zero_phase.estimators, *map(deployable.job, deployable.estimators)],
+        progress=progress,
     )
+    result = summarise_set(zero_phase, everything, manoeuvres, truth, settings, seed)
+    causal_result = summarise_set(
+        deployable, everything, manoeuvres, None, settings, seed, draw_plots=False
+    )
+    causal_result.decided_under = findings.CAUSAL
+    filters = [
+        n for n in causal_result.estimators if catalogue.entry(n).family == catalogue.MODEL_BASED
+    ]
+    rebuilt = [
+        n for n in causal_result.estimators if n not in filters and n in zero_phase.estimators
+    ]
     summary = protocol_summary(
-        zero_phase,
-        result.per_manoeuvre,
+        everything.select(rebuilt).per_manoeuvre,
+        causal_result.per_manoeuvre,
         rebuilt,
         n_resamples=settings.bootstrap_resamples,
         confidence=settings.confidence,
@@ -117,9 +138,10 @@ def evaluate_causal(
         lowpass.group_delay_s,
         len(manoeuvres),
         filters,
-        # the causal KPIs' own intervals, for evaluate's tables to show beside the zero-phase
+        # the causal KPIs' own intervals, for the zero-phase tables to show beside their own
         kpis=causal_kpis(summary, rebuilt),
-        contrasts=hybrid_contrasts(result.summary),
+        contrasts=hybrid_contrasts(causal_result.summary),
         confidence=settings.confidence,
     )
-    return CausalEvaluation(result, payload, rebuilt)
+    result.protocol = as_written(payload)
+    return result, CausalEvaluation(causal_result, payload, rebuilt)

@@ -45,13 +45,13 @@ class EvaluationResult:
     # seeds of any network (manoeuvre-only bootstraps): the claims' verdicts seed by seed
     per_seed: tuple[kpi.KpiSummary, ...] = ()
     # the protocol the claims are decided under (findings.PROTOCOLS): the paper's zero-phase
-    # input low-pass, or the deployable causal one (stages/evaluate_causal.py)
+    # input low-pass, or the deployable causal one (pipeline/evaluate/causal.py)
     decided_under: str = findings.ZERO_PHASE
     # the KPIs against the simulator's noise-free beta; None where the data has none
     truth: evidence.TruthResult | None = None
     # the hybrids beside their fused candidate and the smoothing control of its network
     controls: evidence.ControlResult | None = None
-    # reports/causal_eval/protocol.json of the evaluate_causal stage, where it ran: each
+    # reports/causal_eval/protocol.json as written (pipeline.evaluate.causal), where it ran: each
     # rebuilt estimator's change under the deployable protocol (pipeline.reporting.protocol)
     protocol: dict[str, Any] | None = None
 

@@ -150,6 +150,8 @@ VERDICTS = (HOLDS, REVERSED, EQUIVALENT, NOT_DECIDED, TOO_FEW)
 
 
 PAPER_LEANS = ("the paper's direction", "against the paper")
+# a smoothing control's claim (pipeline.evidence): its direction is the hybrid's side
+CONTROL_LEANS = ("towards the hybrid", "towards the control")
 DECIDED = (HOLDS, REVERSED, EQUIVALENT)
 
 
@@ -283,6 +285,7 @@ def check_claims(
     skipped: Mapping[str, str] | None = None,
     margin_pct: float = CLOSE_PCT,
     per_seed: Sequence[KpiSummary] = (),
+    leans: tuple[str, str] = PAPER_LEANS,
 ) -> list[dict[str, object]]:
     """Each claim with per-KPI numbers, the paper's own figure, a verdict and its p-value
     (`decision_p`). Below `min_manoeuvres` test manoeuvres the bootstrap interval means
@@ -293,10 +296,14 @@ def check_claims(
     bootstraps, pipeline.kpi.at_seed), s = 0, 1, ...; a claim that compares an estimator with
     seeds (summary.seeds) then has each KPI's verdict on every seed (`seed_verdicts`) and the
     claim's on every seed (`seed_overall`). These are unadjusted verdicts: how often the
-    claim holds seed by seed, beside the headline of the two-level interval."""
+    claim holds seed by seed, beside the headline of the two-level interval. `leans` words a
+    "not decided"'s lean (claims.verdict)."""
     too_few = len(summary.manoeuvres) < min_manoeuvres
     seeded_results = (
-        [check_claims(s, aggregate, claims, min_manoeuvres, skipped, margin_pct) for s in per_seed]
+        [
+            check_claims(s, aggregate, claims, min_manoeuvres, skipped, margin_pct, leans=leans)
+            for s in per_seed
+        ]
         if summary.seeds
         else []
     )
@@ -332,7 +339,7 @@ def check_claims(
                     "baseline_value": numbers["baseline_value"],
                     "diff": numbers["diff"],
                 }
-            word = TOO_FEW if too_few else verdict(claim, interval, margin_pct)
+            word = TOO_FEW if too_few else verdict(claim, interval, margin_pct, leans)
             p_values = bootstrap_p_values(
                 _replicates(summary, claim.source, aggregate, kpi), margin_pct
             )

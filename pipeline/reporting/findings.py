@@ -15,6 +15,7 @@ from pipeline.metrics import KPIS
 from pipeline.reporting.claims import (
     CLAIMS,
     CLOSE_PCT,
+    CONTROL_LEANS,
     HYBRID_CLAIMS,
     MIXED,
     PAPER_LEANS,
@@ -30,15 +31,13 @@ from pipeline.reporting.hybrid_tables import measured_response_text
 from pipeline.reporting.paper import KPI_LABELS, label, uncertainty_source
 
 # the protocols a findings report decides its claims under (stages/evaluate.py: the paper's;
-# stages/evaluate_causal.py: the deployable one)
+# pipeline/evaluate/causal.py: the deployable one)
 ZERO_PHASE = "zero_phase"
 CAUSAL = "causal"
 PROTOCOLS = {
     ZERO_PHASE: "the paper's protocol (networks' inputs low-passed zero-phase: future samples)",
     CAUSAL: "the deployable protocol (networks' inputs low-passed causally)",
 }
-# a smoothing control's lean in its own words: pipeline.evidence names its verdicts' sides so
-CONTROL_LEANS = ("towards the hybrid", "towards the control")
 
 
 @dataclass(frozen=True)

@@ -3,8 +3,9 @@ low-passed inputs against the same estimator under the paper's zero-phase protoc
 over the same test manoeuvres, with the verdict words of the paper's claims. The filters
 read the cleaned log and are causal under both protocols: they are the same estimator.
 
-evaluate_causal writes it to reports/causal_eval/protocol.json; evaluate reads it back as
-``CausalNumbers`` to put the causal KPIs beside the zero-phase ones in its tables."""
+evaluate (pipeline.evaluate.causal) writes it to reports/causal_eval/protocol.json and hands
+the same payload, as written, to the zero-phase tables, which read it as ``CausalNumbers`` to
+put the causal KPIs beside the zero-phase ones."""
 
 from __future__ import annotations
 

@@ -30,8 +30,9 @@ def uncertainty_table(uncertainty: Mapping[str, Mapping[str, object]], interval_
         "effective degrees of freedom: the errors are autocorrelated, so each manoeuvre counts "
         "its effective number of independent samples (n / tau, tau the integrated "
         "autocorrelation time of the NEES), combined over manoeuvres by Satterthwaite "
-        "(pipeline.kpi.nees_effective_samples, anees_dof). ANEES above the bounds: the stated "
-        "std is too small (overconfident); below: too large (underconfident). "
+        "(pipeline.metrics.nees_effective_samples, pipeline.consistency.anees_dof). ANEES "
+        "above the bounds: the stated std is too small (overconfident); below: too large "
+        "(underconfident). "
         "[bootstrap interval over manoeuvres].",
         "",
         "| Estimator | std from | Coverage [%] | Width [deg] | ANEES | d | chi-square bounds | |",

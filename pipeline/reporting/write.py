@@ -38,12 +38,21 @@ def json_safe(value: Any) -> Any:
     return value
 
 
+def _json_text(payload: Any) -> str:
+    return json.dumps(json_safe(payload), indent=2, sort_keys=False, default=json_default)
+
+
 def write_json(path: str | Path, payload: Any) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    blob = json.dumps(json_safe(payload), indent=2, sort_keys=False, default=json_default)
-    path.write_text(blob + "\n")
+    path.write_text(_json_text(payload) + "\n")
     return path
+
+
+def as_written(payload: Any) -> Any:
+    """`payload` as write_json writes it and json.load reads it back (NaN as None, tuples as
+    lists): what a reader of the file sees, for a consumer in the same process."""
+    return json.loads(_json_text(payload))
 
 
 def write_text(path: str | Path, text: str) -> Path:
