@@ -162,8 +162,11 @@ search:               # Bayesian hyper-parameter search of the networks (pipelin
   grace_period_s: 20
   # what a trial may choose, per network kind (pipeline/tuning/search/space.py); each holds the
   # paper's configuration, the first trial. A budget's lstm_modes / antisymmetric narrow it.
+  # (the lstm's: the ffnn's where it names no value of its own: YAML's merge key, which DVC
+  # and the stages read alike)
   space:
-    ffnn: {max_layers: 3, units: [16, 512], dropout: [0.0, 0.5], lr: [1.0e-4, 3.0e-3],
+    ffnn: &space
+          {max_layers: 3, units: [16, 512], dropout: [0.0, 0.5], lr: [1.0e-4, 3.0e-3],
            batch_sizes: [256, 512, 1024, 2048], antisymmetric: [false, true],
            lstm_modes: [sequence, window], windows: [10, 15, 20, 25, 30, 40],
            chunk_lens: [50, 100, 200, 400], seq_batch_sizes: [1024, 2048, 4096]}
@@ -172,10 +175,7 @@ search:               # Bayesian hyper-parameter search of the networks (pipelin
     # 190/67, ran their 9 epochs in 180 and 78 s against the paper trial's 14 s (measured on
     # this 2-core machine beside a test run), a third of the 36-trial search; the last
     # wall-clock searches' champions had 30/93 and 53 units
-    lstm: {max_layers: 2, units: [16, 128], dropout: [0.0, 0.5], lr: [1.0e-4, 3.0e-3],
-           batch_sizes: [128, 256, 512, 1024], antisymmetric: [false, true],
-           lstm_modes: [sequence, window], windows: [10, 15, 20, 25, 30, 40],
-           chunk_lens: [50, 100, 200, 400], seq_batch_sizes: [1024, 2048, 4096]}
+    lstm: {<<: *space, max_layers: 2, units: [16, 128], batch_sizes: [128, 256, 512, 1024]}
   # MC-dropout passes of the beta_std calibration (docs/networks.md, "Uncertainty"): sized so
   # that evaluate's 23 test manoeuvres with the four networks take <= ~30 s on 2 cores (the
   # ffnn's validation likelihood stopped improving at ~50 passes; an LSTM pass costs ~40x an
@@ -206,12 +206,14 @@ search:               # Bayesian hyper-parameter search of the networks (pipelin
   # trains it the paper's way.
   # pruner: hyperband | asha (Hyperband's first bracket alone: every trial may stop after
   # min_epochs, where Hyperband's later brackets' first trials would each run max_epochs)
+  # Each budget's lstm holds the ffnn's values where it names none of its own (`<<:`).
   budgets:
     # at least the trials the last wall-clock budget ran on a quiet machine (35, 46, 34, 36);
     # FFNN champions of at most 20 epochs of 100k samples: with 12, four of five seeds had
     # their best epoch at 9-11 of 12 (measured), still improving
     default:
-      ffnn: {n_trials: 46, timeout_s: null, max_epochs: 9, min_epochs: 1, reduction_factor: 3,
+      ffnn: &default_budget
+            {n_trials: 46, timeout_s: null, max_epochs: 9, min_epochs: 1, reduction_factor: 3,
              epoch_samples: 30000, val_stride: 8, patience: 4, n_startup_trials: 8,
              final_max_epochs: 20, final_max_s: null, final_epoch_samples: 100000,
              final_lr_patience: 1, bootstrap_count: 2, seeds: 5, seed_workers: 2,
@@ -219,41 +221,31 @@ search:               # Bayesian hyper-parameter search of the networks (pipelin
              paper_lstm_mode: null, pruner: asha}
       # sequence mode only: a window-mode trial's first epoch alone took ~12 s, a sequence
       # one ~0.8 s with its validation (measured, issue 14)
-      lstm: {n_trials: 36, timeout_s: null, max_epochs: 9, min_epochs: 1, reduction_factor: 3,
-             epoch_samples: 30000, val_stride: 8, patience: 6, n_startup_trials: 8,
-             final_max_epochs: 40, final_max_s: null, final_epoch_samples: 50000,
-             final_lr_patience: 1, bootstrap_count: 2, seeds: 5, seed_workers: 2,
-             lstm_modes: [sequence], antisymmetric: null,
-             paper_lstm_mode: sequence, pruner: asha}
+      lstm: {<<: *default_budget, n_trials: 36, patience: 6, final_max_epochs: 40,
+             final_epoch_samples: 50000, lstm_modes: [sequence], paper_lstm_mode: sequence}
     # the end-to-end smoke test (profiles/tiny.yaml sets search.budget: tiny)
     tiny:
-      ffnn: {n_trials: 2, timeout_s: null, max_epochs: 2, min_epochs: 1, reduction_factor: 3,
+      ffnn: &tiny_budget
+            {n_trials: 2, timeout_s: null, max_epochs: 2, min_epochs: 1, reduction_factor: 3,
              epoch_samples: 5000, val_stride: 10, patience: null, n_startup_trials: 1,
              final_max_epochs: 2, final_max_s: null, final_epoch_samples: null,
              final_lr_patience: null, bootstrap_count: 0, seeds: 2, seed_workers: 2,
              lstm_modes: null, antisymmetric: null,
              paper_lstm_mode: null, pruner: hyperband}
-      lstm: {n_trials: 1, timeout_s: null, max_epochs: 1, min_epochs: 1, reduction_factor: 3,
-             epoch_samples: 2000, val_stride: 20, patience: null, n_startup_trials: 1,
-             final_max_epochs: 1, final_max_s: null, final_epoch_samples: null,
-             final_lr_patience: null, bootstrap_count: 0, seeds: 2, seed_workers: 2,
-             lstm_modes: null, antisymmetric: null,
-             paper_lstm_mode: sequence, pruner: hyperband}
+      lstm: {<<: *tiny_budget, n_trials: 1, max_epochs: 1, epoch_samples: 2000, val_stride: 20,
+             final_max_epochs: 1, paper_lstm_mode: sequence}
     # the paper's training (every window, every epoch, patience-driven stop) with a real
     # search: hours on a CPU, minutes per trial on a GPU
     paper:
-      ffnn: {n_trials: 60, timeout_s: null, max_epochs: 400, min_epochs: 20, reduction_factor: 3,
+      ffnn: &paper_budget
+            {n_trials: 60, timeout_s: null, max_epochs: 400, min_epochs: 20, reduction_factor: 3,
              epoch_samples: null, val_stride: 1, patience: null, n_startup_trials: 10,
              final_max_epochs: 400, final_max_s: null, final_epoch_samples: null,
              final_lr_patience: null, bootstrap_count: 0, seeds: 5, seed_workers: 2,
              lstm_modes: [window], antisymmetric: [false],
              paper_lstm_mode: null, pruner: hyperband}
-      lstm: {n_trials: 40, timeout_s: null, max_epochs: 100, min_epochs: 5, reduction_factor: 3,
-             epoch_samples: null, val_stride: 1, patience: null, n_startup_trials: 10,
-             final_max_epochs: 100, final_max_s: null, final_epoch_samples: null,
-             final_lr_patience: null, bootstrap_count: 0, seeds: 5, seed_workers: 2,
-             lstm_modes: [window], antisymmetric: [false],
-             paper_lstm_mode: window, pruner: hyperband}
+      lstm: {<<: *paper_budget, n_trials: 40, max_epochs: 100, min_epochs: 5,
+             final_max_epochs: 100, paper_lstm_mode: window}
 
 hybrid:               # the hybrid estimators (pipeline/tuning/hybrid.py, pipeline/estimators/hybrids.py)
   # the UKF-informed network is searched with the search section's settings and budget
