@@ -29,6 +29,7 @@ from pipeline import gate
 from pipeline.io.canonical import read_dataset, read_split
 from pipeline.schema import DataError
 from pipeline.settings import from_params
+from pipeline.tuning.tune_settings import TuneSettings
 from stages.common import ay_nl_of, load_params, run_stage, seed_of, setup_logging
 
 METRICS = Path("reports/metrics.json")
@@ -46,7 +47,7 @@ def _paired(args: argparse.Namespace, params: dict, settings: gate.GateSettings)
         json.loads(p.read_text()) if p.exists() else {}
         for p in (reports / "seeds.json", args.bench)
     )
-    top_k = int(params["tune"]["top_k_validation"])
+    top_k = from_params(TuneSettings, params.get("tune"), "tune").top_k_validation
     noise = gate.retrain_noise(seeds, bench, args.models, reports / "tuning", test, top_k, ay_nl)
     rows = gate.paired_gate(current, champion, noise, settings, seed_of(params))
     return rows, gate.paired_markdown(rows, settings.confidence, noise.rerun)
