@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 # dvc.yaml runs `python -m stages.X`: that must be the project's interpreter
 export PATH := $(abspath $(BIN)):$(PATH)
 
-.PHONY: install run test bench lint ui mlflow-server retrain
+.PHONY: install run test test-scenarios bench lint ui mlflow-server retrain
 
 # the MLflow tracking server (make mlflow-server); a team server overrides these, e.g.
 # make mlflow-server MLFLOW_BACKEND=postgresql://mlflow@db/mlflow MLFLOW_ARTIFACTS=s3://bucket/mlflow
@@ -29,13 +29,19 @@ install: $(STAMP)
 run: $(STAMP)
 	$(BIN)/dvc repro
 
-## make test: unit tests plus the end-to-end DAG runs on a tiny profile, a test file per
-## worker (PYTEST_WORKERS, one per core here); then, alone, the PostgreSQL tests, whose kill of
-## a worker inside a trial must not race the other worker's load
+## make test: unit tests plus one end-to-end smoke run of the DAG on the tiny profile, a test
+## file per worker (PYTEST_WORKERS, one per core here); then, alone, the PostgreSQL tests, whose
+## kill of a worker inside a trial must not race the other worker's load
 PYTEST_WORKERS ?= 2
 test: $(STAMP)
-	$(BIN)/pytest -n $(PYTEST_WORKERS) --dist loadfile -m "not postgres"
-	$(BIN)/pytest -m postgres
+	$(BIN)/pytest -n $(PYTEST_WORKERS) --dist loadfile -m "not postgres and not scenario"
+	$(BIN)/pytest -m "postgres and not scenario"
+
+## make test-scenarios: the end-to-end scenarios beyond the smoke run, each a DAG run or more
+## (the scheduled retrain's next weeks, a user's own campaign, a busy core, a kill -9); CI runs
+## them after make test
+test-scenarios: $(STAMP)
+	$(BIN)/pytest -n $(PYTEST_WORKERS) --dist loadfile -m "scenario and not postgres"
 
 ## make bench: the benchmark scripts; figures in reports/bench.json
 bench: $(STAMP)

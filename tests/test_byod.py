@@ -26,6 +26,8 @@ from pipeline.schema import NO_TYRE_FORCES
 from pipeline.sim.campaign import write_campaign
 from tests.scratch import scratch_project
 
+# a whole DAG beside the smoke run's: make test-scenarios, not make test
+pytestmark = pytest.mark.scenario
 REPO = Path(__file__).resolve().parents[1]
 TYRE_VARIANTS = ("ekf_tyre", "ukf_tyre", "ffnn_tyre", "rnn_tyre", "hybrid_tyre")
 

@@ -312,6 +312,7 @@ def _tree_bytes(folder: Path) -> dict[str, bytes]:
 
 
 @pytest.mark.slow
+@pytest.mark.scenario
 def test_a_search_on_one_busy_core_writes_the_bits_of_one_on_two_idle_cores(project, tmp_path):
     """Budgets are counts and thread counts are params: the LSTM search stage restricted to
     one core that a busy loop shares (taskset) writes byte-identical networks, every seed
@@ -357,6 +358,7 @@ def test_a_search_on_one_busy_core_writes_the_bits_of_one_on_two_idle_cores(proj
 
 
 @pytest.mark.slow
+@pytest.mark.scenario
 def test_kill_9_during_tune_then_repro_resumes_without_redoing_trials(project):
     import signal
     import time
@@ -455,6 +457,7 @@ def next_week(project, s3, tmp_path_factory) -> tuple[Path, str]:
 
 
 @pytest.mark.slow
+@pytest.mark.scenario
 def test_a_week_of_new_data_passes_the_gate_on_its_measured_noise(next_week):
     clone, log = next_week
     changed = log.split("[retrain] changed: ")[1].split("\n")[0].split()
@@ -476,6 +479,7 @@ def test_a_week_of_new_data_passes_the_gate_on_its_measured_noise(next_week):
 
 
 @pytest.mark.slow
+@pytest.mark.scenario
 def test_a_planted_regression_fails_the_gate_and_still_pushes_and_writes_the_body(
     next_week, s3, tmp_path
 ):

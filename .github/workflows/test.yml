@@ -19,7 +19,7 @@ concurrency:
 jobs:
   test:
     runs-on: ubuntu-latest
-    timeout-minutes: 45
+    timeout-minutes: 90
     services:
       postgres:
         image: postgres:16
@@ -61,3 +61,6 @@ jobs:
 
       - name: make test (the README's command; it installs the rest)
         run: make test
+
+      - name: make test-scenarios (the end-to-end scenarios beyond the smoke run)
+        run: make test-scenarios
