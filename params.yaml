@@ -1,5 +1,6 @@
 # Every tunable number of the pipeline, one section per stage. Defaults follow the paper
-# (Bertipaglia et al., reference/paper.md) unless a comment says otherwise.
+# (Bertipaglia et al., "Model-based vs data-driven estimation of vehicle sideslip angle and
+# benefits of tyre force measurements", cited in the README) unless a comment says otherwise.
 seed: 20221
 # torch's and numba's threads in every stage: counts, never the machine's cores, since another
 # count splits reductions differently and changes the last bits (pipeline/reproducibility.py);
