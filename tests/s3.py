@@ -49,10 +49,17 @@ def _free_port() -> int:
 
 
 @contextlib.contextmanager
-def s3_server(bucket: str = "sideslip-test") -> Iterator[S3]:
-    """moto's S3 server on a free port of 127.0.0.1 with `bucket` created; stopped on exit."""
+def s3_server(bucket: str | None = None) -> Iterator[S3]:
+    """moto's S3 server on a free port of 127.0.0.1 with `bucket` created (None: a name of its
+    own); stopped on exit. moto keeps its buckets in process-global state, so a server started
+    later in the same pytest worker would see an earlier one's objects under a shared name: a
+    DVC remote that should be empty then holds another test's files."""
+    import secrets
+
     import boto3
     from moto.server import ThreadedMotoServer
+
+    bucket = bucket or f"sideslip-test-{secrets.token_hex(4)}"
 
     logging.getLogger("werkzeug").setLevel(logging.ERROR)  # a line per request otherwise
     port = _free_port()

@@ -313,3 +313,19 @@ def test_a_folder_of_other_stages_outputs_is_missing_data_only_while_none_of_the
     # a modified file that is no stage's output folder is always a change
     code = {"tune@ekf": [{"changed deps": {"pipeline/kpi.py": "modified"}}]}
     assert module.changed_stages(code, fresh) == ["tune@ekf"]
+
+
+def test_a_later_s3_server_in_the_same_process_starts_with_an_empty_bucket(monkeypatch):
+    """moto's state is process-wide: the retrain test's server, started after this module's in
+    the same pytest worker, must not find this one's objects (its remote would read as data)."""
+    import boto3
+
+    with s3_server() as first:
+        for key, value in first.env.items():
+            monkeypatch.setenv(key, value)
+        boto3.client("s3", endpoint_url=first.endpoint).put_object(
+            Bucket=first.bucket, Key="dvc/files/md5/ab/cdef", Body=b"x"
+        )
+        assert first.keys("dvc/") == ["dvc/files/md5/ab/cdef"]
+    with s3_server() as second:
+        assert second.keys("dvc/") == []
