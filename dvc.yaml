@@ -12,7 +12,8 @@ stages:
       cmd: ops/python -m stages.simulate ${item} --out data/raw/${item}
       deps: [pipeline/__init__.py, pipeline/reproducibility.py, pipeline/schema.py,
              pipeline/settings.py, pipeline/tracking, stages/__init__.py, stages/common.py,
-             pipeline/estimators/catalogue.py, pipeline/sim, stages/simulate.py]
+             pipeline/dataset.py, pipeline/estimators/catalogue.py, pipeline/sim,
+             stages/simulate.py]
       params: [seed, simulate]
       outs: ["data/raw/${item}"]
 

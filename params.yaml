@@ -49,6 +49,9 @@ simulate:             # the built-in synthetic proving ground (pipeline/sim)
   # an independent test campaign (same vehicle, sensors and type mix, its own seed) that only
   # evaluate reads: 5x the paper's 23-manoeuvre test composition; 0: none
   powered_test_manoeuvres: 115
+  # the sensors' profile (pipeline/sim/realism.py): ideal (datasheet white noise at the CG)
+  # or test_track (a real car's vibration, lever arm, drift, CAN latency, ABS speed, dropouts)
+  sensors: ideal
 
 ingest:
   sample_rate_hz: 100.0

@@ -9,6 +9,44 @@ import numpy as np
 import pandas as pd
 
 NONLINEAR_AY = 4.0  # m/s^2, the paper's threshold for the non-linear region
+# "HF noise": what the pipeline's 5-Hz low-pass (params.yaml filter:) takes out of a channel,
+# the figure by which a log's sensors compare with a real car's (docs/realism.md)
+HF_CUTOFF_HZ = 5.0
+HF_CHANNELS = {"ay": 1.0, "ax": 1.0, "yaw_rate_deg_s": float(np.degrees(1.0))}  # SI -> reported
+
+
+def hf_rms(values: np.ndarray, rate_hz: float, cutoff_hz: float = HF_CUTOFF_HZ) -> float:
+    """RMS of the part of a uniformly sampled signal above `cutoff_hz` (4th-order Butterworth,
+    zero phase); NaN for fewer than 32 finite samples."""
+    from scipy import signal
+
+    values = np.asarray(values, dtype=float)
+    values = values[np.isfinite(values)]
+    if values.size < 32:
+        return float("nan")
+    sos = signal.butter(4, cutoff_hz, "highpass", fs=rate_hz, output="sos")
+    return float(np.sqrt(np.mean(signal.sosfiltfilt(sos, values - values.mean()) ** 2)))
+
+
+def hf_noise(frames: Mapping[str, pd.DataFrame], manifest: pd.DataFrame) -> dict[str, dict]:
+    """Per campaign (the manifest's `set`: "campaign" for the unnamed one), the median over its
+    runs of each inertial channel's HF RMS: ay and ax in m/s^2, yaw rate in deg/s."""
+    sets = manifest.set_index("manoeuvre_id")["set"].fillna("").to_dict()
+    per_set: dict[str, list[dict[str, float]]] = {}
+    for manoeuvre_id, frame in frames.items():
+        rate = 1.0 / float(np.median(np.diff(frame["t"].to_numpy())))
+        row = {
+            name: hf_rms(frame[name.removesuffix("_deg_s")].to_numpy() * scale, rate)
+            for name, scale in HF_CHANNELS.items()
+        }
+        per_set.setdefault(sets.get(manoeuvre_id, "") or "campaign", []).append(row)
+    return {
+        campaign: {
+            **{name: float(np.nanmedian([r[name] for r in rows])) for name in HF_CHANNELS},
+            "n_runs": len(rows),
+        }
+        for campaign, rows in sorted(per_set.items())
+    }
 
 
 def beta_ay_histogram(
@@ -41,6 +79,7 @@ def dataset_summary(frames: Mapping[str, pd.DataFrame], manifest: pd.DataFrame) 
         "peak_abs_beta_deg": max(peaks.values(), default=float("nan")),
         "n_peak_beta_over_8deg": int(sum(p >= 8.0 for p in peaks.values())),
         "types": manifest["type"].value_counts().sort_index().to_dict(),
+        "hf_noise": hf_noise(frames, manifest),
     }
 
 

@@ -33,12 +33,15 @@ def main(argv: list[str] | None = None) -> int:
     seed = seed_of(params)
     specs = settings.catalogue(seed)
     log.info(
-        "simulating %d manoeuvres into %s (RK4 step %.4g s, %d workers)",
-        len(specs), out_dir, settings.step_s, settings.n_workers,
+        "simulating %d manoeuvres into %s (RK4 step %.4g s, %d workers, %s sensors)",
+        len(specs), out_dir, settings.step_s, settings.n_workers, settings.sensors,
     )  # fmt: skip
     run_params = {"seed": seed, "simulate": to_params(settings)}
     with tracking.stage_run("simulate", params=run_params):
-        summary = generate_dataset(specs, out_dir, dt=settings.step_s, n_workers=settings.n_workers)
+        summary = generate_dataset(
+            specs, out_dir, dt=settings.step_s, n_workers=settings.n_workers,
+            realism=settings.realism,
+        )  # fmt: skip
         metrics = dataset_metrics(summary)
         tracking.log_metrics(metrics)
     log.info(

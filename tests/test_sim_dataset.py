@@ -175,6 +175,7 @@ def test_the_powered_test_campaign_is_independent_and_held_out() -> None:
         "step_s": 0.0025,
         "n_workers": 1,
         "powered_test_manoeuvres": 0,
+        "sensors": "ideal",
     }
     plain = from_params(SimulateSettings, values, "simulate").catalogue(5)
     values["powered_test_manoeuvres"] = 12

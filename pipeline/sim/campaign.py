@@ -33,6 +33,7 @@ from pipeline.sim.campaign_files import FORMATS, MAT_LAYOUTS
 from pipeline.sim.campaign_jobs import Job, run_jobs
 from pipeline.sim.campaign_logger import channel_map_yaml
 from pipeline.sim.catalogue import build_catalogue, type_counts
+from pipeline.sim.realism import PROFILES
 from pipeline.sim.tyre import TyreParams
 from pipeline.sim.vehicle import VehicleParams
 
@@ -105,6 +106,7 @@ def write_campaign(
     truth: bool = False,
     dropouts: int = 0,
     mat_layout: str = "flat",
+    sensors: str = "ideal",
     n_workers: int = 1,
     progress: bool = False,
 ) -> CampaignFiles:
@@ -121,7 +123,8 @@ def write_campaign(
     dropouts: logger dropouts per log, 10-100 ms each, whose rows the log lacks (the summary's
     `dropouts` holds their [start, end] in log time, `n_rows_dropped` the rows). mat_layout:
     the MAT logs' layout, "flat" (one variable per channel), "nested" (v5 structs per device,
-    a test bench's) or "nested_v73" (the same as MATLAB v7.3, HDF5).
+    a test bench's) or "nested_v73" (the same as MATLAB v7.3, HDF5). sensors: the sensor
+    profile of pipeline.sim.realism.PROFILES.
 
     Logs are numbered run_001... in driving order, the types interleaved; run_* logs of an
     earlier campaign in out_dir are removed first. The result does not
@@ -135,6 +138,8 @@ def write_campaign(
         raise ValueError(f"rate_hz must be positive, not {rate_hz}")
     if mat_layout not in MAT_LAYOUTS:
         raise ValueError(f"mat_layout must be one of {MAT_LAYOUTS}, not '{mat_layout}'")
+    if sensors not in PROFILES:
+        raise ValueError(f"sensors must be one of {sorted(PROFILES)}, not '{sensors}'")
     n = sum(int(v) for v in types.values())
     specs = build_catalogue(n, types, esc_on_fraction, mu_mean, mu_spread, seed)
     rng = np.random.default_rng([seed, 1])
@@ -159,7 +164,7 @@ def write_campaign(
                 spec, out_dir / f"run_{k + 1:03d}.{kind}", kind, bool(with_forces[k]), rate_hz,
                 max_duration_s, vehicle, front_tyre, rear_tyre, glitches,
                 truth_dir / f"{spec.manoeuvre_id}.parquet" if truth_dir is not None else None,
-                dropouts, mat_layout,
+                dropouts, mat_layout, PROFILES[sensors],
             )
         )  # fmt: skip
     rows = run_jobs(jobs, n_workers, progress)
@@ -248,6 +253,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--mat-layout", choices=MAT_LAYOUTS, default="flat", help="the MAT logs' layout"
     )
+    parser.add_argument(
+        "--sensors", choices=sorted(PROFILES), default="ideal",
+        help="sensor profile (pipeline/sim/realism.py): test_track adds vibration, a lever-arm "
+        "IMU, bias drift, CAN latency and the ABS speed",
+    )  # fmt: skip
     parser.add_argument("--seed", type=int, default=7)
     parser.add_argument("--workers", type=int, default=2)
     args = parser.parse_args(argv)
@@ -276,6 +286,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         truth=args.truth,
         dropouts=args.dropouts,
         mat_layout=args.mat_layout,
+        sensors=args.sensors,
         n_workers=args.workers,
         progress=True,
     )

@@ -8,16 +8,17 @@ import json
 import multiprocessing
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from pipeline.sim import sensors
+from pipeline.sim import realism
 from pipeline.sim.campaign_files import write_table
 from pipeline.sim.campaign_logger import TIME_CHANNEL, drop_out, logger_grid, logger_table
 from pipeline.sim.catalogue import ManoeuvreSpec, simulate_manoeuvre, truth_frame
+from pipeline.sim.realism import IDEAL, SensorRealism
 from pipeline.sim.tyre import TyreParams
 from pipeline.sim.vehicle import VehicleParams
 
@@ -37,6 +38,7 @@ class Job:
     truth_path: Path | None
     dropouts: int = 0
     mat_layout: str = "flat"
+    realism: SensorRealism = IDEAL
 
 
 def _truth_at(
@@ -56,16 +58,13 @@ def _generate(job: Job) -> dict:
     t0 = time.perf_counter()
     result = simulate_manoeuvre(spec, job.vehicle, job.front, job.rear)
     t_sim = time.perf_counter() - t0
-    groups = sensors.measure(
-        result.outputs, np.random.default_rng([spec.seed, 1]), job.vehicle.steering_ratio
-    )
-    if not job.forces:
-        groups = {g: ch for g, ch in groups.items() if g != "wft"}
-    glitches = (
-        sensors.inject_glitches(groups, np.random.default_rng([spec.seed, 2]))
-        if job.glitches
-        else []
-    )
+    # the logger's own dropouts (job.dropouts) take rows out of its table; the profile's,
+    # made in the groups, the table's interpolation onto its grid would bridge
+    profile = replace(job.realism, dropouts_per_min=0.0)
+    groups, glitches, _ = realism.record(
+        result.outputs, spec.seed, job.vehicle.steering_ratio, job.vehicle.wheel_radius,
+        profile, forces=job.forces, glitches=job.glitches,
+    )  # fmt: skip
     grid = logger_grid(groups, job.rate_hz, job.max_duration_s, result.outputs)
     table = {TIME_CHANNEL: np.arange(grid.size) / job.rate_hz}
     table.update(logger_table(groups, grid, job.vehicle.steering_ratio, job.forces))

@@ -22,7 +22,9 @@ import pandas as pd
 from pipeline.schema import MANOEUVRE_TYPES, POWERED_TEST, WHEEL_FORCES
 from pipeline.settings import SettingsError
 from pipeline.sim import drivers, model, sensors, vendor
+from pipeline.sim import realism as sensor_realism
 from pipeline.sim.esc import esc_params
+from pipeline.sim.realism import IDEAL, PROFILES, SensorRealism
 from pipeline.sim.tyre import FRONT_TYRE, REAR_TYRE, TyreParams
 from pipeline.sim.vehicle import DEFAULT_VEHICLE, VehicleParams, understeer_gradient
 
@@ -64,6 +66,7 @@ class SimulateSettings:
     # an independent campaign of this many manoeuvres (the same type mix, its own seed),
     # held out for evaluate only; 0: none
     powered_test_manoeuvres: int
+    sensors: str  # a profile of pipeline.sim.realism.PROFILES: "ideal", "test_track"
 
     def __post_init__(self) -> None:
         for key in ("n_manoeuvres", "n_workers", "powered_test_manoeuvres"):
@@ -74,8 +77,17 @@ class SimulateSettings:
             raise SettingsError(
                 f"params.yaml: 'simulate.type_mix' must be a mapping, got {self.type_mix!r}"
             )
+        if self.sensors not in PROFILES:
+            raise SettingsError(
+                f"params.yaml: simulate.sensors must be one of {sorted(PROFILES)}, "
+                f"got {self.sensors!r}"
+            )
         if not self.step_s > 0:
             raise SettingsError(f"params.yaml: simulate.step_s must be positive: {self.step_s}")
+
+    @property
+    def realism(self) -> SensorRealism:
+        return PROFILES[self.sensors]
 
     def catalogue(self, seed: int) -> list[ManoeuvreSpec]:
         """The campaign, then the powered test campaign: the same mix scaled to its size,
@@ -208,14 +220,14 @@ def generate_one(
     out_dir: str | Path,
     vehicle: VehicleParams = DEFAULT_VEHICLE,
     dt: float = model.DEFAULT_STEP,
+    realism: SensorRealism = IDEAL,
 ) -> dict:
     """Simulate, measure and write one manoeuvre; return its summary row."""
     out_dir = Path(out_dir)
     result = simulate_manoeuvre(spec, vehicle, dt=dt)
-    groups = sensors.measure(
-        result.outputs, np.random.default_rng([spec.seed, 1]), vehicle.steering_ratio
+    groups, glitches, drawn = sensor_realism.record(
+        result.outputs, spec.seed, vehicle.steering_ratio, vehicle.wheel_radius, realism
     )
-    glitches = sensors.inject_glitches(groups, np.random.default_rng([spec.seed, 2]))
     vendor.write_mdf4(
         out_dir / spec.file,
         groups,
@@ -240,6 +252,7 @@ def generate_one(
         "n_ay_meas": int(ay_meas.size),
         "n_glitches": len(glitches),
         "share_vx_below_2p5": float(np.mean(truth["vx"] < 2.5)),
+        **drawn,
     }
 
 
@@ -260,6 +273,7 @@ def generate_dataset(
     n_workers: int,
     vehicle: VehicleParams = DEFAULT_VEHICLE,
     dt: float = model.DEFAULT_STEP,
+    realism: SensorRealism = IDEAL,
     progress: bool = True,
 ) -> pd.DataFrame:
     """Write every manoeuvre's log and truth plus catalogue.csv; return the summary table.
@@ -273,7 +287,7 @@ def generate_dataset(
     for old in [*out_dir.glob("*.mf4"), *(out_dir / TRUTH_DIR).glob("*.parquet")]:
         old.unlink()
     warm_up()
-    jobs = [(spec, out_dir, vehicle, dt) for spec in specs]
+    jobs = [(spec, out_dir, vehicle, dt, realism) for spec in specs]
     # longest first, so the last worker does not finish long after the others
     order = sorted(range(len(jobs)), key=lambda i: _expected_cost(specs[i].type), reverse=True)
     rows: list[dict | None] = [None] * len(jobs)

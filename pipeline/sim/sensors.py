@@ -13,6 +13,7 @@ biases and resolutions are in SensorNoise, with where each number comes from.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -67,7 +68,7 @@ def _timestamps(
     return np.clip(nominal + noise, 0.0, t_end)
 
 
-def _quantise(x: np.ndarray, step: float) -> np.ndarray:
+def quantise(x: np.ndarray, step: float) -> np.ndarray:
     return np.round(x / step) * step
 
 
@@ -105,14 +106,14 @@ def measure(
     steer_wheel = at(tc, "delta") * steering_ratio + white(n, noise.steer_wheel_sigma)
     vx = at(tc, "vx") + white(n, noise.vx_sigma)
     can = {
-        "VehSpd": (tc, _quantise(vx * 3.6, noise.vx_resolution), "km/h"),
+        "VehSpd": (tc, quantise(vx * 3.6, noise.vx_resolution), "km/h"),
         "IMU_AccX": (tc, ax / G_STANDARD, "g"),
         "IMU_AccY": (tc, ay / G_STANDARD, "g"),
         # vendor convention: yaw rate positive clockwise seen from above (ISO: anticlockwise)
         "IMU_YawRate": (tc, -np.degrees(yaw_rate), "deg/s"),
         "SteerWhlAng": (
             tc,
-            _quantise(np.degrees(steer_wheel), noise.steer_wheel_resolution),
+            quantise(np.degrees(steer_wheel), noise.steer_wheel_resolution),
             "deg",
         ),
     }
@@ -130,7 +131,7 @@ def measure(
         for axis in ("x", "y", "z"):
             sigma = noise.wft_sigma_z if axis == "z" else noise.wft_sigma_xy
             force = at(tw, f"f{axis}_{wheel}") + rng.normal(0.0, noise.wft_bias)
-            force = _quantise(force + white(tw.size, sigma), noise.wft_resolution)
+            force = quantise(force + white(tw.size, sigma), noise.wft_resolution)
             wft[f"WFT_{wheel.upper()}_F{axis}"] = (tw, force / 1000.0, "kN")
     return {"vehicle_can": can, "optical": optical, "wft": wft}
 
@@ -172,8 +173,15 @@ def inject_glitches(
     rng: np.random.Generator,
     glitches: Glitches = Glitches(),
     noise: SensorNoise = SensorNoise(),
+    sigmas: Mapping[str, float] | None = None,
 ) -> list[dict]:
-    """Add glitches to the measured channels (in place); returns where they are."""
+    """Add glitches to the measured channels (in place); returns where they are.
+
+    A glitch's size is in sigmas of the channel's noise: SensorNoise's white noise, or
+    `sigmas` (vendor units) where a channel carries more (pipeline.sim.realism's vibration),
+    so that a glitch stands out of what the channel really scatters.
+    """
+    sigmas = sigmas or {}
     where = {ch: g for g, channels in groups.items() for ch in channels if ch in glitches.channels}
     if not where:
         return []
@@ -187,7 +195,8 @@ def inject_glitches(
         values = values.copy()
         i = int(rng.integers(5, values.size - 6))
         width = 1 if rng.uniform() < 0.8 else 2
-        size = rng.uniform(glitches.min_sigmas, glitches.max_sigmas) * _sigma_of(channel, noise)
+        sigma = sigmas.get(channel, _sigma_of(channel, noise))
+        size = rng.uniform(glitches.min_sigmas, glitches.max_sigmas) * sigma
         values[i : i + width] += rng.choice((-1.0, 1.0)) * size
         groups[where[channel]][channel] = (t, values, unit)
         placed.append({"channel": channel, "t": float(t[i]), "samples": width, "size": float(size)})
