@@ -210,3 +210,33 @@ def test_dataset_hf_noise_is_the_median_per_campaign_in_reported_units() -> None
     assert noise["campaign"]["ax"] < 0.01
     assert noise["campaign"]["yaw_rate_deg_s"] == pytest.approx(0.4 / np.sqrt(2.0), rel=0.01)
     assert noise["powered_test"]["ay"] == pytest.approx(0.1 / np.sqrt(2.0), rel=0.01)
+
+
+def test_the_suv_campaign_is_driven_by_the_suv_and_mapped_by_its_steering_ratio(tmp_path):
+    import pandas as pd
+
+    from pipeline.io.channel_map import parse_channel_map
+    from pipeline.sim import generate_dataset, vendor
+    from pipeline.sim.campaign_cars import SUV, VEHICLES
+    from pipeline.sim.catalogue import ManoeuvreSpec
+    from stages.simulate import CAMPAIGNS
+
+    vehicle, front, rear = VEHICLES[CAMPAIGNS["proving_ground_suv"]]
+    assert vehicle == SUV and CAMPAIGNS["proving_ground"] == "saloon"
+    cmap = parse_channel_map(yaml_of(vendor.channel_map_yaml(vehicle)))
+    assert cmap.channels["delta"].scale == pytest.approx(1.0 / SUV.steering_ratio)
+    specs = [ManoeuvreSpec("j_turn_000", "j_turn", False, 1.0, 5)]
+    summary = generate_dataset(
+        specs, tmp_path, n_workers=1, vehicle=vehicle, tyres=(front, rear),
+        realism=TEST_TRACK, progress=False,
+    )  # fmt: skip
+    assert (summary["status"] == 0).all()
+    assert summary["vibration_ay"].between(1.0, 3.8).all()
+    truth = pd.read_parquet(tmp_path / "truth" / "j_turn_000.parquet")
+    assert (tmp_path / "j_turn_000.mf4").exists() and len(truth) > 100
+
+
+def yaml_of(text: str) -> dict:
+    import yaml
+
+    return yaml.safe_load(text)

@@ -221,10 +221,11 @@ def generate_one(
     vehicle: VehicleParams = DEFAULT_VEHICLE,
     dt: float = model.DEFAULT_STEP,
     realism: SensorRealism = IDEAL,
+    tyres: tuple[TyreParams, TyreParams] = (FRONT_TYRE, REAR_TYRE),
 ) -> dict:
     """Simulate, measure and write one manoeuvre; return its summary row."""
     out_dir = Path(out_dir)
-    result = simulate_manoeuvre(spec, vehicle, dt=dt)
+    result = simulate_manoeuvre(spec, vehicle, *tyres, dt=dt)
     groups, glitches, drawn = sensor_realism.record(
         result.outputs, spec.seed, vehicle.steering_ratio, vehicle.wheel_radius, realism
     )
@@ -274,6 +275,7 @@ def generate_dataset(
     vehicle: VehicleParams = DEFAULT_VEHICLE,
     dt: float = model.DEFAULT_STEP,
     realism: SensorRealism = IDEAL,
+    tyres: tuple[TyreParams, TyreParams] = (FRONT_TYRE, REAR_TYRE),
     progress: bool = True,
 ) -> pd.DataFrame:
     """Write every manoeuvre's log and truth plus catalogue.csv; return the summary table.
@@ -287,7 +289,7 @@ def generate_dataset(
     for old in [*out_dir.glob("*.mf4"), *(out_dir / TRUTH_DIR).glob("*.parquet")]:
         old.unlink()
     warm_up()
-    jobs = [(spec, out_dir, vehicle, dt, realism) for spec in specs]
+    jobs = [(spec, out_dir, vehicle, dt, realism, tyres) for spec in specs]
     # longest first, so the last worker does not finish long after the others
     order = sorted(range(len(jobs)), key=lambda i: _expected_cost(specs[i].type), reverse=True)
     rows: list[dict | None] = [None] * len(jobs)
