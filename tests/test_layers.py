@@ -46,6 +46,7 @@ LAYERS = {
     "pipeline.ingest": DATA,
     "pipeline.sim": DATA,
     "pipeline.dataset": DATA,
+    "pipeline.compensation": DATA,
     # 3 models: the vehicle model, the estimators, and running them over manoeuvres
     "pipeline.vehicle": MODELS,
     "pipeline.identify": MODELS,

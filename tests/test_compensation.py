@@ -1,0 +1,64 @@
+"""pipeline.compensation against the effects pipeline.sim.realism makes: each compensation
+undoes its effect on a run whose truth is known."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pipeline import compensation
+from pipeline.sim import model, realism
+
+RATE = 100.0
+
+
+def test_roll_compensation_inverts_the_rolled_accelerometer() -> None:
+    ay = np.linspace(-9.0, 9.0, 181)
+    gradient = np.radians(4.6) / 9.81  # 4.6 deg/g, the hatchback's
+    phi = gradient * ay
+    measured = ay * np.cos(phi) + compensation.G * np.sin(phi)
+    assert np.max(np.abs(measured - ay)) > 0.5  # what is left without it
+    np.testing.assert_allclose(compensation.roll_compensated_ay(measured, gradient), ay, atol=1e-9)
+
+
+def test_lever_arm_compensation_removes_most_of_the_offset_terms() -> None:
+    t = np.arange(0.0, 30.0, 1.0 / RATE)
+    truth = {name: np.zeros(t.size) for name in model.OUTPUT_COLUMNS}
+    truth["t"] = t
+    truth["yaw_rate"] = 0.4 * np.sin(2 * np.pi * 0.4 * t)  # a slalom's yaw
+    position = (-0.45, -0.15, 0.0)
+    dax, day = realism.lever_arm(truth, t, position)
+    ax_cg, ay_cg = np.zeros(t.size), 0.5 * np.sin(2 * np.pi * 0.4 * t)
+    ax_cg_hat, ay_cg_hat = compensation.lever_arm_to_cg(
+        ax_cg + dax, ay_cg + day, truth["yaw_rate"], position[:2], RATE
+    )
+    inner = slice(200, None)  # past the low-pass's start
+    before = np.sqrt(np.mean(day[inner] ** 2))
+    after = np.sqrt(np.mean((ay_cg_hat - ay_cg)[inner] ** 2))
+    assert before > 0.3
+    # what is left is the causal derivative's lag (its low-pass delays r_dot by ~45 ms)
+    assert after < 0.15 * before
+    assert np.sqrt(np.mean((ax_cg_hat - ax_cg)[inner] ** 2)) < 0.15 * np.sqrt(
+        np.mean(dax[inner] ** 2)
+    )
+
+
+@pytest.mark.parametrize("lag_s", [0.0, 0.025, 0.043])
+def test_can_latency_is_found_to_a_fraction_of_a_sample(lag_s: float) -> None:
+    rng = np.random.default_rng(2)
+    t = np.arange(0.0, 60.0, 1.0 / RATE)
+    # speed changes of a handling run: accelerations and brakings of a few m/s^2
+    w1, w2 = 2 * np.pi * 0.11, 2 * np.pi * 0.37
+    ax = 2.5 * np.sin(w1 * t) + 1.5 * np.sin(w2 * t + 1.0)
+    vx_true = 20.0 - 2.5 / w1 * np.cos(w1 * t) - 1.5 / w2 * np.cos(w2 * t + 1.0)
+    vx_can = np.interp(t - lag_s, t, vx_true) + rng.normal(0.0, 0.014, t.size)
+    ax_imu = ax + rng.normal(0.0, 0.5, t.size)  # vibration
+    assert compensation.can_latency(vx_can, ax_imu, RATE) == pytest.approx(lag_s, abs=0.004)
+
+
+def test_reference_speed_leaves_out_the_slipping_wheels() -> None:
+    v = 20.0
+    braking = np.array([[0.85 * v, 0.9 * v, 0.97 * v, 0.98 * v]])  # fronts lock first
+    driving = np.array([[v, 1.001 * v, 1.08 * v, 1.1 * v]])  # the rear axle spins
+    assert compensation.reference_speed(braking, np.array([-6.0]))[0] == pytest.approx(0.98 * v)
+    assert compensation.reference_speed(driving, np.array([2.0]))[0] == pytest.approx(v)
