@@ -56,27 +56,31 @@ def lever_arm_to_cg(
     yaw_rate: np.ndarray,
     position: tuple[float, float],
     rate_hz: float,
-    cutoff_hz: float = 5.0,
+    yaw_acceleration_hz: float = 5.0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """ax and ay at the CG from an IMU at `position` (x forward, y left of the CG, m), planar:
     a_imu = a_cg + r_dot x r_s + r x (r x r_s). The yaw acceleration is the causal derivative
-    of the yaw rate (`causal_derivative` at cutoff_hz)."""
+    of the yaw rate (`causal_derivative` low-passed at yaw_acceleration_hz)."""
     x, y = position
     r = np.asarray(yaw_rate, dtype=float)
-    r_dot = causal_derivative(r, rate_hz, cutoff_hz)
+    r_dot = causal_derivative(r, rate_hz, yaw_acceleration_hz)
     ax_cg = np.asarray(ax, dtype=float) + r_dot * y + r * r * x
     ay_cg = np.asarray(ay, dtype=float) - r_dot * x + r * r * y
     return ax_cg, ay_cg
 
 
 def can_latency(
-    vx: np.ndarray, ax: np.ndarray, rate_hz: float, max_lag_s: float = 0.2, cutoff_hz: float = 2.0
+    vx: np.ndarray,
+    ax: np.ndarray,
+    rate_hz: float,
+    max_lag_s: float = 0.2,
+    smoothing_hz: float = 2.0,
 ) -> float:
     """How much later (s) the CAN's vx arrives than the IMU's ax: the lag that best aligns
     d(vx)/dt with ax, both low-passed alike (zero phase: this is an estimate over the whole
     run, not a correction of a sample), to a fraction of a sample by a parabola through the
     correlation's peak. Positive: vx is late."""
-    sos = signal.butter(2, cutoff_hz, fs=rate_hz, output="sos")
+    sos = signal.butter(2, smoothing_hz, fs=rate_hz, output="sos")
     dvx = signal.sosfiltfilt(sos, np.gradient(np.asarray(vx, dtype=float)) * rate_hz)
     acc = signal.sosfiltfilt(sos, np.asarray(ax, dtype=float))
     dvx, acc = dvx - dvx.mean(), acc - acc.mean()
