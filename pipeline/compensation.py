@@ -46,7 +46,7 @@ def causal_derivative(values: np.ndarray, rate_hz: float, cutoff_hz: float) -> n
     difference: a yaw acceleration usable in real time, delayed by the low-pass."""
     sos = signal.butter(2, cutoff_hz, fs=rate_hz, output="sos")
     values = np.asarray(values, dtype=float)
-    smooth = signal.sosfilt(sos, values - values[0], zi=None) + values[0]
+    smooth = signal.sosfilt(sos, values - values[0]) + values[0]
     return np.concatenate([[0.0], np.diff(smooth) * rate_hz])
 
 
