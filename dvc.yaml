@@ -35,9 +35,9 @@ stages:
     deps: [data/canonical,
            pipeline/__init__.py, pipeline/reproducibility.py, pipeline/schema.py,
            pipeline/settings.py, pipeline/tracking, stages/__init__.py, stages/common.py,
-           pipeline/clean.py, pipeline/dataset.py, pipeline/estimators/catalogue.py,
-           pipeline/io/canonical.py, stages/clean.py]
-    params: [clean]
+           pipeline/clean.py, pipeline/compensation.py, pipeline/dataset.py,
+           pipeline/estimators/catalogue.py, pipeline/io/canonical.py, stages/clean.py]
+    params: [clean, compensate]
     outs: [data/clean, {reports/clean.json: {cache: false}},
            {reports/plots/dataset_beta_ay.png: {cache: false}}]
     metrics: [{reports/dataset.json: {cache: false}}]

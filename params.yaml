@@ -69,6 +69,17 @@ clean:
   max_gap_s: 0.05                 # removed runs up to this long are interpolated
   min_samples: 50                 # a manoeuvre shorter than this after cleaning is reported and excluded
 
+compensate:           # what clean undoes of a real car's sensors after cleaning (pipeline/compensation.py, docs/realism.md)
+  # each is switchable; the clean report gives what each changed, and evaluate scores the tuned
+  # filters with each one taken back out (the ablation)
+  can_latency: false              # estimate the CAN's (vx, steering) lag behind the IMU over the campaign, undo it
+  max_latency_s: 0.2              # the largest lag searched for
+  lever_arm: false                # move the IMU's ax and ay to the CG
+  imu_position: [0.0, 0.0]        # m, the IMU from the CG: x forward, y left (a tunnel mount: about [-0.45, -0.15])
+  yaw_acceleration_hz: 5.0        # causal low-pass of the yaw rate before its derivative (lever arm)
+  roll: false                     # take gravity through the body's roll out of ay
+  roll_gradient_deg_per_g: 3.5    # the car's body roll per g (a saloon 3-4, a hatchback 4-5, an SUV 5-6)
+
 filter:
   mode: zero_phase                # zero_phase (paper) or causal
   cutoff_hz: 5.0

@@ -9,10 +9,15 @@ import argparse
 import logging
 import sys
 from collections.abc import Sequence
+from pathlib import Path
+
+import yaml
 
 from pipeline.clean import CleanConfig
+from pipeline.compensation import CompensationConfig
 from pipeline.estimators.registry import ESTIMATORS
 from pipeline.schema import DataError
+from pipeline.settings import SettingsError, from_params
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -35,7 +40,22 @@ def _parser() -> argparse.ArgumentParser:
         default=CleanConfig.vx_min,
         help="samples at or below this speed [m/s] are cut, as in training (default %(default)s)",
     )
+    predict.add_argument(
+        "--params",
+        default="params.yaml",
+        help="the project's params.yaml, whose `compensate:` the models were trained with and "
+        "the log is compensated by (default %(default)s; a missing file: no compensation)",
+    )
     return parser
+
+
+def compensation_from(path: str) -> CompensationConfig | None:
+    """params.yaml's `compensate:` at `path`, or None where there is no such file."""
+    if not Path(path).exists():
+        return None
+    with open(path) as f:
+        section = (yaml.safe_load(f) or {}).get("compensate")
+    return None if section is None else from_params(CompensationConfig, section, "compensate")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -49,10 +69,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         output_format(args.out)
         result = predict_log(
-            args.estimator, args.log, args.channel_map, args.models, CleanConfig(vx_min=args.vx_min)
+            args.estimator,
+            args.log,
+            args.channel_map,
+            args.models,
+            CleanConfig(vx_min=args.vx_min),
+            compensation=compensation_from(args.params),
         )
         path = write_prediction(result.frame, args.out)
-    except (DataError, FileNotFoundError, ModelUnavailable) as err:
+    except (DataError, FileNotFoundError, ModelUnavailable, SettingsError) as err:
         print(f"sideslip predict: error: {err}", file=sys.stderr)
         return 2
     print(f"{path}: {len(result.frame)} samples of beta_hat from {args.estimator}")

@@ -18,6 +18,7 @@ import numpy as np
 import pandas as pd
 
 from pipeline.clean import CleanConfig, CleanReport, clean_manoeuvre
+from pipeline.compensation import CompensationConfig, compensate_campaign
 from pipeline.estimators.registry import (
     Estimator,
     load_estimator,
@@ -116,10 +117,13 @@ def predict_log(
     models_dir: str | Path = "models",
     clean: CleanConfig | None = None,
     causal: bool = False,
+    compensation: CompensationConfig | None = None,
 ) -> Prediction:
-    """The estimate for one log, cleaned with ``clean`` (default: the paper's thresholds).
-    ``causal`` runs the estimator one sample at a time, as it would run in a car
-    (pipeline.estimators.steppers; the same as the batch where the estimator is causal)."""
+    """The estimate for one log, cleaned with ``clean`` (default: the paper's thresholds) and
+    compensated with ``compensation`` (the training data's params.yaml `compensate:`, so the
+    estimator sees what it was trained and tuned on; the CAN latency is estimated on this
+    log's segments). ``causal`` runs the estimator one sample at a time, as it would run in a
+    car (pipeline.estimators.steppers; the same as the batch where the estimator is causal)."""
     source = str(log_path)
     if not Path(log_path).exists():
         raise DataError(source, None, "log file not found")
@@ -162,6 +166,13 @@ def predict_log(
             len(segments),
             report.segments,
         )
+    if compensation is not None:
+        by_id = {str(k): frame for k, frame in enumerate(segments)}
+        compensated, done = compensate_campaign(by_id, compensation, clean.sample_rate_hz)
+        segments = list(compensated.values())
+        if done:
+            log.info("%s: compensated %s (CAN latency %s s)", source, done["applied"],
+                     done["can_latency_s"])  # fmt: skip
     parts = []
     for frame in segments:
         check_inputs(frame, required_inputs(estimator), channel_map, source, estimator_name)

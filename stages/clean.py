@@ -1,8 +1,9 @@
 """clean: data/canonical -> data/clean, with reports/clean.json counting every removed sample.
 
-Reads the canonical dataset (--canonical) and params.yaml `clean:`; writes the cleaned dataset
-(--out), the report of every removed or replaced sample per manoeuvre, channel and reason
-(--report), the dataset summary (--dataset, DVC metrics) and beta over ay, the paper's Fig. 1
+Reads the canonical dataset (--canonical) and params.yaml `clean:` and `compensate:` (the
+sensor compensations applied after cleaning, pipeline.compensation); writes the cleaned dataset
+(--out), the report of every removed or replaced sample per manoeuvre, channel and reason and
+of the compensations (--report), the dataset summary (--dataset, DVC metrics) and beta over ay, the paper's Fig. 1
 (--plot); logs an MLflow run with the dataset.
 
     python -m stages.clean --canonical data/canonical --out data/clean \
@@ -12,8 +13,11 @@ Reads the canonical dataset (--canonical) and params.yaml `clean:`; writes the c
 
 from __future__ import annotations
 
+import dataclasses
+
 from pipeline import tracking
 from pipeline.clean import CleanConfig, clean_dataset, exclusion_summary
+from pipeline.compensation import CompensationConfig, compensate_campaign
 from pipeline.dataset import dataset_summary, plot_beta_ay
 from pipeline.io.canonical import read_frames, read_manifest, write_dataset
 from pipeline.schema import DataError
@@ -32,7 +36,9 @@ PATHS = {
 def main(argv: list[str] | None = None) -> int:
     args = stage_parser(__doc__, PATHS).parse_args(argv)
     log = setup_logging("clean")
-    cfg = from_params(CleanConfig, load_params(args.params).get("clean"), "clean")
+    params = load_params(args.params)
+    cfg = from_params(CleanConfig, params.get("clean"), "clean")
+    compensation = from_params(CompensationConfig, params.get("compensate"), "compensate")
     manifest = read_manifest(args.canonical)
     frames = read_frames(args.canonical, truth=True)  # carried through, never cleaned
     if not frames:
@@ -41,13 +47,17 @@ def main(argv: list[str] | None = None) -> int:
         )
 
     result = clean_dataset(frames, cfg)
-    write_json(args.report, result.report())
+    # the summary's HF noise is the sensors' own, measured before any compensation
+    summary_frames = result.cleaned
+    compensated, done = compensate_campaign(result.cleaned, compensation, cfg.sample_rate_hz)
+    result = dataclasses.replace(result, cleaned=compensated)
+    write_json(args.report, {**result.report(), **({"compensation": done} if done else {})})
     if not result.cleaned:  # the report just written has every manoeuvre's reason
         why = exclusion_summary(result.excluded)
         raise DataError(str(args.canonical), None, f"{why}; details in {args.report}")
     kept = result.manifest(manifest)
     write_dataset(args.out, kept, result.cleaned)
-    write_json(args.dataset, dataset_summary(result.cleaned, kept))
+    write_json(args.dataset, dataset_summary(summary_frames, kept))
     plot_beta_ay(result.cleaned, args.plot)
     log.info(
         "kept %d/%d manoeuvres, %d/%d samples; %d excluded",
@@ -55,7 +65,13 @@ def main(argv: list[str] | None = None) -> int:
         len(result.excluded),
     )  # fmt: skip
 
-    with tracking.stage_run("clean", params=to_params(cfg), inputs=[args.canonical]):
+    if done:
+        log.info("compensated %s; CAN latency %s s", done["applied"], done["can_latency_s"])
+    run_params = {
+        **to_params(cfg),
+        **{f"compensate.{k}": v for k, v in to_params(compensation).items()},
+    }
+    with tracking.stage_run("clean", params=run_params, inputs=[args.canonical]):
         tracking.log_dataset(kept, "clean", str(args.out), "clean")
         tracking.log_metrics(result.metrics())
         tracking.log_artifact(args.report)

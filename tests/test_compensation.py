@@ -4,6 +4,7 @@ undoes its effect on a run whose truth is known."""
 from __future__ import annotations
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from pipeline import compensation
@@ -62,3 +63,73 @@ def test_reference_speed_leaves_out_the_slipping_wheels() -> None:
     driving = np.array([[v, 1.001 * v, 1.08 * v, 1.1 * v]])  # the rear axle spins
     assert compensation.reference_speed(braking, np.array([-6.0]))[0] == pytest.approx(0.98 * v)
     assert compensation.reference_speed(driving, np.array([2.0]))[0] == pytest.approx(v)
+
+
+CONFIG = compensation.CompensationConfig(
+    can_latency=True,
+    max_latency_s=0.2,
+    lever_arm=True,
+    imu_position=(-0.45, -0.15),
+    yaw_acceleration_hz=5.0,
+    roll=True,
+    roll_gradient_deg_per_g=3.5,
+)
+OFF = compensation.CompensationConfig(
+    **{**CONFIG.__dict__, "can_latency": False, "lever_arm": False, "roll": False}
+)
+
+
+def _run(seed: int, lag_s: float) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """A handling run as the CG sees it and as a logger with `CONFIG`'s sensors records it:
+    CAN `lag_s` late, the IMU at CONFIG.imu_position, the body rolling CONFIG's gradient."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(0.0, 40.0, 1.0 / RATE)
+    w = 2 * np.pi * rng.uniform(0.2, 0.6, 3)
+    yaw_rate = 0.3 * np.sin(w[0] * t) + 0.1 * np.sin(w[1] * t + 1.0)
+    ax = 2.0 * np.sin(w[2] * t)
+    vx = 20.0 - 2.0 / w[2] * np.cos(w[2] * t)
+    ay = vx * yaw_rate
+    delta = 0.05 * np.sin(w[0] * t + 0.2)
+    cg = pd.DataFrame({"t": t, "vx": vx, "ax": ax, "ay": ay, "yaw_rate": yaw_rate, "delta": delta})
+    truth = {name: np.zeros(t.size) for name in model.OUTPUT_COLUMNS}
+    truth.update(t=t, yaw_rate=yaw_rate)
+    dax, day = realism.lever_arm(truth, t, (*CONFIG.imu_position, 0.0))
+    phi = np.radians(CONFIG.roll_gradient_deg_per_g) / compensation.G * ay
+    logged = cg.copy()
+    logged["ax"] = ax + dax
+    logged["ay"] = (ay + day) * np.cos(phi) + compensation.G * np.sin(phi)
+    for channel in compensation.CAN_CHANNELS:
+        logged[channel] = np.interp(t - lag_s, t, cg[channel].to_numpy())
+    return cg, logged
+
+
+def test_all_off_leaves_the_campaign_as_logged() -> None:
+    _, logged = _run(0, 0.025)
+    out, report = compensation.compensate_campaign({"a": logged}, OFF, RATE)
+    assert report is None
+    pd.testing.assert_frame_equal(out["a"], logged)
+
+
+def test_the_campaign_is_brought_back_to_the_cg_and_each_compensation_can_be_taken_out() -> None:
+    runs = {f"r{k}": _run(k, 0.03) for k in range(3)}
+    out, report = compensation.compensate_campaign(
+        {i: logged for i, (_, logged) in runs.items()}, CONFIG, RATE
+    )
+    assert report["applied"] == ["can_latency", "lever_arm", "roll"]
+    assert report["can_latency_s"] == pytest.approx(0.03, abs=0.004)
+    inner = slice(200, -50)  # past the low-pass's start, before the held end
+    for i, (cg, logged) in runs.items():
+        frame = out[i]
+        assert compensation.applied(frame) == compensation.COMPENSATIONS
+        for channel, before_at_most, after_at_most in (("ay", 0.3, 0.1), ("vx", 0.0, 0.01)):
+            before = np.abs(logged[channel] - cg[channel]).to_numpy()[inner].max()
+            after = np.abs(frame[channel] - cg[channel]).to_numpy()[inner].max()
+            assert after < after_at_most and before > max(before_at_most, 2 * after), channel
+        # one compensation out: that channel's error comes back, the others' do not
+        no_roll = compensation.uncompensated(frame, "roll")
+        roll_error = np.abs(no_roll["ay"] - cg["ay"]).to_numpy()[inner].max()
+        assert roll_error > 0.3
+        np.testing.assert_array_equal(no_roll["vx"], frame["vx"])
+        no_latency = compensation.uncompensated(frame, "can_latency")
+        np.testing.assert_allclose(no_latency["vx"], logged["vx"], atol=1e-12)
+        np.testing.assert_array_equal(no_latency["ay"], frame["ay"])

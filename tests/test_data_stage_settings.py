@@ -18,6 +18,7 @@ TYPOS = [
     ("ingest", [], "ingest", "on_error", "on_eror"),
     ("ingest", [], "clean", "max_gap_s", "max_gap"),  # ingest despikes with clean's thresholds
     ("clean", [], "clean", "vx_min", "vxmin"),
+    ("clean", [], "compensate", "lever_arm", "lever_arms"),
     ("filter", [], "filter", "numtaps", "num_taps"),
     ("split", [], "split", "val", "valid"),
 ]

@@ -151,3 +151,42 @@ def test_required_inputs_of_a_network_come_from_its_spec():
     assert predict.required_inputs(Net()) == ("vx", "fz_fl")
     needed = predict.required_inputs(Filter())
     assert set(needed) == {"vx", "ax", "ay", "yaw_rate", "delta", *WHEEL_FORCES}
+
+
+def test_predict_compensates_the_log_as_params_yaml_says(tmp_path, models, capsys):
+    """`--params`' compensate: is applied to the cleaned log before the estimator: the
+    estimate is the filter's on the compensated frame; a typo there is one clear error."""
+    from pipeline.compensation import CompensationConfig, compensate
+    from pipeline.io.channel_map import load_channel_map
+    from pipeline.io.logs import read_log
+
+    log, cmap = _write_log(tmp_path / "run.csv"), _write_map(tmp_path / "map.yaml")
+    section = {
+        "can_latency": False,
+        "max_latency_s": 0.2,
+        "lever_arm": True,
+        "imu_position": [-0.45, -0.15],
+        "yaw_acceleration_hz": 5.0,
+        "roll": True,
+        "roll_gradient_deg_per_g": 3.5,
+    }
+    params = tmp_path / "params.yaml"
+    params.write_text(yaml.safe_dump({"compensate": section}))
+    out = tmp_path / "beta.csv"
+    common = ["predict", "--estimator", "ekf", "--log", str(log), "--channel-map", str(cmap)]
+    assert (
+        cli.main([*common, "--models", str(models), "--out", str(out), "--params", str(params)])
+        == 0
+    )
+    [frame], _ = clean_manoeuvre(read_log(log, load_channel_map(cmap)), CleanConfig())
+    compensated = compensate(frame, CompensationConfig(**section), 100.0, None)
+    direct = load_filter(model_path("ekf", models)).predict(compensated)
+    np.testing.assert_allclose(pd.read_csv(out)["beta_hat"], direct["beta_hat"], rtol=1e-8)
+    plain = load_filter(model_path("ekf", models)).predict(frame)
+    assert np.abs(direct["beta_hat"] - plain["beta_hat"]).max() > 1e-4  # it did something
+    params.write_text(yaml.safe_dump({"compensate": {**section, "rol": True}}))
+    assert (
+        cli.main([*common, "--models", str(models), "--out", str(out), "--params", str(params)])
+        == 2
+    )
+    assert "compensate.rol" in capsys.readouterr().err
