@@ -204,8 +204,8 @@ stages:
            pipeline/consistency.py, pipeline/contrasts.py, pipeline/estimators,
            pipeline/evaluate, pipeline/evidence.py, pipeline/io/canonical.py, pipeline/kpi.py,
            pipeline/metrics.py, pipeline/reporting, pipeline/robust.py, pipeline/scoring.py,
-           pipeline/scoring_pool.py, pipeline/signal.py, pipeline/tuning, pipeline/vehicle.py,
-           stages/evaluate.py]
+           pipeline/scoring_pool.py, pipeline/signal.py, pipeline/startup.py, pipeline/tuning,
+           pipeline/vehicle.py, stages/evaluate.py]
     params: [threads, seed, evaluate, filter, data.simulate, data.log_dir, search.budget,
              "search.budgets.${search.budget}", causal.seeds]
     # seeds.json: every seed of the searched networks on test (metrics.json: the shipped ones)
@@ -233,7 +233,8 @@ stages:
            models/networks, models/hybrids, models/causal,
            pipeline/__init__.py, pipeline/reproducibility.py, pipeline/schema.py,
            pipeline/settings.py, pipeline/tracking, stages/__init__.py, stages/common.py,
-           pipeline/clean.py, pipeline/estimators, pipeline/io, pipeline/metrics.py,
+           pipeline/clean.py, pipeline/compensation.py, pipeline/estimators, pipeline/io,
+           pipeline/metrics.py,
            pipeline/mlflow_model.py, pipeline/mlflow_ui.py, pipeline/predict.py,
            pipeline/results.py, pipeline/signal.py, pipeline/vehicle.py, stages/log_results.py]
     params: [data.log_dir]

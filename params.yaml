@@ -305,3 +305,8 @@ evaluate:
   # processes scoring the estimators and the networks' seeds, each on threads.torch threads
   # (a count of processes, not the machine's cores: no result depends on it, tested)
   workers: 2
+  # s, the start-up window: kpi_tables.md sets each estimator's error in the first startup_s of
+  # every test series (each begins where the run crossed clean.vx_min, where an invalid stretch
+  # ended, or at the log's start: where the filters and the LSTM start from their initial
+  # state) against its error in the rest of the series (pipeline/startup.py, issue 24)
+  startup_s: 2.0

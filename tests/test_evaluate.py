@@ -186,6 +186,7 @@ def test_stage_writes_every_report_and_one_mlflow_run_per_estimator(tmp_path, mo
             "equivalence_pct": 5.0,
             "power": 0.8,
             "workers": 1,
+            "startup_s": 2.0,
         },
     }
     (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
@@ -324,6 +325,7 @@ def evaluate_settings(**changes) -> EvaluateSettings:
         "equivalence_pct": 5.0,
         "power": 0.8,
         "workers": 1,
+        "startup_s": 2.0,
     }
     return from_params(EvaluateSettings, {**values, **changes}, "evaluate")
 

@@ -62,6 +62,7 @@ LAYERS = {
     "pipeline.evaluate": JUDGING,
     "pipeline.evidence": JUDGING,
     "pipeline.robust": JUDGING,
+    "pipeline.startup": JUDGING,
     "pipeline.reporting": JUDGING,
     "pipeline.gate": JUDGING,
     # 6 outside: MLflow, serving, the command line

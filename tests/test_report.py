@@ -481,6 +481,7 @@ def test_evaluate_puts_protocol_json_into_its_tables(two_protocols):
         "equivalence_pct": 5.0,
         "power": 0.8,
         "workers": 1,
+        "startup_s": 2.0,
     }
     result = EvaluationResult(
         settings=from_params(EvaluateSettings, settings, "evaluate"),

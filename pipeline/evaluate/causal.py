@@ -144,4 +144,6 @@ def evaluate_protocols(
         confidence=settings.confidence,
     )
     result.protocol = as_written(payload)
+    if causal_result.startup is not None:
+        result.startup_causal = {n: causal_result.startup[n] for n in rebuilt}
     return result, CausalEvaluation(causal_result, payload, rebuilt)

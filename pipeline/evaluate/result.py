@@ -22,6 +22,7 @@ from pipeline.reporting import (
     truth_tables,
 )
 from pipeline.scoring import ScoredPredictions
+from pipeline.startup import StartupErrors
 
 
 @dataclass
@@ -54,6 +55,12 @@ class EvaluationResult:
     # reports/causal_eval/protocol.json as written (pipeline.evaluate.causal), where it ran: each
     # rebuilt estimator's change under the deployable protocol (pipeline.reporting.protocol)
     protocol: dict[str, Any] | None = None
+    # each estimator's first settings.startup_s of every test series against the rest of it
+    # (pipeline.startup); None where the predictions were not at hand
+    startup: dict[str, StartupErrors] | None = None
+    # the same of the deployable protocol's rebuilt networks and hybrids (the filters' rows
+    # above hold under both), set by pipeline.evaluate.causal for the zero-phase tables
+    startup_causal: dict[str, StartupErrors] | None = None
 
     @property
     def estimators(self) -> tuple[str, ...]:
@@ -135,6 +142,19 @@ class EvaluationResult:
             "n_manoeuvres_nl": self.n_manoeuvres_nl,
             "truth": self.truth_details(),
             "hybrid_controls": self.controls.as_dict() if self.controls else None,
+            "startup": self.startup_details(),
+        }
+
+    def startup_details(self) -> dict[str, Any] | None:
+        """kpi_details.json's `startup`: the window and each estimator's two parts, under the
+        zero-phase protocol and (the rebuilt estimators) the causal one."""
+        if self.startup is None:
+            return None
+        causal = self.startup_causal
+        return {
+            "startup_s": self.settings.startup_s,
+            "estimators": {n: e.as_dict() for n, e in self.startup.items()},
+            "causal": {n: e.as_dict() for n, e in causal.items()} if causal is not None else None,
         }
 
     def truth_details(self) -> dict[str, Any]:
@@ -149,8 +169,10 @@ class EvaluationResult:
     def kpi_tables_markdown(self, causal_run: bool = False) -> str:
         """reports/kpi_tables.md: the paper's tables (with the causal protocol's numbers beside
         the zero-phase ones where protocol.json was read), the powered test campaign's beside
-        them where there is one, then the robust summaries. `causal_run`: this result is the
-        causal protocol's own (reports/causal_eval/kpi_tables.md)."""
+        them where there is one, the KPIs against the truth, the start-up window (with the
+        causal protocol's rows, so only here), then the robust summaries. `causal_run`: this
+        result is the causal protocol's own (reports/causal_eval/kpi_tables.md), which has no
+        start-up section."""
         causal = protocol.CausalNumbers.from_payload(self.protocol) if self.protocol else None
         text = tables.kpi_tables_markdown(
             self.summary,
@@ -169,6 +191,10 @@ class EvaluationResult:
         text += "\n" + truth_tables.truth_markdown(
             self.truth, self.powered.truth if self.powered else None, self.powered is not None
         )
+        if self.startup is not None and not causal_run:
+            text += "\n" + tables.startup_markdown(
+                self.startup, self.settings.startup_s, self.startup_causal
+            )
         text += "\n" + robust_tables.robust_tables_markdown(self.per_manoeuvre, self.summary)
         return text
 

@@ -26,6 +26,7 @@ from pipeline.reporting import figures
 from pipeline.schema import DataError, Manoeuvre
 from pipeline.scoring import load_available
 from pipeline.scoring_pool import ScoredJobs, score_jobs
+from pipeline.startup import startup_errors
 
 log = logging.getLogger(__name__)
 
@@ -209,4 +210,5 @@ def summarise_set(
         per_seed=per_seed,
         truth=truth_result,
         controls=controls if hybrids else None,
+        startup=startup_errors(scored.predictions, settings.startup_s),
     )

@@ -23,6 +23,8 @@ class EvaluateSettings:
     power: float  # of the minimum detectable differences in reports/power.json
     # processes that score the estimators and seeds (a count: no result depends on it)
     workers: int
+    # s: the start-up window at the head of each test series (pipeline.startup, kpi_tables.md)
+    startup_s: float
 
     def __post_init__(self) -> None:
         unknown = [name for name in self.estimators if name not in catalogue.CATALOGUE]
@@ -42,6 +44,7 @@ class EvaluateSettings:
             "equivalence_pct": float(self.equivalence_pct),
             "power": float(self.power),
             "workers": int(self.workers),
+            "startup_s": float(self.startup_s),
         }
         for key, value in coerced.items():
             object.__setattr__(self, key, value)
@@ -50,6 +53,13 @@ class EvaluateSettings:
                 raise SettingsError(
                     f"params.yaml: evaluate.{key} must lie in (0, 1), got {getattr(self, key)}"
                 )
-        for key in ("ay_nl", "hist_bin_deg", "bootstrap_resamples", "equivalence_pct", "workers"):
+        for key in (
+            "ay_nl",
+            "hist_bin_deg",
+            "bootstrap_resamples",
+            "equivalence_pct",
+            "workers",
+            "startup_s",
+        ):
             if not getattr(self, key) > 0:
                 raise SettingsError(f"params.yaml: evaluate.{key} must be > 0")

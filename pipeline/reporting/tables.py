@@ -10,7 +10,7 @@ follows Table 3. Strings only: pipeline.reporting.write writes them.
 This module lays out the document and its paper-layout tables; Table 3 is built in
 hybrid_tables, the interval and seed tables in uncertainty_tables, the cells they share in
 cells. The sections the evaluation adds after these are in powered_tables, truth_tables and
-robust_tables.
+robust_tables, and the start-up section (pipeline.startup) is `startup_markdown` here.
 """
 
 from __future__ import annotations
@@ -26,6 +26,7 @@ from pipeline.reporting.hybrid_tables import control_notes, hybrid_difference_ta
 from pipeline.reporting.paper import DATA_DRIVEN, HYBRID, MODEL_BASED, label
 from pipeline.reporting.protocol import CausalNumbers, change_markdown
 from pipeline.reporting.uncertainty_tables import seed_table, uncertainty_table
+from pipeline.startup import StartupErrors
 
 
 def kpi_table(
@@ -248,3 +249,61 @@ def kpi_tables_markdown(
         parts += [f"- {label(n)}: {why}" for n, why in skipped.items()]
         parts.append("")
     return "\n".join(parts)
+
+
+def _number(value: float, digits: int = 3) -> str:
+    return f"{value:.{digits}f}" if math.isfinite(value) else "n/a"
+
+
+def _startup_row(title: str, e: StartupErrors) -> str:
+    cells = [
+        _number(e.startup.rmse),
+        _number(e.rest.rmse),
+        _number(e.ratio, 2),
+        _number(e.startup.me),
+        _number(e.rest.me),
+        f"{e.startup.n_series} ({e.rest.n_series})",
+        f"{e.startup.seconds:.1f} / {e.rest.seconds:.1f}",
+    ]
+    return f"| {title} | " + " | ".join(cells) + " |"
+
+
+def startup_markdown(
+    startup: Mapping[str, StartupErrors],
+    startup_s: float,
+    causal: Mapping[str, StartupErrors] | None = None,
+) -> str:
+    """The section "Start-up: the first `startup_s` s of each series" of reports/kpi_tables.md:
+    per estimator (pipeline.startup.startup_errors), the errors in the window and in the rest
+    of the series, their RMSE ratio, and the series and seconds each part holds; with `causal`,
+    a row "<label>, causal" under each rebuilt estimator's zero-phase one."""
+    causal = causal or {}
+    window = f"{startup_s:g} s"
+    lines = [
+        f"## Start-up: the first {window} of each series",
+        "",
+        "Every test series (a manoeuvre, or a segment `<id>~<k>` of one) begins where the run "
+        "crossed clean.vx_min, where an invalid stretch ended, or at the log's start, and the "
+        "filters and the LSTM start from their initial state at its first sample. Here each "
+        f"estimator's error in the first {window} of every series (evaluate.startup_s) beside "
+        "its error in the rest of it, pooled over the test set: RMSE over all the samples of "
+        "that part together, ME the largest error among them (deg, against the reference); "
+        "ratio: start-up RMSE / rest RMSE. A series shorter than the window counts wholly as "
+        "start-up: n series gives all the series, in brackets those that last past the window."
+        + (
+            " Rows marked causal: the networks and hybrids retrained for the deployable "
+            "protocol (the filters' rows hold under both)."
+            if causal
+            else ""
+        ),
+        "",
+        "| Estimator | start-up RMSE [deg] | rest RMSE [deg] | ratio | start-up ME [deg] "
+        "| rest ME [deg] | n series (past the window) | seconds, start-up / rest |",
+        "|---" * 8 + "|",
+    ]
+    for name, errors in startup.items():
+        lines.append(_startup_row(label(name), errors))
+        if name in causal:
+            lines.append(_startup_row(f"{label(name)}, causal", causal[name]))
+    lines.append("")
+    return "\n".join(lines)
