@@ -22,7 +22,7 @@ from pathlib import Path
 
 from pipeline.evaluate.budget import budget_lines, wall_clock_caps
 from pipeline.evaluate.causal import evaluate_protocols
-from pipeline.evaluate.run import evaluate_estimators
+from pipeline.evaluate.run import ablate_filters, evaluate_estimators
 from pipeline.evaluate.settings import EvaluateSettings
 from pipeline.io.canonical import read_dataset, read_powered_test, read_split
 from pipeline.reporting.write import write_reports
@@ -59,6 +59,7 @@ def main(argv: list[str] | None = None) -> int:
     result, causal = evaluate_protocols(
         manoeuvres, args.models, args.causal, settings, lowpass, seed_of(params)
     )
+    result.ablation = ablate_filters(manoeuvres, args.models, settings)
     powered_ids = read_powered_test(args.split)
     if powered_ids:
         log.info("the powered test campaign: %d manoeuvres", len(powered_ids))

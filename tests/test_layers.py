@@ -56,6 +56,7 @@ LAYERS = {
     "pipeline.tuning": FITTING,
     # 5 judging: the test set's bootstrap, claims and reports
     "pipeline.kpi": JUDGING,
+    "pipeline.ablation": JUDGING,
     "pipeline.consistency": JUDGING,
     "pipeline.contrasts": JUDGING,
     "pipeline.scoring_pool": JUDGING,

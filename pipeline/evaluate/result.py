@@ -11,6 +11,7 @@ from typing import Any
 import pandas as pd
 
 from pipeline import evidence, kpi, robust, schema
+from pipeline.ablation import AblationRow, ablation_markdown
 from pipeline.evaluate.settings import EvaluateSettings
 from pipeline.reporting import (
     figures,
@@ -61,6 +62,9 @@ class EvaluationResult:
     # the same of the deployable protocol's rebuilt networks and hybrids (the filters' rows
     # above hold under both), set by pipeline.evaluate.causal for the zero-phase tables
     startup_causal: dict[str, StartupErrors] | None = None
+    # the tuned filters with each sensor compensation taken out (pipeline.ablation); None
+    # where it was not run (the causal protocol's own result, the powered test set)
+    ablation: list[AblationRow] | None = None
 
     @property
     def estimators(self) -> tuple[str, ...]:
@@ -143,6 +147,7 @@ class EvaluationResult:
             "truth": self.truth_details(),
             "hybrid_controls": self.controls.as_dict() if self.controls else None,
             "startup": self.startup_details(),
+            "ablation": [r.as_dict() for r in self.ablation] if self.ablation is not None else None,
         }
 
     def startup_details(self) -> dict[str, Any] | None:
@@ -195,6 +200,8 @@ class EvaluationResult:
             text += "\n" + tables.startup_markdown(
                 self.startup, self.settings.startup_s, self.startup_causal
             )
+        if self.ablation is not None and not causal_run:
+            text += "\n" + ablation_markdown(self.ablation)
         text += "\n" + robust_tables.robust_tables_markdown(self.per_manoeuvre, self.summary)
         return text
 

@@ -16,6 +16,7 @@ import numpy as np
 import pandas as pd
 
 from pipeline import consistency, evidence, kpi, schema
+from pipeline.ablation import AblationRow, compensation_ablation
 from pipeline.estimators import catalogue
 from pipeline.estimators.registry import Estimator, model_path
 from pipeline.evaluate.result import EvaluationResult
@@ -212,3 +213,15 @@ def summarise_set(
         controls=controls if hybrids else None,
         startup=startup_errors(scored.predictions, settings.startup_s),
     )
+
+
+def ablate_filters(
+    manoeuvres: Sequence[Manoeuvre], models_dir: str | Path, settings: EvaluateSettings
+) -> list[AblationRow]:
+    """The tuned filters of `settings.estimators` on the (test) manoeuvres with each sensor
+    compensation taken out in turn (pipeline.ablation; empty when none is applied)."""
+    manoeuvres, _ = evidence.split_truth(manoeuvres)
+    missing = schema.tyre_forces_missing({"test": [m.data for m in manoeuvres]})
+    names = [n for n in settings.estimators if catalogue.entry(n).family == catalogue.MODEL_BASED]
+    filters, _ = load_available(names, models_dir, missing)
+    return compensation_ablation(filters, manoeuvres, settings.ay_nl)
