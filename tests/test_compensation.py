@@ -133,3 +133,28 @@ def test_the_campaign_is_brought_back_to_the_cg_and_each_compensation_can_be_tak
         no_latency = compensation.uncompensated(frame, "can_latency")
         np.testing.assert_allclose(no_latency["vx"], logged["vx"], atol=1e-12)
         np.testing.assert_array_equal(no_latency["ay"], frame["ay"])
+
+
+def test_the_test_track_profile_is_a_valid_params_set() -> None:
+    """profiles/test_track.yaml over params.yaml: every section it touches reads strictly, the
+    car it gives the estimators is not the simulated one, and every compensation is on."""
+    import yaml
+
+    from pipeline.settings import from_params
+    from pipeline.sim.catalogue import SimulateSettings
+    from pipeline.sim.vehicle import VehicleParams as SimulatedCar
+    from pipeline.vehicle import vehicle_from_params
+    from stages.common import deep_merge
+    from tests.repo_params import REPO, repo_params
+
+    profile = yaml.safe_load((REPO / "profiles/test_track.yaml").read_text())
+    params = deep_merge(repo_params(), profile, ("type_mix",))
+    simulate = from_params(SimulateSettings, params["simulate"], "simulate")
+    assert simulate.realism == realism.TEST_TRACK
+    assert 0.5 < simulate.mu_mean - simulate.mu_spread < simulate.mu_mean + simulate.mu_spread < 1.1
+    cfg = from_params(compensation.CompensationConfig, params["compensate"], "compensate")
+    assert cfg.enabled == compensation.COMPENSATIONS
+    assert tuple(cfg.imu_position) == realism.TEST_TRACK.imu_position[:2]
+    nominal, car = vehicle_from_params(params["vehicle"]).chassis, SimulatedCar()
+    assert abs(nominal.mass / car.mass - 1.0) > 0.05 and abs(nominal.izz / car.izz - 1.0) > 0.05
+    assert nominal.lf != car.lf and nominal.lf + nominal.lr == pytest.approx(car.lf + car.lr)
