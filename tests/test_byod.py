@@ -84,12 +84,18 @@ def project(tmp_path_factory) -> tuple[Path, dict[str, subprocess.CompletedProce
     root = scratch_project(base / "project", ignore="/data/raw\n", link_venv=True)
     campaign = yaml.safe_load(readme_block("byod-campaign", "yaml"))
     parts = []
-    # as loggers write them: dropouts of 10-100 ms in every log, the MAT part a test bench's
-    # nested structs in MATLAB v7.3 (HDF5)
-    for k, (fmt, rate) in enumerate((("csv", 100.0), ("mat", 50.0))):
+    # as loggers write them: dropouts of 10-100 ms in every log, the MAT parts a test bench's
+    # nested structs in MATLAB v5 and v7.3 (HDF5), a test car's sensors (vibration, the IMU
+    # on the tunnel, which the README's campaign compensates: compensate.lever_arm)
+    layouts = (
+        ("csv", 100.0, "flat", 6),
+        ("mat", 50.0, "nested", 3),
+        ("mat", 50.0, "nested_v73", 3),
+    )
+    for k, (fmt, rate, layout, n) in enumerate(layouts):
         files = write_campaign(
             base / f"part{k}",
-            types={"lane_change": 7 if k == 0 else 5},
+            types={"lane_change": n},
             seed=11 + k,
             fmt=fmt,
             rate_hz=rate,
@@ -97,7 +103,8 @@ def project(tmp_path_factory) -> tuple[Path, dict[str, subprocess.CompletedProce
             esc_column="empty",
             max_duration_s=10.0,
             dropouts=2,
-            mat_layout="nested_v73",
+            mat_layout=layout,
+            sensors="test_track",
         )
         parts.append(files.out_dir)
     merge_campaigns(root / campaign["data"]["log_dir"], parts)
@@ -157,6 +164,10 @@ def test_the_car_is_the_users(project):
     root, _ = project
     vehicle = json.loads((root / "models/vehicle.json").read_text())
     assert json.dumps(vehicle).count("1250") >= 1, vehicle
+    # and so is its IMU: clean moved its accelerations to the CG, by what the lever arm makes
+    done = json.loads((root / "reports/clean.json").read_text())["compensation"]
+    assert done["applied"] == ["lever_arm"] and done["imu_position_m"] == [-0.45, -0.15]
+    assert 0.05 < done["rms_correction"]["correction_lever_arm_ay"] < 1.0, done
 
 
 @pytest.mark.slow
