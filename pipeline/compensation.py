@@ -23,12 +23,15 @@ scored with one compensation taken back out (`uncompensated`: the ablation, no r
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
 from scipy import signal
+
+log = logging.getLogger(__name__)
 
 G = 9.80665  # the accelerometer's g (pipeline.sim.sensors.G_STANDARD)
 
@@ -253,13 +256,25 @@ def compensate_campaign(
     if not cfg.enabled:
         return dict(frames), None
     latency = estimate_latency(frames, cfg, rate_hz)
-    out = {i: compensate(f, cfg, rate_hz, latency) for i, f in frames.items()}
+    applied_latency = latency
+    if latency is not None and latency < 0.0:
+        # a CAN frame cannot carry a motion before the IMU sees it: a negative estimate says
+        # the two channels disagree for another reason (the wheels' braking slip leads the
+        # ABS speed by 0.1-0.2 s; ax = dvx/dt - r vy in a turn), so nothing is shifted
+        log.warning(
+            "CAN latency estimated at %.3f s (vx ahead of ax): not applied; the campaign's "
+            "speed changes are braking or cornering, which bias the estimate (docs/realism.md)",
+            latency,
+        )
+        applied_latency = 0.0
+    out = {i: compensate(f, cfg, rate_hz, applied_latency) for i, f in frames.items()}
     corrections = sorted(
         {c for f in out.values() for c in f.columns if c.startswith("correction_")}
     )
     report = {
         "applied": list(cfg.enabled),
-        "can_latency_s": latency,
+        "can_latency_s": latency,  # as estimated
+        "can_latency_applied_s": applied_latency,
         "imu_position_m": [float(v) for v in cfg.imu_position] if cfg.lever_arm else None,
         "roll_gradient_deg_per_g": cfg.roll_gradient_deg_per_g if cfg.roll else None,
         # how much each compensation changed its channel, RMS over the campaign's samples

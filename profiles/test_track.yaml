@@ -13,7 +13,9 @@ vehicle:                # a spec sheet's values; the simulated saloon: 1970 kg, 
   lf: 1.43              # m, the brochure's axle load split (-4 cm); the wheelbase is exact
   lr: 1.45
 compensate:             # what the test_track sensors need undone (pipeline/compensation.py)
-  can_latency: true     # estimated over the campaign
+  # off: on this campaign the estimate (vx against ax) is biased by the ABS speed's braking
+  # slip and by cornering (-0.11 s against the true +0.025 s on the tiny campaign, docs/realism.md)
+  can_latency: false
   lever_arm: true
   imu_position: [-0.45, -0.15]  # m, as mounted (the tunnel behind the front seats)
   roll: true

@@ -137,7 +137,7 @@ def test_the_campaign_is_brought_back_to_the_cg_and_each_compensation_can_be_tak
 
 def test_the_test_track_profile_is_a_valid_params_set() -> None:
     """profiles/test_track.yaml over params.yaml: every section it touches reads strictly, the
-    car it gives the estimators is not the simulated one, and every compensation is on."""
+    car it gives the estimators is not the simulated one, and lever arm and roll are compensated."""
     import yaml
 
     from pipeline.settings import from_params
@@ -153,8 +153,18 @@ def test_the_test_track_profile_is_a_valid_params_set() -> None:
     assert simulate.realism == realism.TEST_TRACK
     assert 0.5 < simulate.mu_mean - simulate.mu_spread < simulate.mu_mean + simulate.mu_spread < 1.1
     cfg = from_params(compensation.CompensationConfig, params["compensate"], "compensate")
-    assert cfg.enabled == compensation.COMPENSATIONS
+    assert cfg.enabled == ("lever_arm", "roll")
     assert tuple(cfg.imu_position) == realism.TEST_TRACK.imu_position[:2]
     nominal, car = vehicle_from_params(params["vehicle"]).chassis, SimulatedCar()
     assert abs(nominal.mass / car.mass - 1.0) > 0.05 and abs(nominal.izz / car.izz - 1.0) > 0.05
     assert nominal.lf != car.lf and nominal.lf + nominal.lr == pytest.approx(car.lf + car.lr)
+
+
+def test_a_negative_latency_estimate_is_reported_and_not_applied() -> None:
+    """The CAN cannot lead the IMU: vx ahead of ax is a biased estimate, left unapplied."""
+    cg, logged = _run(3, -0.05)
+    cfg = compensation.CompensationConfig(**{**OFF.__dict__, "can_latency": True})
+    out, report = compensation.compensate_campaign({"a": logged}, cfg, RATE)
+    assert report["can_latency_s"] == pytest.approx(-0.05, abs=0.004)
+    assert report["can_latency_applied_s"] == 0.0
+    np.testing.assert_array_equal(out["a"]["vx"], logged["vx"])
