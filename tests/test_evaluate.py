@@ -15,6 +15,7 @@ from pipeline.evaluate.settings import EvaluateSettings
 from pipeline.metrics import KPIS
 from pipeline.schema import DT, NO_TYRE_FORCES, WHEEL_FORCES, Manoeuvre, tyre_forces_missing
 from pipeline.settings import SettingsError, from_params
+from tests.repo_params import repo_section
 
 
 class OffsetEstimator:
@@ -314,20 +315,9 @@ def test_stage_writes_every_report_and_one_mlflow_run_per_estimator(tmp_path, mo
 
 
 def evaluate_settings(**changes) -> EvaluateSettings:
-    values = {
-        "estimators": ["ekf", "ukf"],
-        "ay_nl": 4.0,
-        "bootstrap_resamples": 50,
-        "confidence": 0.95,
-        "hist_bin_deg": 0.25,
-        "interval_confidence": 0.95,
-        "min_test_manoeuvres": 10,
-        "equivalence_pct": 5.0,
-        "power": 0.8,
-        "workers": 1,
-        "startup_s": 2.0,
-    }
-    return from_params(EvaluateSettings, {**values, **changes}, "evaluate")
+    small = {"estimators": ["ekf", "ukf"], "bootstrap_resamples": 50, "min_test_manoeuvres": 10}
+    section = repo_section("evaluate", **{**small, "workers": 1, **changes})
+    return from_params(EvaluateSettings, section, "evaluate")
 
 
 def test_evaluate_settings_are_read_strictly():

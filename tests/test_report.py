@@ -8,6 +8,7 @@ from pipeline.evaluate.settings import EvaluateSettings
 from pipeline.reporting import claims, figures, findings, tables
 from pipeline.reporting.write import write_figures
 from pipeline.schema import DT, WHEEL_FORCES, Manoeuvre
+from tests.repo_params import repo_section
 
 # per-estimator error scale: the paper's ordering within each table (ukf_tyre, ffnn_tyre best)
 SCALE = {
@@ -470,19 +471,13 @@ def test_evaluate_puts_protocol_json_into_its_tables(two_protocols):
     from pipeline.settings import from_params
 
     summary, causal, payload, per_manoeuvre = two_protocols
-    settings = {
-        "estimators": list(SCALE),
-        "ay_nl": 4.0,
-        "bootstrap_resamples": 200,
-        "confidence": 0.95,
-        "hist_bin_deg": 0.25,
-        "interval_confidence": 0.95,
-        "min_test_manoeuvres": 1,
-        "equivalence_pct": 5.0,
-        "power": 0.8,
-        "workers": 1,
-        "startup_s": 2.0,
-    }
+    settings = repo_section(
+        "evaluate",
+        estimators=list(SCALE),
+        bootstrap_resamples=200,
+        min_test_manoeuvres=1,
+        workers=1,
+    )
     result = EvaluationResult(
         settings=from_params(EvaluateSettings, settings, "evaluate"),
         seed=0,

@@ -23,6 +23,7 @@ from pipeline.schema import DT, Manoeuvre
 from pipeline.scoring_pool import score_jobs
 from pipeline.settings import from_params
 from pipeline.startup import series_errors, startup_errors
+from tests.repo_params import repo_section
 
 
 def series(error_deg: np.ndarray, t0: float = 0.0, beta_deg: float = 1.0) -> pd.DataFrame:
@@ -168,20 +169,9 @@ def _manoeuvre(manoeuvre_id: str, n: int) -> Manoeuvre:
 
 
 def _settings(**changes: object) -> EvaluateSettings:
-    values = {
-        "estimators": ["ekf", "ffnn"],
-        "ay_nl": 4.0,
-        "bootstrap_resamples": 20,
-        "confidence": 0.95,
-        "hist_bin_deg": 0.25,
-        "interval_confidence": 0.95,
-        "min_test_manoeuvres": 1,
-        "equivalence_pct": 5.0,
-        "power": 0.8,
-        "workers": 1,
-        "startup_s": 2.0,
-    }
-    return from_params(EvaluateSettings, {**values, **changes}, "evaluate")
+    small = {"estimators": ["ekf", "ffnn"], "bootstrap_resamples": 20, "min_test_manoeuvres": 1}
+    section = repo_section("evaluate", **{**small, "workers": 1, **changes})
+    return from_params(EvaluateSettings, section, "evaluate")
 
 
 def test_evaluate_writes_the_section_into_kpi_tables_and_details(tmp_path):
